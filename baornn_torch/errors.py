@@ -1,0 +1,42 @@
+"""One exception hierarchy for baornn_torch.
+
+Every error the library raises on bad input is a :class:`BAORNNError`, so callers can catch one type.
+Messages name the bad value and what is allowed, on one line. Subclasses also derive from the builtin
+exception a Python user would expect (``ValueError`` for bad values), so generic handlers keep working.
+"""
+
+from __future__ import annotations
+
+
+class BAORNNError(Exception):
+    """Base class of every error raised by baornn_torch."""
+
+
+class ConfigError(BAORNNError, ValueError):
+    """A configuration value is outside what is allowed (Λ < 0, tool length ≤ 0, unknown option...)."""
+
+
+class ModelError(BAORNNError, ValueError):
+    """The robot model cannot be built: missing or malformed URDF, unknown link, no movable joint."""
+
+
+class ShapeError(BAORNNError, ValueError):
+    """Tensor shapes, dtypes or devices of state, reference and RCM point do not fit together."""
+
+
+class NonFiniteError(BAORNNError, ValueError):
+    """A reference, RCM point or joint vector contains NaN or infinity."""
+
+
+class SettleError(BAORNNError, RuntimeError):
+    """The insertion (settling) phase found no valid start within its iteration cap."""
+
+
+class RunInterrupted(BAORNNError, RuntimeError):
+    """A run was stopped (signal or safety stop); partial results were written before this was raised."""
+
+
+def require(condition: bool, error: type[BAORNNError], message: str) -> None:
+    """Raise ``error(message)`` unless ``condition`` holds (a one-line guard for entry points)."""
+    if not condition:
+        raise error(message)

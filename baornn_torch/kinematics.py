@@ -1,0 +1,251 @@
+"""Forward kinematics of a serial arm with a straight surgical tool, as an ``nn.Module``.
+
+The model comes from a URDF through pytorch-kinematics (pk), which stays the single source of the
+robot's geometry. Two backends evaluate it:
+
+* ``"pk"`` (default, the reference): pk's own ``forward_kinematics_tensor``.
+* ``"fused"``: a vectorised product of the same chain — pk's fixed joint-origin transforms and joint
+  axes, read once from the pk chain — that skips pk's general tree bookkeeping (a serial chain needs
+  one matrix product per joint and nothing else).
+
+Both return, for a joint batch ``q`` of shape (B, m): the joint origins P_1..P_m (B, m, 3), the flange
+(B, 3), the flange's tool axis (B, 3) and the tool tip (B, 3), all in the base frame.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+from typing import NamedTuple
+
+import pytorch_kinematics as pk
+import torch
+from torch import nn
+
+from .errors import ModelError, ShapeError, require
+
+#: Repository root, so that relative URDF paths in configs resolve wherever a run starts.
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+
+BACKENDS = ("pk", "fused")
+
+
+class ArmPose(NamedTuple):
+    """Task-space positions of a joint batch, all (B, ...) in the base frame [m]."""
+
+    joints: torch.Tensor  # (B, m, 3) origins of the movable joints P_1..P_m
+    flange: torch.Tensor  # (B, 3)   P_{m-1} of the paper: where the tool starts
+    tip: torch.Tensor  # (B, 3)      P_m of the paper: the tool tip, f(θ) in eq. 1
+
+
+def resolve_path(path: str | Path) -> Path:
+    """A relative path is taken from the current directory, else from the project root."""
+    path = Path(path)
+    if path.is_absolute() or path.exists():
+        return path
+    return PROJECT_ROOT / path
+
+
+def load_serial_chain(urdf: str | Path, end_link: str | None = None) -> pk.SerialChain:
+    """Parse ``urdf`` into a pk serial chain ending at ``end_link`` (default: the URDF's last link).
+
+    Raises:
+        ModelError: file missing or not a URDF, unknown end link (the valid names are listed), or a
+            chain without a movable joint.
+    """
+    path = resolve_path(urdf)
+    require(path.is_file(), ModelError, f"URDF file not found: {str(urdf)!r} (looked at {path})")
+    text = path.read_bytes()
+    try:
+        tree = pk.build_chain_from_urdf(text)
+    except Exception as exc:  # pk raises assorted XML/parse errors; turn them into one clear line
+        raise ModelError(f"malformed URDF {str(path)!r}: {type(exc).__name__}: {exc}") from None
+    links = tree.get_link_names()
+    if end_link is None:
+        end_link = links[-1]
+    require(
+        end_link in links,
+        ModelError,
+        f"end link {end_link!r} is not in {path.name}; valid links: {', '.join(links)}",
+    )
+    chain = pk.SerialChain(tree, end_link)
+    require(
+        len(chain.get_joint_parameter_names()) > 0,
+        ModelError,
+        f"the chain of {path.name} ending at {end_link!r} has no movable joint",
+    )
+    return chain
+
+
+def _frame_matrix(transform) -> torch.Tensor:
+    if transform is None:
+        return torch.eye(4, dtype=torch.float64)
+    return transform.get_matrix().reshape(4, 4).to(torch.float64)
+
+
+class Kinematics(nn.Module):
+    """Batched FK of a serial arm plus a straight tool of length ``tool_length`` along ``tool_axis``.
+
+    Joint limits, velocity limits and the tool offset are buffers, so ``.to(dtype/device)`` and
+    ``.double()`` carry them, and the pk chain (not an nn.Module) is moved along with them.
+
+    Args:
+        chain: a pk ``SerialChain`` (see :func:`load_serial_chain`); it is copied, never shared.
+        tool_length: tool length L beyond the flange [m], > 0.
+        tool_axis: tool direction in the flange frame (normalised), default +z.
+        backend: ``"pk"`` or ``"fused"``.
+    """
+
+    def __init__(
+        self,
+        chain: pk.SerialChain,
+        tool_length: float = 0.30,
+        tool_axis: tuple[float, float, float] = (0.0, 0.0, 1.0),
+        backend: str = "pk",
+    ) -> None:
+        super().__init__()
+        require(
+            math.isfinite(tool_length) and tool_length > 0,
+            ModelError,
+            f"tool_length must be a finite length > 0 m, got {tool_length!r}",
+        )
+        require(backend in BACKENDS, ModelError, f"kinematics backend must be one of {BACKENDS}, got {backend!r}")
+        axis = torch.tensor(tool_axis, dtype=torch.float64)
+        require(
+            axis.shape == (3,) and bool(torch.isfinite(axis).all()) and float(axis.norm()) > 0,
+            ModelError,
+            f"tool_axis must be a non-zero 3-vector, got {tool_axis!r}",
+        )
+        self.backend = backend
+        self.tool_length = float(tool_length)
+        self._chain = copy.deepcopy(chain).to(dtype=torch.float64)
+        self.joint_names: list[str] = list(self._chain.get_joint_parameter_names())
+        low, high = self._chain.get_joint_limits()
+        vel_low, vel_high = self._chain.get_joint_velocity_limits()
+        self.register_buffer("lower", torch.tensor(low, dtype=torch.float64))
+        self.register_buffer("upper", torch.tensor(high, dtype=torch.float64))
+        self.register_buffer("velocity_limit", torch.tensor(vel_high, dtype=torch.float64).abs())
+        self.register_buffer("tool_offset", axis / axis.norm() * tool_length)
+
+        frames = self._chain._serial_frames
+        names = [f.name for f in frames]
+        # Frame indices of pk's (num_frames, B, 4, 4) output: the movable joints and the end link.
+        self._joint_frames = [self._chain.frame_to_idx[f.name] for f in frames if f.joint.joint_type != "fixed"]
+        self._end_frame = self._chain.frame_to_idx[names[-1]]
+        require(
+            all(f.joint.joint_type == "revolute" for f in frames if f.joint.joint_type != "fixed"),
+            ModelError,
+            "only revolute joints are supported; found "
+            + ", ".join(f"{f.joint.name}:{f.joint.joint_type}" for f in frames if f.joint.joint_type not in ("fixed", "revolute")),
+        )
+        self._build_fused(frames)
+
+    # -- the fused backend's tables, read from the pk chain -------------------------------------
+    def _build_fused(self, frames) -> None:
+        """Fold every fixed transform into the next movable joint: T = O_1 R_1 O_2 R_2 ... O_m R_m O_end.
+
+        O_j is the fixed transform before joint j (pk's link offset and joint offset of every frame up to
+        and including joint j's frame), R_j the rotation about joint j's axis, O_end the fixed remainder
+        up to the end link. pk's root frame offset is reset to identity, like pk does.
+        """
+        offsets, axes = [], []
+        pending = torch.eye(4, dtype=torch.float64)
+        for i, frame in enumerate(frames):
+            if i > 0:  # pk resets the serial root's joint and link offsets
+                pending = pending @ _frame_matrix(frame.link.offset) @ _frame_matrix(frame.joint.offset)
+            if frame.joint.joint_type != "fixed":
+                offsets.append(pending)
+                axes.append(frame.joint.axis.to(torch.float64).reshape(3))
+                pending = torch.eye(4, dtype=torch.float64)
+        self.register_buffer("_fused_offsets", torch.stack(offsets))  # (m, 4, 4)
+        self.register_buffer("_fused_axes", torch.stack(axes))  # (m, 3) unit axes
+        self.register_buffer("_fused_end", pending)  # (4, 4)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def chain(self) -> pk.SerialChain:
+        """The pk chain, in this module's dtype and device (for Jacobians and other pk queries)."""
+        return self._chain
+
+    def _apply(self, fn, recurse=True):
+        # nn.Module.to()/.double()/.cuda() reach buffers through _apply; the pk chain follows them.
+        super()._apply(fn, recurse)
+        self._chain.to(dtype=self.lower.dtype, device=self.lower.device)
+        return self
+
+    def check_joints(self, q: torch.Tensor) -> None:
+        """Raise ShapeError unless ``q`` is a (B, m) tensor in this module's dtype and device."""
+        require(
+            isinstance(q, torch.Tensor) and q.dim() == 2 and q.shape[-1] == self.n_joints,
+            ShapeError,
+            f"joint batch must have shape (B, {self.n_joints}), got "
+            f"{tuple(q.shape) if isinstance(q, torch.Tensor) else type(q).__name__}",
+        )
+        require(
+            q.dtype == self.lower.dtype and q.device == self.lower.device,
+            ShapeError,
+            f"joint batch is {q.dtype} on {q.device}, the model is {self.lower.dtype} on {self.lower.device}",
+        )
+
+    def flange_transforms(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Joint origins (B, m, 3) and the flange's homogeneous transform (B, 4, 4)."""
+        if self.backend == "fused":
+            return self._fused_transforms(q)
+        frames = self._chain.forward_kinematics_tensor(q, analytical_grad=False)  # (F, B, 4, 4)
+        joints = frames[self._joint_frames, :, :3, 3].transpose(0, 1)
+        return joints, frames[self._end_frame]
+
+    def _fused_transforms(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        # Rodrigues' formula for all joints at once: R = I + sin θ K + (1 − cos θ) K².
+        batch, m = q.shape
+        k = self._fused_axes
+        skew = torch.zeros(m, 3, 3, dtype=q.dtype, device=q.device)
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+        skew = skew - skew.transpose(1, 2)
+        sin, cos = torch.sin(q)[..., None, None], torch.cos(q)[..., None, None]
+        rot = torch.eye(3, dtype=q.dtype, device=q.device) + sin * skew + (1 - cos) * (skew @ skew)
+        local = self._fused_offsets.expand(batch, m, 4, 4).clone()
+        local[..., :3, :3] = self._fused_offsets[:, :3, :3] @ rot  # O_j R_j; the origin is O_j's
+        transform = local[:, 0]
+        joints = [transform[:, :3, 3]]
+        for j in range(1, m):
+            transform = transform @ local[:, j]
+            joints.append(transform[:, :3, 3])
+        return torch.stack(joints, dim=1), transform @ self._fused_end
+
+    def forward(self, q: torch.Tensor) -> ArmPose:
+        """FK of a joint batch ``q`` (B, m) → :class:`ArmPose` of (B, m, 3), (B, 3), (B, 3)."""
+        joints, flange = self.flange_transforms(q)
+        tip = flange[:, :3, 3] + flange[:, :3, :3] @ self.tool_offset
+        return ArmPose(joints=joints, flange=flange[:, :3, 3], tip=tip)
+
+    def clamp(self, q: torch.Tensor) -> torch.Tensor:
+        """Clamp each joint to [lower, upper] (the limit part of P_Ω, eq. 19)."""
+        return torch.maximum(torch.minimum(q, self.upper), self.lower)
+
+    def within_limits(self, q: torch.Tensor) -> torch.Tensor:
+        """(B,) True where every joint of q lies in its limits."""
+        return ((q >= self.lower) & (q <= self.upper)).all(dim=-1)
+
+    def extra_repr(self) -> str:
+        return f"joints={self.n_joints}, tool_length={self.tool_length}, backend={self.backend!r}"
+
+
+def build_kinematics(
+    urdf: str | Path,
+    end_link: str | None = None,
+    tool_length: float = 0.30,
+    tool_axis: tuple[float, float, float] = (0.0, 0.0, 1.0),
+    backend: str = "pk",
+    dtype: torch.dtype = torch.float64,
+    device: str | torch.device = "cpu",
+) -> Kinematics:
+    """Load ``urdf`` and return a :class:`Kinematics` in ``dtype`` on ``device``."""
+    chain = load_serial_chain(urdf, end_link)
+    return Kinematics(chain, tool_length=tool_length, tool_axis=tool_axis, backend=backend).to(
+        dtype=dtype, device=device
+    )

@@ -1,0 +1,295 @@
+"""Unroll a controller cell over a reference trajectory: the recurrent network in time.
+
+Before the trajectory starts, a settling (insertion) phase brings the tip from a home pose to x_r(0)
+with the tool through the incision. Then each of T control steps runs K iterations of the cell
+against that step's reference. Everything is stacked into (T, B, ...) tensors, preallocated once, so
+memory does not grow with Python objects per step. Observers receive each step; this module never
+imports a logger.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol
+
+import torch
+from torch import nn
+
+from .errors import ConfigError, SettleError, ShapeError, require
+from .layers import kappa_admissible
+from .objective import evaluate
+from .state import CellState
+
+
+class Controller(Protocol):
+    """What the unrolled network needs of a cell: BAORNN and the Jacobian baselines alike."""
+
+    kinematics: nn.Module
+    rcm_point: torch.Tensor
+    rcm_weight: torch.Tensor
+
+    def initial_state(self, theta: torch.Tensor, x_ref: torch.Tensor) -> CellState: ...
+
+    def __call__(self, state: CellState, x_ref: torch.Tensor): ...
+
+
+class SettleReport(NamedTuple):
+    """Outcome of the insertion phase, each (B,)."""
+
+    settled: torch.Tensor  # bool: tolerances met with κ ∈ [0, 1]
+    iterations: torch.Tensor  # iterations each trial needed (the cap where it did not settle)
+    tracking_error: torch.Tensor  # [m] at the end of settling
+    d_perp: torch.Tensor  # [m]
+    kappa: torch.Tensor
+
+
+class StepRecord(NamedTuple):
+    """What an observer gets after control step ``step`` (0-based), each (B, ...)."""
+
+    step: int
+    theta: torch.Tensor
+    tip: torch.Tensor
+    reference: torch.Tensor
+    tracking_error: torch.Tensor
+    d_perp: torch.Tensor
+    kappa: torch.Tensor
+    g: torch.Tensor
+    acceptance: torch.Tensor  # fraction of the K iterations the if-gate accepted
+
+
+class Rollout(NamedTuple):
+    """A whole run, stacked over control steps: (T, B, ...) tensors plus the settling report.
+
+    ``steps_done`` < T marks a partial run (stopped early); rows past it are not valid.
+    """
+
+    theta: torch.Tensor  # (T, B, m)
+    tip: torch.Tensor  # (T, B, 3)
+    flange: torch.Tensor  # (T, B, 3)
+    reference: torch.Tensor  # (T, B, 3)
+    tracking_error: torch.Tensor  # (T, B) [m]
+    d_perp: torch.Tensor  # (T, B) [m]
+    kappa: torch.Tensor  # (T, B)
+    g: torch.Tensor  # (T, B)
+    acceptance: torch.Tensor  # (T, B)
+    settle: SettleReport
+    theta_settled: torch.Tensor  # (B, m) the pose the trajectory started from
+    steps_done: int
+
+    def valid(self) -> Rollout:
+        """The rollout cut to the steps that were run."""
+        n = self.steps_done
+        return self._replace(**{f: getattr(self, f)[:n] for f in _STACKED})
+
+
+_STACKED = ("theta", "tip", "flange", "reference", "tracking_error", "d_perp", "kappa", "g", "acceptance")
+
+
+class Observer:
+    """Receives the rollout as it runs. Override what you need; every hook is optional."""
+
+    def on_settled(self, report: SettleReport) -> None:
+        pass
+
+    def on_step(self, record: StepRecord) -> None:
+        pass
+
+    def on_end(self, rollout: Rollout) -> None:
+        pass
+
+
+@dataclass
+class SettleOptions:
+    """Tolerances and cap of the insertion phase."""
+
+    tracking_tolerance: float = 5e-5  # m
+    rcm_tolerance: float = 5e-5  # m
+    max_iterations: int = 30000
+    check_every: int = 200  # iterations between (host-syncing) convergence checks
+
+    def __post_init__(self) -> None:
+        for name in ("tracking_tolerance", "rcm_tolerance"):
+            value = getattr(self, name)
+            require(math.isfinite(value) and value > 0, ConfigError, f"settle.{name} must be > 0 m, got {value!r}")
+        for name in ("max_iterations", "check_every"):
+            value = getattr(self, name)
+            require(int(value) == value and value >= 1, ConfigError, f"settle.{name} must be an integer >= 1, got {value!r}")
+
+
+def settle(
+    cell: Controller,
+    theta_home: torch.Tensor,
+    target: torch.Tensor,
+    options: SettleOptions = SettleOptions(),
+) -> tuple[CellState, SettleReport]:
+    """Run ``cell`` on a fixed target until every trial meets the tolerances, or the cap.
+
+    Args:
+        cell: the settling cell (its Λ keeps the tool at the incision; its insertion penalty brings
+            the tool in when κ ∉ [0, 1] at home).
+        theta_home: (B, m) home poses.
+        target: x_r(0), (3,) or (B, 3).
+    Raises:
+        SettleError: no trial settled within ``options.max_iterations``.
+    """
+    state = cell.initial_state(theta_home, target)
+    batch = theta_home.shape[0]
+    iterations = torch.full((batch,), options.max_iterations, dtype=torch.long, device=theta_home.device)
+    done_at = 0
+    while True:
+        geom = evaluate(state.flange, state.tip, target, cell.rcm_point, 0.0)
+        ok = (
+            (geom.tracking_sq.sqrt() <= options.tracking_tolerance)
+            & (geom.d_perp_sq.sqrt() <= options.rcm_tolerance)
+            & kappa_admissible(geom.kappa)
+        )
+        iterations = torch.where(ok & (iterations == options.max_iterations), done_at, iterations)
+        if bool(ok.all()) or done_at >= options.max_iterations:
+            break
+        for _ in range(min(options.check_every, options.max_iterations - done_at)):
+            state, _ = cell(state, target)
+        done_at = min(done_at + options.check_every, options.max_iterations)
+    report = SettleReport(
+        settled=ok,
+        iterations=iterations,
+        tracking_error=geom.tracking_sq.sqrt(),
+        d_perp=geom.d_perp_sq.sqrt(),
+        kappa=geom.kappa,
+    )
+    if not bool(ok.any()):
+        raise SettleError(
+            f"settling found no valid start for any of {batch} trial(s) within {options.max_iterations} iterations "
+            f"(best tracking error {float(report.tracking_error.min()) * 1e3:.3f} mm, "
+            f"best d_perp {float(report.d_perp.min()) * 1e3:.3f} mm; tolerances "
+            f"{options.tracking_tolerance * 1e3:g} mm / {options.rcm_tolerance * 1e3:g} mm): "
+            "check that x_r(0) is reachable with the tool through the RCM point, or raise settle.max_iterations"
+        )
+    if not bool(ok.all()):
+        failed = torch.nonzero(~ok).flatten().tolist()
+        warnings.warn(f"trials {failed} did not settle within {options.max_iterations} iterations; they run on unsettled", stacklevel=2)
+    return state, report
+
+
+class UnrolledNetwork(nn.Module):
+    """The controller cell unrolled over T control steps × K iterations per step.
+
+    Args:
+        cell: the controller run along the trajectory (a :class:`~baornn_torch.cell.BAORNNCell` or a baseline).
+        iterations_per_step: K, cell iterations per control step.
+        settle_cell: the cell used for insertion (default: ``cell``).
+        settle_options: tolerances and cap of the insertion phase.
+    """
+
+    def __init__(
+        self,
+        cell: nn.Module,
+        iterations_per_step: int = 1,
+        settle_cell: nn.Module | None = None,
+        settle_options: SettleOptions = SettleOptions(),
+    ) -> None:
+        super().__init__()
+        require(
+            int(iterations_per_step) == iterations_per_step and iterations_per_step >= 1,
+            ConfigError,
+            f"iterations_per_step must be an integer >= 1, got {iterations_per_step!r}",
+        )
+        self.cell = cell
+        self.settle_cell = settle_cell if settle_cell is not None else cell
+        self.iterations_per_step = int(iterations_per_step)
+        self.settle_options = settle_options
+
+    def allocate(self, reference: torch.Tensor, m: int) -> dict[str, torch.Tensor]:
+        steps, batch = reference.shape[:2]
+        like = reference
+        empty = lambda *shape: torch.full(shape, float("nan"), dtype=like.dtype, device=like.device)  # noqa: E731
+        return {
+            "theta": empty(steps, batch, m),
+            "tip": empty(steps, batch, 3),
+            "flange": empty(steps, batch, 3),
+            "reference": reference.clone(),
+            "tracking_error": empty(steps, batch),
+            "d_perp": empty(steps, batch),
+            "kappa": empty(steps, batch),
+            "g": empty(steps, batch),
+            "acceptance": empty(steps, batch),
+        }
+
+    def step(self, state: CellState, x_ref: torch.Tensor) -> tuple[CellState, torch.Tensor]:
+        """One control step: K cell iterations against ``x_ref``; returns the state and the acceptance rate."""
+        accepted = torch.zeros(state.theta.shape[0], dtype=state.theta.dtype, device=state.theta.device)
+        for _ in range(self.iterations_per_step):
+            state, info = self.cell(state, x_ref)
+            accepted = accepted + getattr(info, "accepted", torch.ones_like(accepted, dtype=torch.bool))
+        return state, accepted / self.iterations_per_step
+
+    def run_steps(
+        self,
+        state: CellState,
+        buffers: dict[str, torch.Tensor],
+        start: int,
+        stop: int,
+        observers: Sequence[Observer] = (),
+    ) -> CellState:
+        """Run control steps ``start``..``stop-1`` from ``state``, writing into ``buffers`` in place."""
+        for k in range(start, stop):
+            x_ref = buffers["reference"][k]
+            state, acceptance = self.step(state, x_ref)
+            geom = evaluate(state.flange, state.tip, x_ref, self.cell.rcm_point, self.cell.rcm_weight)
+            record = StepRecord(
+                step=k,
+                theta=state.theta,
+                tip=state.tip,
+                reference=x_ref,
+                tracking_error=geom.tracking_sq.sqrt(),
+                d_perp=geom.d_perp_sq.sqrt(),
+                kappa=geom.kappa,
+                g=geom.g,
+                acceptance=acceptance,
+            )
+            for name in _STACKED:
+                if name != "reference":
+                    buffers[name][k] = getattr(record, name) if name != "flange" else state.flange
+            for observer in observers:
+                observer.on_step(record)
+        return state
+
+    def forward(
+        self,
+        theta_home: torch.Tensor,
+        reference: torch.Tensor,
+        start_reference: torch.Tensor | None = None,
+        observers: Sequence[Observer] = (),
+    ) -> Rollout:
+        """Settle from ``theta_home`` (B, m), then track ``reference`` (T, B, 3) or (T, 3).
+
+        ``start_reference`` is x_r(0), the settling target (default: the first reference point).
+        """
+        require(
+            isinstance(reference, torch.Tensor) and reference.dim() in (2, 3) and reference.shape[-1] == 3,
+            ShapeError,
+            f"reference must have shape (T, 3) or (T, B, 3), got {tuple(getattr(reference, 'shape', ()))}",
+        )
+        batch = theta_home.shape[0]
+        if reference.dim() == 2:
+            reference = reference.unsqueeze(1).expand(-1, batch, 3)
+        require(
+            reference.shape[1] == batch,
+            ShapeError,
+            f"reference has {reference.shape[1]} trials, theta_home has {batch}",
+        )
+        require(bool(torch.isfinite(reference).all()), ConfigError, "reference contains NaN or infinite values")
+        target = reference[0] if start_reference is None else start_reference
+        state, report = settle(self.settle_cell, theta_home, target, self.settle_options)
+        for observer in observers:
+            observer.on_settled(report)
+        theta_settled = state.theta.clone()
+        state = self.cell.initial_state(state.theta, reference[0])
+        buffers = self.allocate(reference, theta_home.shape[1])
+        self.run_steps(state, buffers, 0, reference.shape[0], observers)
+        rollout = Rollout(**buffers, settle=report, theta_settled=theta_settled, steps_done=reference.shape[0])
+        for observer in observers:
+            observer.on_end(rollout)
+        return rollout

@@ -1,0 +1,39 @@
+"""The recurrent state and the per-iteration info record of the BAORNN cell (NamedTuples of tensors)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+
+class CellState(NamedTuple):
+    """What the recurrent connection of Figure 3 carries from one iteration to the next.
+
+    ``tip`` and ``flange`` are the virtual robot's reading of ``theta``. The cell keeps them so it can
+    re-evaluate g_k against a new reference without another FK pass.
+    """
+
+    theta: torch.Tensor  # (B, m) joint angles θ_k [rad]
+    g: torch.Tensor  # (B,) g_k at the reference of the last iteration (eq. 24)
+    tip: torch.Tensor  # (B, 3) f(θ_k), the tool tip [m]
+    flange: torch.Tensor  # (B, 3) the flange, where the tool starts [m]
+
+    def detach(self) -> CellState:
+        return CellState(*(t.detach() for t in self))
+
+    def index(self, rows: torch.Tensor) -> CellState:
+        """Select trials (rows of the batch) by index or mask."""
+        return CellState(*(t[rows] for t in self))
+
+
+class StepInfo(NamedTuple):
+    """Readings of one cell iteration, each (B,). Geometry describes the state after the if-gate."""
+
+    g_left: torch.Tensor  # ᵛg_kL at the projected left antenna (eq. 20)
+    g_right: torch.Tensor  # ᵛg_kR at the projected right antenna (eq. 20)
+    g_candidate: torch.Tensor  # ᵛg'_{k+1} at the projected step (eq. 22)
+    accepted: torch.Tensor  # bool: the if-gate took the step (eq. 23)
+    kappa: torch.Tensor  # κ of θ_{k+1}
+    d_perp: torch.Tensor  # d⊥ of θ_{k+1} [m]
+    tracking_error: torch.Tensor  # ||x_r − f(θ_{k+1})|| [m]

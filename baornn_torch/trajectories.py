@@ -1,0 +1,123 @@
+"""Reference paths x_r(t) of section 4.1, defined relative to the RCM point and batched over trials.
+
+A path maps normalised time s ∈ [0, 1] (s = t/T) to a point. ``reference(rcm_point, steps)`` gives the
+(T, B, 3) reference of a run of T control steps: step k = 1..T is at s = k/T, so the path completes over
+the T steps, and s = 0 is the start that settling reaches. Times outside [0, 1] extend the path
+smoothly (the circle goes round again, the line goes on), which is what a lead-in before the start uses.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from .errors import ConfigError, require
+
+
+def _vector(name: str, value) -> torch.Tensor:
+    vec = torch.as_tensor(value, dtype=torch.float64)
+    require(vec.shape == (3,), ConfigError, f"{name} must be a 3-vector, got {list(vec.reshape(-1).tolist())}")
+    require(bool(torch.isfinite(vec).all()), ConfigError, f"{name} must be finite, got {vec.tolist()}")
+    return vec
+
+
+class Trajectory:
+    """Base class: subclasses give ``offsets(s)``, the path relative to P_rcm, (S,) → (S, 3)."""
+
+    def offsets(self, s: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def __call__(self, s: torch.Tensor, rcm_point: torch.Tensor) -> torch.Tensor:
+        """Points x_r(s) for times s (S,) and RCM points (3,) or (B, 3) → (S, 3) or (S, B, 3)."""
+        offsets = self.offsets(s.to(torch.float64)).to(dtype=rcm_point.dtype, device=rcm_point.device)
+        if rcm_point.dim() == 1:
+            return rcm_point + offsets
+        return rcm_point.unsqueeze(0) + offsets.unsqueeze(1)
+
+    def reference(self, rcm_point: torch.Tensor, steps: int) -> torch.Tensor:
+        """The T-step reference, (T, 3) or (T, B, 3) following ``rcm_point``'s shape."""
+        require(int(steps) == steps and steps >= 1, ConfigError, f"steps must be an integer >= 1, got {steps!r}")
+        s = torch.arange(1, steps + 1, dtype=torch.float64) / steps
+        return self(s, rcm_point)
+
+    def start(self, rcm_point: torch.Tensor) -> torch.Tensor:
+        """x_r(0), the point settling brings the tip to."""
+        return self(torch.zeros(1, dtype=torch.float64), rcm_point)[0]
+
+
+@dataclass
+class Circle(Trajectory):
+    """x_r(s) = C + r cos(2πs) A + r sin(2πs) B (eq. 27), with C = P_rcm + ``center_offset``.
+
+    A and B are orthonormalised from ``axis_a`` and ``axis_b`` (default: the horizontal plane).
+    """
+
+    center_offset: tuple = (0.0, 0.0, -0.10)
+    radius: float = 0.03
+    axis_a: tuple = (1.0, 0.0, 0.0)
+    axis_b: tuple = (0.0, 1.0, 0.0)
+
+    def __post_init__(self) -> None:
+        require(
+            math.isfinite(self.radius) and self.radius > 0,
+            ConfigError,
+            f"circle radius must be finite and > 0 m, got {self.radius!r}",
+        )
+        self._center = _vector("circle center_offset", self.center_offset)
+        a = _vector("circle axis_a", self.axis_a)
+        b = _vector("circle axis_b", self.axis_b)
+        b = b - (b @ a) / (a @ a) * a
+        require(
+            float(a.norm()) > 0 and float(b.norm()) > 1e-9,
+            ConfigError,
+            f"circle axes must be two independent directions, got {self.axis_a} and {self.axis_b}",
+        )
+        self._a, self._b = a / a.norm(), b / b.norm()
+
+    def offsets(self, s: torch.Tensor) -> torch.Tensor:
+        phase = 2 * math.pi * s[:, None]
+        return self._center + self.radius * (torch.cos(phase) * self._a + torch.sin(phase) * self._b)
+
+
+@dataclass
+class Line(Trajectory):
+    """x_r(s) = L1 + s (L2 − L1) (section 4.1), with L1, L2 = P_rcm + ``start_offset``, ``end_offset``."""
+
+    start_offset: tuple = (-0.04, -0.03, -0.10)
+    end_offset: tuple = (0.04, 0.03, -0.10)
+
+    def __post_init__(self) -> None:
+        self._start = _vector("line start_offset", self.start_offset)
+        self._end = _vector("line end_offset", self.end_offset)
+        require(
+            float((self._end - self._start).norm()) > 0,
+            ConfigError,
+            f"line start and end must differ, both are {self.start_offset}",
+        )
+
+    def offsets(self, s: torch.Tensor) -> torch.Tensor:
+        return self._start + s[:, None] * (self._end - self._start)
+
+
+@dataclass
+class Hold(Trajectory):
+    """A fixed point P_rcm + ``offset``: a static target (regulation rather than tracking)."""
+
+    offset: tuple = (0.0, 0.0, -0.10)
+
+    def __post_init__(self) -> None:
+        self._offset = _vector("hold offset", self.offset)
+
+    def offsets(self, s: torch.Tensor) -> torch.Tensor:
+        return self._offset.expand(s.shape[0], 3)
+
+
+TRAJECTORIES = {"circle": Circle, "line": Line, "hold": Hold}
+
+
+def make_trajectory(kind: str, **params) -> Trajectory:
+    """Build a trajectory by name (``circle``, ``line``, ``hold``)."""
+    require(kind in TRAJECTORIES, ConfigError, f"trajectory must be one of {sorted(TRAJECTORIES)}, got {kind!r}")
+    return TRAJECTORIES[kind](**params)
