@@ -12,8 +12,8 @@ import torch
 from torch import nn
 
 from .errors import ConfigError, ShapeError, require
-from .kinematics import ArmPose, Kinematics
-from .layers import IfGate, ObjectiveNeuron, Projection, RandomDirections, VirtualManipulator, kappa_admissible
+from .kinematics import Kinematics
+from .layers import IfGate, ObjectiveNeuron, Packing, Projection, RandomDirections, VirtualManipulator, kappa_admissible
 from .state import CellState, StepInfo
 
 
@@ -32,8 +32,15 @@ class BAORNNCell(nn.Module):
         step_gain: c_δ in δ_k = c_δ·λ_k (paper: 1). With c_δ = 1 the step of eq. 21 lands exactly on
             the better projected antenna, so its FK is already known: no third FK pass is run.
         pairs: antenna pairs per iteration (paper: 1), all evaluated in one FK batch.
+        adaptive_step: adapt a per-trial scale s_k of λ_k = c_λ s_k sqrt(g_k) by success and failure
+            (× ``step_expand`` after an accepted step, × ``step_shrink`` after a rejected one, kept in
+            [``scale_min``, ``scale_max``]). Off (the paper): s_k = 1. It lets the beetle shorten its
+            antennae in a narrow valley (a large Λ, a joint at its limit) where sqrt(g) is far too long.
         insertion_weight: w of the insertion penalty w·(L·dist(κ, [0, 1]))², used only while a trial's
             tool is not yet through the incision (see :class:`~baornn_torch.layers.Projection`).
+        kappa_mode: ``"strict"`` (the paper's eq. 19 once the tool is through the incision) or
+            ``"penalty"`` (the κ condition is only the insertion penalty, never a hard fallback; the
+            settling phase uses it, since the hard boundary κ = 1 can trap the tip at the incision).
         seed: seed of the direction generator; the same seed gives bit-identical runs.
     """
 
@@ -45,7 +52,13 @@ class BAORNNCell(nn.Module):
         antenna_gain: float = 1.0,
         step_gain: float = 1.0,
         pairs: int = 1,
+        adaptive_step: bool = False,
+        step_expand: float = 1.5,
+        step_shrink: float = 0.85,
+        scale_min: float = 1e-6,
+        scale_max: float = 4.0,
         insertion_weight: float = 10.0,
+        kappa_mode: str = "strict",
         seed: int = 0,
     ) -> None:
         super().__init__()
@@ -65,22 +78,44 @@ class BAORNNCell(nn.Module):
         )
         for name, value in (("antenna_gain", antenna_gain), ("step_gain", step_gain)):
             require(math.isfinite(value) and value > 0, ConfigError, f"{name} must be finite and > 0, got {value!r}")
+        require(
+            step_expand >= 1.0 and 0.0 < step_shrink <= 1.0 and 0.0 < scale_min <= 1.0 <= scale_max,
+            ConfigError,
+            "adaptive step needs step_expand >= 1, 0 < step_shrink <= 1 and 0 < scale_min <= 1 <= scale_max, got "
+            f"{step_expand!r}, {step_shrink!r}, [{scale_min!r}, {scale_max!r}]",
+        )
         require(int(pairs) == pairs and pairs >= 1, ConfigError, f"pairs must be an integer >= 1, got {pairs!r}")
         require(
             math.isfinite(insertion_weight) and insertion_weight >= 0,
             ConfigError,
             f"insertion_weight must be finite and >= 0, got {insertion_weight!r}",
         )
+        require(kappa_mode in ("strict", "penalty"), ConfigError, f"kappa_mode must be 'strict' or 'penalty', got {kappa_mode!r}")
+        self.kappa_mode = kappa_mode
         self.kinematics = kinematics
         self.antenna_gain = float(antenna_gain)
         self.step_gain = float(step_gain)
         self.pairs = int(pairs)
+        self.adaptive_step = bool(adaptive_step)
+        self.step_expand, self.step_shrink = float(step_expand), float(step_shrink)
+        self.scale_min, self.scale_max = float(scale_min), float(scale_max)
         # Figure 3's blocks.
+        self.packing = Packing(kinematics.n_joints)
         self.directions = RandomDirections(kinematics.n_joints, seed)
-        self.projection = Projection(kinematics)
+        self.projection = Projection(kinematics, self.packing)
         self.virtual_robots = VirtualManipulator(kinematics)
         self.objective = ObjectiveNeuron(rcm_point, rcm_weight, insertion_weight, kinematics.tool_length)
-        self.if_gate = IfGate()
+        self.if_gate = IfGate(self.packing)
+        self._compiled_step = None
+
+    @classmethod
+    def for_settling(cls, kinematics: Kinematics, rcm_point, rcm_weight: float = 2.5, pairs: int = 8, seed: int = 1) -> BAORNNCell:
+        """The insertion cell: BAORNN with 8 antenna pairs, an adaptive step and κ as a penalty.
+
+        Settling is not the experiment: it only has to find a valid start (tip at x_r(0), tool through
+        the incision) quickly and reliably, from any home pose, whatever Λ the experiment then uses.
+        """
+        return cls(kinematics, rcm_point, rcm_weight=rcm_weight, pairs=pairs, adaptive_step=True, kappa_mode="penalty", seed=seed)
 
     @property
     def rcm_point(self) -> torch.Tensor:
@@ -98,102 +133,118 @@ class BAORNNCell(nn.Module):
     def initial_state(self, theta: torch.Tensor, x_ref: torch.Tensor) -> CellState:
         """The state at θ_0 (B, m), with g_0 evaluated against ``x_ref`` (B, 3) or (3,)."""
         self.kinematics.check_joints(theta)
-        pose = self.kinematics(theta)
         self._check_reference(x_ref, theta.shape[0])
-        g = self.objective(pose, x_ref).g
-        return CellState(theta=theta, g=g, tip=pose.tip, flange=pose.flange)
+        flange, tip = self.kinematics.tool_points(theta)
+        g = self.objective(flange, tip, x_ref).g
+        return CellState(theta=theta, g=g, tip=tip, flange=flange, scale=torch.ones_like(g))
 
     def _check_reference(self, x_ref: torch.Tensor, batch: int) -> None:
-        require(
-            isinstance(x_ref, torch.Tensor) and x_ref.shape in ((3,), (batch, 3)),
-            ShapeError,
-            f"x_ref must have shape (3,) or ({batch}, 3), got "
-            f"{tuple(x_ref.shape) if isinstance(x_ref, torch.Tensor) else type(x_ref).__name__}",
-        )
-        require(
-            x_ref.dtype == self.kinematics.lower.dtype and x_ref.device == self.kinematics.lower.device,
-            ShapeError,
-            f"x_ref is {x_ref.dtype} on {x_ref.device}, the cell is "
-            f"{self.kinematics.lower.dtype} on {self.kinematics.lower.device}",
-        )
+        # Plain ifs: the messages are only built when something is wrong (this runs every iteration).
+        like = self.kinematics.lower
+        if not isinstance(x_ref, torch.Tensor) or x_ref.shape not in ((3,), (batch, 3)):
+            shape = tuple(x_ref.shape) if isinstance(x_ref, torch.Tensor) else type(x_ref).__name__
+            raise ShapeError(f"x_ref must have shape (3,) or ({batch}, 3), got {shape}")
+        if x_ref.dtype != like.dtype or x_ref.device != like.device:
+            raise ShapeError(f"x_ref is {x_ref.dtype} on {x_ref.device}, the cell is {like.dtype} on {like.device}")
         rcm = self.rcm_point
-        require(
-            rcm.dim() == 1 or rcm.shape[0] == batch,
-            ShapeError,
-            f"rcm_point has shape {tuple(rcm.shape)}, which does not fit a batch of {batch} trials",
-        )
+        if rcm.dim() == 2 and rcm.shape[0] != batch:
+            raise ShapeError(f"rcm_point has shape {tuple(rcm.shape)}, which does not fit a batch of {batch} trials")
 
     def check_state(self, state: CellState) -> None:
         self.kinematics.check_joints(state.theta)
         batch = state.theta.shape[0]
-        for name, value, shape in (("g", state.g, (batch,)), ("tip", state.tip, (batch, 3)), ("flange", state.flange, (batch, 3))):
-            require(value.shape == shape, ShapeError, f"state.{name} must have shape {shape}, got {tuple(value.shape)}")
+        for name in ("g", "scale", "tip", "flange"):
+            value = getattr(state, name)
+            shape = (batch, 3) if name in ("tip", "flange") else (batch,)
+            if value.shape != shape:
+                raise ShapeError(f"state.{name} must have shape {shape}, got {tuple(value.shape)}")
 
-    def forward(self, state: CellState, x_ref: torch.Tensor) -> tuple[CellState, StepInfo]:
+    def forward(
+        self, state: CellState, x_ref: torch.Tensor, directions: torch.Tensor | None = None
+    ) -> tuple[CellState, StepInfo]:
         """One BAORNN iteration for B trials.
 
         Args:
-            state: θ_k (B, m), g_k (B,), tip and flange (B, 3).
+            state: θ_k (B, m), g_k (B,), tip and flange (B, 3), step scale (B,).
             x_ref: reference x_r(t), (B, 3) or (3,).
+            directions: unit directions b (P, B, m); by default drawn from the cell's seeded generator.
         Returns:
             The state after the if-gate and a :class:`StepInfo` of (B,) tensors.
         """
         self.check_state(state)
         self._check_reference(x_ref, state.theta.shape[0])
+        if directions is None:
+            directions = self.directions(self.pairs, state.theta.shape[0], state.theta.dtype)
+        elif directions.shape != (self.pairs,) + tuple(state.theta.shape):
+            raise ShapeError(f"directions must have shape {(self.pairs,) + tuple(state.theta.shape)}, got {tuple(directions.shape)}")
+        return self._compiled_step(state, x_ref, directions) if self._compiled_step is not None else self.step(state, x_ref, directions)
+
+    def compile(self, **options) -> BAORNNCell:
+        """Run the iteration through ``torch.compile(fullgraph=True)`` from now on (random draws stay eager).
+
+        Raises:
+            ConfigError: torch.compile is unavailable or fails on this machine (the message says why);
+                the cell stays eager.
+        """
+        options.setdefault("fullgraph", True)
+        try:
+            self._compiled_step = torch.compile(self.step, **options)
+        except Exception as exc:  # pragma: no cover - depends on the platform
+            self._compiled_step = None
+            raise ConfigError(f"torch.compile is unavailable here ({type(exc).__name__}: {exc}); use the eager cell") from None
+        return self
+
+    def step(self, state: CellState, x_ref: torch.Tensor, b: torch.Tensor) -> tuple[CellState, StepInfo]:
+        """The deterministic part of one iteration, given the directions b (P, B, m): lines 6–11 of Algorithm 1."""
+        pk = self.packing
         theta_k = state.theta
         batch = theta_k.shape[0]
-        pose_k = ArmPose(joints=theta_k.new_empty(0), flange=state.flange, tip=state.tip)
-        # g_k against the current reference (the reference moves between control steps; eq. 15).
-        current = self.objective(pose_k, x_ref)
-        g_k = current.g
-        strict = kappa_admissible(current.kappa)  # tool through the incision: eq. 19 applies as written
+        # g_k against the current reference: the reference moves between control steps (eq. 15).
+        row_k = pk.pack(theta_k, state.flange, state.tip, self.objective(state.flange, state.tip, x_ref))
+        g_k = row_k[:, pk.g]
+        # Once the tool is through the incision, eq. 19 applies as written.
+        strict = kappa_admissible(row_k[:, pk.kappa]) & (self.kappa_mode == "strict")
 
-        # Antennae (eq. 17): θ ± λ b, λ_k = c_λ sqrt(g_k); then clamp, FK and objective in one pass.
-        lam = self.antenna_gain * torch.sqrt(g_k)
-        b = self.directions(self.pairs, batch, theta_k.dtype)  # (P, B, m)
+        # Antennae (eq. 17): θ ± λ b with λ_k = c_λ s_k sqrt(g_k); clamp, one FK pass, objective, κ check.
+        lam = (self.antenna_gain * state.scale) * torch.sqrt(g_k)
         offset = lam[:, None] * b
         antennae = self.projection.clamp(torch.cat([theta_k + offset, theta_k - offset]))  # (2P, B, m)
-        pose_a = self.virtual_robots(antennae)
-        antennae, pose_a, g_a = self.projection(antennae, pose_a, self.objective(pose_a, x_ref), theta_k, pose_k, g_k, strict)
-        g_left, g_right = g_a[: self.pairs], g_a[self.pairs :]  # (P, B) each (eq. 20)
-        sign = torch.sign(g_left - g_right)  # (P, B)
+        flange, tip = self.virtual_robots(antennae)
+        rows = self.projection(pk.pack(antennae, flange, tip, self.objective(flange, tip, x_ref)), row_k, strict)
+        left, right = rows[: self.pairs], rows[self.pairs :]  # (P, B, D) each
+        g_left, g_right = left[..., pk.g], right[..., pk.g]  # eq. 20
 
         if self.uses_step_shortcut:
-            # δ = λ: θ_k − λ sign(g_L − g_R) b is the better raw antenna, so its projection is the
-            # better projected antenna (eq. 21) and g' is its known value (eq. 22). A tie (sign 0)
-            # steps to θ_k itself, whose value g_k the gate then rejects.
-            left_better = (sign < 0).unsqueeze(-1)
-            steps = torch.where(left_better, antennae[: self.pairs], antennae[self.pairs :])
-            step_tip = torch.where(left_better, pose_a.tip[: self.pairs], pose_a.tip[self.pairs :])
-            step_flange = torch.where(left_better, pose_a.flange[: self.pairs], pose_a.flange[self.pairs :])
-            g_step = torch.where(sign < 0, g_left, torch.where(sign > 0, g_right, g_k))
-            tie = (sign == 0).unsqueeze(-1)
-            steps = torch.where(tie, theta_k, steps)
-            step_tip = torch.where(tie, state.tip, step_tip)
-            step_flange = torch.where(tie, state.flange, step_flange)
+            # δ = λ: θ_k − λ sign(g_L − g_R) b is the better raw antenna, so its projection is the better
+            # projected antenna (eq. 21) and its row, g' included (eq. 22), is already known. A tie
+            # (sign 0) steps to θ_k itself, whose g_k the gate then rejects.
+            steps = torch.where((g_left < g_right).unsqueeze(-1), left, torch.where((g_right < g_left).unsqueeze(-1), right, row_k))
         else:
-            # General δ ≠ λ: the step of eq. 21 needs the third virtual robot and objective neuron.
-            delta = (self.step_gain * lam)[:, None]
-            steps = self.projection.clamp(theta_k - delta * sign.unsqueeze(-1) * b)  # (P, B, m)
-            pose_s = self.virtual_robots(steps)
-            steps, pose_s, g_step = self.projection(steps, pose_s, self.objective(pose_s, x_ref), theta_k, pose_k, g_k, strict)
-            step_tip, step_flange = pose_s.tip, pose_s.flange
+            # δ ≠ λ: the step of eq. 21 needs the third virtual robot and objective neuron.
+            sign = torch.sign(g_left - g_right).unsqueeze(-1)
+            moved = self.projection.clamp(theta_k - (self.step_gain * lam)[:, None] * sign * b)  # (P, B, m)
+            flange, tip = self.virtual_robots(moved)
+            steps = self.projection(pk.pack(moved, flange, tip, self.objective(flange, tip, x_ref)), row_k, strict)
 
-        # With several pairs the gate sees the best of their steps.
-        best = torch.argmin(g_step, dim=0)  # (B,)
-        rows = torch.arange(batch, device=theta_k.device)
-        theta_new, g_new = steps[best, rows], g_step[best, rows]
-        pose_new = ArmPose(joints=theta_k.new_empty(0), flange=step_flange[best, rows], tip=step_tip[best, rows])
-        theta, g, tip, flange, accepted = self.if_gate(theta_new, pose_new, g_new, theta_k, pose_k, g_k)
+        if self.pairs == 1:
+            step, pair_left, pair_right = steps[0], g_left[0], g_right[0]
+        else:  # the gate sees the best of the pairs' steps
+            best = torch.argmin(steps[..., pk.g], dim=0, keepdim=True)  # (1, B)
+            step = steps.gather(0, best.unsqueeze(-1).expand(1, batch, pk.width))[0]
+            pair_left, pair_right = g_left.gather(0, best)[0], g_right.gather(0, best)[0]
+        row, accepted = self.if_gate(step, row_k)
 
-        after = self.objective(ArmPose(joints=theta_k.new_empty(0), flange=flange, tip=tip), x_ref)
         info = StepInfo(
-            g_left=g_left[best, rows],
-            g_right=g_right[best, rows],
-            g_candidate=g_new,
+            g_left=pair_left,
+            g_right=pair_right,
+            g_candidate=step[:, pk.g],
             accepted=accepted,
-            kappa=after.kappa,
-            d_perp=torch.sqrt(after.d_perp_sq),
-            tracking_error=torch.sqrt(after.tracking_sq),
+            kappa=row[:, pk.kappa],
+            d_perp=torch.sqrt(row[:, pk.d_perp_sq]),
+            tracking_error=torch.sqrt(row[:, pk.tracking_sq]),
         )
-        return CellState(theta=theta, g=g, tip=tip, flange=flange), info
+        scale = state.scale
+        if self.adaptive_step:
+            scale = (scale * torch.where(accepted, self.step_expand, self.step_shrink)).clamp(self.scale_min, self.scale_max)
+        new_state = CellState(theta=row[:, : pk.m], g=row[:, pk.g], tip=row[:, pk.tip], flange=row[:, pk.flange], scale=scale)
+        return new_state, info

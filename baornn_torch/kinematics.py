@@ -147,20 +147,32 @@ class Kinematics(nn.Module):
 
         O_j is the fixed transform before joint j (pk's link offset and joint offset of every frame up to
         and including joint j's frame), R_j the rotation about joint j's axis, O_end the fixed remainder
-        up to the end link. pk's root frame offset is reset to identity, like pk does.
+        up to the end link. pk's serial root offset is reset to identity, as pk itself does. With
+        Rodrigues' formula R_j = I + sin θ K_j + (1 − cos θ) K_j², the rotation part of O_j R_j is
+        O_j + sin θ (O_j K_j) + (1 − cos θ)(O_j K_j²), so the tables hold O_j, O_j K_j and O_j K_j².
         """
-        offsets, axes = [], []
+        rotations, translations, axes = [], [], []
         pending = torch.eye(4, dtype=torch.float64)
         for i, frame in enumerate(frames):
-            if i > 0:  # pk resets the serial root's joint and link offsets
+            if i > 0:
                 pending = pending @ _frame_matrix(frame.link.offset) @ _frame_matrix(frame.joint.offset)
             if frame.joint.joint_type != "fixed":
-                offsets.append(pending)
+                rotations.append(pending[:3, :3])
+                translations.append(pending[:3, 3])
                 axes.append(frame.joint.axis.to(torch.float64).reshape(3))
                 pending = torch.eye(4, dtype=torch.float64)
-        self.register_buffer("_fused_offsets", torch.stack(offsets))  # (m, 4, 4)
-        self.register_buffer("_fused_axes", torch.stack(axes))  # (m, 3) unit axes
-        self.register_buffer("_fused_end", pending)  # (4, 4)
+        k = torch.stack(axes)
+        k = k / k.norm(dim=-1, keepdim=True)
+        skew = torch.zeros(len(axes), 3, 3, dtype=torch.float64)
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+        skew = skew - skew.transpose(1, 2)
+        rot = torch.stack(rotations)
+        self.register_buffer("_fused_rot", rot)  # (m, 3, 3) O_j
+        self.register_buffer("_fused_rot_k", rot @ skew)  # (m, 3, 3) O_j K_j
+        self.register_buffer("_fused_rot_k2", rot @ skew @ skew)  # (m, 3, 3) O_j K_j²
+        self.register_buffer("_fused_trans", torch.stack(translations))  # (m, 3) origin of joint j in frame j−1
+        self.register_buffer("_fused_end_rot", pending[:3, :3].clone())
+        self.register_buffer("_fused_end_trans", pending[:3, 3].clone())
 
     @property
     def n_joints(self) -> int:
@@ -194,28 +206,51 @@ class Kinematics(nn.Module):
     def flange_transforms(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Joint origins (B, m, 3) and the flange's homogeneous transform (B, 4, 4)."""
         if self.backend == "fused":
-            return self._fused_transforms(q)
+            joints, rot, pos = self._fused_chain(q, keep_joints=True)
+            rot, pos = rot.permute(2, 0, 1), pos.transpose(0, 1)
+            flange = torch.zeros(q.shape[0], 4, 4, dtype=q.dtype, device=q.device)
+            flange[:, :3, :3] = rot @ self._fused_end_rot
+            flange[:, :3, 3] = pos + rot @ self._fused_end_trans
+            flange[:, 3, 3] = 1.0
+            return joints, flange
         frames = self._chain.forward_kinematics_tensor(q, analytical_grad=False)  # (F, B, 4, 4)
         joints = frames[self._joint_frames, :, :3, 3].transpose(0, 1)
         return joints, frames[self._end_frame]
 
-    def _fused_transforms(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        # Rodrigues' formula for all joints at once: R = I + sin θ K + (1 − cos θ) K².
-        batch, m = q.shape
-        k = self._fused_axes
-        skew = torch.zeros(m, 3, 3, dtype=q.dtype, device=q.device)
-        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-        skew = skew - skew.transpose(1, 2)
-        sin, cos = torch.sin(q)[..., None, None], torch.cos(q)[..., None, None]
-        rot = torch.eye(3, dtype=q.dtype, device=q.device) + sin * skew + (1 - cos) * (skew @ skew)
-        local = self._fused_offsets.expand(batch, m, 4, 4).clone()
-        local[..., :3, :3] = self._fused_offsets[:, :3, :3] @ rot  # O_j R_j; the origin is O_j's
-        transform = local[:, 0]
-        joints = [transform[:, :3, 3]]
-        for j in range(1, m):
-            transform = transform @ local[:, j]
-            joints.append(transform[:, :3, 3])
-        return torch.stack(joints, dim=1), transform @ self._fused_end
+    def _fused_chain(self, q: torch.Tensor, keep_joints: bool):
+        """Last joint's rotation (B, 3, 3) and origin (B, 3), and all joint origins if asked.
+
+        Works batch-last, (3, 3, B): a 3×3 product is then one elementwise multiply and a sum over B
+        lanes, which beats batched 3×3 matmul kernels at every batch size measured.
+        """
+        qt = q.transpose(0, 1)[:, None, None, :]  # (m, 1, 1, B)
+        local = (
+            self._fused_rot[..., None]
+            + torch.sin(qt) * self._fused_rot_k[..., None]
+            + (1 - torch.cos(qt)) * self._fused_rot_k2[..., None]
+        )  # (m, 3, 3, B) rotation part of O_j R_j
+        trans = self._fused_trans[..., None, None]  # (m, 3, 1, 1)
+        rot = local[0]
+        pos = self._fused_trans[0][:, None].expand(3, q.shape[0])
+        joints = [pos]
+        for j in range(1, q.shape[1]):
+            pos = pos + (rot * trans[j, :, 0][None, :, :]).sum(1)
+            rot = (rot[:, :, None, :] * local[j][None, :, :, :]).sum(1)
+            if keep_joints:
+                joints.append(pos)
+        joints = torch.stack(joints, dim=0).permute(2, 0, 1) if keep_joints else None
+        return joints, rot, pos  # (B, m, 3) or None, (3, 3, B), (3, B)
+
+    def tool_points(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flange and tip (B, 3) each: the two points the objective needs, with the least work."""
+        if self.backend == "fused":
+            _, rot, pos = self._fused_chain(q, keep_joints=False)
+            ends = torch.stack([self._fused_end_trans, self._fused_end_trans + self._fused_end_rot @ self.tool_offset], dim=1)
+            points = pos[:, None, :] + (rot[:, :, None, :] * ends[None, :, :, None]).sum(1)  # (3, 2, B)
+            return points[:, 0].transpose(0, 1), points[:, 1].transpose(0, 1)
+        frames = self._chain.forward_kinematics_tensor(q, analytical_grad=False)[self._end_frame]
+        flange = frames[:, :3, 3]
+        return flange, flange + frames[:, :3, :3] @ self.tool_offset
 
     def forward(self, q: torch.Tensor) -> ArmPose:
         """FK of a joint batch ``q`` (B, m) → :class:`ArmPose` of (B, m, 3), (B, 3), (B, 3)."""

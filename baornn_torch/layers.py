@@ -2,8 +2,12 @@
 
 Figure 3 has 3m + 6 neurons: 3m projection neurons (m for each of the left antenna, the right antenna
 and the step), 3 virtual-manipulator neurons (FK), 3 objective neurons (eq. 15) and an if-gate. A
-neuron class here applies to a stack of N candidates at once, shaped (N, B, ...), so that several
-neurons of one type run as one batched call (both antennae go through FK together).
+neuron class here applies to a stack of N candidates at once, shaped (N, B, ...), so several neurons
+of one type run as one batched call: both antennae go through FK together.
+
+Candidates travel as packed rows (see :class:`Packing`), [θ | tip | flange | g | g_tr | d⊥² | κ], so
+that the projection's fallback, the choice of step and the if-gate each move a whole row with a
+single ``torch.where``.
 """
 
 from __future__ import annotations
@@ -11,13 +15,28 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .kinematics import ArmPose, Kinematics
+from .kinematics import Kinematics
 from .objective import Evaluation, evaluate
 
 
 def kappa_admissible(kappa: torch.Tensor) -> torch.Tensor:
     """κ ∈ [0, 1] (eq. 10), the RCM part of the constraint set Ω."""
     return (kappa >= 0.0) & (kappa <= 1.0)
+
+
+class Packing:
+    """Column layout of a packed candidate row for an arm of m joints."""
+
+    def __init__(self, m: int) -> None:
+        self.m = m
+        self.tip = slice(m, m + 3)
+        self.flange = slice(m + 3, m + 6)
+        self.g, self.tracking_sq, self.d_perp_sq, self.kappa = m + 6, m + 7, m + 8, m + 9
+        self.width = m + 10
+
+    def pack(self, theta: torch.Tensor, flange: torch.Tensor, tip: torch.Tensor, ev: Evaluation) -> torch.Tensor:
+        scalars = torch.stack([ev.g, ev.tracking_sq, ev.d_perp_sq, ev.kappa], dim=-1)
+        return torch.cat([theta, tip, flange, scalars], dim=-1)
 
 
 class RandomDirections(nn.Module):
@@ -63,108 +82,72 @@ class RandomDirections(nn.Module):
 class Projection(nn.Module):
     """Projection neurons P_Ω (eq. 18–19): clamp to the joint limits; where κ ∉ [0, 1], fall back to θ_k.
 
-    ``clamp`` acts before FK; ``forward`` acts after it, using κ from the same FK pass that feeds the
-    objective (eq. 19 tests κ at the clamped angles). Trials whose current state is not yet through
-    the incision (``strict`` False) skip the κ fallback: their objective carries the insertion penalty
-    instead, so a tool outside the incision can still be brought in.
+    ``clamp`` acts before FK; ``forward`` acts after it, on κ from the same FK pass that feeds the
+    objective (eq. 19 tests κ at the clamped angles). Trials not in strict mode (tool not yet through
+    the incision, or the penalty mode of settling) skip the κ fallback: the insertion penalty in their
+    objective does that job instead.
     """
 
-    def __init__(self, kinematics: Kinematics) -> None:
+    def __init__(self, kinematics: Kinematics, packing: Packing) -> None:
         super().__init__()
         self.kinematics = kinematics
+        self.packing = packing
 
     def clamp(self, candidates: torch.Tensor) -> torch.Tensor:
         """(N, B, m) → (N, B, m) within the joint limits."""
         return self.kinematics.clamp(candidates)
 
-    def forward(
-        self,
-        candidates: torch.Tensor,
-        pose: ArmPose,
-        evaluation: Evaluation,
-        theta_k: torch.Tensor,
-        pose_k: ArmPose,
-        g_k: torch.Tensor,
-        strict: torch.Tensor,
-    ) -> tuple[torch.Tensor, ArmPose, torch.Tensor]:
-        """Replace inadmissible candidates (N, B, ...) by θ_k with its known pose and g_k.
-
-        Returns the projected angles (N, B, m), their pose and their objective value (N, B).
-        """
-        keep = kappa_admissible(evaluation.kappa) | ~strict  # (N, B)
-        theta = torch.where(keep.unsqueeze(-1), candidates, theta_k)
-        tip = torch.where(keep.unsqueeze(-1), pose.tip, pose_k.tip)
-        flange = torch.where(keep.unsqueeze(-1), pose.flange, pose_k.flange)
-        g = torch.where(keep, evaluation.g, g_k)
-        return theta, ArmPose(joints=pose.joints, flange=flange, tip=tip), g
+    def forward(self, rows: torch.Tensor, row_k: torch.Tensor, strict: torch.Tensor) -> torch.Tensor:
+        """Packed candidates (N, B, D) → the same, with inadmissible ones replaced by θ_k's row (B, D)."""
+        keep = kappa_admissible(rows[..., self.packing.kappa]) | ~strict  # (N, B)
+        return torch.where(keep.unsqueeze(-1), rows, row_k)
 
 
 class VirtualManipulator(nn.Module):
-    """Virtual-manipulator neurons: FK f(θ) of N stacked candidates (N, B, m) in one batched pass."""
+    """Virtual-manipulator neurons: f(θ) of N stacked candidates (N, B, m) in one FK pass.
+
+    Returns the flange and tip, (N, B, 3) each: the two points of the tool line.
+    """
 
     def __init__(self, kinematics: Kinematics) -> None:
         super().__init__()
         self.kinematics = kinematics
 
-    def forward(self, thetas: torch.Tensor) -> ArmPose:
+    def forward(self, thetas: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         n, b, m = thetas.shape
-        pose = self.kinematics(thetas.reshape(n * b, m))
-        return ArmPose(
-            joints=pose.joints.reshape(n, b, m, 3), flange=pose.flange.reshape(n, b, 3), tip=pose.tip.reshape(n, b, 3)
-        )
+        flange, tip = self.kinematics.tool_points(thetas.reshape(n * b, m))
+        return flange.reshape(n, b, 3), tip.reshape(n, b, 3)
 
 
 class ObjectiveNeuron(nn.Module):
-    """Objective neurons: g of eq. 15 (plus the insertion penalty) for poses shaped (..., 3).
+    """Objective neurons: g of eq. 15 (plus the insertion penalty) for tool points shaped (..., 3).
 
-    Λ (``rcm_weight``) and the RCM point are buffers: scalars/(3,) for all trials, or (B,)/(B, 3)
-    per trial.
+    Λ (``rcm_weight``) and the RCM point are buffers: a scalar and (3,) for all trials, or (B,) and
+    (B, 3) per trial.
     """
 
-    def __init__(
-        self,
-        rcm_point: torch.Tensor,
-        rcm_weight: torch.Tensor,
-        insertion_weight: float,
-        tool_length: float,
-    ) -> None:
+    def __init__(self, rcm_point: torch.Tensor, rcm_weight: torch.Tensor, insertion_weight: float, tool_length: float) -> None:
         super().__init__()
         self.register_buffer("rcm_point", rcm_point)
         self.register_buffer("rcm_weight", rcm_weight)
         self.insertion_weight = float(insertion_weight)
         self.tool_length = float(tool_length)
 
-    def forward(self, pose: ArmPose, x_ref: torch.Tensor) -> Evaluation:
+    def forward(self, flange: torch.Tensor, tip: torch.Tensor, x_ref: torch.Tensor) -> Evaluation:
         return evaluate(
-            pose.flange,
-            pose.tip,
-            x_ref,
-            self.rcm_point,
-            self.rcm_weight,
-            insertion_weight=self.insertion_weight,
-            tool_length=self.tool_length,
+            flange, tip, x_ref, self.rcm_point, self.rcm_weight,
+            insertion_weight=self.insertion_weight, tool_length=self.tool_length,
         )
 
 
 class IfGate(nn.Module):
-    """The if-condition block (eq. 23–24): accept the step only if it strictly lowers g."""
+    """The if-condition block (eq. 23–24): take the step only if it strictly lowers g."""
 
-    def forward(
-        self,
-        theta_new: torch.Tensor,
-        pose_new: ArmPose,
-        g_new: torch.Tensor,
-        theta_k: torch.Tensor,
-        pose_k: ArmPose,
-        g_k: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Returns θ_{k+1} (B, m), g_{k+1} (B,), tip (B, 3), flange (B, 3), accepted (B,)."""
-        accept = g_new < g_k
-        a = accept.unsqueeze(-1)
-        return (
-            torch.where(a, theta_new, theta_k),
-            torch.where(accept, g_new, g_k),
-            torch.where(a, pose_new.tip, pose_k.tip),
-            torch.where(a, pose_new.flange, pose_k.flange),
-            accept,
-        )
+    def __init__(self, packing: Packing) -> None:
+        super().__init__()
+        self.packing = packing
+
+    def forward(self, row_new: torch.Tensor, row_k: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Packed step (B, D) and current row (B, D) → the next row (B, D) and ``accepted`` (B,)."""
+        accept = row_new[:, self.packing.g] < row_k[:, self.packing.g]
+        return torch.where(accept.unsqueeze(-1), row_new, row_k), accept

@@ -41,6 +41,7 @@ class SettleReport(NamedTuple):
 
     settled: torch.Tensor  # bool: tolerances met with κ ∈ [0, 1]
     iterations: torch.Tensor  # iterations each trial needed (the cap where it did not settle)
+    restarts: torch.Tensor  # how often the trial was restarted after stalling
     tracking_error: torch.Tensor  # [m] at the end of settling
     d_perp: torch.Tensor  # [m]
     kappa: torch.Tensor
@@ -109,6 +110,10 @@ class SettleOptions:
     rcm_tolerance: float = 5e-5  # m
     max_iterations: int = 30000
     check_every: int = 200  # iterations between (host-syncing) convergence checks
+    restart_stalled: bool = True  # restart a trial whose g stopped falling from a perturbed home pose
+    stall_ratio: float = 0.99  # stalled: g fell by less than 1 % over one check window
+    restart_spread: float = 0.5  # std of the home-pose perturbation of a restart [rad]
+    seed: int = 0  # seed of the restart perturbations
 
     def __post_init__(self) -> None:
         for name in ("tracking_tolerance", "rcm_tolerance"):
@@ -138,6 +143,9 @@ def settle(
     state = cell.initial_state(theta_home, target)
     batch = theta_home.shape[0]
     iterations = torch.full((batch,), options.max_iterations, dtype=torch.long, device=theta_home.device)
+    restarts = torch.zeros(batch, dtype=torch.long, device=theta_home.device)
+    generator = torch.Generator(device=theta_home.device).manual_seed(options.seed)
+    g_before = torch.full_like(state.g, float("inf"))
     done_at = 0
     while True:
         geom = evaluate(state.flange, state.tip, target, cell.rcm_point, 0.0)
@@ -149,12 +157,23 @@ def settle(
         iterations = torch.where(ok & (iterations == options.max_iterations), done_at, iterations)
         if bool(ok.all()) or done_at >= options.max_iterations:
             break
+        # Stalled far from the target (not a slow final approach, which a restart would throw away).
+        near = state.g <= 100 * max(options.tracking_tolerance, options.rcm_tolerance) ** 2
+        stalled = ~ok & ~near & (state.g > options.stall_ratio * g_before)
+        if options.restart_stalled and bool(stalled.any()):
+            # a local minimum of g (joint limits, the κ boundary): start that trial again elsewhere
+            noise = torch.randn(theta_home.shape, generator=generator, dtype=theta_home.dtype, device=theta_home.device)
+            fresh = cell.initial_state(cell.kinematics.clamp(theta_home + options.restart_spread * noise), target)
+            state = type(state)(*(torch.where(_rows(stalled, a), b, a) for a, b in zip(state, fresh, strict=True)))
+            restarts = restarts + stalled.long()
+        g_before = state.g
         for _ in range(min(options.check_every, options.max_iterations - done_at)):
             state, _ = cell(state, target)
         done_at = min(done_at + options.check_every, options.max_iterations)
     report = SettleReport(
         settled=ok,
         iterations=iterations,
+        restarts=restarts,
         tracking_error=geom.tracking_sq.sqrt(),
         d_perp=geom.d_perp_sq.sqrt(),
         kappa=geom.kappa,
@@ -173,13 +192,18 @@ def settle(
     return state, report
 
 
+def _rows(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """Broadcast a (B,) mask over the trailing dimensions of ``like``."""
+    return mask.reshape(mask.shape + (1,) * (like.dim() - 1))
+
+
 class UnrolledNetwork(nn.Module):
     """The controller cell unrolled over T control steps × K iterations per step.
 
     Args:
         cell: the controller run along the trajectory (a :class:`~baornn_torch.cell.BAORNNCell` or a baseline).
         iterations_per_step: K, cell iterations per control step.
-        settle_cell: the cell used for insertion (default: ``cell``).
+        settle_cell: the cell used for insertion (default: :meth:`BAORNNCell.for_settling`).
         settle_options: tolerances and cap of the insertion phase.
     """
 
@@ -197,7 +221,11 @@ class UnrolledNetwork(nn.Module):
             f"iterations_per_step must be an integer >= 1, got {iterations_per_step!r}",
         )
         self.cell = cell
-        self.settle_cell = settle_cell if settle_cell is not None else cell
+        if settle_cell is None:
+            from .cell import BAORNNCell
+
+            settle_cell = BAORNNCell.for_settling(cell.kinematics, cell.rcm_point)
+        self.settle_cell = settle_cell
         self.iterations_per_step = int(iterations_per_step)
         self.settle_options = settle_options
 

@@ -18,6 +18,7 @@ class CellState(NamedTuple):
     g: torch.Tensor  # (B,) g_k at the reference of the last iteration (eq. 24)
     tip: torch.Tensor  # (B, 3) f(θ_k), the tool tip [m]
     flange: torch.Tensor  # (B, 3) the flange, where the tool starts [m]
+    scale: torch.Tensor  # (B,) step scale s_k in λ_k = c_λ s_k sqrt(g_k); stays 1 in the paper's mode
 
     def detach(self) -> CellState:
         return CellState(*(t.detach() for t in self))

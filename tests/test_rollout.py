@@ -1,0 +1,92 @@
+"""Trajectories, settling and the unrolled network, including the paper's qualitative result."""
+
+import math
+
+import pytest
+import torch
+
+from baornn_torch.cell import BAORNNCell
+from baornn_torch.errors import ConfigError, SettleError
+from baornn_torch.objective import rcm_geometry
+from baornn_torch.rollout import SettleOptions, UnrolledNetwork, settle
+from baornn_torch.trajectories import Circle, Line
+
+from .conftest import RCM_POINT, READY, f64
+
+RCM = f64(*RCM_POINT)
+
+
+def test_circle_and_line_geometry():
+    circle = Circle()
+    ref = circle.reference(RCM, 8)
+    assert ref.shape == (8, 3)
+    centre = RCM + f64(0, 0, -0.10)
+    torch.testing.assert_close((ref - centre).norm(dim=-1), torch.full((8,), 0.03, dtype=torch.float64))
+    torch.testing.assert_close(ref[-1], circle.start(RCM))  # closes over the T steps
+    torch.testing.assert_close(circle.start(RCM), RCM + f64(0.03, 0, -0.10))
+    line = Line()
+    torch.testing.assert_close(line.start(RCM), RCM + f64(-0.04, -0.03, -0.10))
+    torch.testing.assert_close(line.reference(RCM, 4)[-1], RCM + f64(0.04, 0.03, -0.10))
+    batch = Circle().reference(torch.stack([RCM, RCM + 0.1]), 5)
+    assert batch.shape == (5, 2, 3)
+    torch.testing.assert_close(batch[:, 1] - batch[:, 0], torch.full((5, 3), 0.1, dtype=torch.float64))
+
+
+def test_bad_trajectories():
+    with pytest.raises(ConfigError, match="radius must be finite and > 0"):
+        Circle(radius=-1.0)
+    with pytest.raises(ConfigError, match="independent directions"):
+        Circle(axis_a=(1, 0, 0), axis_b=(2, 0, 0))
+    with pytest.raises(ConfigError, match="must differ"):
+        Line(start_offset=(0, 0, 0), end_offset=(0, 0, 0))
+
+
+def test_settles_from_home_with_kappa_below_zero(iiwa_fused):
+    # all joints at zero: the tool points up from z = 1.306 m, so P_rcm lies behind the flange (κ < 0)
+    home = torch.zeros(3, 7, dtype=torch.float64)
+    kappa0 = rcm_geometry(iiwa_fused(home).flange, iiwa_fused(home).tip, RCM).kappa
+    assert (kappa0 < 0).all()
+    cell = BAORNNCell.for_settling(iiwa_fused, RCM, seed=0)
+    target = Circle().start(RCM)
+    state, report = settle(cell, home, target, SettleOptions(max_iterations=20000))
+    assert torch.equal(state.theta, iiwa_fused.clamp(state.theta))
+    assert report.settled.all()
+    assert (report.tracking_error <= 5e-5).all() and (report.d_perp <= 5e-5).all()
+    assert ((report.kappa >= 0) & (report.kappa <= 1)).all()
+
+
+def test_unreachable_scene_fails_with_clear_error(iiwa_fused):
+    far = f64(3.0, 0.0, 0.35)  # 3 m away: beyond the arm's reach
+    cell = BAORNNCell.for_settling(iiwa_fused, far)
+    with pytest.raises(SettleError, match="no valid start for any of 2 trial"):
+        settle(cell, f64(*READY).repeat(2, 1), Circle().start(far), SettleOptions(max_iterations=400))
+
+
+def test_rollout_shapes_and_records(iiwa_fused):
+    cell = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, seed=1)
+    net = UnrolledNetwork(cell, iterations_per_step=3)
+    ref = Circle().reference(RCM, 20)
+    out = net(f64(*READY).repeat(2, 1), ref, start_reference=Circle().start(RCM))
+    assert out.theta.shape == (20, 2, 7) and out.tip.shape == (20, 2, 3) and out.d_perp.shape == (20, 2)
+    assert out.steps_done == 20 and out.settle.settled.all()
+    recomputed = (out.tip - out.reference).norm(dim=-1)
+    torch.testing.assert_close(out.tracking_error, recomputed)
+    assert ((out.acceptance >= 0) & (out.acceptance <= 1)).all()
+    assert iiwa_fused.within_limits(out.theta.reshape(-1, 7)).all()
+
+
+@pytest.mark.slow
+def test_paper_qualitative_result_on_the_circle(iiwa_fused):
+    """Figures 6 and 8: Λ = 0 leaves the 5 mm incision region, Λ = 2.5 stays inside after settling."""
+    circle = Circle()
+    ref = circle.reference(RCM, 1000)
+    home = f64(*READY).repeat(1, 1)
+    d_perp_max = {}
+    for weight in (0.0, 2.5):
+        cell = BAORNNCell(iiwa_fused, RCM, rcm_weight=weight, seed=0)
+        out = UnrolledNetwork(cell, iterations_per_step=20)(home, ref, circle.start(RCM))
+        assert out.settle.settled.all() and out.settle.d_perp.max() < 5e-5
+        d_perp_max[weight] = out.d_perp.max().item()
+    assert d_perp_max[0.0] > 0.005  # Figure 6(e): red region
+    assert d_perp_max[2.5] < 0.005  # Figure 8(e): all green
+    assert math.isfinite(d_perp_max[2.5])
