@@ -197,6 +197,23 @@ def _rows(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     return mask.reshape(mask.shape + (1,) * (like.dim() - 1))
 
 
+class Recorder:
+    """Holds a run's stacked buffers while it runs, so a stopped run still yields its steps so far."""
+
+    def __init__(self) -> None:
+        self.buffers: dict[str, torch.Tensor] | None = None
+        self.steps_done = 0
+        self.settle: SettleReport | None = None
+        self.theta_settled: torch.Tensor | None = None
+        self.state: CellState | None = None  # the state after the last completed step
+
+    def rollout(self) -> Rollout | None:
+        """The rollout so far (``steps_done`` may be < T), or None before settling finished."""
+        if self.buffers is None or self.settle is None:
+            return None
+        return Rollout(**self.buffers, settle=self.settle, theta_settled=self.theta_settled, steps_done=self.steps_done)
+
+
 class UnrolledNetwork(nn.Module):
     """The controller cell unrolled over T control steps × K iterations per step.
 
@@ -256,12 +273,13 @@ class UnrolledNetwork(nn.Module):
     def run_steps(
         self,
         state: CellState,
-        buffers: dict[str, torch.Tensor],
+        recorder: Recorder,
         start: int,
         stop: int,
         observers: Sequence[Observer] = (),
     ) -> CellState:
-        """Run control steps ``start``..``stop-1`` from ``state``, writing into ``buffers`` in place."""
+        """Run control steps ``start``..``stop-1`` from ``state``, writing into the recorder's buffers."""
+        buffers = recorder.buffers
         for k in range(start, stop):
             x_ref = buffers["reference"][k]
             state, acceptance = self.step(state, x_ref)
@@ -280,6 +298,7 @@ class UnrolledNetwork(nn.Module):
             for name in _STACKED:
                 if name != "reference":
                     buffers[name][k] = getattr(record, name) if name != "flange" else state.flange
+            recorder.steps_done, recorder.state = k + 1, state
             for observer in observers:
                 observer.on_step(record)
         return state
@@ -290,11 +309,14 @@ class UnrolledNetwork(nn.Module):
         reference: torch.Tensor,
         start_reference: torch.Tensor | None = None,
         observers: Sequence[Observer] = (),
+        recorder: Recorder | None = None,
     ) -> Rollout:
         """Settle from ``theta_home`` (B, m), then track ``reference`` (T, B, 3) or (T, 3).
 
         ``start_reference`` is x_r(0), the settling target (default: the first reference point).
+        Pass a :class:`Recorder` to keep the steps done so far if the run is stopped part-way.
         """
+        recorder = recorder if recorder is not None else Recorder()
         require(
             isinstance(reference, torch.Tensor) and reference.dim() in (2, 3) and reference.shape[-1] == 3,
             ShapeError,
@@ -313,11 +335,11 @@ class UnrolledNetwork(nn.Module):
         state, report = settle(self.settle_cell, theta_home, target, self.settle_options)
         for observer in observers:
             observer.on_settled(report)
-        theta_settled = state.theta.clone()
+        recorder.settle, recorder.theta_settled = report, state.theta.clone()
         state = self.cell.initial_state(state.theta, reference[0])
-        buffers = self.allocate(reference, theta_home.shape[1])
-        self.run_steps(state, buffers, 0, reference.shape[0], observers)
-        rollout = Rollout(**buffers, settle=report, theta_settled=theta_settled, steps_done=reference.shape[0])
+        recorder.buffers = self.allocate(reference, theta_home.shape[1])
+        self.run_steps(state, recorder, 0, reference.shape[0], observers)
+        rollout = recorder.rollout()
         for observer in observers:
             observer.on_end(rollout)
         return rollout

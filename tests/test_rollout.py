@@ -77,14 +77,18 @@ def test_rollout_shapes_and_records(iiwa_fused):
 
 @pytest.mark.slow
 def test_paper_qualitative_result_on_the_circle(iiwa_fused):
-    """Figures 6 and 8: Λ = 0 leaves the 5 mm incision region, Λ = 2.5 stays inside after settling."""
+    """Figures 6 and 8: Λ = 0 leaves the 5 mm incision region, Λ = 2.5 stays inside after settling.
+
+    Both runs use the same budget, K = 30 iterations at each of 1000 steps: at K = 20 the paper's cell
+    lags to 4-5 mm of d⊥ on some seeds, too close to the 5 mm radius to be a robust check.
+    """
     circle = Circle()
     ref = circle.reference(RCM, 1000)
     home = f64(*READY).repeat(1, 1)
     d_perp_max = {}
     for weight in (0.0, 2.5):
         cell = BAORNNCell(iiwa_fused, RCM, rcm_weight=weight, seed=0)
-        out = UnrolledNetwork(cell, iterations_per_step=20)(home, ref, circle.start(RCM))
+        out = UnrolledNetwork(cell, iterations_per_step=30)(home, ref, circle.start(RCM))
         assert out.settle.settled.all() and out.settle.d_perp.max() < 5e-5
         d_perp_max[weight] = out.d_perp.max().item()
     assert d_perp_max[0.0] > 0.005  # Figure 6(e): red region

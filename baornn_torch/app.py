@@ -1,0 +1,273 @@
+"""The experiment app: ``run(cfg)`` builds scene, robot and controller, runs, and writes the results.
+
+``run`` is a plain function of an OmegaConf config (tests and scripts call it directly); ``main`` is
+the thin Hydra entry point behind ``scripts/run.py`` and the ``baornn`` console script.
+"""
+
+from __future__ import annotations
+
+import math
+import resource
+import signal
+import sys
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from .controllers import build_controller
+from .errors import BAORNNError, ConfigError, RunInterrupted, require
+from .io import write_json, write_npz
+from .kinematics import PROJECT_ROOT, build_kinematics
+from .logging import ProgressObserver, TensorBoardObserver, to_numpy
+from .metrics import compute_metrics
+from .rollout import Recorder, SettleOptions, UnrolledNetwork
+from .trajectories import make_trajectory
+
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+def _vector(name: str, value, size: int | None = 3) -> list[float]:
+    values = list(value)
+    require(
+        (size is None or len(values) == size) and all(isinstance(v, (int, float)) and math.isfinite(v) for v in values),
+        ConfigError,
+        f"{name} must be {size or 'a list of'} finite numbers, got {values}",
+    )
+    return [float(v) for v in values]
+
+
+def build_experiment(cfg: DictConfig):
+    """Validate ``cfg`` and build (kinematics, network, home, reference, start, rcm_point)."""
+    require(cfg.dtype in DTYPES, ConfigError, f"dtype must be one of {sorted(DTYPES)}, got {cfg.dtype!r}")
+    require(cfg.device == "cpu" or cfg.device.startswith("cuda"), ConfigError, f"device must be cpu or cuda[:N], got {cfg.device!r}")
+    if cfg.device.startswith("cuda"):
+        require(torch.cuda.is_available(), ConfigError, f"device={cfg.device} was asked for, but no CUDA device is available")
+    require(int(cfg.steps) >= 1, ConfigError, f"steps must be >= 1, got {cfg.steps}")
+    require(int(cfg.trials) >= 1, ConfigError, f"trials must be >= 1, got {cfg.trials}")
+    scene = cfg.scene
+    require(
+        math.isfinite(scene.tip_length) and scene.tip_length > 0,
+        ConfigError,
+        f"scene.tip_length must be a finite length > 0 m, got {scene.tip_length}",
+    )
+    require(
+        math.isfinite(scene.incision_radius) and scene.incision_radius > 0,
+        ConfigError,
+        f"scene.incision_radius must be a finite radius > 0 m, got {scene.incision_radius}",
+    )
+    require(
+        math.isfinite(cfg.controller.rcm_weight) and cfg.controller.rcm_weight >= 0,
+        ConfigError,
+        f"controller.rcm_weight (Λ) must be finite and >= 0, got {cfg.controller.rcm_weight}",
+    )
+    dtype, device = DTYPES[cfg.dtype], torch.device(cfg.device)
+    kinematics = build_kinematics(
+        cfg.robot.urdf,
+        end_link=cfg.robot.end_link,
+        tool_length=scene.tip_length,
+        tool_axis=tuple(_vector("robot.tool_axis", cfg.robot.tool_axis)),
+        backend=cfg.kinematics.backend,
+        dtype=dtype,
+        device=device,
+    )
+    rcm_point = torch.tensor(_vector("scene.rcm_point", scene.rcm_point), dtype=dtype, device=device)
+    home_values = _vector("home pose", scene.home if scene.home is not None else cfg.robot.home, size=None)
+    require(
+        len(home_values) == kinematics.n_joints,
+        ConfigError,
+        f"home pose has {len(home_values)} joints, {cfg.robot.name} has {kinematics.n_joints}",
+    )
+    home = torch.tensor(home_values, dtype=dtype, device=device)
+    require(
+        bool(kinematics.within_limits(home[None])[0]),
+        ConfigError,
+        f"home pose {home_values} is outside the joint limits [{kinematics.lower.tolist()}, {kinematics.upper.tolist()}]",
+    )
+    traj_cfg = cfg.trajectory
+    params = {
+        "circle": dict(center_offset=tuple(traj_cfg.center_offset), radius=traj_cfg.radius, axis_a=tuple(traj_cfg.axis_a), axis_b=tuple(traj_cfg.axis_b)),
+        "line": dict(start_offset=tuple(traj_cfg.start_offset), end_offset=tuple(traj_cfg.end_offset)),
+        "hold": dict(offset=tuple(traj_cfg.offset)),
+    }.get(traj_cfg.kind, {})
+    trajectory = make_trajectory(traj_cfg.kind, **params)
+    reference = trajectory.reference(rcm_point, int(cfg.steps)).unsqueeze(1).expand(-1, int(cfg.trials), 3).contiguous()
+    start = trajectory.start(rcm_point)
+
+    cell = build_controller(cfg.controller, kinematics, rcm_point, seed=int(cfg.seed))
+    if cfg.kinematics.compile:
+        require(hasattr(cell, "compile"), ConfigError, f"controller {cfg.controller.name} has no compiled step")
+        cell.compile()
+    from .cell import BAORNNCell
+
+    settle_cell = BAORNNCell.for_settling(
+        kinematics, rcm_point, rcm_weight=cfg.settle.rcm_weight, pairs=cfg.settle.pairs, seed=int(cfg.seed) + 10_000
+    )
+    options = SettleOptions(
+        tracking_tolerance=cfg.settle.tracking_tolerance,
+        rcm_tolerance=cfg.settle.rcm_tolerance,
+        max_iterations=cfg.settle.max_iterations,
+        check_every=cfg.settle.check_every,
+        seed=int(cfg.seed),
+    )
+    network = UnrolledNetwork(cell, cfg.controller.iterations_per_step, settle_cell=settle_cell, settle_options=options)
+    return kinematics, network, home.expand(int(cfg.trials), -1).clone(), reference, start, rcm_point
+
+
+def _in_multirun() -> bool:
+    try:
+        from hydra.core.hydra_config import HydraConfig
+        from hydra.types import RunMode
+
+        return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+    except Exception:
+        return False
+
+
+class _StopOnSignal:
+    """Turn SIGTERM into an exception inside the run, so partial results get written (SIGINT already is one)."""
+
+    def __enter__(self):
+        self._previous = signal.getsignal(signal.SIGTERM)
+
+        def handler(signum, frame):
+            raise RunInterrupted(f"run stopped by signal {signal.Signals(signum).name}")
+
+        try:
+            signal.signal(signal.SIGTERM, handler)
+        except ValueError:  # not the main thread: leave signals alone
+            self._previous = None
+        return self
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGTERM, self._previous)
+        return False
+
+
+def _hparams(cfg: DictConfig) -> dict:
+    return {
+        "controller": cfg.controller.name,
+        "trajectory": cfg.trajectory.kind,
+        "rcm_weight": float(cfg.controller.rcm_weight),
+        "iterations_per_step": int(cfg.controller.iterations_per_step),
+        "pairs": int(cfg.controller.pairs),
+        "steps": int(cfg.steps),
+        "trials": int(cfg.trials),
+        "seed": int(cfg.seed),
+        "dtype": cfg.dtype,
+        "backend": cfg.kinematics.backend,
+        "robot": cfg.robot.name,
+    }
+
+
+def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
+    """Run one experiment and write metrics.json, rollout.npz, figures/ and tb/ into ``output_dir``.
+
+    ``output_dir`` defaults to Hydra's run directory (or the current directory outside Hydra). A run
+    stopped by Ctrl-C, SIGTERM or an error after settling still writes its results so far, marked
+    ``"partial": true``, and then re-raises.
+    """
+    output_dir = Path(output_dir) if output_dir is not None else _hydra_output_dir()
+    output_dir.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    kinematics, network, home, reference, start, rcm_point = build_experiment(cfg)
+    observers = []
+    tensorboard = TensorBoardObserver(output_dir / "tb", cfg.logging.histogram_every) if cfg.logging.tensorboard else None
+    if tensorboard is not None:
+        observers.append(tensorboard)
+    progress_enabled = cfg.logging.progress if cfg.logging.progress is not None else (sys.stderr.isatty() and not _in_multirun())
+    progress = ProgressObserver(int(cfg.steps), enabled=progress_enabled)
+    observers.append(progress)
+    recorder = Recorder()
+    error: BaseException | None = None
+    try:
+        with _StopOnSignal(), torch.inference_mode():
+            network(home, reference, start_reference=start, observers=observers, recorder=recorder)
+    except (KeyboardInterrupt, RunInterrupted, BAORNNError, RuntimeError) as exc:
+        error = exc
+    finally:
+        progress.close()
+    rollout = recorder.rollout()
+    if rollout is None:  # failed before the trajectory started: nothing to save but the reason
+        if tensorboard is not None:
+            tensorboard.close()
+        write_json(output_dir / "metrics.json", {"partial": True, "steps_done": 0, "error": str(error), "wall_s": time.perf_counter() - started})
+        raise error
+    metrics = compute_metrics(rollout, cfg.scene.incision_radius, kinematics.lower, kinematics.upper)
+    metrics.update(
+        iterations_per_step=int(cfg.controller.iterations_per_step),
+        controller=cfg.controller.name,
+        trajectory=cfg.trajectory.kind,
+        rcm_weight=float(cfg.controller.rcm_weight),
+        seed=int(cfg.seed),
+        experiment=cfg.experiment_name,
+        partial=rollout.steps_done < rollout.theta.shape[0],
+        wall_s=time.perf_counter() - started,
+        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    )
+    if error is not None:
+        metrics["error"] = f"{type(error).__name__}: {error}"
+    write_npz(output_dir / "rollout.npz", to_numpy(rollout))
+    write_json(output_dir / "metrics.json", metrics)
+    if cfg.logging.figures and rollout.steps_done > 0:
+        _write_figures(rollout, kinematics, rcm_point, cfg, output_dir, tensorboard)
+    if tensorboard is not None:
+        tensorboard.add_hparams(_hparams(cfg), {k: metrics[k] for k in ("tracking_rms_mm", "tracking_max_mm", "rcm_rms_mm", "rcm_max_mm", "incision_violation_steps")})
+        tensorboard.close()
+    if error is not None:
+        raise error
+    return metrics
+
+
+def _write_figures(rollout, kinematics, rcm_point, cfg, output_dir: Path, tensorboard) -> None:
+    from .figures import arm_snapshots, close_all, paper_panels, save_figures
+
+    figures = paper_panels(rollout, rcm_point, cfg.scene.incision_radius, kinematics.lower, kinematics.upper)
+    figures["f_arm_snapshots"] = arm_snapshots(rollout, kinematics, rcm_point, cfg.scene.incision_radius)
+    save_figures(figures, output_dir / "figures")
+    if tensorboard is not None:
+        tensorboard.add_figures(figures)
+    close_all(figures)
+
+
+def _hydra_output_dir() -> Path:
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        if HydraConfig.initialized():
+            return Path(HydraConfig.get().runtime.output_dir)
+    except Exception:
+        pass
+    return Path.cwd()
+
+
+def main() -> None:
+    """The ``baornn`` console script: a Hydra app over conf/ (see the README for the overrides)."""
+    import hydra
+
+    from .config import register_configs
+
+    register_configs()
+
+    @hydra.main(version_base="1.3", config_path=str(PROJECT_ROOT / "conf"), config_name="config")
+    def _main(cfg: DictConfig) -> float | None:
+        try:
+            metrics = run(cfg)
+        except BAORNNError as exc:
+            # one clear line on the console, a non-zero exit
+            print(f"baornn: error: {exc}", file=sys.stderr)
+            sys.exit(2)
+        print(
+            f"tracking rms {metrics['tracking_rms_mm']:.4f} mm, max {metrics['tracking_max_mm']:.4f} mm | "
+            f"rcm rms {metrics['rcm_rms_mm']:.4f} mm, max {metrics['rcm_max_mm']:.4f} mm | "
+            f"incision violations {metrics['incision_violation_steps']} | {metrics['wall_s']:.1f} s"
+        )
+        return metrics["tracking_rms_mm"]
+
+    _main()
+
+
+def config_as_dict(cfg: DictConfig) -> dict:
+    return OmegaConf.to_container(cfg, resolve=True)

@@ -1,0 +1,121 @@
+"""Structured-config schemas (dataclasses) registered in Hydra's ConfigStore.
+
+The YAML files in ``conf/`` fill these in; Hydra refuses a wrong type or an unknown key with its own
+clear message. The override names documented in the README (``controller.rcm_weight``, ``steps``,
+``scene.rcm_point`` ...) are this module's field names: a stable public interface.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+
+@dataclass
+class RobotConfig:
+    name: str = MISSING
+    urdf: str = MISSING  # path, relative to the project root or the working directory
+    end_link: str | None = None  # default: the URDF's last link
+    tool_axis: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])  # tool direction, flange frame
+    home: list[float] = MISSING  # the robot's home pose [rad]
+
+
+@dataclass
+class SceneConfig:
+    name: str = "default"
+    rcm_point: list[float] = field(default_factory=lambda: [0.55, 0.0, 0.35])  # P_rcm in the base frame [m]
+    tip_length: float = 0.30  # tool length L beyond the flange [m]
+    incision_radius: float = 0.005  # [m]
+    home: list[float] | None = None  # home pose override [rad]; default: the robot's home
+
+
+@dataclass
+class TrajectoryConfig:
+    kind: str = "circle"  # circle | line | hold
+    # circle (eq. 27): centre relative to P_rcm, radius, plane axes
+    center_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, -0.10])
+    radius: float = 0.03
+    axis_a: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.0])
+    axis_b: list[float] = field(default_factory=lambda: [0.0, 1.0, 0.0])
+    # line (section 4.1): end points relative to P_rcm
+    start_offset: list[float] = field(default_factory=lambda: [-0.04, -0.03, -0.10])
+    end_offset: list[float] = field(default_factory=lambda: [0.04, 0.03, -0.10])
+    # hold: a static target relative to P_rcm
+    offset: list[float] = field(default_factory=lambda: [0.0, 0.0, -0.10])
+
+
+@dataclass
+class ControllerConfig:
+    name: str = "baornn"  # baornn | baornn_plus | jmpi | rcm_jacobian
+    rcm_weight: float = 0.0  # Λ of eq. 14
+    iterations_per_step: int = 20  # K
+    # BAORNN family
+    antenna_gain: float = 1.0  # c_λ
+    step_gain: float = 1.0  # c_δ
+    pairs: int = 1  # antenna pairs per iteration (1 = the paper)
+    adaptive_step: bool = False
+    step_expand: float = 1.5
+    step_shrink: float = 0.85
+    scale_min: float = 1e-6
+    scale_max: float = 4.0
+    insertion_weight: float = 10.0
+    predictive: bool = False  # BAORNN+: extrapolate the joint motion at each new control step
+    rcm_weight_schedule: str = "constant"  # constant | adaptive
+    # Jacobian baselines
+    gain: float = 1.0  # task-error gain per iteration
+    damping: float = 1e-4  # damped least squares λ²
+
+
+@dataclass
+class KinematicsConfig:
+    backend: str = "pk"  # pk | fused
+    compile: bool = False  # torch.compile the cell step (fullgraph)
+
+
+@dataclass
+class SettleConfig:
+    tracking_tolerance: float = 5e-5  # [m]
+    rcm_tolerance: float = 5e-5  # [m]
+    max_iterations: int = 30000
+    check_every: int = 200
+    rcm_weight: float = 2.5  # Λ while inserting, whatever the experiment's Λ
+    pairs: int = 8
+
+
+@dataclass
+class LoggingConfig:
+    tensorboard: bool = True
+    figures: bool = True
+    histogram_every: int = 50  # control steps between TensorBoard histograms
+    progress: bool | None = None  # None: a bar on an interactive console, none under --multirun
+
+
+@dataclass
+class Config:
+    robot: RobotConfig = MISSING
+    scene: SceneConfig = MISSING
+    trajectory: TrajectoryConfig = MISSING
+    controller: ControllerConfig = MISSING
+    kinematics: KinematicsConfig = field(default_factory=KinematicsConfig)
+    settle: SettleConfig = field(default_factory=SettleConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
+    steps: int = 1000  # T control steps over the path
+    trials: int = 1  # B trials in one batch (seeds differ per trial through the generator)
+    seed: int = 0
+    dtype: str = "float64"  # float32 | float64
+    device: str = "cpu"  # cpu | cuda
+    experiment_name: str = "default"
+    extras: Any = None  # free-form notes carried into metrics.json
+
+
+def register_configs() -> None:
+    """Register the schemas, so the YAML files in conf/ are validated against them."""
+    cs = ConfigStore.instance()
+    cs.store(name="config_schema", node=Config)
+    cs.store(group="robot", name="robot_schema", node=RobotConfig)
+    cs.store(group="scene", name="scene_schema", node=SceneConfig)
+    cs.store(group="trajectory", name="trajectory_schema", node=TrajectoryConfig)
+    cs.store(group="controller", name="controller_schema", node=ControllerConfig)

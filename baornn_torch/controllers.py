@@ -1,0 +1,41 @@
+"""Build a controller cell from its config: the ``controller=`` choices of the Hydra app."""
+
+from __future__ import annotations
+
+from .cell import BAORNNCell
+from .errors import ConfigError, require
+from .kinematics import Kinematics
+
+BAORNN_FAMILY = ("baornn", "baornn_plus")
+
+
+def build_controller(cfg, kinematics: Kinematics, rcm_point, seed: int):
+    """A cell for ``cfg.name``: ``baornn`` (the paper), ``baornn_plus``, ``jmpi`` or ``rcm_jacobian``."""
+    name = cfg.name
+    require(
+        name in CONTROLLERS,
+        ConfigError,
+        f"controller.name must be one of {sorted(CONTROLLERS)}, got {name!r}",
+    )
+    return CONTROLLERS[name](cfg, kinematics, rcm_point, seed)
+
+
+def _baornn(cfg, kinematics, rcm_point, seed):
+    return BAORNNCell(
+        kinematics,
+        rcm_point,
+        rcm_weight=cfg.rcm_weight,
+        antenna_gain=cfg.antenna_gain,
+        step_gain=cfg.step_gain,
+        pairs=cfg.pairs,
+        adaptive_step=cfg.adaptive_step,
+        step_expand=cfg.step_expand,
+        step_shrink=cfg.step_shrink,
+        scale_min=cfg.scale_min,
+        scale_max=cfg.scale_max,
+        insertion_weight=cfg.insertion_weight,
+        seed=seed,
+    )
+
+
+CONTROLLERS = {"baornn": _baornn}

@@ -1,0 +1,80 @@
+"""Rollout → the metrics dict written to metrics.json (millimetre figures, counts)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .rollout import Rollout
+
+MM = 1e3
+
+
+def _rms(x: torch.Tensor, dim=None) -> torch.Tensor:
+    return x.square().mean(dim=dim).sqrt() if dim is not None else x.square().mean().sqrt()
+
+
+def _finite(value: float) -> float | None:
+    """JSON has no NaN/inf: report those as null."""
+    return value if math.isfinite(value) else None
+
+
+def compute_metrics(
+    rollout: Rollout,
+    incision_radius: float,
+    lower: torch.Tensor,
+    upper: torch.Tensor,
+    velocity_limit: torch.Tensor | None = None,
+    dt: float | None = None,
+) -> dict:
+    """Accuracy, constraint and smoothness figures of a rollout, over the steps after settling.
+
+    Trials that did not settle are left out of the pooled figures (their count is reported) but keep
+    their per-trial entries. ``dt`` (s per control step) with ``velocity_limit`` gives the peak joint
+    speed as a fraction of its limit.
+    """
+    r = rollout.valid()
+    steps, trials = r.tracking_error.shape
+    settled = r.settle.settled
+    pooled = settled if bool(settled.any()) else torch.ones_like(settled)
+    track, dperp, kappa = r.tracking_error[:, pooled], r.d_perp[:, pooled], r.kappa[:, pooled]
+    metrics: dict = {"steps": rollout.theta.shape[0], "steps_done": r.steps_done, "trials": trials}
+    if steps == 0:
+        metrics.update(tracking_rms_mm=None, tracking_max_mm=None, rcm_rms_mm=None, rcm_max_mm=None)
+    else:
+        metrics.update(
+            tracking_rms_mm=_finite(float(_rms(track)) * MM),
+            tracking_max_mm=_finite(float(track.max()) * MM),
+            rcm_rms_mm=_finite(float(_rms(dperp)) * MM),
+            rcm_max_mm=_finite(float(dperp.max()) * MM),
+            kappa_min=_finite(float(kappa.min())),
+            kappa_max=_finite(float(kappa.max())),
+        )
+    theta = r.theta
+    outside = (theta < lower) | (theta > upper)
+    metrics["joint_limit_violations"] = int(outside.any(dim=-1).sum())
+    metrics["incision_violation_steps"] = int((r.d_perp > incision_radius).sum())
+    metrics["acceptance_rate"] = _finite(float(r.acceptance.mean())) if steps else None
+    # Smoothness (the paper admits an unsmooth response): RMS of the second difference of θ per step.
+    full = torch.cat([rollout.theta_settled.unsqueeze(0), theta], dim=0)
+    metrics["joint_second_difference_rms"] = _finite(float(_rms(full.diff(n=2, dim=0)))) if full.shape[0] > 2 else None
+    if velocity_limit is not None and dt is not None and full.shape[0] > 1:
+        speed = full.diff(dim=0).abs() / dt
+        metrics["peak_joint_speed_fraction"] = _finite(float((speed / velocity_limit).max()))
+    metrics["settle"] = {
+        "settled_trials": int(settled.sum()),
+        "iterations": [int(v) for v in r.settle.iterations.tolist()],
+        "iterations_max": int(r.settle.iterations.max()),
+        "restarts": [int(v) for v in r.settle.restarts.tolist()],
+        "tracking_mm": _finite(float(r.settle.tracking_error.max()) * MM),
+        "rcm_mm": _finite(float(r.settle.d_perp.max()) * MM),
+    }
+    if steps:
+        metrics["per_trial"] = {
+            "tracking_rms_mm": [_finite(v * MM) for v in _rms(r.tracking_error, dim=0).tolist()],
+            "tracking_max_mm": [_finite(v * MM) for v in r.tracking_error.max(dim=0).values.tolist()],
+            "rcm_rms_mm": [_finite(v * MM) for v in _rms(r.d_perp, dim=0).tolist()],
+            "rcm_max_mm": [_finite(v * MM) for v in r.d_perp.max(dim=0).values.tolist()],
+        }
+    return metrics

@@ -1,0 +1,24 @@
+# baornn_torch: the default experiment (the paper's circle, Λ = 0, on the project's default scene).
+defaults:
+  - config_schema
+  - robot: iiwa14
+  - scene: default
+  - trajectory: circle
+  - controller: baornn
+  - experiment: null
+  - _self_
+
+steps: 1000
+trials: 1
+seed: 0
+dtype: float64
+device: cpu
+
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

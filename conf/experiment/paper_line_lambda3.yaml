@@ -1,0 +1,13 @@
+# @package _global_
+# K = 30: at 1000 steps the paper's cell lags by ~4-5 mm of d_perp at K = 20 (borderline for the 5 mm
+# incision), ~3 mm at K = 30; the paper does not state its K.
+# Section 4.2, Figure 9: the line reference with Λ = 3.0.
+defaults:
+  - override /trajectory: line
+  - override /controller: baornn
+
+experiment_name: paper_line_lambda3
+steps: 1000
+controller:
+  rcm_weight: 3.0
+  iterations_per_step: 30

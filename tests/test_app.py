@@ -1,0 +1,115 @@
+"""The CLI end to end in a subprocess: results on disk, TensorBoard events, a multirun and its summary."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from baornn_torch.cell import BAORNNCell
+from baornn_torch.kinematics import PROJECT_ROOT, build_kinematics
+from baornn_torch.pipeline import PathToJoints
+from baornn_torch.trajectories import Circle
+
+from .conftest import RCM_POINT, READY, f64
+
+METRIC_KEYS = {
+    "tracking_rms_mm", "tracking_max_mm", "rcm_rms_mm", "rcm_max_mm", "kappa_min", "kappa_max",
+    "joint_limit_violations", "incision_violation_steps", "settle", "steps", "trials",
+    "iterations_per_step", "wall_s", "per_trial",
+}
+PANELS = {"a_tool_path", "b_joint_angles", "c_task_space", "d_tracking_error", "e_rcm_distance", "f_arm_snapshots"}
+
+
+def cli(*args, timeout=300):
+    env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
+    return subprocess.run(
+        [sys.executable, str(PROJECT_ROOT / "scripts" / "run.py"), *args],
+        capture_output=True, text=True, timeout=timeout, env=env, cwd=PROJECT_ROOT,
+    )
+
+
+def test_cli_run_writes_every_result(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = cli("steps=12", "trials=2", "controller.iterations_per_step=2", "logging.histogram_every=5", f"hydra.run.dir={run_dir}")
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert METRIC_KEYS <= set(metrics)
+    assert metrics["steps"] == 12 and metrics["trials"] == 2 and metrics["partial"] is False
+    assert len(metrics["per_trial"]["rcm_max_mm"]) == 2
+    assert set(metrics["settle"]) >= {"iterations", "tracking_mm", "rcm_mm"}
+    data = np.load(run_dir / "rollout.npz")
+    assert data["theta"].shape == (12, 2, 7) and data["tip"].shape == (12, 2, 3)
+    for key in ("reference", "d_perp", "kappa", "g"):
+        assert data[key].shape[:2] == (12, 2)
+    # the file agrees with the metrics it came with
+    assert np.sqrt(np.mean(data["d_perp"] ** 2)) * 1e3 == pytest.approx(metrics["rcm_rms_mm"], rel=1e-9)
+    assert {p.stem for p in (run_dir / "figures").glob("*.png")} == PANELS
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run_dir / "tb"), size_guidance={"scalars": 0, "images": 0, "histograms": 0})
+    acc.Reload()
+    tags = acc.Tags()
+    assert len(acc.Scalars("tracking_error_mm/mean")) == 12
+    assert len(acc.Scalars("d_perp_mm/max")) == 12
+    assert {"kappa/mean", "g/mean", "acceptance_rate/mean"} <= set(tags["scalars"])
+    assert len(acc.Histograms("hist/d_perp_mm")) == 3  # steps 0, 5, 10
+    assert any(t.startswith("figures/") for t in tags["images"])
+    last = acc.Scalars("d_perp_mm/max")[-1]
+    assert last.value == pytest.approx(data["d_perp"][-1].max() * 1e3, rel=1e-5)
+
+
+def test_cli_bad_override_prints_one_line_and_fails(tmp_path):
+    proc = cli("controller.rcm_weight=-2", f"hydra.run.dir={tmp_path}")
+    assert proc.returncode != 0
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("baornn: error")]
+    assert lines == ["baornn: error: controller.rcm_weight (Λ) must be finite and >= 0, got -2.0"]
+    assert "Traceback" not in proc.stderr
+
+
+def test_multirun_and_summary(tmp_path):
+    sweep = tmp_path / "sweep"
+    proc = cli("-m", "steps=6", "controller.iterations_per_step=1", "controller.rcm_weight=0,2.5",
+               "logging.figures=false", f"hydra.sweep.dir={sweep}")
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in sweep.iterdir() if p.is_dir()) == ["0", "1"]
+    env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
+    out = subprocess.run([sys.executable, str(PROJECT_ROOT / "scripts" / "summarize.py"), str(sweep)],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    table = (sweep / "summary.md").read_text().splitlines()
+    assert len(table) == 4  # header, rule, two jobs
+    assert "controller.rcm_weight=2.5" in table[3]
+    csv_rows = (sweep / "summary.csv").read_text().strip().splitlines()
+    assert len(csv_rows) == 3 and (sweep / "summary.png").exists()
+
+
+def test_cell_inside_a_larger_pipeline():
+    class Planner(torch.nn.Module):
+        """A toy upstream stage (an offset in the patient frame) feeding the BAORNN layer."""
+
+        def __init__(self, follower):
+            super().__init__()
+            self.offset = torch.nn.Parameter(torch.zeros(3))
+            self.follower = follower
+
+        def forward(self, paths, state):
+            return self.follower(paths + self.offset, state)
+
+    rcm = f64(*RCM_POINT)
+    kin = build_kinematics("urdf/iiwa14.urdf")  # its own: .float() below converts in place
+    model = Planner(PathToJoints(BAORNNCell(kin, rcm, rcm_weight=2.5, seed=0), iterations_per_step=5)).float()
+    assert model.follower.cell.kinematics.lower.dtype == torch.float32
+    path = Circle().reference(rcm, 8).float()
+    paths = path.unsqueeze(0).expand(3, -1, -1)
+    with torch.inference_mode():
+        joints, state = model(paths[:, :4], f64(*READY).float().repeat(3, 1))
+        more, state = model(paths[:, 4:], state)  # the state carries over between chunks
+    assert joints.shape == (3, 4, 7) and more.shape == (3, 4, 7) and joints.dtype == torch.float32
+    lower, upper = model.follower.cell.kinematics.lower, model.follower.cell.kinematics.upper
+    assert ((more >= lower) & (more <= upper)).all()
+    assert torch.isfinite(state.g).all()

@@ -1,0 +1,87 @@
+"""Every config group composes and builds (Hydra compose API); bad values fail with a clear error."""
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+from omegaconf.errors import ValidationError
+
+from baornn_torch.app import build_experiment
+from baornn_torch.config import register_configs
+from baornn_torch.errors import ConfigError, ModelError
+from baornn_torch.kinematics import PROJECT_ROOT
+
+CONF = str(PROJECT_ROOT / "conf")
+register_configs()
+
+
+def make(overrides=()):
+    with initialize_config_dir(version_base="1.3", config_dir=CONF):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+def test_default_config_values():
+    cfg = make()
+    assert cfg.robot.name == "iiwa14" and cfg.trajectory.kind == "circle" and cfg.controller.name == "baornn"
+    assert list(cfg.scene.rcm_point) == [0.55, 0.0, 0.35] and cfg.scene.tip_length == 0.30
+    assert cfg.scene.incision_radius == 0.005 and cfg.controller.rcm_weight == 0.0
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        [],
+        ["trajectory=line"],
+        ["robot=ur5e", "scene.rcm_point=[0.45,0.1,0.3]", "scene.tip_length=0.2"],
+        ["controller.rcm_weight=2.5", "controller.iterations_per_step=3", "dtype=float32"],
+        ["kinematics.backend=fused", "trials=3", "seed=4", "scene.incision_radius=0.004"],
+        ["experiment=paper_circle_lambda0"],
+        ["experiment=paper_circle_lambda2.5"],
+        ["experiment=paper_line_lambda0"],
+        ["experiment=paper_line_lambda3"],
+    ],
+)
+def test_groups_compose_and_build(overrides):
+    cfg = make(overrides)
+    kin, net, home, reference, start, rcm = build_experiment(cfg)
+    assert home.shape == (cfg.trials, kin.n_joints)
+    assert reference.shape == (cfg.steps, cfg.trials, 3)
+    assert reference.dtype == (torch.float32 if cfg.dtype == "float32" else torch.float64)
+    torch.testing.assert_close(rcm, torch.tensor(list(cfg.scene.rcm_point), dtype=rcm.dtype))
+
+
+def test_presets_set_the_paper_values():
+    assert make(["experiment=paper_circle_lambda2.5"]).controller.rcm_weight == 2.5
+    cfg = make(["experiment=paper_line_lambda3"])
+    assert cfg.controller.rcm_weight == 3.0 and cfg.trajectory.kind == "line"
+
+
+def test_unknown_key_and_wrong_type_are_refused_by_the_schema():
+    with pytest.raises(ConfigCompositionException, match="controller.nonsense"):
+        make(["controller.nonsense=1"])
+    with pytest.raises(ConfigCompositionException, match="nonsense"):
+        make(["nonsense=1"])
+    with pytest.raises((ConfigCompositionException, ValidationError), match="steps"):
+        make(["steps=many"])
+
+
+@pytest.mark.parametrize(
+    "overrides, error, message",
+    [
+        (["controller.rcm_weight=-1"], ConfigError, r"rcm_weight \(Λ\) must be finite and >= 0, got -1"),
+        (["scene.tip_length=0"], ConfigError, "scene.tip_length must be a finite length > 0 m, got 0"),
+        (["scene.incision_radius=-0.001"], ConfigError, "scene.incision_radius must be a finite radius > 0 m"),
+        (["scene.rcm_point=[0.5,nan,0.3]"], ConfigError, "scene.rcm_point must be 3 finite numbers"),
+        (["dtype=float16"], ConfigError, "dtype must be one of"),
+        (["trajectory.kind=spiral"], ConfigError, "trajectory must be one of"),
+        (["controller.name=magic"], ConfigError, "controller.name must be one of"),
+        (["robot.urdf=urdf/missing.urdf"], ModelError, "URDF file not found"),
+        (["robot.end_link=nowhere"], ModelError, "valid links"),
+        (["scene.home=[0,0,0]"], ConfigError, "home pose has 3 joints, iiwa14 has 7"),
+        (["scene.home=[0,3,0,0,0,0,0]"], ConfigError, "outside the joint limits"),
+        (["trials=0"], ConfigError, "trials must be >= 1"),
+    ],
+)
+def test_bad_values_fail_with_one_clear_message(overrides, error, message):
+    with pytest.raises(error, match=message):
+        build_experiment(make(overrides))
