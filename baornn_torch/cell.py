@@ -7,6 +7,7 @@ once. It does no I/O and no logging, and it never syncs with the host.
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 from torch import nn
@@ -107,6 +108,7 @@ class BAORNNCell(nn.Module):
         self.objective = ObjectiveNeuron(rcm_point, rcm_weight, insertion_weight, kinematics.tool_length)
         self.if_gate = IfGate(self.packing)
         self._compiled_step = None
+        self._compiled_ok = False  # the compiled step has run once (later failures are real errors)
 
     @classmethod
     def for_settling(cls, kinematics: Kinematics, rcm_point, rcm_weight: float = 2.5, pairs: int = 8, seed: int = 1) -> BAORNNCell:
@@ -177,7 +179,17 @@ class BAORNNCell(nn.Module):
             directions = self.directions(self.pairs, state.theta.shape[0], state.theta.dtype)
         elif directions.shape != (self.pairs,) + tuple(state.theta.shape):
             raise ShapeError(f"directions must have shape {(self.pairs,) + tuple(state.theta.shape)}, got {tuple(directions.shape)}")
-        return self._compiled_step(state, x_ref, directions) if self._compiled_step is not None else self.step(state, x_ref, directions)
+        if self._compiled_step is not None:
+            try:
+                return self._compiled_step(state, x_ref, directions)
+            except Exception as exc:  # compilation happens at the first call; fall back, once, loudly
+                if self._compiled_ok:
+                    raise
+                warnings.warn(f"torch.compile of the BAORNN step failed ({type(exc).__name__}: {str(exc)[:200]}); running eager", stacklevel=2)
+                self._compiled_step = None
+            finally:
+                self._compiled_ok = self._compiled_step is not None
+        return self.step(state, x_ref, directions)
 
     def compile(self, **options) -> BAORNNCell:
         """Run the iteration through ``torch.compile(fullgraph=True)`` from now on (random draws stay eager).
@@ -188,6 +200,7 @@ class BAORNNCell(nn.Module):
         """
         options.setdefault("fullgraph", True)
         try:
+            self._compiled_ok = False
             self._compiled_step = torch.compile(self.step, **options)
         except Exception as exc:  # pragma: no cover - depends on the platform
             self._compiled_step = None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from .baselines import ExtendedJacobianRCM, JacobianPseudoInverse
 from .cell import BAORNNCell
 from .errors import ConfigError, require
 from .kinematics import Kinematics
@@ -38,4 +39,12 @@ def _baornn(cfg, kinematics, rcm_point, seed):
     )
 
 
-CONTROLLERS = {"baornn": _baornn}
+def _jmpi(cfg, kinematics, rcm_point, seed):
+    return JacobianPseudoInverse(kinematics, rcm_point, rcm_weight=cfg.rcm_weight, gain=cfg.gain, damping=cfg.damping)
+
+
+def _rcm_jacobian(cfg, kinematics, rcm_point, seed):
+    return ExtendedJacobianRCM(kinematics, rcm_point, rcm_weight=cfg.rcm_weight, gain=cfg.gain, damping=cfg.damping)
+
+
+CONTROLLERS = {"baornn": _baornn, "jmpi": _jmpi, "rcm_jacobian": _rcm_jacobian}

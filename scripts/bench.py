@@ -1,0 +1,241 @@
+#!/usr/bin/env python
+"""Benchmark: accuracy of every controller, speed of the BAORNN cell, real-time tick latency.
+
+    python scripts/bench.py [--quick] [--out FILE.json] [--tiny]
+
+``--quick`` finishes in under 3 minutes on a 2-core machine; ``--tiny`` shrinks every size further (for
+the test suite). The JSON has four parts, a stable format read by people's own tooling:
+
+* ``accuracy``: rows {controller, trajectory, rcm_weight, iterations_per_step, seeds, steps,
+  tracking_rms_mm, tracking_max_mm, rcm_rms_mm, rcm_max_mm, incision_violation_steps, us_per_step}.
+  "seeds" are independent trials of one batched run, each with its own random stream; us_per_step is
+  the wall time of one control step for the whole batch.
+* ``speed``: rows {backend, compiled, dtype, batch, us_per_iteration, trial_iterations_per_s, fk_us,
+  overhead_ratio}. fk_us is the FK pass one iteration needs (2B poses), timed in the same process,
+  interleaved with the cell.
+* ``tick``: rows {backend, compiled, iterations, pairs, p50_us, p99_us, ticks}: one control tick (K
+  iterations, one arm, batch 1) on one thread.
+* ``machine`` {cpu, cores, torch, threads} and ``date``.
+
+Timings are medians of repeats after warm-up. The sides that are compared run interleaved, so the
+noisy machine treats them alike. A Markdown copy goes to outputs/bench/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from baornn_torch import BAORNNCell, Circle, Line, UnrolledNetwork, build_kinematics  # noqa: E402
+from baornn_torch.baselines import ExtendedJacobianRCM, JacobianPseudoInverse  # noqa: E402
+from baornn_torch.io import write_json  # noqa: E402
+
+RCM = (0.55, 0.0, 0.35)
+HOME = (0.0, 0.5, 0.0, -1.2, 0.0, 0.9, 0.0)
+PAPER_WEIGHT = {"circle": 2.5, "line": 3.0}
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+def machine() -> dict:
+    cpu = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "threads": torch.get_num_threads(), "python": platform.python_version()}
+
+
+def _cell(kin, pairs=1, seed=0, compiled=False):
+    cell = BAORNNCell(kin, torch.tensor(RCM, dtype=kin.lower.dtype), rcm_weight=2.5, pairs=pairs, seed=seed)
+    return cell.compile() if compiled else cell
+
+
+def _ready_state(cell, batch):
+    dtype = cell.kinematics.lower.dtype
+    home = torch.tensor(HOME, dtype=dtype).repeat(batch, 1)
+    x_ref = torch.tensor((0.58, 0.01, 0.25), dtype=dtype)
+    return cell.initial_state(home, x_ref), x_ref
+
+
+def speed_table(backends, dtypes, batches, repeats, compiled_batches) -> list[dict]:
+    rows = []
+    for backend in backends:
+        for dname in dtypes:
+            kin = build_kinematics("urdf/iiwa14.urdf", backend=backend, dtype=DTYPES[dname])
+            for batch in batches:
+                for compiled in (False, True):
+                    if compiled and (backend != "fused" or batch not in compiled_batches):
+                        continue
+                    cell = _cell(kin, compiled=compiled)
+                    state, x_ref = _ready_state(cell, batch)
+                    poses = state.theta.repeat(2, 1)
+                    n = max(3, int(2000 / (1 + batch / 64)))  # ~constant work per repeat
+                    for _ in range(3):  # warm-up (and compile)
+                        state, _ = cell(state, x_ref)
+                        kin.tool_points(poses)
+                    cell_t, fk_t = [], []
+                    for _ in range(repeats):  # interleaved: cell, then its FK, in every repeat
+                        t = time.perf_counter()
+                        for _ in range(n):
+                            state, _ = cell(state, x_ref)
+                        cell_t.append((time.perf_counter() - t) / n)
+                        t = time.perf_counter()
+                        for _ in range(n):
+                            kin.tool_points(poses)
+                        fk_t.append((time.perf_counter() - t) / n)
+                    us, fk = statistics.median(cell_t) * 1e6, statistics.median(fk_t) * 1e6
+                    rows.append({
+                        "backend": backend, "compiled": compiled, "dtype": dname, "batch": batch,
+                        "us_per_iteration": us, "trial_iterations_per_s": batch / us * 1e6,
+                        "fk_us": fk, "overhead_ratio": us / fk,
+                    })
+                    print(f"speed {backend:5s} compiled={compiled!s:5s} {dname} B={batch:5d}: {us:9.1f} us/it, fk {fk:9.1f} us, x{us / fk:.2f}", flush=True)
+    return rows
+
+
+def tick_table(backends, pairs_list, ticks, iterations=5, compiled_options=(False, True)) -> list[dict]:
+    rows = []
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # one CPU core, as a real-time controller would get
+    try:
+        for backend in backends:
+            kin = build_kinematics("urdf/iiwa14.urdf", backend=backend)
+            for pairs in pairs_list:
+                for compiled in compiled_options:
+                    if compiled and backend != "fused":
+                        continue
+                    cell = _cell(kin, pairs=pairs, compiled=compiled)
+                    state, x_ref = _ready_state(cell, 1)
+                    for _ in range(3 * iterations):
+                        state, _ = cell(state, x_ref)
+                    lat = []
+                    for _ in range(ticks):
+                        t = time.perf_counter()
+                        for _ in range(iterations):
+                            state, _ = cell(state, x_ref)
+                        lat.append((time.perf_counter() - t) * 1e6)
+                    lat.sort()
+                    p50, p99 = lat[len(lat) // 2], lat[min(len(lat) - 1, int(0.99 * len(lat)))]
+                    rows.append({"backend": backend, "compiled": compiled, "iterations": iterations, "pairs": pairs, "p50_us": p50, "p99_us": p99, "ticks": ticks})
+                    print(f"tick  {backend:5s} compiled={compiled!s:5s} P={pairs:3d} K={iterations}: p50 {p50:8.1f} us, p99 {p99:8.1f} us", flush=True)
+    finally:
+        torch.set_num_threads(threads)
+    return rows
+
+
+def accuracy_table(steps, seeds, baornn_iterations) -> list[dict]:
+    rows = []
+    kin = build_kinematics("urdf/iiwa14.urdf", backend="fused")
+    rcm = torch.tensor(RCM, dtype=torch.float64)
+    home = torch.tensor(HOME, dtype=torch.float64).repeat(seeds, 1)
+    configs = []
+    for trajectory in ("circle", "line"):
+        for weight in (0.0, PAPER_WEIGHT[trajectory]):
+            for k in baornn_iterations:
+                configs.append(("baornn", trajectory, weight, k))
+        configs.append(("jmpi", trajectory, 0.0, 1))
+        configs.append(("rcm_jacobian", trajectory, 0.0, 1))
+    for name, trajectory, weight, k in configs:
+        path = Circle() if trajectory == "circle" else Line()
+        if name == "baornn":
+            cell = BAORNNCell(kin, rcm, rcm_weight=weight, seed=0)
+        elif name == "jmpi":
+            cell = JacobianPseudoInverse(kin, rcm, damping=1e-6)
+        else:
+            cell = ExtendedJacobianRCM(kin, rcm, damping=1e-6)
+        net = UnrolledNetwork(cell, iterations_per_step=k)
+        net.settle_cell.directions.reseed(1)
+        # settle once outside the timing, then time the tracking loop alone
+        from baornn_torch.rollout import Recorder, settle
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            settled, report = settle(net.settle_cell, home, path.start(rcm), net.settle_options)
+        reference = path.reference(rcm, steps).unsqueeze(1).expand(-1, seeds, 3)
+        recorder = Recorder()
+        recorder.buffers = net.allocate(reference, kin.n_joints)
+        state = cell.initial_state(settled.theta, reference[0])
+        t = time.perf_counter()
+        with torch.inference_mode():
+            net.run_steps(state, recorder, 0, steps)
+        wall = time.perf_counter() - t
+        track, dperp = recorder.buffers["tracking_error"], recorder.buffers["d_perp"]
+        row = {
+            "controller": name, "trajectory": trajectory, "rcm_weight": weight, "iterations_per_step": k,
+            "seeds": seeds, "steps": steps,
+            "tracking_rms_mm": float(track.square().mean().sqrt()) * 1e3, "tracking_max_mm": float(track.max()) * 1e3,
+            "rcm_rms_mm": float(dperp.square().mean().sqrt()) * 1e3, "rcm_max_mm": float(dperp.max()) * 1e3,
+            "incision_violation_steps": int((dperp > 0.005).sum()), "us_per_step": wall / steps * 1e6,
+            "settled_trials": int(report.settled.sum()),
+        }
+        rows.append(row)
+        print(f"acc   {name:12s} {trajectory:6s} L={weight:3.1f} K={k:2d}: track rms {row['tracking_rms_mm']:.4f} max {row['tracking_max_mm']:.4f} | rcm rms {row['rcm_rms_mm']:.4f} max {row['rcm_max_mm']:.4f} mm | {row['us_per_step']:.0f} us/step", flush=True)
+    return rows
+
+
+def markdown(result: dict) -> str:
+    m = result["machine"]
+    out = [f"# baornn_torch benchmark, {result['date']}", "", f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, quick={result['quick']}", ""]
+    out += ["## Accuracy (default scene, mm)", "", "| controller | path | Λ | K | seeds | steps | tracking RMS | tracking max | RCM RMS | RCM max | incision viol. | µs/step |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in result["accuracy"]:
+        out.append(f"| {r['controller']} | {r['trajectory']} | {r['rcm_weight']:g} | {r['iterations_per_step']} | {r['seeds']} | {r['steps']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {r['us_per_step']:.0f} |")
+    out += ["", "## Speed of one BAORNN iteration (paper mode)", "", "| backend | compiled | dtype | batch | µs/iteration | trial-iterations/s | FK µs | overhead |", "|---|---|---|---|---|---|---|---|"]
+    for r in result["speed"]:
+        out.append(f"| {r['backend']} | {r['compiled']} | {r['dtype']} | {r['batch']} | {r['us_per_iteration']:.1f} | {r['trial_iterations_per_s']:.3g} | {r['fk_us']:.1f} | {r['overhead_ratio']:.2f} |")
+    out += ["", "## Control tick latency (one arm, batch 1, one thread)", "", "| backend | compiled | K | pairs | p50 µs | p99 µs |", "|---|---|---|---|---|---|"]
+    for r in result["tick"]:
+        out.append(f"| {r['backend']} | {r['compiled']} | {r['iterations']} | {r['pairs']} | {r['p50_us']:.0f} | {r['p99_us']:.0f} |")
+    return "\n".join(out) + "\n"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description="baornn_torch benchmark")
+    parser.add_argument("--quick", action="store_true", help="smaller sizes: under 3 minutes")
+    parser.add_argument("--tiny", action="store_true", help="minimal sizes, for the test suite")
+    parser.add_argument("--out", type=Path, default=None, help="write every figure as JSON here")
+    parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick"])
+    args = parser.parse_args(argv)
+    os.chdir(ROOT)
+    if args.tiny:
+        sizes = dict(batches=(1, 4), repeats=2, dtypes=("float64",), compiled_batches=(), ticks=20, pairs=(1, 8), tick_compiled=(False,), steps=8, seeds=2, ks=(2,))
+    elif args.quick:
+        sizes = dict(batches=(1, 64, 1024, 4096), repeats=3, dtypes=("float32", "float64"), compiled_batches=(), ticks=300, pairs=(1, 8, 64), tick_compiled=(False, True), steps=200, seeds=2, ks=(5,))
+    else:
+        sizes = dict(batches=(1, 64, 1024, 4096), repeats=5, dtypes=("float32", "float64"), compiled_batches=(1, 1024, 4096), ticks=2000, pairs=(1, 8, 64), tick_compiled=(False, True), steps=1000, seeds=4, ks=(5, 20, 30))
+    started = time.perf_counter()
+    result = {"date": dt.datetime.now().isoformat(timespec="seconds"), "quick": bool(args.quick or args.tiny), "machine": machine(), "accuracy": [], "speed": [], "tick": []}
+    if "speed" not in args.skip:
+        result["speed"] = speed_table(("pk", "fused"), sizes["dtypes"], sizes["batches"], sizes["repeats"], sizes["compiled_batches"])
+    if "tick" not in args.skip:
+        result["tick"] = tick_table(("pk", "fused"), sizes["pairs"], sizes["ticks"], compiled_options=sizes["tick_compiled"])
+    if "accuracy" not in args.skip:
+        result["accuracy"] = accuracy_table(sizes["steps"], sizes["seeds"], sizes["ks"])
+    result["wall_s"] = time.perf_counter() - started
+    if args.out is not None:
+        write_json(args.out, result)
+    bench_dir = ROOT / "outputs" / "bench"
+    bench_dir.mkdir(parents=True, exist_ok=True)
+    text = markdown(result)
+    (bench_dir / "latest.md").write_text(text)
+    print(f"wrote {bench_dir / 'latest.md'}" + (f" and {args.out}" if args.out else "") + f" in {result['wall_s']:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

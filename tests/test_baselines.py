@@ -1,0 +1,68 @@
+"""The Jacobian baselines in the BAORNN harness, and the cell's compiled step."""
+
+import pytest
+import torch
+
+from baornn_torch.baselines import ExtendedJacobianRCM, JacobianPseudoInverse
+from baornn_torch.cell import BAORNNCell
+from baornn_torch.rollout import UnrolledNetwork
+from baornn_torch.trajectories import Circle
+
+from .conftest import READY, RCM_POINT, f64
+
+RCM = f64(*RCM_POINT)
+
+
+def track(controller, steps=1000):
+    circle = Circle()
+    net = UnrolledNetwork(controller, iterations_per_step=1)
+    return net(f64(*READY).repeat(2, 1), circle.reference(RCM, steps), circle.start(RCM))
+
+
+def test_tip_jacobian_matches_finite_differences(iiwa):
+    ctrl = JacobianPseudoInverse(iiwa, RCM)
+    theta = f64(*READY).unsqueeze(0) + 0.1
+    _, tip, _, j_tip = ctrl._jacobians(theta)
+    eps = 1e-6
+    for j in range(7):
+        d = torch.zeros_like(theta)
+        d[0, j] = eps
+        numeric = (iiwa(theta + d).tip - iiwa(theta - d).tip)[0] / (2 * eps)
+        torch.testing.assert_close(j_tip[0, :, j], numeric, atol=1e-6, rtol=0)
+
+
+def test_rcm_jacobian_tracks_circle_with_rcm(iiwa):
+    out = track(ExtendedJacobianRCM(iiwa, RCM, damping=1e-6))
+    assert out.tracking_error.max() < 1e-5  # under 0.01 mm
+    assert out.d_perp.max() < 1e-5
+    assert ((out.kappa >= 0) & (out.kappa <= 1)).all()
+    assert iiwa.within_limits(out.theta.reshape(-1, 7)).all()
+
+
+def test_jmpi_tracks_but_ignores_the_incision(iiwa):
+    out = track(JacobianPseudoInverse(iiwa, RCM, damping=1e-6))
+    assert out.tracking_error.max() < 1e-5
+    assert out.d_perp.max() > 5e-3  # it leaves the 5 mm incision: the paper's point
+
+
+def test_baselines_respect_joint_limits_when_pushed(iiwa):
+    # a far target drives the joints into their limits; the clamp holds them there
+    ctrl = JacobianPseudoInverse(iiwa, RCM, gain=1.0)
+    state = ctrl.initial_state(f64(*READY).repeat(3, 1), f64(1.5, 0.0, 0.3))
+    for _ in range(50):
+        state, _ = ctrl(state, f64(1.5, 0.0, 0.3))
+        assert iiwa.within_limits(state.theta).all()
+
+
+@pytest.mark.slow
+def test_compiled_cell_equals_eager(iiwa_fused):
+    x_ref = f64(0.58, 0.02, 0.24)
+    eager = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, seed=4)
+    compiled = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, seed=4).compile()
+    a = eager.initial_state(f64(*READY).repeat(4, 1), x_ref)
+    b = a
+    for _ in range(20):
+        a, _ = eager(a, x_ref)
+        b, _ = compiled(b, x_ref)
+    torch.testing.assert_close(a.theta, b.theta, atol=1e-12, rtol=0)
+    assert compiled._compiled_step is not None  # it did compile, not fall back

@@ -1,0 +1,31 @@
+"""scripts/bench.py at tiny sizes writes valid JSON with every table."""
+
+import json
+import os
+import subprocess
+import sys
+
+from baornn_torch.kinematics import PROJECT_ROOT
+
+
+def test_bench_tiny_writes_every_table(tmp_path):
+    out = tmp_path / "bench.json"
+    env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
+    proc = subprocess.run([sys.executable, str(PROJECT_ROOT / "scripts" / "bench.py"), "--tiny", "--out", str(out)],
+                          capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    assert {"machine", "date", "accuracy", "speed", "tick"} <= set(data)
+    assert {"cpu", "cores", "torch"} <= set(data["machine"])
+    acc_keys = {"controller", "trajectory", "rcm_weight", "iterations_per_step", "seeds", "tracking_rms_mm",
+                "tracking_max_mm", "rcm_rms_mm", "rcm_max_mm", "us_per_step"}
+    speed_keys = {"backend", "compiled", "dtype", "batch", "us_per_iteration", "trial_iterations_per_s", "fk_us", "overhead_ratio"}
+    tick_keys = {"backend", "compiled", "iterations", "pairs", "p50_us", "p99_us"}
+    for rows, keys in ((data["accuracy"], acc_keys), (data["speed"], speed_keys), (data["tick"], tick_keys)):
+        assert rows and all(keys <= set(r) for r in rows)
+    assert {r["controller"] for r in data["accuracy"]} == {"baornn", "jmpi", "rcm_jacobian"}
+    assert {r["backend"] for r in data["speed"]} == {"pk", "fused"}
+    for r in data["speed"]:
+        assert r["overhead_ratio"] == r["us_per_iteration"] / r["fk_us"]
+        assert r["trial_iterations_per_s"] == r["batch"] / r["us_per_iteration"] * 1e6
+    assert all(r["p99_us"] >= r["p50_us"] > 0 for r in data["tick"])
