@@ -84,6 +84,40 @@ def _frame_matrix(transform) -> torch.Tensor:
     return transform.get_matrix().reshape(4, 4).to(torch.float64)
 
 
+def _sparse(vector: torch.Tensor, tol: float = 1e-12) -> list[tuple[int, float]]:
+    return [(i, float(v)) for i, v in enumerate(vector.tolist()) if abs(v) > tol]
+
+
+def _signed_permutation(matrix: torch.Tensor, tol: float = 1e-9):
+    """(perm, signs) with matrix[:, k] = signs[k]·e_{perm[k]}... as columns of R O = R[:, perm]·signs, or None."""
+    perm, signs = [], []
+    for k in range(3):
+        column = matrix[:, k]
+        i = int(column.abs().argmax())
+        if abs(abs(float(column[i])) - 1.0) > tol or float(column.abs().sum()) - 1.0 > tol:
+            return None
+        perm.append(i)
+        signs.append(1.0 if float(column[i]) > 0 else -1.0)
+    return perm, signs
+
+
+def _structure(rotations, axes, translations):
+    """Per-joint recipes for :meth:`Kinematics._structured_chain`, or None if the arm is not axis-aligned.
+
+    Joint j's recipe is (perm, signs, a, b, flip, trans): R O_j = signed column permutation of R;
+    rotation about ±e_axis turns columns a and b (flip for a negative axis); trans its sparse origin.
+    """
+    recipes = []
+    for rot, axis, trans in zip(rotations, axes, translations, strict=True):
+        sp = _signed_permutation(rot)
+        i = int(axis.abs().argmax())
+        if sp is None or abs(abs(float(axis[i])) - 1.0) > 1e-9:
+            return None
+        a, b = {0: (1, 2), 1: (2, 0), 2: (0, 1)}[i]  # right-handed: rotation about e_i turns (a, b)
+        recipes.append((sp[0], sp[1], a, b, float(axis[i]) < 0, _sparse(trans)))
+    return recipes
+
+
 class Kinematics(nn.Module):
     """Batched FK of a serial arm plus a straight tool of length ``tool_length`` along ``tool_axis``.
 
@@ -167,12 +201,16 @@ class Kinematics(nn.Module):
         skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
         skew = skew - skew.transpose(1, 2)
         rot = torch.stack(rotations)
+        self._structured = _structure(rotations, k, translations)
         self.register_buffer("_fused_rot", rot)  # (m, 3, 3) O_j
         self.register_buffer("_fused_rot_k", rot @ skew)  # (m, 3, 3) O_j K_j
         self.register_buffer("_fused_rot_k2", rot @ skew @ skew)  # (m, 3, 3) O_j K_j²
         self.register_buffer("_fused_trans", torch.stack(translations))  # (m, 3) origin of joint j in frame j−1
         self.register_buffer("_fused_end_rot", pending[:3, :3].clone())
         self.register_buffer("_fused_end_trans", pending[:3, 3].clone())
+        # flange and tip offsets from the last joint frame, as sparse (column, value) terms
+        tip_offset = pending[:3, 3] + pending[:3, :3] @ (self.tool_offset.to(torch.float64))
+        self._structured_end = (_sparse(pending[:3, 3]), _sparse(tip_offset))
 
     @property
     def n_joints(self) -> int:
@@ -241,8 +279,41 @@ class Kinematics(nn.Module):
         joints = torch.stack(joints, dim=0).permute(2, 0, 1) if keep_joints else None
         return joints, rot, pos  # (B, m, 3) or None, (3, 3, B), (3, B)
 
+    def _structured_chain(self, q: torch.Tensor):
+        """The fused chain for axis-aligned arms: rotation (3, 3, B) as columns, origin (3, B).
+
+        Each joint's fixed rotation is a signed column permutation, its motion a rotation of two
+        columns (c·a + s·b, c·b − s·a), and its translation touches only its non-zero components, so
+        no 3×3 product is formed. ``_structure`` decides at build time whether the arm qualifies.
+        """
+        qt = q.transpose(0, 1)
+        sin, cos = torch.sin(qt), torch.cos(qt)  # (m, B)
+        batch = q.shape[0]
+        cols = pos = None
+        for j, (perm, signs, a, b, flip, trans) in enumerate(self._structured):
+            if cols is None:  # the base: identity columns
+                eye = torch.eye(3, dtype=q.dtype, device=q.device)
+                cols = [eye[:, i, None].expand(3, batch) for i in range(3)]
+                pos = torch.zeros(3, batch, dtype=q.dtype, device=q.device)
+            for axis, value in trans:  # origin of joint j: pos += R t_j
+                pos = pos + cols[axis] * value
+            cols = [cols[p] if sg > 0 else -cols[p] for p, sg in zip(perm, signs, strict=True)]  # R O_j
+            s_j = -sin[j] if flip else sin[j]
+            ca, cb = cols[a], cols[b]
+            cols[a], cols[b] = ca * cos[j] + cb * s_j, cb * cos[j] - ca * s_j  # R Rot_axis(θ)
+        return cols, pos
+
     def tool_points(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Flange and tip (B, 3) each: the two points the objective needs, with the least work."""
+        if self.backend == "fused" and self._structured is not None:
+            cols, pos = self._structured_chain(q)
+            flange = pos
+            for axis, value in self._structured_end[0]:
+                flange = flange + cols[axis] * value
+            tip = pos  # the tip offset is taken from the last joint's origin, like the flange's
+            for axis, value in self._structured_end[1]:
+                tip = tip + cols[axis] * value
+            return flange.transpose(0, 1), tip.transpose(0, 1)
         if self.backend == "fused":
             _, rot, pos = self._fused_chain(q, keep_joints=False)
             ends = torch.stack([self._fused_end_trans, self._fused_end_trans + self._fused_end_rot @ self.tool_offset], dim=1)

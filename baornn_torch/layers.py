@@ -72,10 +72,14 @@ class RandomDirections(nn.Module):
         self.generator.set_state(state)
 
     def forward(self, pairs: int, batch: int, dtype: torch.dtype) -> torch.Tensor:
-        """(pairs, batch, m) unit vectors."""
+        """(pairs, batch, m) unit vectors in ``dtype``.
+
+        Drawn in float32 whatever ``dtype`` (5× cheaper than float64 normals on CPU); a search direction
+        needs no more resolution, and normalising happens in ``dtype``.
+        """
         b = torch.randn(
-            (pairs, batch, self.n_joints), generator=self.generator, dtype=dtype, device=self._anchor.device
-        )
+            (pairs, batch, self.n_joints), generator=self.generator, dtype=torch.float32, device=self._anchor.device
+        ).to(dtype)
         return b / b.norm(dim=-1, keepdim=True)
 
 

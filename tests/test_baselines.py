@@ -8,7 +8,7 @@ from baornn_torch.cell import BAORNNCell
 from baornn_torch.rollout import UnrolledNetwork
 from baornn_torch.trajectories import Circle
 
-from .conftest import READY, RCM_POINT, f64
+from .conftest import RCM_POINT, READY, f64
 
 RCM = f64(*RCM_POINT)
 

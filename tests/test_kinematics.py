@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from baornn_torch.errors import ModelError, ShapeError
-from baornn_torch.kinematics import build_kinematics
+from baornn_torch.kinematics import PROJECT_ROOT, build_kinematics
 
 # Standard DH of the iiwa 14 (d, a, alpha), written independently of the URDF.
 IIWA_DH = [(0.36, 0, -math.pi / 2), (0, 0, math.pi / 2), (0.42, 0, math.pi / 2), (0, 0, -math.pi / 2),
@@ -134,3 +134,23 @@ def test_joint_batch_shape_and_dtype_checked(iiwa):
         iiwa.check_joints(torch.zeros(3, 6, dtype=torch.float64))
     with pytest.raises(ShapeError, match="float32"):
         iiwa.check_joints(torch.zeros(3, 7))
+
+
+@pytest.mark.parametrize("urdf", ["urdf/iiwa14.urdf", "urdf/ur5e.urdf"])
+def test_fused_tool_points_equal_pk(urdf):
+    fused, ref = build_kinematics(urdf, backend="fused"), build_kinematics(urdf)
+    assert fused._structured is not None  # both arms are axis-aligned: the structured chain runs
+    q = (torch.rand(300, ref.n_joints, dtype=torch.float64, generator=torch.Generator().manual_seed(8)) * 2 - 1) * 3
+    for a, b in zip(fused.tool_points(q), ref.tool_points(q), strict=True):
+        assert (a - b).abs().max() < 1e-6
+
+
+def test_fused_falls_back_to_dense_chain_for_tilted_axes(tmp_path):
+    text = (PROJECT_ROOT / "urdf" / "iiwa14.urdf").read_text().replace('<axis xyz="0 1 0"/>', '<axis xyz="0 0.6 0.8"/>', 1)
+    tilted = tmp_path / "tilted.urdf"
+    tilted.write_text(text)
+    fused, ref = build_kinematics(tilted, backend="fused"), build_kinematics(tilted)
+    assert fused._structured is None
+    q = torch.rand(50, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(9)) * 2 - 1
+    for a, b in zip(fused.tool_points(q), ref.tool_points(q), strict=True):
+        assert (a - b).abs().max() < 1e-6
