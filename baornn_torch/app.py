@@ -12,6 +12,7 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import torch
 from omegaconf import DictConfig, OmegaConf
@@ -19,10 +20,10 @@ from omegaconf import DictConfig, OmegaConf
 from .controllers import build_controller
 from .errors import BAORNNError, ConfigError, RunInterrupted, require
 from .io import write_json, write_npz
-from .kinematics import PROJECT_ROOT, build_kinematics
+from .kinematics import PROJECT_ROOT, Kinematics, build_kinematics
 from .logging import ProgressObserver, TensorBoardObserver, to_numpy
 from .metrics import compute_metrics
-from .rollout import Recorder, SettleOptions, UnrolledNetwork
+from .rollout import RCMWeightSchedule, Recorder, SafetyMonitor, SettleOptions, UnrolledNetwork
 from .trajectories import make_trajectory
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -38,8 +39,20 @@ def _vector(name: str, value, size: int | None = 3) -> list[float]:
     return [float(v) for v in values]
 
 
-def build_experiment(cfg: DictConfig):
-    """Validate ``cfg`` and build (kinematics, network, home, reference, start, rcm_point)."""
+class Experiment(NamedTuple):
+    """Everything a run needs, built and validated from the config."""
+
+    kinematics: Kinematics
+    network: UnrolledNetwork
+    home: torch.Tensor  # (B, m)
+    reference: torch.Tensor  # (T, B, 3)
+    start: torch.Tensor  # (3,) x_r(0)
+    rcm_point: torch.Tensor  # (3,)
+    lead_in: torch.Tensor | None  # (L, B, 3)
+
+
+def build_experiment(cfg: DictConfig) -> Experiment:
+    """Validate ``cfg`` and build the :class:`Experiment`."""
     require(cfg.dtype in DTYPES, ConfigError, f"dtype must be one of {sorted(DTYPES)}, got {cfg.dtype!r}")
     require(cfg.device == "cpu" or cfg.device.startswith("cuda"), ConfigError, f"device must be cpu or cuda[:N], got {cfg.device!r}")
     if cfg.device.startswith("cuda"):
@@ -111,8 +124,29 @@ def build_experiment(cfg: DictConfig):
         check_every=cfg.settle.check_every,
         seed=int(cfg.seed),
     )
-    network = UnrolledNetwork(cell, cfg.controller.iterations_per_step, settle_cell=settle_cell, settle_options=options)
-    return kinematics, network, home.expand(int(cfg.trials), -1).clone(), reference, start, rcm_point
+    controller = cfg.controller
+    require(
+        controller.rcm_weight_schedule in ("constant", "adaptive"),
+        ConfigError,
+        f"controller.rcm_weight_schedule must be constant or adaptive, got {controller.rcm_weight_schedule!r}",
+    )
+    schedule = None
+    if controller.rcm_weight_schedule == "adaptive":
+        initial = min(max(float(controller.rcm_weight), controller.rcm_weight_min), controller.rcm_weight_max)
+        schedule = RCMWeightSchedule(scene.incision_radius, initial=initial, minimum=controller.rcm_weight_min, maximum=controller.rcm_weight_max)
+        cell.objective.rcm_weight = torch.full((int(cfg.trials),), initial, dtype=dtype, device=device)
+    safety = SafetyMonitor(scene.incision_radius, cfg.safety.on_violation, cfg.safety.limit_margin, cfg.safety.lost_tracking)
+    network = UnrolledNetwork(
+        cell, controller.iterations_per_step, settle_cell=settle_cell, settle_options=options,
+        dt=cfg.dt, rcm_schedule=schedule, safety=safety,
+    )
+    lead_steps = int(controller.lead_in_steps)
+    require(lead_steps >= 0, ConfigError, f"controller.lead_in_steps must be >= 0, got {lead_steps}")
+    lead_in = None
+    if lead_steps:
+        s = torch.arange(-lead_steps, 0, dtype=torch.float64) / int(cfg.steps)
+        lead_in = trajectory(s, rcm_point).unsqueeze(1).expand(-1, int(cfg.trials), 3).contiguous()
+    return Experiment(kinematics, network, home.expand(int(cfg.trials), -1).clone(), reference, start, rcm_point, lead_in)
 
 
 def _in_multirun() -> bool:
@@ -172,7 +206,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     output_dir = Path(output_dir) if output_dir is not None else _hydra_output_dir()
     output_dir.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    kinematics, network, home, reference, start, rcm_point = build_experiment(cfg)
+    kinematics, network, home, reference, start, rcm_point, lead_in = build_experiment(cfg)
     observers = []
     tensorboard = TensorBoardObserver(output_dir / "tb", cfg.logging.histogram_every) if cfg.logging.tensorboard else None
     if tensorboard is not None:
@@ -184,7 +218,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     error: BaseException | None = None
     try:
         with _StopOnSignal(), torch.inference_mode():
-            network(home, reference, start_reference=start, observers=observers, recorder=recorder)
+            network(home, reference, start_reference=start, observers=observers, recorder=recorder, lead_in=lead_in)
     except (KeyboardInterrupt, RunInterrupted, BAORNNError, RuntimeError) as exc:
         error = exc
     finally:
@@ -195,7 +229,9 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
             tensorboard.close()
         write_json(output_dir / "metrics.json", {"partial": True, "steps_done": 0, "error": str(error), "wall_s": time.perf_counter() - started})
         raise error
-    metrics = compute_metrics(rollout, cfg.scene.incision_radius, kinematics.lower, kinematics.upper)
+    metrics = compute_metrics(
+        rollout, cfg.scene.incision_radius, kinematics.lower, kinematics.upper, kinematics.velocity_limit, cfg.dt
+    )
     metrics.update(
         iterations_per_step=int(cfg.controller.iterations_per_step),
         controller=cfg.controller.name,

@@ -42,6 +42,8 @@ class BAORNNCell(nn.Module):
         kappa_mode: ``"strict"`` (the paper's eq. 19 once the tool is through the incision) or
             ``"penalty"`` (the κ condition is only the insertion penalty, never a hard fallback; the
             settling phase uses it, since the hard boundary κ = 1 can trap the tip at the incision).
+        predictive: BAORNN+'s predictive virtual robot. At each new control step the unrolled network
+            offers :meth:`predict` the last step's joint motion, extrapolated.
         seed: seed of the direction generator; the same seed gives bit-identical runs.
     """
 
@@ -60,6 +62,7 @@ class BAORNNCell(nn.Module):
         scale_max: float = 4.0,
         insertion_weight: float = 10.0,
         kappa_mode: str = "strict",
+        predictive: bool = False,
         seed: int = 0,
     ) -> None:
         super().__init__()
@@ -93,6 +96,7 @@ class BAORNNCell(nn.Module):
         )
         require(kappa_mode in ("strict", "penalty"), ConfigError, f"kappa_mode must be 'strict' or 'penalty', got {kappa_mode!r}")
         self.kappa_mode = kappa_mode
+        self.predictive = bool(predictive)
         self.kinematics = kinematics
         self.antenna_gain = float(antenna_gain)
         self.step_gain = float(step_gain)
@@ -162,7 +166,11 @@ class BAORNNCell(nn.Module):
                 raise ShapeError(f"state.{name} must have shape {shape}, got {tuple(value.shape)}")
 
     def forward(
-        self, state: CellState, x_ref: torch.Tensor, directions: torch.Tensor | None = None
+        self,
+        state: CellState,
+        x_ref: torch.Tensor,
+        directions: torch.Tensor | None = None,
+        bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[CellState, StepInfo]:
         """One BAORNN iteration for B trials.
 
@@ -170,6 +178,8 @@ class BAORNNCell(nn.Module):
             state: θ_k (B, m), g_k (B,), tip and flange (B, 3), step scale (B,).
             x_ref: reference x_r(t), (B, 3) or (3,).
             directions: unit directions b (P, B, m); by default drawn from the cell's seeded generator.
+            bounds: optional per-trial joint box (lower, upper), each (B, m), inside the limits: the
+                projection then clamps to it (joint velocity limits over one control step).
         Returns:
             The state after the if-gate and a :class:`StepInfo` of (B,) tensors.
         """
@@ -181,7 +191,7 @@ class BAORNNCell(nn.Module):
             raise ShapeError(f"directions must have shape {(self.pairs,) + tuple(state.theta.shape)}, got {tuple(directions.shape)}")
         if self._compiled_step is not None:
             try:
-                return self._compiled_step(state, x_ref, directions)
+                return self._compiled_step(state, x_ref, directions, bounds)
             except Exception as exc:  # compilation happens at the first call; fall back, once, loudly
                 if self._compiled_ok:
                     raise
@@ -189,7 +199,25 @@ class BAORNNCell(nn.Module):
                 self._compiled_step = None
             finally:
                 self._compiled_ok = self._compiled_step is not None
-        return self.step(state, x_ref, directions)
+        return self.step(state, x_ref, directions, bounds)
+
+    def predict(
+        self, state: CellState, x_ref: torch.Tensor, velocity: torch.Tensor, bounds=None
+    ) -> tuple[CellState, torch.Tensor]:
+        """The predictive virtual robot (BAORNN+): try θ_k + velocity against a new reference.
+
+        ``velocity`` (B, m) is the joint motion of the last control step; the candidate goes through the
+        same projection, virtual robot, objective neuron and if-gate as an antenna, so Theorem 1 and
+        the limits hold. Returns the state and which trials took the prediction (B,).
+        """
+        pk = self.packing
+        row_k = pk.pack(state.theta, state.flange, state.tip, self.objective(state.flange, state.tip, x_ref))
+        strict = kappa_admissible(row_k[:, pk.kappa]) & (self.kappa_mode == "strict")
+        guess = self.projection.clamp((state.theta + velocity).unsqueeze(0), bounds)
+        flange, tip = self.virtual_robots(guess)
+        row = self.projection(pk.pack(guess, flange, tip, self.objective(flange, tip, x_ref)), row_k, strict)[0]
+        row, accepted = self.if_gate(row, row_k)
+        return CellState(theta=row[:, : pk.m], g=row[:, pk.g], tip=row[:, pk.tip], flange=row[:, pk.flange], scale=state.scale), accepted
 
     def compile(self, **options) -> BAORNNCell:
         """Run the iteration through ``torch.compile(fullgraph=True)`` from now on (random draws stay eager).
@@ -207,7 +235,7 @@ class BAORNNCell(nn.Module):
             raise ConfigError(f"torch.compile is unavailable here ({type(exc).__name__}: {exc}); use the eager cell") from None
         return self
 
-    def step(self, state: CellState, x_ref: torch.Tensor, b: torch.Tensor) -> tuple[CellState, StepInfo]:
+    def step(self, state: CellState, x_ref: torch.Tensor, b: torch.Tensor, bounds=None) -> tuple[CellState, StepInfo]:
         """The deterministic part of one iteration, given the directions b (P, B, m): lines 6–11 of Algorithm 1."""
         pk = self.packing
         theta_k = state.theta
@@ -221,7 +249,7 @@ class BAORNNCell(nn.Module):
         # Antennae (eq. 17): θ ± λ b with λ_k = c_λ s_k sqrt(g_k); clamp, one FK pass, objective, κ check.
         lam = (self.antenna_gain * state.scale) * torch.sqrt(g_k)
         offset = lam[:, None] * b
-        antennae = self.projection.clamp(torch.cat([theta_k + offset, theta_k - offset]))  # (2P, B, m)
+        antennae = self.projection.clamp(torch.cat([theta_k + offset, theta_k - offset]), bounds)  # (2P, B, m)
         flange, tip = self.virtual_robots(antennae)
         rows = self.projection(pk.pack(antennae, flange, tip, self.objective(flange, tip, x_ref)), row_k, strict)
         left, right = rows[: self.pairs], rows[self.pairs :]  # (P, B, D) each
@@ -235,7 +263,7 @@ class BAORNNCell(nn.Module):
         else:
             # δ ≠ λ: the step of eq. 21 needs the third virtual robot and objective neuron.
             sign = torch.sign(g_left - g_right).unsqueeze(-1)
-            moved = self.projection.clamp(theta_k - (self.step_gain * lam)[:, None] * sign * b)  # (P, B, m)
+            moved = self.projection.clamp(theta_k - (self.step_gain * lam)[:, None] * sign * b, bounds)  # (P, B, m)
             flange, tip = self.virtual_robots(moved)
             steps = self.projection(pk.pack(moved, flange, tip, self.objective(flange, tip, x_ref)), row_k, strict)
 

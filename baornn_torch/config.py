@@ -63,7 +63,10 @@ class ControllerConfig:
     scale_max: float = 4.0
     insertion_weight: float = 10.0
     predictive: bool = False  # BAORNN+: extrapolate the joint motion at each new control step
-    rcm_weight_schedule: str = "constant"  # constant | adaptive
+    lead_in_steps: int = 0  # unrecorded control steps on the path just before its start (arm starts in motion)
+    rcm_weight_schedule: str = "constant"  # constant | adaptive (Λ per trial from d⊥; see RCMWeightSchedule)
+    rcm_weight_min: float = 0.5  # adaptive Λ bounds
+    rcm_weight_max: float = 100.0
     # Jacobian baselines
     gain: float = 1.0  # task-error gain per iteration
     damping: float = 1e-4  # damped least squares λ²
@@ -86,6 +89,13 @@ class SettleConfig:
 
 
 @dataclass
+class SafetyConfig:
+    on_violation: str = "warn"  # hold | warn | stop, on d⊥ above the incision radius
+    limit_margin: float = 0.035  # rad from a joint limit that counts as limit proximity
+    lost_tracking: float = 0.005  # m of tracking error that counts as lost tracking
+
+
+@dataclass
 class LoggingConfig:
     tensorboard: bool = True
     figures: bool = True
@@ -102,6 +112,8 @@ class Config:
     kinematics: KinematicsConfig = field(default_factory=KinematicsConfig)
     settle: SettleConfig = field(default_factory=SettleConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    dt: float | None = None  # s per control step; set it to enforce joint velocity limits
     steps: int = 1000  # T control steps over the path
     trials: int = 1  # B trials in one batch (seeds differ per trial through the generator)
     seed: int = 0

@@ -35,6 +35,7 @@ def _baornn(cfg, kinematics, rcm_point, seed):
         scale_min=cfg.scale_min,
         scale_max=cfg.scale_max,
         insertion_weight=cfg.insertion_weight,
+        predictive=cfg.predictive,
         seed=seed,
     )
 
@@ -47,4 +48,4 @@ def _rcm_jacobian(cfg, kinematics, rcm_point, seed):
     return ExtendedJacobianRCM(kinematics, rcm_point, rcm_weight=cfg.rcm_weight, gain=cfg.gain, damping=cfg.damping)
 
 
-CONTROLLERS = {"baornn": _baornn, "jmpi": _jmpi, "rcm_jacobian": _rcm_jacobian}
+CONTROLLERS = {"baornn": _baornn, "baornn_plus": _baornn, "jmpi": _jmpi, "rcm_jacobian": _rcm_jacobian}

@@ -97,9 +97,12 @@ class Projection(nn.Module):
         self.kinematics = kinematics
         self.packing = packing
 
-    def clamp(self, candidates: torch.Tensor) -> torch.Tensor:
-        """(N, B, m) → (N, B, m) within the joint limits."""
-        return self.kinematics.clamp(candidates)
+    def clamp(self, candidates: torch.Tensor, bounds: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+        """(N, B, m) → (N, B, m) within the joint limits, or within per-trial ``bounds`` (lower, upper),
+        each (B, m), already inside the limits (the joint-velocity box of one control step)."""
+        if bounds is None:
+            return self.kinematics.clamp(candidates)
+        return torch.maximum(torch.minimum(candidates, bounds[1]), bounds[0])
 
     def forward(self, rows: torch.Tensor, row_k: torch.Tensor, strict: torch.Tensor) -> torch.Tensor:
         """Packed candidates (N, B, D) → the same, with inadmissible ones replaced by θ_k's row (B, D)."""

@@ -107,6 +107,8 @@ def to_numpy(rollout: Rollout) -> dict:
         for name in ("theta", "tip", "flange", "reference", "tracking_error", "d_perp", "kappa", "g", "acceptance")
     }
     arrays["theta_settled"] = rollout.theta_settled.detach().cpu().numpy()
+    arrays["rcm_weight"] = rollout.rcm_weight.detach().cpu().numpy()
+    arrays["safety_flags"] = rollout.safety_flags.detach().cpu().numpy()
     arrays["steps_done"] = torch.tensor(rollout.steps_done).numpy()
     arrays["settled"] = rollout.settle.settled.cpu().numpy()
     arrays["settle_iterations"] = rollout.settle.iterations.cpu().numpy()

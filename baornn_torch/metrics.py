@@ -62,6 +62,14 @@ def compute_metrics(
     if velocity_limit is not None and dt is not None and full.shape[0] > 1:
         speed = full.diff(dim=0).abs() / dt
         metrics["peak_joint_speed_fraction"] = _finite(float((speed / velocity_limit).max()))
+    flags = r.safety_flags
+    metrics["safety"] = {
+        "incision_flags": int((flags & 1 > 0).sum()),
+        "limit_proximity_flags": int((flags & 2 > 0).sum()),
+        "lost_tracking_flags": int((flags & 4 > 0).sum()),
+        "held_steps": int((flags & 8 > 0).sum()),
+    }
+    metrics["rcm_weight_final"] = [_finite(v) for v in r.rcm_weight[-1].tolist()] if steps else None
     metrics["settle"] = {
         "settled_trials": int(settled.sum()),
         "iterations": [int(v) for v in r.settle.iterations.tolist()],

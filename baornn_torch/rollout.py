@@ -76,6 +76,8 @@ class Rollout(NamedTuple):
     kappa: torch.Tensor  # (T, B)
     g: torch.Tensor  # (T, B)
     acceptance: torch.Tensor  # (T, B)
+    rcm_weight: torch.Tensor  # (T, B) Λ in force at each step (changes only under adaptive Λ)
+    safety_flags: torch.Tensor  # (T, B) int bits: 1 incision, 2 limit proximity, 4 lost tracking, 8 held
     settle: SettleReport
     theta_settled: torch.Tensor  # (B, m) the pose the trajectory started from
     steps_done: int
@@ -83,10 +85,11 @@ class Rollout(NamedTuple):
     def valid(self) -> Rollout:
         """The rollout cut to the steps that were run."""
         n = self.steps_done
-        return self._replace(**{f: getattr(self, f)[:n] for f in _STACKED})
+        return self._replace(**{f: getattr(self, f)[:n] for f in _ALL_STACKED})
 
 
 _STACKED = ("theta", "tip", "flange", "reference", "tracking_error", "d_perp", "kappa", "g", "acceptance")
+_ALL_STACKED = _STACKED + ("rcm_weight", "safety_flags")
 
 
 class Observer:
@@ -206,12 +209,77 @@ class Recorder:
         self.settle: SettleReport | None = None
         self.theta_settled: torch.Tensor | None = None
         self.state: CellState | None = None  # the state after the last completed step
+        self.previous_theta: torch.Tensor | None = None  # θ at the start of the last step (for prediction)
+        self.lead_in: torch.Tensor | None = None  # (L, B, 3) unrecorded steps before the start
+        self.safe = None  # the last executed (safe) pose under safety.on_violation=hold
+        self.violating: torch.Tensor | None = None
 
     def rollout(self) -> Rollout | None:
         """The rollout so far (``steps_done`` may be < T), or None before settling finished."""
         if self.buffers is None or self.settle is None:
             return None
-        return Rollout(**self.buffers, settle=self.settle, theta_settled=self.theta_settled, steps_done=self.steps_done)
+        stacked = {name: self.buffers[name] for name in _STACKED}
+        return Rollout(**stacked, rcm_weight=self.buffers["rcm_weight"], safety_flags=self.buffers["safety_flags"],
+                       settle=self.settle, theta_settled=self.theta_settled, steps_done=self.steps_done)
+
+
+@dataclass
+class RCMWeightSchedule:
+    """Adaptive Λ (``controller.rcm_weight_schedule=adaptive``), per trial, after every control step.
+
+    Λ ← min(Λ·``raise_factor``, ``maximum``) when d⊥ > ``raise_at``·r (the tool nears the incision edge);
+    Λ ← max(Λ·``relax_factor``, ``minimum``) when d⊥ < ``relax_at``·r (well inside); unchanged between.
+    The rule never acts inside an iteration, so Theorem 1 (fixed reference, fixed Λ) is untouched.
+    """
+
+    incision_radius: float
+    initial: float = 1.0
+    minimum: float = 0.5
+    maximum: float = 100.0
+    raise_at: float = 0.3
+    relax_at: float = 0.05
+    raise_factor: float = 1.5
+    relax_factor: float = 0.98
+
+    def __post_init__(self) -> None:
+        require(
+            0 <= self.minimum <= self.initial <= self.maximum and self.raise_factor >= 1 and 0 < self.relax_factor <= 1
+            and 0 <= self.relax_at < self.raise_at,
+            ConfigError,
+            f"adaptive Λ needs 0 <= minimum <= initial <= maximum, raise_factor >= 1, 0 < relax_factor <= 1 and "
+            f"relax_at < raise_at; got {self}",
+        )
+
+    def update(self, weight: torch.Tensor, d_perp: torch.Tensor) -> torch.Tensor:
+        up = (weight * self.raise_factor).clamp(max=self.maximum)
+        down = (weight * self.relax_factor).clamp(min=self.minimum)
+        return torch.where(d_perp > self.raise_at * self.incision_radius, up, torch.where(d_perp < self.relax_at * self.incision_radius, down, weight))
+
+
+#: Bits of the safety monitor's per-step flags.
+INCISION, LIMIT_PROXIMITY, LOST_TRACKING, HELD = 1, 2, 4, 8
+
+
+@dataclass
+class SafetyMonitor:
+    """Per-step safety flags, and what to do on an incision violation (``safety.on_violation``).
+
+    * ``warn``: flag it and warn (once each time a trial enters violation).
+    * ``hold``: the arm holds its last safe pose until the controller's solution meets the constraint
+      again; the controller keeps computing, the executed (recorded) pose does not move meanwhile.
+    * ``stop``: stop the run (:class:`~baornn_torch.errors.RunInterrupted`); partial results are kept.
+    """
+
+    incision_radius: float
+    on_violation: str = "warn"
+    limit_margin: float = 0.035  # rad (2°) from a joint limit counts as limit proximity
+    lost_tracking: float = 0.005  # m: a tracking error above this counts as lost tracking
+
+    def __post_init__(self) -> None:
+        require(self.on_violation in ("hold", "warn", "stop"), ConfigError,
+                f"safety.on_violation must be hold, warn or stop, got {self.on_violation!r}")
+        require(self.incision_radius > 0 and self.limit_margin >= 0 and self.lost_tracking > 0, ConfigError,
+                f"safety thresholds must be positive, got {self}")
 
 
 class UnrolledNetwork(nn.Module):
@@ -222,6 +290,10 @@ class UnrolledNetwork(nn.Module):
         iterations_per_step: K, cell iterations per control step.
         settle_cell: the cell used for insertion (default: :meth:`BAORNNCell.for_settling`).
         settle_options: tolerances and cap of the insertion phase.
+        dt: seconds per control step. When set, joint velocity limits hold: each control step keeps
+            |Δθ| ≤ θ̇_max·dt, enforced inside the projection (BAORNN family) or by clamping (baselines).
+        rcm_schedule: adaptive Λ (:class:`RCMWeightSchedule`), or None for a constant Λ.
+        safety: a :class:`SafetyMonitor`, or None.
     """
 
     def __init__(
@@ -230,6 +302,9 @@ class UnrolledNetwork(nn.Module):
         iterations_per_step: int = 1,
         settle_cell: nn.Module | None = None,
         settle_options: SettleOptions = SettleOptions(),
+        dt: float | None = None,
+        rcm_schedule: RCMWeightSchedule | None = None,
+        safety: SafetyMonitor | None = None,
     ) -> None:
         super().__init__()
         require(
@@ -237,6 +312,7 @@ class UnrolledNetwork(nn.Module):
             ConfigError,
             f"iterations_per_step must be an integer >= 1, got {iterations_per_step!r}",
         )
+        require(dt is None or (math.isfinite(dt) and dt > 0), ConfigError, f"dt must be > 0 s, got {dt!r}")
         self.cell = cell
         if settle_cell is None:
             from .cell import BAORNNCell
@@ -245,6 +321,15 @@ class UnrolledNetwork(nn.Module):
         self.settle_cell = settle_cell
         self.iterations_per_step = int(iterations_per_step)
         self.settle_options = settle_options
+        self.dt = dt
+        self.rcm_schedule = rcm_schedule
+        self.safety = safety
+        require(
+            rcm_schedule is None or hasattr(cell, "objective"),
+            ConfigError,
+            "adaptive Λ (rcm_weight_schedule=adaptive) needs a BAORNN-family controller",
+        )
+        self._bounded = hasattr(cell, "projection")  # the BAORNN family takes the box in its projection
 
     def allocate(self, reference: torch.Tensor, m: int) -> dict[str, torch.Tensor]:
         steps, batch = reference.shape[:2]
@@ -260,48 +345,107 @@ class UnrolledNetwork(nn.Module):
             "kappa": empty(steps, batch),
             "g": empty(steps, batch),
             "acceptance": empty(steps, batch),
+            "rcm_weight": empty(steps, batch),
+            "safety_flags": torch.zeros(steps, batch, dtype=torch.int32, device=like.device),
         }
 
-    def step(self, state: CellState, x_ref: torch.Tensor) -> tuple[CellState, torch.Tensor]:
-        """One control step: K cell iterations against ``x_ref``; returns the state and the acceptance rate."""
+    def _velocity_box(self, theta: torch.Tensor):
+        if self.dt is None:
+            return None
+        kin = self.cell.kinematics
+        reach = kin.velocity_limit * self.dt
+        return torch.maximum(theta - reach, kin.lower), torch.minimum(theta + reach, kin.upper)
+
+    def step(self, state, x_ref: torch.Tensor, previous_theta: torch.Tensor | None = None):
+        """One control step: (prediction,) K cell iterations against ``x_ref``; → state, acceptance rate."""
+        bounds = self._velocity_box(state.theta)
+        if getattr(self.cell, "predictive", False) and previous_theta is not None:
+            state, _ = self.cell.predict(state, x_ref, state.theta - previous_theta, bounds)
         accepted = torch.zeros(state.theta.shape[0], dtype=state.theta.dtype, device=state.theta.device)
         for _ in range(self.iterations_per_step):
-            state, info = self.cell(state, x_ref)
+            if self._bounded:
+                state, info = self.cell(state, x_ref, bounds=bounds)
+            else:
+                state, info = self.cell(state, x_ref)
+                if bounds is not None:  # baselines: clamp their step into the velocity box
+                    state = self.cell.initial_state(torch.maximum(torch.minimum(state.theta, bounds[1]), bounds[0]), x_ref)
             accepted = accepted + getattr(info, "accepted", torch.ones_like(accepted, dtype=torch.bool))
         return state, accepted / self.iterations_per_step
 
-    def run_steps(
-        self,
-        state: CellState,
-        recorder: Recorder,
-        start: int,
-        stop: int,
-        observers: Sequence[Observer] = (),
-    ) -> CellState:
-        """Run control steps ``start``..``stop-1`` from ``state``, writing into the recorder's buffers."""
+    def run_steps(self, state, recorder: Recorder, start: int, stop: int, observers: Sequence[Observer] = (), record: bool = True):
+        """Run control steps ``start``..``stop-1`` from ``state``, writing into the recorder's buffers.
+
+        With ``record`` False (the lead-in) nothing is written: only the state and motion advance.
+        """
         buffers = recorder.buffers
         for k in range(start, stop):
-            x_ref = buffers["reference"][k]
-            state, acceptance = self.step(state, x_ref)
-            geom = evaluate(state.flange, state.tip, x_ref, self.cell.rcm_point, self.cell.rcm_weight)
-            record = StepRecord(
-                step=k,
-                theta=state.theta,
-                tip=state.tip,
-                reference=x_ref,
-                tracking_error=geom.tracking_sq.sqrt(),
-                d_perp=geom.d_perp_sq.sqrt(),
-                kappa=geom.kappa,
-                g=geom.g,
-                acceptance=acceptance,
+            x_ref = buffers["reference"][k] if record else recorder.lead_in[k]
+            before = state.theta
+            state, acceptance = self.step(state, x_ref, recorder.previous_theta)
+            recorder.previous_theta = before
+            weight = self.cell.rcm_weight
+            geom = evaluate(state.flange, state.tip, x_ref, self.cell.rcm_point, weight)
+            if self.rcm_schedule is not None:
+                self.cell.objective.rcm_weight = self.rcm_schedule.update(weight.expand_as(geom.g), geom.d_perp_sq.sqrt())
+            if not record:
+                recorder.state = state
+                continue
+            executed, flags = self._monitor(state, geom, x_ref, recorder, k)
+            theta, tip, flange = executed
+            if flags is not None and bool((flags & HELD).any()):
+                geom = evaluate(flange, tip, x_ref, self.cell.rcm_point, weight)
+            step_record = StepRecord(
+                step=k, theta=theta, tip=tip, reference=x_ref, tracking_error=geom.tracking_sq.sqrt(),
+                d_perp=geom.d_perp_sq.sqrt(), kappa=geom.kappa, g=geom.g, acceptance=acceptance,
             )
-            for name in _STACKED:
-                if name != "reference":
-                    buffers[name][k] = getattr(record, name) if name != "flange" else state.flange
+            buffers["theta"][k], buffers["tip"][k], buffers["flange"][k] = theta, tip, flange
+            for name in ("tracking_error", "d_perp", "kappa", "g", "acceptance"):
+                buffers[name][k] = getattr(step_record, name)
+            buffers["rcm_weight"][k] = weight.expand_as(geom.g)
+            if flags is not None:
+                buffers["safety_flags"][k] = flags
             recorder.steps_done, recorder.state = k + 1, state
             for observer in observers:
-                observer.on_step(record)
+                observer.on_step(step_record)
+            if flags is not None and self.safety.on_violation == "stop" and bool((flags & INCISION).any()):
+                from .errors import RunInterrupted
+
+                trials = torch.nonzero(flags & INCISION).flatten().tolist()
+                raise RunInterrupted(
+                    f"safety stop at control step {k}: d_perp above the incision radius "
+                    f"{self.safety.incision_radius * 1e3:g} mm for trial(s) {trials}"
+                )
         return state
+
+    def _monitor(self, state, geom, x_ref, recorder: Recorder, k: int):
+        """Safety flags of step k and the pose the arm executes (the held one under ``hold``)."""
+        if self.safety is None:
+            return (state.theta, state.tip, state.flange), None
+        safety, kin = self.safety, self.cell.kinematics
+        d_perp = geom.d_perp_sq.sqrt()
+        incision = d_perp > safety.incision_radius
+        near_limit = ((state.theta - kin.lower < safety.limit_margin) | (kin.upper - state.theta < safety.limit_margin)).any(-1)
+        lost = geom.tracking_sq.sqrt() > safety.lost_tracking
+        flags = incision.int() * INCISION + near_limit.int() * LIMIT_PROXIMITY + lost.int() * LOST_TRACKING
+        executed = (state.theta, state.tip, state.flange)
+        if safety.on_violation == "hold":
+            if recorder.safe is None:
+                recorder.safe = (recorder.theta_settled.clone(), *self._pose(recorder.theta_settled))
+            hold = incision
+            executed = tuple(torch.where(hold.unsqueeze(-1), old, new) for old, new in zip(recorder.safe, executed, strict=True))
+            recorder.safe = executed
+            flags = flags + hold.int() * HELD
+        elif safety.on_violation == "warn":
+            entering = incision & ~recorder.violating if recorder.violating is not None else incision
+            if bool(entering.any()):
+                warnings.warn(f"step {k}: trial(s) {torch.nonzero(entering).flatten().tolist()} left the incision "
+                              f"(d_perp > {safety.incision_radius * 1e3:g} mm)", stacklevel=3)
+        recorder.violating = incision
+        return executed, flags
+
+    def _pose(self, theta):
+        flange, tip = self.cell.kinematics.tool_points(theta)
+        return tip, flange
 
     def forward(
         self,
@@ -310,10 +454,14 @@ class UnrolledNetwork(nn.Module):
         start_reference: torch.Tensor | None = None,
         observers: Sequence[Observer] = (),
         recorder: Recorder | None = None,
+        lead_in: torch.Tensor | None = None,
     ) -> Rollout:
         """Settle from ``theta_home`` (B, m), then track ``reference`` (T, B, 3) or (T, 3).
 
         ``start_reference`` is x_r(0), the settling target (default: the first reference point).
+        ``lead_in`` (L, B, 3) or (L, 3), the path's points just before its start: settling then aims
+        at lead_in[0] and the controller runs, unrecorded, through lead_in[1:] and x_r(0), so the
+        arm starts the recorded steps already in motion (the predictive robot needs a velocity).
         Pass a :class:`Recorder` to keep the steps done so far if the run is stopped part-way.
         """
         recorder = recorder if recorder is not None else Recorder()
@@ -325,18 +473,23 @@ class UnrolledNetwork(nn.Module):
         batch = theta_home.shape[0]
         if reference.dim() == 2:
             reference = reference.unsqueeze(1).expand(-1, batch, 3)
-        require(
-            reference.shape[1] == batch,
-            ShapeError,
-            f"reference has {reference.shape[1]} trials, theta_home has {batch}",
-        )
+        require(reference.shape[1] == batch, ShapeError, f"reference has {reference.shape[1]} trials, theta_home has {batch}")
         require(bool(torch.isfinite(reference).all()), ConfigError, "reference contains NaN or infinite values")
-        target = reference[0] if start_reference is None else start_reference
+        start = reference[0] if start_reference is None else start_reference
+        if lead_in is not None:
+            lead_in = lead_in.unsqueeze(1).expand(-1, batch, 3) if lead_in.dim() == 2 else lead_in
+            recorder.lead_in = torch.cat([lead_in[1:], start.expand(batch, 3).unsqueeze(0)])
+            target = lead_in[0]
+        else:
+            target = start
         state, report = settle(self.settle_cell, theta_home, target, self.settle_options)
         for observer in observers:
             observer.on_settled(report)
-        recorder.settle, recorder.theta_settled = report, state.theta.clone()
-        state = self.cell.initial_state(state.theta, reference[0])
+        recorder.settle = report
+        state = self.cell.initial_state(state.theta, target)
+        if recorder.lead_in is not None:
+            state = self.run_steps(state, recorder, 0, recorder.lead_in.shape[0], record=False)
+        recorder.theta_settled = state.theta.clone()
         recorder.buffers = self.allocate(reference, theta_home.shape[1])
         self.run_steps(state, recorder, 0, reference.shape[0], observers)
         rollout = recorder.rollout()

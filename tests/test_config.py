@@ -43,7 +43,7 @@ def test_default_config_values():
 )
 def test_groups_compose_and_build(overrides):
     cfg = make(overrides)
-    kin, net, home, reference, start, rcm = build_experiment(cfg)
+    kin, net, home, reference, start, rcm, _ = build_experiment(cfg)
     assert home.shape == (cfg.trials, kin.n_joints)
     assert reference.shape == (cfg.steps, cfg.trials, 3)
     assert reference.dtype == (torch.float32 if cfg.dtype == "float32" else torch.float64)

@@ -1,0 +1,14 @@
+# BAORNN+: still derivative-free (no Jacobian anywhere). Each switch can be turned off on its own:
+#   pairs: 64 antenna pairs per iteration, evaluated as one FK batch (1 = the paper)
+#   adaptive_step: λ_k = s_k sqrt(g_k), s_k grown on success and shrunk on failure
+#   predictive + lead_in_steps: a virtual robot that extrapolates the last step's joint motion,
+#     started "in motion" by running the path's previous points before the recorded steps
+defaults:
+  - controller_schema
+name: baornn_plus
+rcm_weight: 2.5
+iterations_per_step: 10
+pairs: 64
+adaptive_step: true
+predictive: true
+lead_in_steps: 25
