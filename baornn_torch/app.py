@@ -108,14 +108,16 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     reference = trajectory.reference(rcm_point, int(cfg.steps)).unsqueeze(1).expand(-1, int(cfg.trials), 3).contiguous()
     start = trajectory.start(rcm_point)
 
-    cell = build_controller(cfg.controller, kinematics, rcm_point, seed=int(cfg.seed))
+    keep_out = _keep_out(scene)
+    cell = build_controller(cfg.controller, kinematics, rcm_point, seed=int(cfg.seed), keep_out=keep_out)
     if cfg.kinematics.compile:
         require(hasattr(cell, "compile"), ConfigError, f"controller {cfg.controller.name} has no compiled step")
         cell.compile()
     from .cell import BAORNNCell
 
     settle_cell = BAORNNCell.for_settling(
-        kinematics, rcm_point, rcm_weight=cfg.settle.rcm_weight, pairs=cfg.settle.pairs, seed=int(cfg.seed) + 10_000
+        kinematics, rcm_point, rcm_weight=cfg.settle.rcm_weight, pairs=cfg.settle.pairs, seed=int(cfg.seed) + 10_000,
+        keep_out=keep_out,
     )
     options = SettleOptions(
         tracking_tolerance=cfg.settle.tracking_tolerance,
@@ -147,6 +149,26 @@ def build_experiment(cfg: DictConfig) -> Experiment:
         s = torch.arange(-lead_steps, 0, dtype=torch.float64) / int(cfg.steps)
         lead_in = trajectory(s, rcm_point).unsqueeze(1).expand(-1, int(cfg.trials), 3).contiguous()
     return Experiment(kinematics, network, home.expand(int(cfg.trials), -1).clone(), reference, start, rcm_point, lead_in)
+
+
+def _keep_out(scene):
+    if not scene.keep_out:
+        return None
+    from .keepout import KeepOut, make_zone
+
+    zones = []
+    for zone in scene.keep_out:
+        params = {"margin": zone.margin}
+        if zone.include_tool is not None:
+            params["include_tool"] = zone.include_tool
+        if zone.kind == "sphere":
+            require(zone.center is not None and zone.radius is not None, ConfigError, "a sphere keep-out zone needs center and radius")
+            params.update(center=tuple(zone.center), radius=zone.radius)
+        elif zone.kind == "halfspace":
+            require(zone.point is not None and zone.normal is not None, ConfigError, "a halfspace keep-out zone needs point and normal")
+            params.update(point=tuple(zone.point), normal=tuple(zone.normal))
+        zones.append(make_zone(zone.kind, **params))
+    return KeepOut(zones, weight=scene.keep_out_weight)
 
 
 def _in_multirun() -> bool:

@@ -44,6 +44,7 @@ class BAORNNCell(nn.Module):
             settling phase uses it, since the hard boundary κ = 1 can trap the tip at the incision).
         predictive: BAORNN+'s predictive virtual robot. At each new control step the unrolled network
             offers :meth:`predict` the last step's joint motion, extrapolated.
+        keep_out: a :class:`~baornn_torch.keepout.KeepOut` whose penalty on the arm's links joins g.
         seed: seed of the direction generator; the same seed gives bit-identical runs.
     """
 
@@ -63,6 +64,7 @@ class BAORNNCell(nn.Module):
         insertion_weight: float = 10.0,
         kappa_mode: str = "strict",
         predictive: bool = False,
+        keep_out: nn.Module | None = None,
         seed: int = 0,
     ) -> None:
         super().__init__()
@@ -108,20 +110,25 @@ class BAORNNCell(nn.Module):
         self.packing = Packing(kinematics.n_joints)
         self.directions = RandomDirections(kinematics.n_joints, seed)
         self.projection = Projection(kinematics, self.packing)
-        self.virtual_robots = VirtualManipulator(kinematics)
+        self.virtual_robots = VirtualManipulator(kinematics, keep_out)
         self.objective = ObjectiveNeuron(rcm_point, rcm_weight, insertion_weight, kinematics.tool_length)
         self.if_gate = IfGate(self.packing)
         self._compiled_step = None
         self._compiled_ok = False  # the compiled step has run once (later failures are real errors)
 
     @classmethod
-    def for_settling(cls, kinematics: Kinematics, rcm_point, rcm_weight: float = 2.5, pairs: int = 8, seed: int = 1) -> BAORNNCell:
+    def for_settling(
+        cls, kinematics: Kinematics, rcm_point, rcm_weight: float = 2.5, pairs: int = 8, seed: int = 1, keep_out=None
+    ) -> BAORNNCell:
         """The insertion cell: BAORNN with 8 antenna pairs, an adaptive step and κ as a penalty.
 
         Settling is not the experiment: it only has to find a valid start (tip at x_r(0), tool through
         the incision) quickly and reliably, from any home pose, whatever Λ the experiment then uses.
         """
-        return cls(kinematics, rcm_point, rcm_weight=rcm_weight, pairs=pairs, adaptive_step=True, kappa_mode="penalty", seed=seed)
+        return cls(
+            kinematics, rcm_point, rcm_weight=rcm_weight, pairs=pairs, adaptive_step=True, kappa_mode="penalty",
+            keep_out=keep_out, seed=seed,
+        )
 
     @property
     def rcm_point(self) -> torch.Tensor:
@@ -140,9 +147,9 @@ class BAORNNCell(nn.Module):
         """The state at θ_0 (B, m), with g_0 evaluated against ``x_ref`` (B, 3) or (3,)."""
         self.kinematics.check_joints(theta)
         self._check_reference(x_ref, theta.shape[0])
-        flange, tip = self.kinematics.tool_points(theta)
-        g = self.objective(flange, tip, x_ref).g
-        return CellState(theta=theta, g=g, tip=tip, flange=flange, scale=torch.ones_like(g))
+        flange, tip, penalty = (t[0] for t in self.virtual_robots(theta.unsqueeze(0)))
+        g = self.objective(flange, tip, x_ref).g + penalty
+        return CellState(theta=theta, g=g, tip=tip, flange=flange, scale=torch.ones_like(g), penalty=penalty)
 
     def _check_reference(self, x_ref: torch.Tensor, batch: int) -> None:
         # Plain ifs: the messages are only built when something is wrong (this runs every iteration).
@@ -159,7 +166,7 @@ class BAORNNCell(nn.Module):
     def check_state(self, state: CellState) -> None:
         self.kinematics.check_joints(state.theta)
         batch = state.theta.shape[0]
-        for name in ("g", "scale", "tip", "flange"):
+        for name in ("g", "scale", "penalty", "tip", "flange"):
             value = getattr(state, name)
             shape = (batch, 3) if name in ("tip", "flange") else (batch,)
             if value.shape != shape:
@@ -211,13 +218,17 @@ class BAORNNCell(nn.Module):
         the limits hold. Returns the state and which trials took the prediction (B,).
         """
         pk = self.packing
-        row_k = pk.pack(state.theta, state.flange, state.tip, self.objective(state.flange, state.tip, x_ref))
+        row_k = pk.pack(state.theta, state.flange, state.tip, self.objective(state.flange, state.tip, x_ref), state.penalty)
         strict = kappa_admissible(row_k[:, pk.kappa]) & (self.kappa_mode == "strict")
         guess = self.projection.clamp((state.theta + velocity).unsqueeze(0), bounds)
-        flange, tip = self.virtual_robots(guess)
-        row = self.projection(pk.pack(guess, flange, tip, self.objective(flange, tip, x_ref)), row_k, strict)[0]
+        flange, tip, penalty = self.virtual_robots(guess)
+        row = self.projection(pk.pack(guess, flange, tip, self.objective(flange, tip, x_ref), penalty), row_k, strict)[0]
         row, accepted = self.if_gate(row, row_k)
-        return CellState(theta=row[:, : pk.m], g=row[:, pk.g], tip=row[:, pk.tip], flange=row[:, pk.flange], scale=state.scale), accepted
+        return self._unpack(row, state.scale), accepted
+
+    def _unpack(self, row: torch.Tensor, scale: torch.Tensor) -> CellState:
+        pk = self.packing
+        return CellState(theta=row[:, : pk.m], g=row[:, pk.g], tip=row[:, pk.tip], flange=row[:, pk.flange], scale=scale, penalty=row[:, pk.penalty])
 
     def compile(self, **options) -> BAORNNCell:
         """Run the iteration through ``torch.compile(fullgraph=True)`` from now on (random draws stay eager).
@@ -241,7 +252,7 @@ class BAORNNCell(nn.Module):
         theta_k = state.theta
         batch = theta_k.shape[0]
         # g_k against the current reference: the reference moves between control steps (eq. 15).
-        row_k = pk.pack(theta_k, state.flange, state.tip, self.objective(state.flange, state.tip, x_ref))
+        row_k = pk.pack(theta_k, state.flange, state.tip, self.objective(state.flange, state.tip, x_ref), state.penalty)
         g_k = row_k[:, pk.g]
         # Once the tool is through the incision, eq. 19 applies as written.
         strict = kappa_admissible(row_k[:, pk.kappa]) & (self.kappa_mode == "strict")
@@ -250,8 +261,8 @@ class BAORNNCell(nn.Module):
         lam = (self.antenna_gain * state.scale) * torch.sqrt(g_k)
         offset = lam[:, None] * b
         antennae = self.projection.clamp(torch.cat([theta_k + offset, theta_k - offset]), bounds)  # (2P, B, m)
-        flange, tip = self.virtual_robots(antennae)
-        rows = self.projection(pk.pack(antennae, flange, tip, self.objective(flange, tip, x_ref)), row_k, strict)
+        flange, tip, penalty = self.virtual_robots(antennae)
+        rows = self.projection(pk.pack(antennae, flange, tip, self.objective(flange, tip, x_ref), penalty), row_k, strict)
         left, right = rows[: self.pairs], rows[self.pairs :]  # (P, B, D) each
         g_left, g_right = left[..., pk.g], right[..., pk.g]  # eq. 20
 
@@ -264,8 +275,8 @@ class BAORNNCell(nn.Module):
             # δ ≠ λ: the step of eq. 21 needs the third virtual robot and objective neuron.
             sign = torch.sign(g_left - g_right).unsqueeze(-1)
             moved = self.projection.clamp(theta_k - (self.step_gain * lam)[:, None] * sign * b, bounds)  # (P, B, m)
-            flange, tip = self.virtual_robots(moved)
-            steps = self.projection(pk.pack(moved, flange, tip, self.objective(flange, tip, x_ref)), row_k, strict)
+            flange, tip, penalty = self.virtual_robots(moved)
+            steps = self.projection(pk.pack(moved, flange, tip, self.objective(flange, tip, x_ref), penalty), row_k, strict)
 
         if self.pairs == 1:
             step, pair_left, pair_right = steps[0], g_left[0], g_right[0]
@@ -287,5 +298,4 @@ class BAORNNCell(nn.Module):
         scale = state.scale
         if self.adaptive_step:
             scale = (scale * torch.where(accepted, self.step_expand, self.step_shrink)).clamp(self.scale_min, self.scale_max)
-        new_state = CellState(theta=row[:, : pk.m], g=row[:, pk.g], tip=row[:, pk.tip], flange=row[:, pk.flange], scale=scale)
-        return new_state, info
+        return self._unpack(row, scale), info

@@ -24,12 +24,25 @@ class RobotConfig:
 
 
 @dataclass
+class KeepOutConfig:
+    kind: str = "sphere"  # sphere | halfspace
+    center: list[float] | None = None  # sphere centre [m]
+    radius: float | None = None  # sphere radius [m]
+    point: list[float] | None = None  # a point on the half-space's boundary plane [m]
+    normal: list[float] | None = None  # normal towards the allowed side
+    margin: float = 0.01  # [m]: the (soft) penalty starts this far out, so links stay clear of the zone itself
+    include_tool: bool | None = None  # default: spheres yes, half-spaces no (only the tool may cross a body surface)
+
+
+@dataclass
 class SceneConfig:
     name: str = "default"
     rcm_point: list[float] = field(default_factory=lambda: [0.55, 0.0, 0.35])  # P_rcm in the base frame [m]
     tip_length: float = 0.30  # tool length L beyond the flange [m]
     incision_radius: float = 0.005  # [m]
     home: list[float] | None = None  # home pose override [rad]; default: the robot's home
+    keep_out: list[KeepOutConfig] = field(default_factory=list)  # zones the arm's links must avoid
+    keep_out_weight: float = 100.0  # weight of the squared penetration in g
 
 
 @dataclass

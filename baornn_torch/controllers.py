@@ -10,7 +10,7 @@ from .kinematics import Kinematics
 BAORNN_FAMILY = ("baornn", "baornn_plus")
 
 
-def build_controller(cfg, kinematics: Kinematics, rcm_point, seed: int):
+def build_controller(cfg, kinematics: Kinematics, rcm_point, seed: int, keep_out=None):
     """A cell for ``cfg.name``: ``baornn`` (the paper), ``baornn_plus``, ``jmpi`` or ``rcm_jacobian``."""
     name = cfg.name
     require(
@@ -18,10 +18,17 @@ def build_controller(cfg, kinematics: Kinematics, rcm_point, seed: int):
         ConfigError,
         f"controller.name must be one of {sorted(CONTROLLERS)}, got {name!r}",
     )
+    require(
+        keep_out is None or name in BAORNN_FAMILY,
+        ConfigError,
+        f"keep-out zones need a BAORNN-family controller (they enter g), not {name!r}",
+    )
+    if name in BAORNN_FAMILY:
+        return _baornn(cfg, kinematics, rcm_point, seed, keep_out)
     return CONTROLLERS[name](cfg, kinematics, rcm_point, seed)
 
 
-def _baornn(cfg, kinematics, rcm_point, seed):
+def _baornn(cfg, kinematics, rcm_point, seed, keep_out=None):
     return BAORNNCell(
         kinematics,
         rcm_point,
@@ -36,6 +43,7 @@ def _baornn(cfg, kinematics, rcm_point, seed):
         scale_max=cfg.scale_max,
         insertion_weight=cfg.insertion_weight,
         predictive=cfg.predictive,
+        keep_out=keep_out,
         seed=seed,
     )
 

@@ -303,6 +303,11 @@ class Kinematics(nn.Module):
             cols[a], cols[b] = ca * cos[j] + cb * s_j, cb * cos[j] - ca * s_j  # R Rot_axis(θ)
         return cols, pos
 
+    def link_points(self, q: torch.Tensor) -> torch.Tensor:
+        """The arm as a polyline (B, m + 2, 3): joint origins P_1..P_m, then the flange, then the tip."""
+        pose = self(q)
+        return torch.cat([pose.joints, pose.flange.unsqueeze(1), pose.tip.unsqueeze(1)], dim=1)
+
     def tool_points(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Flange and tip (B, 3) each: the two points the objective needs, with the least work."""
         if self.backend == "fused" and self._structured is not None:

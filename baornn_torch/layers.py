@@ -31,11 +31,12 @@ class Packing:
         self.m = m
         self.tip = slice(m, m + 3)
         self.flange = slice(m + 3, m + 6)
-        self.g, self.tracking_sq, self.d_perp_sq, self.kappa = m + 6, m + 7, m + 8, m + 9
-        self.width = m + 10
+        self.g, self.tracking_sq, self.d_perp_sq, self.kappa, self.penalty = m + 6, m + 7, m + 8, m + 9, m + 10
+        self.width = m + 11
 
-    def pack(self, theta: torch.Tensor, flange: torch.Tensor, tip: torch.Tensor, ev: Evaluation) -> torch.Tensor:
-        scalars = torch.stack([ev.g, ev.tracking_sq, ev.d_perp_sq, ev.kappa], dim=-1)
+    def pack(self, theta, flange, tip, ev: Evaluation, penalty: torch.Tensor) -> torch.Tensor:
+        """Rows (..., D); g here includes the keep-out ``penalty`` (...,)."""
+        scalars = torch.stack([ev.g + penalty, ev.tracking_sq, ev.d_perp_sq, ev.kappa, penalty], dim=-1)
         return torch.cat([theta, tip, flange, scalars], dim=-1)
 
 
@@ -113,17 +114,26 @@ class Projection(nn.Module):
 class VirtualManipulator(nn.Module):
     """Virtual-manipulator neurons: f(θ) of N stacked candidates (N, B, m) in one FK pass.
 
-    Returns the flange and tip, (N, B, 3) each: the two points of the tool line.
+    Returns the flange and tip, (N, B, 3) each (the two points of the tool line), and the keep-out
+    penalty (N, B) of the whole arm when keep-out zones are set (zeros otherwise).
     """
 
-    def __init__(self, kinematics: Kinematics) -> None:
+    def __init__(self, kinematics: Kinematics, keep_out: nn.Module | None = None) -> None:
         super().__init__()
         self.kinematics = kinematics
+        self.keep_out = keep_out
 
-    def forward(self, thetas: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, thetas: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         n, b, m = thetas.shape
-        flange, tip = self.kinematics.tool_points(thetas.reshape(n * b, m))
-        return flange.reshape(n, b, 3), tip.reshape(n, b, 3)
+        flat = thetas.reshape(n * b, m)
+        if self.keep_out is None:
+            flange, tip = self.kinematics.tool_points(flat)
+            penalty = torch.zeros(n, b, dtype=thetas.dtype, device=thetas.device)
+        else:
+            points = self.kinematics.link_points(flat)
+            flange, tip = points[:, -2], points[:, -1]
+            penalty = self.keep_out(points)[0].reshape(n, b)
+        return flange.reshape(n, b, 3), tip.reshape(n, b, 3), penalty
 
 
 class ObjectiveNeuron(nn.Module):

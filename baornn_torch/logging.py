@@ -109,6 +109,7 @@ def to_numpy(rollout: Rollout) -> dict:
     arrays["theta_settled"] = rollout.theta_settled.detach().cpu().numpy()
     arrays["rcm_weight"] = rollout.rcm_weight.detach().cpu().numpy()
     arrays["safety_flags"] = rollout.safety_flags.detach().cpu().numpy()
+    arrays["clearance"] = rollout.clearance.detach().cpu().numpy()
     arrays["steps_done"] = torch.tensor(rollout.steps_done).numpy()
     arrays["settled"] = rollout.settle.settled.cpu().numpy()
     arrays["settle_iterations"] = rollout.settle.iterations.cpu().numpy()

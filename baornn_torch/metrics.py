@@ -69,6 +69,9 @@ def compute_metrics(
         "lost_tracking_flags": int((flags & 4 > 0).sum()),
         "held_steps": int((flags & 8 > 0).sum()),
     }
+    if steps and bool(torch.isfinite(r.clearance).any()):
+        metrics["min_clearance_mm"] = _finite(float(r.clearance.min()) * MM)
+        metrics["clearance_violation_steps"] = int((r.clearance < 0).sum())
     metrics["rcm_weight_final"] = [_finite(v) for v in r.rcm_weight[-1].tolist()] if steps else None
     metrics["settle"] = {
         "settled_trials": int(settled.sum()),

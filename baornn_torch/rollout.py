@@ -78,6 +78,7 @@ class Rollout(NamedTuple):
     acceptance: torch.Tensor  # (T, B)
     rcm_weight: torch.Tensor  # (T, B) Λ in force at each step (changes only under adaptive Λ)
     safety_flags: torch.Tensor  # (T, B) int bits: 1 incision, 2 limit proximity, 4 lost tracking, 8 held
+    clearance: torch.Tensor  # (T, B) min clearance from the keep-out zones [m] (inf without zones)
     settle: SettleReport
     theta_settled: torch.Tensor  # (B, m) the pose the trajectory started from
     steps_done: int
@@ -89,7 +90,7 @@ class Rollout(NamedTuple):
 
 
 _STACKED = ("theta", "tip", "flange", "reference", "tracking_error", "d_perp", "kappa", "g", "acceptance")
-_ALL_STACKED = _STACKED + ("rcm_weight", "safety_flags")
+_ALL_STACKED = _STACKED + ("rcm_weight", "safety_flags", "clearance")
 
 
 class Observer:
@@ -220,6 +221,7 @@ class Recorder:
             return None
         stacked = {name: self.buffers[name] for name in _STACKED}
         return Rollout(**stacked, rcm_weight=self.buffers["rcm_weight"], safety_flags=self.buffers["safety_flags"],
+                       clearance=self.buffers["clearance"],
                        settle=self.settle, theta_settled=self.theta_settled, steps_done=self.steps_done)
 
 
@@ -236,10 +238,10 @@ class RCMWeightSchedule:
     initial: float = 1.0
     minimum: float = 0.5
     maximum: float = 100.0
-    raise_at: float = 0.3
-    relax_at: float = 0.05
-    raise_factor: float = 1.5
-    relax_factor: float = 0.98
+    raise_at: float = 0.5
+    relax_at: float = 0.25
+    raise_factor: float = 1.25
+    relax_factor: float = 0.97
 
     def __post_init__(self) -> None:
         require(
@@ -347,6 +349,7 @@ class UnrolledNetwork(nn.Module):
             "acceptance": empty(steps, batch),
             "rcm_weight": empty(steps, batch),
             "safety_flags": torch.zeros(steps, batch, dtype=torch.int32, device=like.device),
+            "clearance": torch.full((steps, batch), float("inf"), dtype=like.dtype, device=like.device),
         }
 
     def _velocity_box(self, theta: torch.Tensor):
@@ -404,6 +407,9 @@ class UnrolledNetwork(nn.Module):
             buffers["rcm_weight"][k] = weight.expand_as(geom.g)
             if flags is not None:
                 buffers["safety_flags"][k] = flags
+            keep_out = getattr(getattr(self.cell, "virtual_robots", None), "keep_out", None)
+            if keep_out is not None:  # clearance of the executed pose from the keep-out zones
+                buffers["clearance"][k] = keep_out(self.cell.kinematics.link_points(theta))[1]
             recorder.steps_done, recorder.state = k + 1, state
             for observer in observers:
                 observer.on_step(step_record)
@@ -447,22 +453,10 @@ class UnrolledNetwork(nn.Module):
         flange, tip = self.cell.kinematics.tool_points(theta)
         return tip, flange
 
-    def forward(
-        self,
-        theta_home: torch.Tensor,
-        reference: torch.Tensor,
-        start_reference: torch.Tensor | None = None,
-        observers: Sequence[Observer] = (),
-        recorder: Recorder | None = None,
-        lead_in: torch.Tensor | None = None,
-    ) -> Rollout:
-        """Settle from ``theta_home`` (B, m), then track ``reference`` (T, B, 3) or (T, 3).
+    def prepare(self, theta_home, reference, start_reference=None, observers=(), recorder=None, lead_in=None):
+        """Validate, settle and lead in: → (the state to start the recorded steps from, reference (T, B, 3)).
 
-        ``start_reference`` is x_r(0), the settling target (default: the first reference point).
-        ``lead_in`` (L, B, 3) or (L, 3), the path's points just before its start: settling then aims
-        at lead_in[0] and the controller runs, unrecorded, through lead_in[1:] and x_r(0), so the
-        arm starts the recorded steps already in motion (the predictive robot needs a velocity).
-        Pass a :class:`Recorder` to keep the steps done so far if the run is stopped part-way.
+        Fills ``recorder`` (settle report, settled pose, motion so far, allocated buffers).
         """
         recorder = recorder if recorder is not None else Recorder()
         require(
@@ -491,6 +485,28 @@ class UnrolledNetwork(nn.Module):
             state = self.run_steps(state, recorder, 0, recorder.lead_in.shape[0], record=False)
         recorder.theta_settled = state.theta.clone()
         recorder.buffers = self.allocate(reference, theta_home.shape[1])
+        recorder.state = state
+        return state, reference
+
+    def forward(
+        self,
+        theta_home: torch.Tensor,
+        reference: torch.Tensor,
+        start_reference: torch.Tensor | None = None,
+        observers: Sequence[Observer] = (),
+        recorder: Recorder | None = None,
+        lead_in: torch.Tensor | None = None,
+    ) -> Rollout:
+        """Settle from ``theta_home`` (B, m), then track ``reference`` (T, B, 3) or (T, 3).
+
+        ``start_reference`` is x_r(0), the settling target (default: the first reference point).
+        ``lead_in`` (L, B, 3) or (L, 3), the path's points just before its start: settling then aims
+        at lead_in[0] and the controller runs, unrecorded, through lead_in[1:] and x_r(0), so the
+        arm starts the recorded steps already in motion (the predictive robot needs a velocity).
+        Pass a :class:`Recorder` to keep the steps done so far if the run is stopped part-way.
+        """
+        recorder = recorder if recorder is not None else Recorder()
+        state, reference = self.prepare(theta_home, reference, start_reference, observers, recorder, lead_in)
         self.run_steps(state, recorder, 0, reference.shape[0], observers)
         rollout = recorder.rollout()
         for observer in observers:

@@ -19,6 +19,7 @@ class CellState(NamedTuple):
     tip: torch.Tensor  # (B, 3) f(θ_k), the tool tip [m]
     flange: torch.Tensor  # (B, 3) the flange, where the tool starts [m]
     scale: torch.Tensor  # (B,) step scale s_k in λ_k = c_λ s_k sqrt(g_k); stays 1 in the paper's mode
+    penalty: torch.Tensor  # (B,) keep-out penalty of θ_k (part of g_k; independent of the reference); 0 without zones
 
     def detach(self) -> CellState:
         return CellState(*(t.detach() for t in self))

@@ -138,62 +138,105 @@ def tick_table(backends, pairs_list, ticks, iterations=5, compiled_options=(Fals
     return rows
 
 
-def accuracy_table(steps, seeds, baornn_iterations) -> list[dict]:
-    rows = []
-    kin = build_kinematics("urdf/iiwa14.urdf", backend="fused")
-    rcm = torch.tensor(RCM, dtype=torch.float64)
-    home = torch.tensor(HOME, dtype=torch.float64).repeat(seeds, 1)
-    configs = []
+#: Scenes besides the default: (name, P_rcm, tool length, circle radius, line half-extent scale).
+OTHER_SCENES = [
+    ("rcm(0.50,0.10,0.30) tool 0.25 r 0.02", (0.50, 0.10, 0.30), 0.25, 0.02, 0.5),
+    ("rcm(0.60,-0.10,0.40) tool 0.35 r 0.04", (0.60, -0.10, 0.40), 0.35, 0.04, 1.25),
+]
+PLUS = dict(pairs=64, adaptive_step=True, predictive=True, lead_in=25, iterations=10)
+
+
+def _specs(quick: bool, tiny: bool, baornn_iterations) -> list[dict]:
+    specs = []
     for trajectory in ("circle", "line"):
         for weight in (0.0, PAPER_WEIGHT[trajectory]):
             for k in baornn_iterations:
-                configs.append(("baornn", trajectory, weight, k))
-        configs.append(("jmpi", trajectory, 0.0, 1))
-        configs.append(("rcm_jacobian", trajectory, 0.0, 1))
-    for name, trajectory, weight, k in configs:
-        path = Circle() if trajectory == "circle" else Line()
-        if name == "baornn":
-            cell = BAORNNCell(kin, rcm, rcm_weight=weight, seed=0)
-        elif name == "jmpi":
-            cell = JacobianPseudoInverse(kin, rcm, damping=1e-6)
-        else:
-            cell = ExtendedJacobianRCM(kin, rcm, damping=1e-6)
-        net = UnrolledNetwork(cell, iterations_per_step=k)
-        net.settle_cell.directions.reseed(1)
-        # settle once outside the timing, then time the tracking loop alone
-        from baornn_torch.rollout import Recorder, settle
+                specs.append(dict(controller="baornn", trajectory=trajectory, rcm_weight=weight, iterations=k))
+        specs.append(dict(controller="jmpi", trajectory=trajectory, iterations=1))
+        specs.append(dict(controller="rcm_jacobian", trajectory=trajectory, iterations=1))
+        plus = dict(controller="baornn_plus", trajectory=trajectory, rcm_weight=2.5, **PLUS)
+        if tiny:
+            specs.append({**plus, "pairs": 4, "iterations": 2, "lead_in": 2})
+            continue
+        specs.append(plus)
+        if not quick:
+            specs += [  # what each switch buys: turn one off at a time
+                {**plus, "pairs": 1, "variant": "pairs=1"},
+                {**plus, "adaptive_step": False, "variant": "adaptive_step off"},
+                {**plus, "predictive": False, "lead_in": 0, "variant": "predictive off"},
+                # smaller budgets that fit the real-time tick
+                {**plus, "pairs": 8, "iterations": 5, "variant": "P=8 K=5"},
+                {**plus, "pairs": 16, "iterations": 5, "variant": "P=16 K=5"},
+            ]
+            for name, rcm, tool, radius, scale in OTHER_SCENES:
+                specs.append({**plus, "scene": name, "rcm": rcm, "tool": tool, "radius": radius, "line_scale": scale})
+    return specs
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            settled, report = settle(net.settle_cell, home, path.start(rcm), net.settle_options)
-        reference = path.reference(rcm, steps).unsqueeze(1).expand(-1, seeds, 3)
-        recorder = Recorder()
-        recorder.buffers = net.allocate(reference, kin.n_joints)
-        state = cell.initial_state(settled.theta, reference[0])
-        t = time.perf_counter()
-        with torch.inference_mode():
-            net.run_steps(state, recorder, 0, steps)
-        wall = time.perf_counter() - t
-        track, dperp = recorder.buffers["tracking_error"], recorder.buffers["d_perp"]
-        row = {
-            "controller": name, "trajectory": trajectory, "rcm_weight": weight, "iterations_per_step": k,
-            "seeds": seeds, "steps": steps,
-            "tracking_rms_mm": float(track.square().mean().sqrt()) * 1e3, "tracking_max_mm": float(track.max()) * 1e3,
-            "rcm_rms_mm": float(dperp.square().mean().sqrt()) * 1e3, "rcm_max_mm": float(dperp.max()) * 1e3,
-            "incision_violation_steps": int((dperp > 0.005).sum()), "us_per_step": wall / steps * 1e6,
-            "settled_trials": int(report.settled.sum()),
-        }
+
+def _run_spec(spec: dict, steps: int, seeds: int) -> dict:
+    from baornn_torch.rollout import Recorder
+
+    rcm = torch.tensor(spec.get("rcm", RCM), dtype=torch.float64)
+    kin = build_kinematics("urdf/iiwa14.urdf", backend="fused", tool_length=spec.get("tool", 0.30))
+    home = torch.tensor(HOME, dtype=torch.float64).repeat(seeds, 1)
+    if spec["trajectory"] == "circle":
+        path = Circle(radius=spec.get("radius", 0.03))
+    else:
+        c = spec.get("line_scale", 1.0)
+        path = Line(start_offset=(-0.04 * c, -0.03 * c, -0.10), end_offset=(0.04 * c, 0.03 * c, -0.10))
+    name = spec["controller"]
+    if name in ("baornn", "baornn_plus"):
+        cell = BAORNNCell(kin, rcm, rcm_weight=spec.get("rcm_weight", 0.0), pairs=spec.get("pairs", 1),
+                          adaptive_step=spec.get("adaptive_step", False), predictive=spec.get("predictive", False), seed=0)
+    elif name == "jmpi":
+        cell = JacobianPseudoInverse(kin, rcm, damping=1e-6)
+    else:
+        cell = ExtendedJacobianRCM(kin, rcm, damping=1e-6)
+    net = UnrolledNetwork(cell, iterations_per_step=spec["iterations"])
+    lead = spec.get("lead_in", 0)
+    lead_in = path(torch.arange(-lead, 0, dtype=torch.float64) / steps, rcm) if lead else None
+    reference = path.reference(rcm, steps).unsqueeze(1).expand(-1, seeds, 3)
+    # settle and lead in outside the timing, then time the recorded tracking loop alone
+    recorder = Recorder()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        state, reference = net.prepare(home, reference, path.start(rcm), recorder=recorder, lead_in=lead_in)
+    t = time.perf_counter()
+    with torch.inference_mode():
+        net.run_steps(state, recorder, 0, steps)
+    wall = time.perf_counter() - t
+    track, dperp = recorder.buffers["tracking_error"], recorder.buffers["d_perp"]
+    return {
+        "controller": name, "variant": spec.get("variant", ""), "scene": spec.get("scene", "default"),
+        "trajectory": spec["trajectory"], "rcm_weight": spec.get("rcm_weight", 0.0), "iterations_per_step": spec["iterations"],
+        "pairs": spec.get("pairs", 1), "seeds": seeds, "steps": steps,
+        "tracking_rms_mm": float(track.square().mean().sqrt()) * 1e3, "tracking_max_mm": float(track.max()) * 1e3,
+        "rcm_rms_mm": float(dperp.square().mean().sqrt()) * 1e3, "rcm_max_mm": float(dperp.max()) * 1e3,
+        "incision_violation_steps": int((dperp > 0.005).sum()), "us_per_step": wall / steps * 1e6,
+        "settled_trials": int(recorder.settle.settled.sum()),
+    }
+
+
+def accuracy_table(steps, seeds, baornn_iterations, quick=False, tiny=False, plus_seeds=None) -> list[dict]:
+    rows = []
+    for spec in _specs(quick, tiny, baornn_iterations):
+        n = plus_seeds if (plus_seeds and spec["controller"] == "baornn_plus") else seeds
+        plus_steps = steps if tiny else 1000  # BAORNN+'s targets are stated at 1000 steps per path
+        row = _run_spec(spec, plus_steps if spec["controller"] == "baornn_plus" else steps, n)
         rows.append(row)
-        print(f"acc   {name:12s} {trajectory:6s} L={weight:3.1f} K={k:2d}: track rms {row['tracking_rms_mm']:.4f} max {row['tracking_max_mm']:.4f} | rcm rms {row['rcm_rms_mm']:.4f} max {row['rcm_max_mm']:.4f} mm | {row['us_per_step']:.0f} us/step", flush=True)
+        label = f"{row['controller']}{'[' + row['variant'] + ']' if row['variant'] else ''}"
+        print(f"acc   {label:32s} {row['scene'][:14]:14s} {row['trajectory']:6s} L={row['rcm_weight']:3.1f} K={row['iterations_per_step']:2d}: "
+              f"track rms {row['tracking_rms_mm']:.4f} max {row['tracking_max_mm']:.4f} | rcm rms {row['rcm_rms_mm']:.4f} max {row['rcm_max_mm']:.4f} mm | "
+              f"{row['us_per_step']:.0f} us/step", flush=True)
     return rows
 
 
 def markdown(result: dict) -> str:
     m = result["machine"]
     out = [f"# baornn_torch benchmark, {result['date']}", "", f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, quick={result['quick']}", ""]
-    out += ["## Accuracy (default scene, mm)", "", "| controller | path | Λ | K | seeds | steps | tracking RMS | tracking max | RCM RMS | RCM max | incision viol. | µs/step |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    out += ["## Accuracy (mm)", "", "| controller | variant | scene | path | Λ | K | P | seeds | steps | tracking RMS | tracking max | RCM RMS | RCM max | incision viol. | µs/step |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["accuracy"]:
-        out.append(f"| {r['controller']} | {r['trajectory']} | {r['rcm_weight']:g} | {r['iterations_per_step']} | {r['seeds']} | {r['steps']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {r['us_per_step']:.0f} |")
+        out.append(f"| {r['controller']} | {r['variant']} | {r['scene']} | {r['trajectory']} | {r['rcm_weight']:g} | {r['iterations_per_step']} | {r['pairs']} | {r['seeds']} | {r['steps']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {r['us_per_step']:.0f} |")
     out += ["", "## Speed of one BAORNN iteration (paper mode)", "", "| backend | compiled | dtype | batch | µs/iteration | trial-iterations/s | FK µs | overhead |", "|---|---|---|---|---|---|---|---|"]
     for r in result["speed"]:
         out.append(f"| {r['backend']} | {r['compiled']} | {r['dtype']} | {r['batch']} | {r['us_per_iteration']:.1f} | {r['trial_iterations_per_s']:.3g} | {r['fk_us']:.1f} | {r['overhead_ratio']:.2f} |")
@@ -216,7 +259,7 @@ def main(argv=None) -> int:
     elif args.quick:
         sizes = dict(batches=(1, 64, 1024, 4096), repeats=3, dtypes=("float32", "float64"), compiled_batches=(), ticks=300, pairs=(1, 8, 64), tick_compiled=(False, True), steps=200, seeds=2, ks=(5,))
     else:
-        sizes = dict(batches=(1, 64, 1024, 4096), repeats=5, dtypes=("float32", "float64"), compiled_batches=(1, 1024, 4096), ticks=2000, pairs=(1, 8, 64), tick_compiled=(False, True), steps=1000, seeds=4, ks=(5, 20, 30))
+        sizes = dict(batches=(1, 64, 1024, 4096), repeats=5, dtypes=("float32", "float64"), compiled_batches=(1, 1024, 4096), ticks=2000, pairs=(1, 8, 64), tick_compiled=(False, True), steps=1000, seeds=4, ks=(5, 20, 30), plus_seeds=8)
     started = time.perf_counter()
     result = {"date": dt.datetime.now().isoformat(timespec="seconds"), "quick": bool(args.quick or args.tiny), "machine": machine(), "accuracy": [], "speed": [], "tick": []}
     if "speed" not in args.skip:
@@ -224,7 +267,8 @@ def main(argv=None) -> int:
     if "tick" not in args.skip:
         result["tick"] = tick_table(("pk", "fused"), sizes["pairs"], sizes["ticks"], compiled_options=sizes["tick_compiled"])
     if "accuracy" not in args.skip:
-        result["accuracy"] = accuracy_table(sizes["steps"], sizes["seeds"], sizes["ks"])
+        result["accuracy"] = accuracy_table(sizes["steps"], sizes["seeds"], sizes["ks"], quick=args.quick, tiny=args.tiny,
+                                            plus_seeds=sizes.get("plus_seeds"))
     result["wall_s"] = time.perf_counter() - started
     if args.out is not None:
         write_json(args.out, result)

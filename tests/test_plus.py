@@ -1,0 +1,134 @@
+"""BAORNN+ and the paper's future work: switches, Theorem 1 per switch, keep-out, velocity limits, adaptive Λ."""
+
+import warnings
+
+import pytest
+import torch
+
+from baornn_torch.cell import BAORNNCell
+from baornn_torch.keepout import HalfSpace, KeepOut, Sphere
+from baornn_torch.objective import evaluate
+from baornn_torch.rollout import RCMWeightSchedule, UnrolledNetwork
+from baornn_torch.trajectories import Circle
+
+from .conftest import RCM_POINT, READY, f64
+
+RCM = f64(*RCM_POINT)
+X_REF = f64(0.58, 0.02, 0.24)
+
+
+def algorithm1(kin, theta, x_ref, rcm_weight, directions):
+    """A direct transcription of Algorithm 1 (eq. 17-24), one trial at a time, for comparison."""
+    def g_of(q):
+        pose = kin(q[None])
+        ev = evaluate(pose.flange[0], pose.tip[0], x_ref, RCM, rcm_weight)
+        return ev.g, ev.kappa
+
+    def project(q, theta_k):  # eq. 19
+        q = kin.clamp(q[None])[0]
+        _, kappa = g_of(q)
+        return q if 0 <= kappa <= 1 else theta_k
+
+    g_k, _ = g_of(theta)
+    for b in directions:
+        lam = torch.sqrt(g_k)  # λ_k = sqrt(g_k), δ = λ
+        left, right = project(theta + lam * b, theta), project(theta - lam * b, theta)  # eq. 17-19
+        g_left, g_right = g_of(left)[0], g_of(right)[0]  # eq. 20
+        candidate = project(theta - lam * torch.sign(g_left - g_right) * b, theta)  # eq. 21
+        g_new, _ = g_of(candidate)  # eq. 22
+        if g_new < g_k:  # eq. 23-24
+            theta, g_k = candidate, g_new
+    return theta, g_k
+
+
+def test_all_switches_off_is_the_papers_algorithm(iiwa):
+    cell = BAORNNCell(iiwa, RCM, rcm_weight=2.5, pairs=1, adaptive_step=False, predictive=False, seed=12)
+    theta0 = f64(*READY).repeat(3, 1)
+    state = cell.initial_state(theta0, X_REF)
+    draws = []
+    for _ in range(60):
+        b = cell.directions(1, 3, torch.float64)
+        draws.append(b[0])
+        state, _ = cell(state, X_REF, directions=b)
+    for trial in range(3):
+        theta, g = algorithm1(iiwa, theta0[trial], X_REF, 2.5, [d[trial] for d in draws])
+        torch.testing.assert_close(state.theta[trial], theta, atol=1e-12, rtol=0)
+        torch.testing.assert_close(state.g[trial], g, atol=1e-15, rtol=0)
+
+
+@pytest.mark.parametrize("switch", [dict(pairs=16), dict(adaptive_step=True), dict(predictive=True)])
+def test_each_switch_keeps_theorem1_and_limits(iiwa, switch):
+    cell = BAORNNCell(iiwa, RCM, rcm_weight=2.5, seed=5, **switch)
+    gen = torch.Generator().manual_seed(2)
+    state = cell.initial_state(iiwa.clamp(f64(*READY) + 0.3 * torch.randn(8, 7, generator=gen, dtype=torch.float64)), X_REF)
+    g_prev = state.g
+    for i in range(120):
+        if cell.predictive and i % 10 == 0:  # the predictive robot offers a (wild) extrapolation
+            state, _ = cell.predict(state, X_REF, 0.5 * torch.randn(8, 7, generator=gen, dtype=torch.float64))
+        else:
+            state, _ = cell(state, X_REF)
+        assert (state.g <= g_prev).all()
+        assert iiwa.within_limits(state.theta).all()
+        g_prev = state.g
+
+
+def test_velocity_limits_are_never_exceeded(iiwa_fused):
+    dt = 0.002
+    cell = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, pairs=8, adaptive_step=True, predictive=True, seed=1)
+    net = UnrolledNetwork(cell, iterations_per_step=5, dt=dt)
+    circle = Circle()
+    out = net(f64(*READY).repeat(2, 1), circle.reference(RCM, 60), circle.start(RCM))
+    theta = torch.cat([out.theta_settled[None], out.theta])
+    speed = theta.diff(dim=0).abs() / dt
+    assert (speed <= iiwa_fused.velocity_limit * (1 + 1e-9)).all()
+    # and the limit binds: without it the first steps move faster than the limit allows
+    free = UnrolledNetwork(BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, pairs=8, adaptive_step=True, seed=1), iterations_per_step=5)
+    loose = free(f64(*READY).repeat(2, 1), circle.reference(RCM, 60) + f64(0.0, 0.0, 0.02), circle.start(RCM))
+    jump = torch.cat([loose.theta_settled[None], loose.theta]).diff(dim=0).abs() / dt
+    assert (jump > iiwa_fused.velocity_limit).any()
+
+
+def test_sphere_on_the_elbow_path_is_avoided(iiwa_fused):
+    circle = Circle()
+    ref = circle.reference(RCM, 100)
+    # The unconstrained run's elbow (P_4) passes (0.20, 0.06, 0.72) at mid-path; a 5 cm sphere sits there.
+    sphere = Sphere(center=(0.20, 0.06, 0.75), radius=0.05)
+    probe = KeepOut([sphere])
+
+    def run(keep_out):
+        cell = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, pairs=16, adaptive_step=True, keep_out=keep_out, seed=1)
+        settle_cell = BAORNNCell.for_settling(iiwa_fused, RCM, keep_out=keep_out)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return UnrolledNetwork(cell, iterations_per_step=5, settle_cell=settle_cell)(f64(*READY)[None], ref, circle.start(RCM))
+
+    free = run(None)
+    free_clearance = probe(iiwa_fused.link_points(free.theta[:, 0]))[1]
+    assert free_clearance.min() < 0  # without the zone the arm goes through the sphere
+    # the penalty is soft: a 1 cm margin makes it push back before contact
+    guarded = run(KeepOut([Sphere(center=sphere.center, radius=sphere.radius, margin=0.01)], weight=100.0))
+    assert guarded.clearance.min() >= 0  # with it, every recorded pose stays clear of the sphere itself
+    assert guarded.tracking_error.max() < free.tracking_error.max() + 0.01  # and it still tracks
+
+
+def test_halfspace_lets_only_the_tool_cross(iiwa):
+    points = iiwa.link_points(f64(*READY)[None])  # the tool runs from flange x = 0.663 to tip x = 0.818
+    plane_x = float(points[0, -2, 0] + points[0, -1, 0]) / 2
+    assert (points[0, :-1, 0] < plane_x).all()  # every point but the tip on the allowed side
+    body = HalfSpace(point=(plane_x, 0, 0), normal=(-1, 0, 0))  # the "body" is x > plane_x
+    penalty, clearance = KeepOut([body])(points)
+    assert clearance.item() > 0 and penalty.item() == 0.0  # the tool segment may cross
+    tool_too = KeepOut([HalfSpace(point=(plane_x, 0, 0), normal=(-1, 0, 0), include_tool=True)])
+    penalty, clearance = tool_too(points)
+    assert clearance.item() == pytest.approx(plane_x - float(points[0, -1, 0])) and penalty.item() > 0
+
+
+def test_adaptive_rcm_weight_rule():
+    rule = RCMWeightSchedule(incision_radius=0.005, initial=1.0, minimum=0.5, maximum=10.0)
+    weight = torch.ones(3, dtype=torch.float64)
+    d_perp = f64(0.004, 0.002, 0.0001)  # near the edge (> 2.5 mm), in between, well inside (< 1.25 mm)
+    new = rule.update(weight, d_perp)
+    torch.testing.assert_close(new, f64(1.25, 1.0, 0.97))
+    for _ in range(20):
+        new = rule.update(new, d_perp)
+    assert new[0] == 10.0 and new[2] >= 0.5  # bounded both ways
