@@ -17,6 +17,7 @@ from typing import NamedTuple
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from .checkpoint import CHECKPOINT, CheckpointObserver, load_checkpoint
 from .controllers import build_controller
 from .errors import BAORNNError, ConfigError, RunInterrupted, require
 from .io import write_json, write_npz
@@ -225,8 +226,17 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     stopped by Ctrl-C, SIGTERM or an error after settling still writes its results so far, marked
     ``"partial": true``, and then re-raises.
     """
+    resume_dir = cfg.get("resume")
+    if resume_dir:
+        # the run's own config, as saved at its start: resuming must not change the experiment
+        saved = Path(resume_dir) / "config.yaml"
+        require(saved.is_file(), ConfigError, f"resume={resume_dir}: no config.yaml there (not a baornn run directory)")
+        cfg = OmegaConf.load(saved)
+        output_dir = Path(resume_dir)
     output_dir = Path(output_dir) if output_dir is not None else _hydra_output_dir()
     output_dir.mkdir(parents=True, exist_ok=True)
+    if not resume_dir:
+        OmegaConf.save(cfg, output_dir / "config.yaml", resolve=True)
     started = time.perf_counter()
     kinematics, network, home, reference, start, rcm_point, lead_in = build_experiment(cfg)
     observers = []
@@ -237,10 +247,16 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     progress = ProgressObserver(int(cfg.steps), enabled=progress_enabled)
     observers.append(progress)
     recorder = Recorder()
+    if cfg.checkpoint_every:
+        observers.append(CheckpointObserver(output_dir / CHECKPOINT, recorder, network.cell, cfg.checkpoint_every))
     error: BaseException | None = None
     try:
         with _StopOnSignal(), torch.inference_mode():
-            network(home, reference, start_reference=start, observers=observers, recorder=recorder, lead_in=lead_in)
+            if resume_dir:
+                load_checkpoint(output_dir / CHECKPOINT, recorder, network.cell)
+                network.run_steps(recorder.state, recorder, recorder.steps_done, reference.shape[0], observers)
+            else:
+                network(home, reference, start_reference=start, observers=observers, recorder=recorder, lead_in=lead_in)
     except (KeyboardInterrupt, RunInterrupted, BAORNNError, RuntimeError) as exc:
         error = exc
     finally:
@@ -261,6 +277,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
         rcm_weight=float(cfg.controller.rcm_weight),
         seed=int(cfg.seed),
         experiment=cfg.experiment_name,
+        resumed=bool(resume_dir),
         partial=rollout.steps_done < rollout.theta.shape[0],
         wall_s=time.perf_counter() - started,
         peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,

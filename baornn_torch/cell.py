@@ -12,7 +12,7 @@ import warnings
 import torch
 from torch import nn
 
-from .errors import ConfigError, ShapeError, require
+from .errors import ConfigError, NonFiniteError, ShapeError, require
 from .kinematics import Kinematics
 from .layers import IfGate, ObjectiveNeuron, Packing, Projection, RandomDirections, VirtualManipulator, kappa_admissible
 from .state import CellState, StepInfo
@@ -76,7 +76,7 @@ class BAORNNCell(nn.Module):
             ShapeError,
             f"rcm_point must have shape (3,) or (B, 3), got {tuple(rcm_point.shape)}",
         )
-        require(bool(torch.isfinite(rcm_point).all()), ConfigError, f"rcm_point must be finite, got {rcm_point.tolist()}")
+        require(bool(torch.isfinite(rcm_point).all()), NonFiniteError, f"rcm_point must be finite, got {rcm_point.tolist()}")
         require(
             bool(torch.isfinite(rcm_weight).all()) and bool((rcm_weight >= 0).all()),
             ConfigError,
@@ -144,8 +144,13 @@ class BAORNNCell(nn.Module):
         return self.step_gain == 1.0
 
     def initial_state(self, theta: torch.Tensor, x_ref: torch.Tensor) -> CellState:
-        """The state at θ_0 (B, m), with g_0 evaluated against ``x_ref`` (B, 3) or (3,)."""
+        """The state at θ_0 (B, m), with g_0 evaluated against ``x_ref`` (B, 3) or (3,).
+
+        Entry point: checks that θ_0 and x_ref are finite (forward, the hot path, does not sync to check).
+        """
         self.kinematics.check_joints(theta)
+        if not bool(torch.isfinite(theta).all()) or not bool(torch.isfinite(x_ref).all()):
+            raise NonFiniteError("initial joints and reference must be finite (got NaN or infinity)")
         self._check_reference(x_ref, theta.shape[0])
         flange, tip, penalty = (t[0] for t in self.virtual_robots(theta.unsqueeze(0)))
         g = self.objective(flange, tip, x_ref).g + penalty

@@ -127,6 +127,8 @@ class Config:
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     dt: float | None = None  # s per control step; set it to enforce joint velocity limits
+    checkpoint_every: int = 0  # control steps between checkpoints (0: none)
+    resume: str | None = None  # a run directory to resume from its checkpoint
     steps: int = 1000  # T control steps over the path
     trials: int = 1  # B trials in one batch (seeds differ per trial through the generator)
     seed: int = 0

@@ -47,6 +47,9 @@ class TensorBoardObserver(Observer):
         for name, values in series.items():
             w.add_scalar(f"{name}/mean", float(values.mean()), step)
             w.add_scalar(f"{name}/max", float(values.max()), step)
+        if record.flags is not None:
+            w.add_scalar("safety/incision_violations", float((record.flags & 1 > 0).sum()), step)
+            w.add_scalar("safety/held", float((record.flags & 8 > 0).sum()), step)
         if step % self.histogram_every == 0 and record.tracking_error.numel() > 1:
             w.add_histogram("hist/tracking_error_mm", series["tracking_error_mm"].detach().cpu(), step)
             w.add_histogram("hist/d_perp_mm", series["d_perp_mm"].detach().cpu(), step)

@@ -18,7 +18,7 @@ from typing import NamedTuple, Protocol
 import torch
 from torch import nn
 
-from .errors import ConfigError, SettleError, ShapeError, require
+from .errors import ConfigError, NonFiniteError, SettleError, ShapeError, require
 from .layers import kappa_admissible
 from .objective import evaluate
 from .state import CellState
@@ -59,6 +59,7 @@ class StepRecord(NamedTuple):
     kappa: torch.Tensor
     g: torch.Tensor
     acceptance: torch.Tensor  # fraction of the K iterations the if-gate accepted
+    flags: torch.Tensor | None = None  # safety bits (see SafetyMonitor), when a monitor runs
 
 
 class Rollout(NamedTuple):
@@ -399,7 +400,7 @@ class UnrolledNetwork(nn.Module):
                 geom = evaluate(flange, tip, x_ref, self.cell.rcm_point, weight)
             step_record = StepRecord(
                 step=k, theta=theta, tip=tip, reference=x_ref, tracking_error=geom.tracking_sq.sqrt(),
-                d_perp=geom.d_perp_sq.sqrt(), kappa=geom.kappa, g=geom.g, acceptance=acceptance,
+                d_perp=geom.d_perp_sq.sqrt(), kappa=geom.kappa, g=geom.g, acceptance=acceptance, flags=flags,
             )
             buffers["theta"][k], buffers["tip"][k], buffers["flange"][k] = theta, tip, flange
             for name in ("tracking_error", "d_perp", "kappa", "g", "acceptance"):
@@ -468,7 +469,8 @@ class UnrolledNetwork(nn.Module):
         if reference.dim() == 2:
             reference = reference.unsqueeze(1).expand(-1, batch, 3)
         require(reference.shape[1] == batch, ShapeError, f"reference has {reference.shape[1]} trials, theta_home has {batch}")
-        require(bool(torch.isfinite(reference).all()), ConfigError, "reference contains NaN or infinite values")
+        require(bool(torch.isfinite(reference).all()), NonFiniteError,
+                f"reference contains NaN or infinite values at {torch.nonzero(~torch.isfinite(reference))[:3].tolist()} (step, trial, axis); it must be finite")
         start = reference[0] if start_reference is None else start_reference
         if lead_in is not None:
             lead_in = lead_in.unsqueeze(1).expand(-1, batch, 3) if lead_in.dim() == 2 else lead_in

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from baornn_torch.cell import BAORNNCell
-from baornn_torch.errors import ConfigError, ShapeError
+from baornn_torch.errors import ConfigError, NonFiniteError, ShapeError
 from baornn_torch.layers import Packing, Projection
 
 from .conftest import RCM_POINT, READY, f64
@@ -139,7 +139,7 @@ def test_second_arm_cell_converges(ur5e):
 def test_bad_cell_parameters(iiwa):
     with pytest.raises(ConfigError, match="rcm_weight"):
         BAORNNCell(iiwa, RCM_POINT, rcm_weight=-1.0)
-    with pytest.raises(ConfigError, match="rcm_point must be finite"):
+    with pytest.raises(NonFiniteError, match="rcm_point must be finite"):
         BAORNNCell(iiwa, (0.5, float("nan"), 0.3))
     with pytest.raises(ShapeError, match="rcm_point must have shape"):
         BAORNNCell(iiwa, (0.5, 0.3))

@@ -1,0 +1,77 @@
+"""Checkpoints of a running experiment, and resuming one to bit-identical results.
+
+A checkpoint is taken at a control-step boundary: the recorder (buffers, state, motion, safety memory),
+the cell's direction generator and its per-trial Λ. Resuming restores them and runs the remaining
+steps. Since the generator state is the one at that boundary, the rest of the run replays exactly.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+
+from .errors import ConfigError, require
+from .rollout import Observer, Recorder, StepRecord
+
+CHECKPOINT = "checkpoint.pt"
+
+
+def save_checkpoint(path: Path, recorder: Recorder, cell) -> Path:
+    data = {
+        "steps_done": recorder.steps_done,
+        "buffers": recorder.buffers,
+        "state": tuple(recorder.state),
+        "state_type": type(recorder.state).__name__,
+        "previous_theta": recorder.previous_theta,
+        "theta_settled": recorder.theta_settled,
+        "settle": tuple(recorder.settle),
+        "safe": recorder.safe,
+        "violating": recorder.violating,
+        "generator": cell.directions.get_state() if hasattr(cell, "directions") else None,
+        "rcm_weight": cell.rcm_weight,
+    }
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=".checkpoint.", dir=path.parent)
+    os.close(fd)
+    torch.save(data, tmp)
+    os.replace(tmp, path)  # atomic: a kill mid-save leaves the previous checkpoint intact
+    return path
+
+
+def load_checkpoint(path: Path, recorder: Recorder, cell) -> None:
+    """Restore ``recorder`` and ``cell`` (generator, Λ) from ``path``."""
+    from .rollout import SettleReport
+
+    path = Path(path)
+    require(path.is_file(), ConfigError, f"no checkpoint to resume from: {path} does not exist (was checkpoint_every > 0?)")
+    data = torch.load(path, weights_only=False)
+    from .baselines import JacobianState
+    from .state import CellState
+
+    types = {"CellState": CellState, "JacobianState": JacobianState}
+    recorder.steps_done = data["steps_done"]
+    recorder.buffers = data["buffers"]
+    recorder.state = types[data["state_type"]](*data["state"])
+    recorder.previous_theta = data["previous_theta"]
+    recorder.theta_settled = data["theta_settled"]
+    recorder.settle = SettleReport(*data["settle"])
+    recorder.safe, recorder.violating = data["safe"], data["violating"]
+    if data["generator"] is not None:
+        cell.directions.set_state(data["generator"])
+    if hasattr(cell, "objective"):
+        cell.objective.rcm_weight = data["rcm_weight"]
+
+
+class CheckpointObserver(Observer):
+    """Saves a checkpoint every ``every`` control steps (after the step's results are recorded)."""
+
+    def __init__(self, path: Path, recorder: Recorder, cell, every: int) -> None:
+        require(int(every) == every and every >= 1, ConfigError, f"checkpoint_every must be >= 1, got {every!r}")
+        self.path, self.recorder, self.cell, self.every = Path(path), recorder, cell, int(every)
+
+    def on_step(self, record: StepRecord) -> None:
+        if (record.step + 1) % self.every == 0:
+            save_checkpoint(self.path, self.recorder, self.cell)
