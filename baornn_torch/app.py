@@ -17,6 +17,7 @@ from typing import NamedTuple
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from .cell import BAORNNCell
 from .checkpoint import CHECKPOINT, CheckpointObserver, load_checkpoint
 from .controllers import build_controller
 from .errors import BAORNNError, ConfigError, RunInterrupted, require
@@ -114,8 +115,6 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     if cfg.kinematics.compile:
         require(hasattr(cell, "compile"), ConfigError, f"controller {cfg.controller.name} has no compiled step")
         cell.compile()
-    from .cell import BAORNNCell
-
     settle_cell = BAORNNCell.for_settling(
         kinematics, rcm_point, rcm_weight=cfg.settle.rcm_weight, pairs=cfg.settle.pairs, seed=int(cfg.seed) + 10_000,
         keep_out=keep_out,
@@ -343,6 +342,3 @@ def main() -> None:
 
     _main()
 
-
-def config_as_dict(cfg: DictConfig) -> dict:
-    return OmegaConf.to_container(cfg, resolve=True)

@@ -115,6 +115,7 @@ class BAORNNCell(nn.Module):
         self.if_gate = IfGate(self.packing)
         self._compiled_step = None
         self._compiled_ok = False  # the compiled step has run once (later failures are real errors)
+        self._compiled_tick: dict | None = None
 
     @classmethod
     def for_settling(
@@ -202,16 +203,47 @@ class BAORNNCell(nn.Module):
         elif directions.shape != (self.pairs,) + tuple(state.theta.shape):
             raise ShapeError(f"directions must have shape {(self.pairs,) + tuple(state.theta.shape)}, got {tuple(directions.shape)}")
         if self._compiled_step is not None:
-            try:
+            if self._compiled_ok:
                 return self._compiled_step(state, x_ref, directions, bounds)
-            except Exception as exc:  # compilation happens at the first call; fall back, once, loudly
-                if self._compiled_ok:
-                    raise
+            try:  # torch.compile compiles at the first call: a failure there falls back to eager, loudly
+                result = self._compiled_step(state, x_ref, directions, bounds)
+            except Exception as exc:
                 warnings.warn(f"torch.compile of the BAORNN step failed ({type(exc).__name__}: {str(exc)[:200]}); running eager", stacklevel=2)
                 self._compiled_step = None
-            finally:
-                self._compiled_ok = self._compiled_step is not None
+            else:
+                self._compiled_ok = True
+                return result
         return self.step(state, x_ref, directions, bounds)
+
+    def tick(self, state: CellState, x_ref: torch.Tensor, iterations: int, bounds=None) -> tuple[CellState, torch.Tensor]:
+        """One real-time control tick: ``iterations`` cell iterations against ``x_ref`` as one call.
+
+        The directions of all iterations are drawn at once, (K, P, B, m), so the random stream
+        differs from K separate :meth:`forward` calls (each is reproducible under its seed). After
+        :meth:`compile_tick` the K iterations run as one compiled graph.
+        Returns the state and the number of accepted iterations per trial (B,).
+        """
+        self.check_state(state)
+        self._check_reference(x_ref, state.theta.shape[0])
+        batch = state.theta.shape[0]
+        directions = self.directions(iterations * self.pairs, batch, state.theta.dtype).reshape(iterations, self.pairs, batch, -1)
+        body = self._compiled_tick.get(iterations) if self._compiled_tick is not None else None
+        return (body or self._tick_body)(state, x_ref, directions, bounds)
+
+    def _tick_body(self, state, x_ref, directions, bounds):
+        accepted = torch.zeros(state.theta.shape[0], dtype=torch.long, device=state.theta.device)
+        for k in range(directions.shape[0]):
+            state, info = self.step(state, x_ref, directions[k], bounds)
+            accepted = accepted + info.accepted.long()
+        return state, accepted
+
+    def compile_tick(self, iterations: int, **options) -> BAORNNCell:
+        """Compile :meth:`tick` for ``iterations`` (fullgraph; K is unrolled inside the graph)."""
+        options.setdefault("fullgraph", True)
+        if self._compiled_tick is None:
+            self._compiled_tick = {}
+        self._compiled_tick[int(iterations)] = torch.compile(self._tick_body, **options)
+        return self
 
     def predict(
         self, state: CellState, x_ref: torch.Tensor, velocity: torch.Tensor, bounds=None
@@ -237,6 +269,9 @@ class BAORNNCell(nn.Module):
 
     def compile(self, **options) -> BAORNNCell:
         """Run the iteration through ``torch.compile(fullgraph=True)`` from now on (random draws stay eager).
+
+        Every cell shares the ``step`` code object, so Dynamo's recompile limit (8) is shared too: a process
+        that compiles many differently shaped cells should call ``torch._dynamo.reset()`` in between.
 
         Raises:
             ConfigError: torch.compile is unavailable or fails on this machine (the message says why);

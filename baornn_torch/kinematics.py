@@ -288,13 +288,10 @@ class Kinematics(nn.Module):
         """
         qt = q.transpose(0, 1)
         sin, cos = torch.sin(qt), torch.cos(qt)  # (m, B)
-        batch = q.shape[0]
-        cols = pos = None
+        eye = torch.eye(3, dtype=q.dtype, device=q.device)
+        cols = [eye[:, i, None].expand(3, q.shape[0]) for i in range(3)]  # the base frame's columns
+        pos = torch.zeros(3, q.shape[0], dtype=q.dtype, device=q.device)
         for j, (perm, signs, a, b, flip, trans) in enumerate(self._structured):
-            if cols is None:  # the base: identity columns
-                eye = torch.eye(3, dtype=q.dtype, device=q.device)
-                cols = [eye[:, i, None].expand(3, batch) for i in range(3)]
-                pos = torch.zeros(3, batch, dtype=q.dtype, device=q.device)
             for axis, value in trans:  # origin of joint j: pos += R t_j
                 pos = pos + cols[axis] * value
             cols = [cols[p] if sg > 0 else -cols[p] for p, sg in zip(perm, signs, strict=True)]  # R O_j

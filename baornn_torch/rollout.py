@@ -18,7 +18,8 @@ from typing import NamedTuple, Protocol
 import torch
 from torch import nn
 
-from .errors import ConfigError, NonFiniteError, SettleError, ShapeError, require
+from .cell import BAORNNCell
+from .errors import ConfigError, NonFiniteError, RunInterrupted, SettleError, ShapeError, require
 from .layers import kappa_admissible
 from .objective import evaluate
 from .state import CellState
@@ -117,7 +118,8 @@ class SettleOptions:
     check_every: int = 200  # iterations between (host-syncing) convergence checks
     restart_stalled: bool = True  # restart a trial whose g stopped falling from a perturbed home pose
     stall_ratio: float = 0.99  # stalled: g fell by less than 1 % over one check window
-    restart_spread: float = 0.5  # std of the home-pose perturbation of a restart [rad]
+    restart_spread: float = 0.5  # std of the home-pose perturbation of a first restart [rad]; it grows with each
+    # further restart of the same trial (× 1, 2, 3, ...), so a trial searches ever wider basins
     seed: int = 0  # seed of the restart perturbations
 
     def __post_init__(self) -> None:
@@ -168,7 +170,8 @@ def settle(
         if options.restart_stalled and bool(stalled.any()):
             # a local minimum of g (joint limits, the κ boundary): start that trial again elsewhere
             noise = torch.randn(theta_home.shape, generator=generator, dtype=theta_home.dtype, device=theta_home.device)
-            fresh = cell.initial_state(cell.kinematics.clamp(theta_home + options.restart_spread * noise), target)
+            spread = options.restart_spread * (1 + restarts).to(theta_home.dtype).unsqueeze(-1)
+            fresh = cell.initial_state(cell.kinematics.clamp(theta_home + spread * noise), target)
             state = type(state)(*(torch.where(_rows(stalled, a), b, a) for a, b in zip(state, fresh, strict=True)))
             restarts = restarts + stalled.long()
         g_before = state.g
@@ -318,8 +321,6 @@ class UnrolledNetwork(nn.Module):
         require(dt is None or (math.isfinite(dt) and dt > 0), ConfigError, f"dt must be > 0 s, got {dt!r}")
         self.cell = cell
         if settle_cell is None:
-            from .cell import BAORNNCell
-
             settle_cell = BAORNNCell.for_settling(cell.kinematics, cell.rcm_point)
         self.settle_cell = settle_cell
         self.iterations_per_step = int(iterations_per_step)
@@ -415,8 +416,6 @@ class UnrolledNetwork(nn.Module):
             for observer in observers:
                 observer.on_step(step_record)
             if flags is not None and self.safety.on_violation == "stop" and bool((flags & INCISION).any()):
-                from .errors import RunInterrupted
-
                 trials = torch.nonzero(flags & INCISION).flatten().tolist()
                 raise RunInterrupted(
                     f"safety stop at control step {k}: d_perp above the incision radius "

@@ -40,6 +40,7 @@ sys.path.insert(0, str(ROOT))
 
 from baornn_torch import BAORNNCell, Circle, Line, UnrolledNetwork, build_kinematics  # noqa: E402
 from baornn_torch.baselines import ExtendedJacobianRCM, JacobianPseudoInverse  # noqa: E402
+from baornn_torch.errors import BAORNNError  # noqa: E402
 from baornn_torch.io import write_json  # noqa: E402
 
 RCM = (0.55, 0.0, 0.35)
@@ -62,7 +63,12 @@ def machine() -> dict:
 
 def _cell(kin, pairs=1, seed=0, compiled=False):
     cell = BAORNNCell(kin, torch.tensor(RCM, dtype=kin.lower.dtype), rcm_weight=2.5, pairs=pairs, seed=seed)
-    return cell.compile() if compiled else cell
+    if compiled:
+        # every cell compiles the same `step` code: without a reset, Dynamo's per-code cache fills up
+        # (recompile limit) across configurations and quietly runs the later ones eager
+        torch._dynamo.reset()
+        cell.compile()
+    return cell
 
 
 def _ready_state(cell, batch):
@@ -108,7 +114,15 @@ def speed_table(backends, dtypes, batches, repeats, compiled_batches) -> list[di
     return rows
 
 
-def tick_table(backends, pairs_list, ticks, iterations=5, compiled_options=(False, True)) -> list[dict]:
+def tick_table(backends, pairs_list, ticks, iterations=5, compiled_options=(False, True), extra=()) -> list[dict]:
+    """Tick latency rows; ``extra`` adds (pairs, iterations) settings run compiled only (BAORNN+ budgets)."""
+    rows = _tick_rows(backends, pairs_list, ticks, iterations, compiled_options)
+    for pairs, k in extra:
+        rows += _tick_rows(("fused",), (pairs,), ticks, k, (True,))
+    return rows
+
+
+def _tick_rows(backends, pairs_list, ticks, iterations, compiled_options) -> list[dict]:
     rows = []
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # one CPU core, as a real-time controller would get
@@ -119,15 +133,17 @@ def tick_table(backends, pairs_list, ticks, iterations=5, compiled_options=(Fals
                 for compiled in compiled_options:
                     if compiled and backend != "fused":
                         continue
-                    cell = _cell(kin, pairs=pairs, compiled=compiled)
+                    cell = _cell(kin, pairs=pairs)
+                    if compiled:
+                        torch._dynamo.reset()
+                        cell.compile_tick(iterations)  # the K iterations of a tick as one compiled graph
                     state, x_ref = _ready_state(cell, 1)
-                    for _ in range(3 * iterations):
-                        state, _ = cell(state, x_ref)
+                    for _ in range(5):
+                        state, _ = cell.tick(state, x_ref, iterations)
                     lat = []
                     for _ in range(ticks):
                         t = time.perf_counter()
-                        for _ in range(iterations):
-                            state, _ = cell(state, x_ref)
+                        state, _ = cell.tick(state, x_ref, iterations)
                         lat.append((time.perf_counter() - t) * 1e6)
                     lat.sort()
                     p50, p99 = lat[len(lat) // 2], lat[min(len(lat) - 1, int(0.99 * len(lat)))]
@@ -141,7 +157,9 @@ def tick_table(backends, pairs_list, ticks, iterations=5, compiled_options=(Fals
 #: Scenes besides the default: (name, P_rcm, tool length, circle radius, line half-extent scale).
 OTHER_SCENES = [
     ("rcm(0.50,0.10,0.30) tool 0.25 r 0.02", (0.50, 0.10, 0.30), 0.25, 0.02, 0.5),
-    ("rcm(0.60,-0.10,0.40) tool 0.35 r 0.04", (0.60, -0.10, 0.40), 0.35, 0.04, 1.25),
+    # (P_rcm (0.60, -0.10, 0.40) with a 4 cm circle was tried and dropped: the path needs joint 6 beyond
+    # its 120° limit, and the extended-Jacobian controller diverges there too; it is not a feasible task)
+    ("rcm(0.50,-0.10,0.30) tool 0.35 r 0.04", (0.50, -0.10, 0.30), 0.35, 0.04, 1.25),
 ]
 PLUS = dict(pairs=64, adaptive_step=True, predictive=True, lead_in=25, iterations=10)
 
@@ -222,7 +240,13 @@ def accuracy_table(steps, seeds, baornn_iterations, quick=False, tiny=False, plu
     for spec in _specs(quick, tiny, baornn_iterations):
         n = plus_seeds if (plus_seeds and spec["controller"] == "baornn_plus") else seeds
         plus_steps = steps if tiny else 1000  # BAORNN+'s targets are stated at 1000 steps per path
-        row = _run_spec(spec, plus_steps if spec["controller"] == "baornn_plus" else steps, n)
+        try:
+            row = _run_spec(spec, plus_steps if spec["controller"] == "baornn_plus" else steps, n)
+        except BAORNNError as exc:  # record the failure and go on: a benchmark keeps its other rows
+            print(f"acc   {spec['controller']} {spec.get('scene', 'default')} {spec['trajectory']}: FAILED: {exc}", flush=True)
+            rows.append({"controller": spec["controller"], "variant": spec.get("variant", ""), "scene": spec.get("scene", "default"),
+                         "trajectory": spec["trajectory"], "error": str(exc)})
+            continue
         rows.append(row)
         label = f"{row['controller']}{'[' + row['variant'] + ']' if row['variant'] else ''}"
         print(f"acc   {label:32s} {row['scene'][:14]:14s} {row['trajectory']:6s} L={row['rcm_weight']:3.1f} K={row['iterations_per_step']:2d}: "
@@ -236,6 +260,9 @@ def markdown(result: dict) -> str:
     out = [f"# baornn_torch benchmark, {result['date']}", "", f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, quick={result['quick']}", ""]
     out += ["## Accuracy (mm)", "", "| controller | variant | scene | path | Λ | K | P | seeds | steps | tracking RMS | tracking max | RCM RMS | RCM max | incision viol. | µs/step |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["accuracy"]:
+        if "error" in r:
+            out.append(f"| {r['controller']} | {r['variant']} | {r['scene']} | {r['trajectory']} | failed: {r['error']} |")
+            continue
         out.append(f"| {r['controller']} | {r['variant']} | {r['scene']} | {r['trajectory']} | {r['rcm_weight']:g} | {r['iterations_per_step']} | {r['pairs']} | {r['seeds']} | {r['steps']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {r['us_per_step']:.0f} |")
     out += ["", "## Speed of one BAORNN iteration (paper mode)", "", "| backend | compiled | dtype | batch | µs/iteration | trial-iterations/s | FK µs | overhead |", "|---|---|---|---|---|---|---|---|"]
     for r in result["speed"]:
@@ -257,15 +284,16 @@ def main(argv=None) -> int:
     if args.tiny:
         sizes = dict(batches=(1, 4), repeats=2, dtypes=("float64",), compiled_batches=(), ticks=20, pairs=(1, 8), tick_compiled=(False,), steps=8, seeds=2, ks=(2,))
     elif args.quick:
-        sizes = dict(batches=(1, 64, 1024, 4096), repeats=3, dtypes=("float32", "float64"), compiled_batches=(), ticks=300, pairs=(1, 8, 64), tick_compiled=(False, True), steps=200, seeds=2, ks=(5,))
+        sizes = dict(batches=(1, 64, 1024, 4096), repeats=3, dtypes=("float32", "float64"), compiled_batches=(), ticks=300, pairs=(1, 8, 64), tick_compiled=(False, True), steps=200, seeds=2, ks=(5,), tick_extra=((64, 10),))
     else:
-        sizes = dict(batches=(1, 64, 1024, 4096), repeats=5, dtypes=("float32", "float64"), compiled_batches=(1, 1024, 4096), ticks=2000, pairs=(1, 8, 64), tick_compiled=(False, True), steps=1000, seeds=4, ks=(5, 20, 30), plus_seeds=8)
+        sizes = dict(batches=(1, 64, 1024, 4096), repeats=5, dtypes=("float32", "float64"), compiled_batches=(1, 1024, 4096), ticks=2000, pairs=(1, 8, 64), tick_compiled=(False, True), steps=1000, seeds=4, ks=(5, 20, 30), plus_seeds=8, tick_extra=((16, 10), (64, 10)))
     started = time.perf_counter()
     result = {"date": dt.datetime.now().isoformat(timespec="seconds"), "quick": bool(args.quick or args.tiny), "machine": machine(), "accuracy": [], "speed": [], "tick": []}
     if "speed" not in args.skip:
         result["speed"] = speed_table(("pk", "fused"), sizes["dtypes"], sizes["batches"], sizes["repeats"], sizes["compiled_batches"])
     if "tick" not in args.skip:
-        result["tick"] = tick_table(("pk", "fused"), sizes["pairs"], sizes["ticks"], compiled_options=sizes["tick_compiled"])
+        result["tick"] = tick_table(("pk", "fused"), sizes["pairs"], sizes["ticks"], compiled_options=sizes["tick_compiled"],
+                                    extra=sizes.get("tick_extra", ()))
     if "accuracy" not in args.skip:
         result["accuracy"] = accuracy_table(sizes["steps"], sizes["seeds"], sizes["ks"], quick=args.quick, tiny=args.tiny,
                                             plus_seeds=sizes.get("plus_seeds"))

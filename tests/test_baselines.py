@@ -66,3 +66,18 @@ def test_compiled_cell_equals_eager(iiwa_fused):
         b, _ = compiled(b, x_ref)
     torch.testing.assert_close(a.theta, b.theta, atol=1e-12, rtol=0)
     assert compiled._compiled_step is not None  # it did compile, not fall back
+
+
+@pytest.mark.slow
+def test_compiled_tick_equals_eager_tick(iiwa_fused):
+    torch._dynamo.reset()
+    x_ref = f64(0.58, 0.02, 0.24)
+    eager = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, seed=6)
+    compiled = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, seed=6).compile_tick(3)
+    a = eager.initial_state(f64(*READY)[None], x_ref)
+    b = a
+    for _ in range(4):
+        a, na = eager.tick(a, x_ref, 3)
+        b, nb = compiled.tick(b, x_ref, 3)
+    torch.testing.assert_close(a.theta, b.theta, atol=1e-12, rtol=0)
+    assert torch.equal(na, nb)

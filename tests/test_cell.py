@@ -147,3 +147,18 @@ def test_bad_cell_parameters(iiwa):
     state = cell.initial_state(ready(2), f64(0.5, 0, 0.3))
     with pytest.raises(ShapeError, match=r"x_ref must have shape \(3,\) or \(2, 3\)"):
         cell(state, torch.zeros(3, 3, dtype=torch.float64))
+
+
+def test_tick_runs_k_iterations_and_keeps_theorem1(iiwa):
+    cell = BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, seed=9)
+    state = cell.initial_state(ready(3), f64(0.58, 0.02, 0.24))
+    g0 = state.g
+    after, accepted = cell.tick(state, f64(0.58, 0.02, 0.24), iterations=5)
+    assert accepted.shape == (3,) and ((accepted >= 0) & (accepted <= 5)).all()
+    assert (after.g <= g0).all() and iiwa.within_limits(after.theta).all()
+    # the same K steps, fed the tick's directions one by one, give the same state
+    replay = BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, seed=9)
+    b = replay.directions(5, 3, torch.float64).reshape(5, 1, 3, 7)
+    for k in range(5):
+        state, _ = replay(state, f64(0.58, 0.02, 0.24), directions=b[k])
+    assert torch.equal(state.theta, after.theta)
