@@ -195,9 +195,16 @@ def settle(
             "check that x_r(0) is reachable with the tool through the RCM point, or raise settle.max_iterations"
         )
     if not bool(ok.all()):
-        failed = torch.nonzero(~ok).flatten().tolist()
-        warnings.warn(f"trials {failed} did not settle within {options.max_iterations} iterations; they run on unsettled", stacklevel=2)
+        warnings.warn(f"{_trial_list(~ok)} did not settle within {options.max_iterations} iterations; they run on unsettled", stacklevel=2)
     return state, report
+
+
+def _trial_list(mask: torch.Tensor, show: int = 10) -> str:
+    """'trials [1, 5]' or, for many, 'trials [0, 1, ...] (1234 of 10000)': a warning stays one short line."""
+    ids = torch.nonzero(mask).flatten().tolist()
+    if len(ids) <= show:
+        return f"trials {ids}"
+    return f"trials {str(ids[:show])[:-1]}, ...] ({len(ids)} of {mask.numel()})"
 
 
 def _rows(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -416,10 +423,9 @@ class UnrolledNetwork(nn.Module):
             for observer in observers:
                 observer.on_step(step_record)
             if flags is not None and self.safety.on_violation == "stop" and bool((flags & INCISION).any()):
-                trials = torch.nonzero(flags & INCISION).flatten().tolist()
                 raise RunInterrupted(
                     f"safety stop at control step {k}: d_perp above the incision radius "
-                    f"{self.safety.incision_radius * 1e3:g} mm for trial(s) {trials}"
+                    f"{self.safety.incision_radius * 1e3:g} mm for {_trial_list((flags & INCISION) > 0)}"
                 )
         return state
 
@@ -444,7 +450,7 @@ class UnrolledNetwork(nn.Module):
         elif safety.on_violation == "warn":
             entering = incision & ~recorder.violating if recorder.violating is not None else incision
             if bool(entering.any()):
-                warnings.warn(f"step {k}: trial(s) {torch.nonzero(entering).flatten().tolist()} left the incision "
+                warnings.warn(f"step {k}: {_trial_list(entering)} left the incision "
                               f"(d_perp > {safety.incision_radius * 1e3:g} mm)", stacklevel=3)
         recorder.violating = incision
         return executed, flags

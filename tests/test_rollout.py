@@ -94,3 +94,11 @@ def test_paper_qualitative_result_on_the_circle(iiwa_fused):
     assert d_perp_max[0.0] > 0.005  # Figure 6(e): red region
     assert d_perp_max[2.5] < 0.005  # Figure 8(e): all green
     assert math.isfinite(d_perp_max[2.5])
+
+
+def test_trial_lists_in_warnings_stay_short():
+    from baornn_torch.rollout import _trial_list
+
+    assert _trial_list(torch.tensor([False, True, False, True])) == "trials [1, 3]"
+    many = torch.ones(10000, dtype=torch.bool)
+    assert _trial_list(many) == "trials [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, ...] (10000 of 10000)"
