@@ -256,7 +256,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
                 network.run_steps(recorder.state, recorder, recorder.steps_done, reference.shape[0], observers)
             else:
                 network(home, reference, start_reference=start, observers=observers, recorder=recorder, lead_in=lead_in)
-    except (KeyboardInterrupt, RunInterrupted, BAORNNError, RuntimeError) as exc:
+    except (KeyboardInterrupt, Exception) as exc:  # any failure mid-run: keep what was done, then re-raise
         error = exc
     finally:
         progress.close()
@@ -333,6 +333,9 @@ def main() -> None:
             # one clear line on the console, a non-zero exit
             print(f"baornn: error: {exc}", file=sys.stderr)
             sys.exit(2)
+        except KeyboardInterrupt:
+            print(f"baornn: interrupted; partial results are in {_hydra_output_dir()}", file=sys.stderr)
+            sys.exit(130)
         print(
             f"tracking rms {metrics['tracking_rms_mm']:.4f} mm, max {metrics['tracking_max_mm']:.4f} mm | "
             f"rcm rms {metrics['rcm_rms_mm']:.4f} mm, max {metrics['rcm_max_mm']:.4f} mm | "

@@ -94,6 +94,10 @@ class _JacobianController(nn.Module):
         self.kinematics.check_joints(theta)
         return self._state(theta, x_ref)[0]
 
+    def with_theta(self, state: JacobianState, theta: torch.Tensor, x_ref: torch.Tensor) -> JacobianState:
+        """``state`` moved to ``theta`` (e.g. clamped into a velocity box), keeping its RCM parameter."""
+        return self._state(theta, x_ref, rcm_parameter=state.rcm_parameter)[0]
+
 
 class JacobianPseudoInverse(_JacobianController):
     """θ ← clamp(θ + J_tip⁺ · gain · (x_r − f(θ))): tip tracking only, the RCM ignored (JMPI)."""

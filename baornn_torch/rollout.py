@@ -380,7 +380,7 @@ class UnrolledNetwork(nn.Module):
             else:
                 state, info = self.cell(state, x_ref)
                 if bounds is not None:  # baselines: clamp their step into the velocity box
-                    state = self.cell.initial_state(torch.maximum(torch.minimum(state.theta, bounds[1]), bounds[0]), x_ref)
+                    state = self.cell.with_theta(state, torch.maximum(torch.minimum(state.theta, bounds[1]), bounds[0]), x_ref)
             accepted = accepted + getattr(info, "accepted", torch.ones_like(accepted, dtype=torch.bool))
         return state, accepted / self.iterations_per_step
 

@@ -81,3 +81,15 @@ def test_compiled_tick_equals_eager_tick(iiwa_fused):
         b, nb = compiled.tick(b, x_ref, 3)
     torch.testing.assert_close(a.theta, b.theta, atol=1e-12, rtol=0)
     assert torch.equal(na, nb)
+
+
+def test_baseline_under_velocity_limits(iiwa):
+    circle = Circle()
+    ref = circle.reference(RCM, 200)
+    for dt in (0.004, 0.02):  # the free controller needs 1.85× the limits at 4 ms per step, 0.37× at 20 ms
+        out = UnrolledNetwork(ExtendedJacobianRCM(iiwa, RCM, damping=1e-6), iterations_per_step=1, dt=dt)(
+            f64(*READY)[None], ref, circle.start(RCM))
+        speed = torch.cat([out.theta_settled[None], out.theta]).diff(dim=0).abs() / dt
+        assert (speed <= iiwa.velocity_limit * (1 + 1e-9)).all()  # the limit always holds
+    # where the path is feasible within the limits, the RCM parameter carries over and it still tracks
+    assert out.d_perp.max() < 1e-4 and out.tracking_error.max() < 1e-4
