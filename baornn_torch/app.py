@@ -20,7 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 from .cell import BAORNNCell
 from .checkpoint import CHECKPOINT, CheckpointObserver, load_checkpoint
 from .controllers import build_controller
-from .errors import BAORNNError, ConfigError, RunInterrupted, require
+from .errors import BAORNNError, ConfigError, RunInterrupted, finite_vector, require
 from .io import write_json, write_npz
 from .kinematics import PROJECT_ROOT, Kinematics, build_kinematics
 from .logging import ProgressObserver, TensorBoardObserver, to_numpy
@@ -29,16 +29,6 @@ from .rollout import RCMWeightSchedule, Recorder, SafetyMonitor, SettleOptions, 
 from .trajectories import make_trajectory
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
-
-
-def _vector(name: str, value, size: int | None = 3) -> list[float]:
-    values = list(value)
-    require(
-        (size is None or len(values) == size) and all(isinstance(v, (int, float)) and math.isfinite(v) for v in values),
-        ConfigError,
-        f"{name} must be {size or 'a list of'} finite numbers, got {values}",
-    )
-    return [float(v) for v in values]
 
 
 class Experiment(NamedTuple):
@@ -82,13 +72,13 @@ def build_experiment(cfg: DictConfig) -> Experiment:
         cfg.robot.urdf,
         end_link=cfg.robot.end_link,
         tool_length=scene.tip_length,
-        tool_axis=tuple(_vector("robot.tool_axis", cfg.robot.tool_axis)),
+        tool_axis=tuple(finite_vector("robot.tool_axis", cfg.robot.tool_axis)),
         backend=cfg.kinematics.backend,
         dtype=dtype,
         device=device,
     )
-    rcm_point = torch.tensor(_vector("scene.rcm_point", scene.rcm_point), dtype=dtype, device=device)
-    home_values = _vector("home pose", scene.home if scene.home is not None else cfg.robot.home, size=None)
+    rcm_point = torch.tensor(finite_vector("scene.rcm_point", scene.rcm_point), dtype=dtype, device=device)
+    home_values = finite_vector("home pose", scene.home if scene.home is not None else cfg.robot.home, size=None)
     require(
         len(home_values) == kinematics.n_joints,
         ConfigError,

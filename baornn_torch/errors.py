@@ -7,6 +7,8 @@ exception a Python user would expect (``ValueError`` for bad values), so generic
 
 from __future__ import annotations
 
+import math
+
 
 class BAORNNError(Exception):
     """Base class of every error raised by baornn_torch."""
@@ -40,3 +42,15 @@ def require(condition: bool, error: type[BAORNNError], message: str) -> None:
     """Raise ``error(message)`` unless ``condition`` holds (a one-line guard for entry points)."""
     if not condition:
         raise error(message)
+
+
+def finite_vector(name: str, value, size: int | None = 3) -> list[float]:
+    """``value`` (any iterable of numbers: list, tuple, tensor, array) as floats, checked finite and of
+    length ``size`` (None: any length); else a one-line ConfigError naming ``name``."""
+    try:
+        values = [float(v) for v in value]
+    except (TypeError, ValueError):
+        values = None
+    if values is None or (size is not None and len(values) != size) or not all(math.isfinite(v) for v in values):
+        raise ConfigError(f"{name} must be {size or 'a list of'} finite numbers, got {list(value) if values is None else values}")
+    return values

@@ -14,13 +14,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from .errors import ConfigError, require
-
-
-def _vec(name: str, value) -> tuple[float, float, float]:
-    values = tuple(float(v) for v in value)
-    require(len(values) == 3 and all(math.isfinite(v) for v in values), ConfigError, f"{name} must be 3 finite numbers, got {list(value)}")
-    return values
+from .errors import ConfigError, finite_vector, require
 
 
 @dataclass
@@ -31,7 +25,7 @@ class Sphere:
     include_tool: bool = True  # an obstacle: the tool must avoid it too
 
     def __post_init__(self) -> None:
-        self.center = _vec("sphere center", self.center)
+        self.center = tuple(finite_vector("sphere center", self.center))
         require(math.isfinite(self.radius) and self.radius > 0, ConfigError, f"sphere radius must be > 0 m, got {self.radius!r}")
         require(self.margin >= 0, ConfigError, f"keep-out margin must be >= 0 m, got {self.margin!r}")
 
@@ -54,8 +48,8 @@ class HalfSpace:
     include_tool: bool = False  # the body surface: only the tool may cross it
 
     def __post_init__(self) -> None:
-        self.point = _vec("half-space point", self.point)
-        n = torch.tensor(_vec("half-space normal", self.normal), dtype=torch.float64)
+        self.point = tuple(finite_vector("half-space point", self.point))
+        n = torch.tensor(finite_vector("half-space normal", self.normal), dtype=torch.float64)
         require(float(n.norm()) > 0, ConfigError, f"half-space normal must be non-zero, got {list(self.normal)}")
         self.normal = tuple((n / n.norm()).tolist())
         require(self.margin >= 0, ConfigError, f"keep-out margin must be >= 0 m, got {self.margin!r}")

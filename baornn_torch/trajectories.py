@@ -13,14 +13,11 @@ from dataclasses import dataclass
 
 import torch
 
-from .errors import ConfigError, require
+from .errors import ConfigError, finite_vector, require
 
 
 def _vector(name: str, value) -> torch.Tensor:
-    vec = torch.as_tensor(value, dtype=torch.float64)
-    require(vec.shape == (3,), ConfigError, f"{name} must be a 3-vector, got {list(vec.reshape(-1).tolist())}")
-    require(bool(torch.isfinite(vec).all()), ConfigError, f"{name} must be finite, got {vec.tolist()}")
-    return vec
+    return torch.tensor(finite_vector(name, value), dtype=torch.float64)
 
 
 class Trajectory:
