@@ -11,7 +11,7 @@ from pathlib import Path
 
 import torch
 
-from .rollout import Observer, Rollout, SettleReport, StepRecord
+from .rollout import STACKED_FIELDS, Observer, Rollout, SettleReport, StepRecord
 
 MM = 1e3
 
@@ -105,14 +105,8 @@ class ProgressObserver(Observer):
 
 def to_numpy(rollout: Rollout) -> dict:
     """The arrays of rollout.npz: everything stacked, loadable with numpy alone."""
-    arrays = {
-        name: getattr(rollout, name).detach().cpu().numpy()
-        for name in ("theta", "tip", "flange", "reference", "tracking_error", "d_perp", "kappa", "g", "acceptance")
-    }
+    arrays = {name: getattr(rollout, name).detach().cpu().numpy() for name in STACKED_FIELDS}
     arrays["theta_settled"] = rollout.theta_settled.detach().cpu().numpy()
-    arrays["rcm_weight"] = rollout.rcm_weight.detach().cpu().numpy()
-    arrays["safety_flags"] = rollout.safety_flags.detach().cpu().numpy()
-    arrays["clearance"] = rollout.clearance.detach().cpu().numpy()
     arrays["steps_done"] = torch.tensor(rollout.steps_done).numpy()
     arrays["settled"] = rollout.settle.settled.cpu().numpy()
     arrays["settle_iterations"] = rollout.settle.iterations.cpu().numpy()

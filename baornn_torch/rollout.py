@@ -88,11 +88,14 @@ class Rollout(NamedTuple):
     def valid(self) -> Rollout:
         """The rollout cut to the steps that were run."""
         n = self.steps_done
-        return self._replace(**{f: getattr(self, f)[:n] for f in _ALL_STACKED})
+        return self._replace(**{f: getattr(self, f)[:n] for f in STACKED_FIELDS})
 
 
-_STACKED = ("theta", "tip", "flange", "reference", "tracking_error", "d_perp", "kappa", "g", "acceptance")
-_ALL_STACKED = _STACKED + ("rcm_weight", "safety_flags", "clearance")
+#: The (T, B, ...) fields of a Rollout: the recorder's buffers and the arrays of rollout.npz.
+STACKED_FIELDS = (
+    "theta", "tip", "flange", "reference", "tracking_error", "d_perp", "kappa", "g", "acceptance",
+    "rcm_weight", "safety_flags", "clearance",
+)
 
 
 class Observer:
@@ -230,10 +233,8 @@ class Recorder:
         """The rollout so far (``steps_done`` may be < T), or None before settling finished."""
         if self.buffers is None or self.settle is None:
             return None
-        stacked = {name: self.buffers[name] for name in _STACKED}
-        return Rollout(**stacked, rcm_weight=self.buffers["rcm_weight"], safety_flags=self.buffers["safety_flags"],
-                       clearance=self.buffers["clearance"],
-                       settle=self.settle, theta_settled=self.theta_settled, steps_done=self.steps_done)
+        stacked = {name: self.buffers[name] for name in STACKED_FIELDS}
+        return Rollout(**stacked, settle=self.settle, theta_settled=self.theta_settled, steps_done=self.steps_done)
 
 
 @dataclass
