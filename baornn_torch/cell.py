@@ -254,14 +254,23 @@ class BAORNNCell(nn.Module):
         same projection, virtual robot, objective neuron and if-gate as an antenna, so Theorem 1 and
         the limits hold. Returns the state and which trials took the prediction (B,).
         """
-        pk = self.packing
-        row_k = pk.pack(state.theta, state.flange, state.tip, self.objective(state.flange, state.tip, x_ref), state.penalty)
-        strict = kappa_admissible(row_k[:, pk.kappa]) & (self.kappa_mode == "strict")
+        row_k, strict = self._current_row(state, x_ref)
         guess = self.projection.clamp((state.theta + velocity).unsqueeze(0), bounds)
-        flange, tip, penalty = self.virtual_robots(guess)
-        row = self.projection(pk.pack(guess, flange, tip, self.objective(flange, tip, x_ref), penalty), row_k, strict)[0]
-        row, accepted = self.if_gate(row, row_k)
+        row, accepted = self.if_gate(self._project(guess, x_ref, row_k, strict)[0], row_k)
         return self._unpack(row, state.scale), accepted
+
+    def _current_row(self, state: CellState, x_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """θ_k's packed row with g_k against the current reference (which moves between control steps,
+        eq. 15), and which trials are in strict mode (tool through the incision: eq. 19 as written)."""
+        row_k = self.packing.pack(state.theta, state.flange, state.tip, self.objective(state.flange, state.tip, x_ref), state.penalty)
+        return row_k, kappa_admissible(row_k[:, self.packing.kappa]) & (self.kappa_mode == "strict")
+
+    def _project(self, candidates: torch.Tensor, x_ref: torch.Tensor, row_k: torch.Tensor, strict: torch.Tensor) -> torch.Tensor:
+        """Clamped candidates (N, B, m) → packed, projected rows (N, B, D): one FK pass (virtual robots),
+        the objective neurons, then the κ fallback of the projection neurons (eq. 19–20/22)."""
+        flange, tip, penalty = self.virtual_robots(candidates)
+        rows = self.packing.pack(candidates, flange, tip, self.objective(flange, tip, x_ref), penalty)
+        return self.projection(rows, row_k, strict)
 
     def _unpack(self, row: torch.Tensor, scale: torch.Tensor) -> CellState:
         pk = self.packing
@@ -291,18 +300,14 @@ class BAORNNCell(nn.Module):
         pk = self.packing
         theta_k = state.theta
         batch = theta_k.shape[0]
-        # g_k against the current reference: the reference moves between control steps (eq. 15).
-        row_k = pk.pack(theta_k, state.flange, state.tip, self.objective(state.flange, state.tip, x_ref), state.penalty)
+        row_k, strict = self._current_row(state, x_ref)
         g_k = row_k[:, pk.g]
-        # Once the tool is through the incision, eq. 19 applies as written.
-        strict = kappa_admissible(row_k[:, pk.kappa]) & (self.kappa_mode == "strict")
 
         # Antennae (eq. 17): θ ± λ b with λ_k = c_λ s_k sqrt(g_k); clamp, one FK pass, objective, κ check.
         lam = (self.antenna_gain * state.scale) * torch.sqrt(g_k)
         offset = lam[:, None] * b
         antennae = self.projection.clamp(torch.cat([theta_k + offset, theta_k - offset]), bounds)  # (2P, B, m)
-        flange, tip, penalty = self.virtual_robots(antennae)
-        rows = self.projection(pk.pack(antennae, flange, tip, self.objective(flange, tip, x_ref), penalty), row_k, strict)
+        rows = self._project(antennae, x_ref, row_k, strict)
         left, right = rows[: self.pairs], rows[self.pairs :]  # (P, B, D) each
         g_left, g_right = left[..., pk.g], right[..., pk.g]  # eq. 20
 
@@ -315,8 +320,7 @@ class BAORNNCell(nn.Module):
             # δ ≠ λ: the step of eq. 21 needs the third virtual robot and objective neuron.
             sign = torch.sign(g_left - g_right).unsqueeze(-1)
             moved = self.projection.clamp(theta_k - (self.step_gain * lam)[:, None] * sign * b, bounds)  # (P, B, m)
-            flange, tip, penalty = self.virtual_robots(moved)
-            steps = self.projection(pk.pack(moved, flange, tip, self.objective(flange, tip, x_ref), penalty), row_k, strict)
+            steps = self._project(moved, x_ref, row_k, strict)
 
         if self.pairs == 1:
             step, pair_left, pair_right = steps[0], g_left[0], g_right[0]
