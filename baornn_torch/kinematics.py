@@ -88,8 +88,17 @@ def _sparse(vector: torch.Tensor, tol: float = 1e-12) -> list[tuple[int, float]]
     return [(i, float(v)) for i, v in enumerate(vector.tolist()) if abs(v) > tol]
 
 
+def _add_columns(point: torch.Tensor, cols: list[torch.Tensor], terms: list[tuple[int, float]]) -> torch.Tensor:
+    """point + R t for R given by its columns (3, B) each and t by its sparse (column, value) terms."""
+    for axis, value in terms:
+        point = point + cols[axis] * value
+    return point
+
+
 def _signed_permutation(matrix: torch.Tensor, tol: float = 1e-9):
-    """(perm, signs) with matrix[:, k] = signs[k]·e_{perm[k]}... as columns of R O = R[:, perm]·signs, or None."""
+    """(perm, signs) if ``matrix`` is a signed permutation, column k being signs[k]·e_{perm[k]}, else None.
+
+    Then R @ matrix has columns signs[k]·R[:, perm[k]]: a product that needs no arithmetic."""
     perm, signs = [], []
     for k in range(3):
         column = matrix[:, k]
@@ -292,8 +301,7 @@ class Kinematics(nn.Module):
         cols = [eye[:, i, None].expand(3, q.shape[0]) for i in range(3)]  # the base frame's columns
         pos = torch.zeros(3, q.shape[0], dtype=q.dtype, device=q.device)
         for j, (perm, signs, a, b, flip, trans) in enumerate(self._structured):
-            for axis, value in trans:  # origin of joint j: pos += R t_j
-                pos = pos + cols[axis] * value
+            pos = _add_columns(pos, cols, trans)  # origin of joint j: pos += R t_j
             cols = [cols[p] if sg > 0 else -cols[p] for p, sg in zip(perm, signs, strict=True)]  # R O_j
             s_j = -sin[j] if flip else sin[j]
             ca, cb = cols[a], cols[b]
@@ -309,12 +317,8 @@ class Kinematics(nn.Module):
         """Flange and tip (B, 3) each: the two points the objective needs, with the least work."""
         if self.backend == "fused" and self._structured is not None:
             cols, pos = self._structured_chain(q)
-            flange = pos
-            for axis, value in self._structured_end[0]:
-                flange = flange + cols[axis] * value
-            tip = pos  # the tip offset is taken from the last joint's origin, like the flange's
-            for axis, value in self._structured_end[1]:
-                tip = tip + cols[axis] * value
+            # both offsets are taken from the last joint's origin
+            flange, tip = (_add_columns(pos, cols, terms) for terms in self._structured_end)
             return flange.transpose(0, 1), tip.transpose(0, 1)
         if self.backend == "fused":
             _, rot, pos = self._fused_chain(q, keep_joints=False)
