@@ -46,6 +46,9 @@ class BAORNNCell(nn.Module):
             offers :meth:`predict` the last step's joint motion, extrapolated.
         keep_out: a :class:`~baornn_torch.keepout.KeepOut` whose penalty on the arm's links joins g.
         seed: seed of the direction generator; the same seed gives bit-identical runs.
+        rng: the direction stream, ``"generator"`` (a ``torch.Generator``) or ``"counter"`` (a
+            counter-based hash in tensor ops that a compiled step or tick draws inside its graph;
+            see :class:`~baornn_torch.layers.RandomDirections`).
     """
 
     def __init__(
@@ -66,6 +69,7 @@ class BAORNNCell(nn.Module):
         predictive: bool = False,
         keep_out: nn.Module | None = None,
         seed: int = 0,
+        rng: str = "generator",
     ) -> None:
         super().__init__()
         like = kinematics.lower
@@ -91,6 +95,7 @@ class BAORNNCell(nn.Module):
             f"{step_expand!r}, {step_shrink!r}, [{scale_min!r}, {scale_max!r}]",
         )
         require(int(pairs) == pairs and pairs >= 1, ConfigError, f"pairs must be an integer >= 1, got {pairs!r}")
+
         require(
             math.isfinite(insertion_weight) and insertion_weight >= 0,
             ConfigError,
@@ -108,7 +113,7 @@ class BAORNNCell(nn.Module):
         self.scale_min, self.scale_max = float(scale_min), float(scale_max)
         # Figure 3's blocks.
         self.packing = Packing(kinematics.n_joints)
-        self.directions = RandomDirections(kinematics.n_joints, seed)
+        self.directions = RandomDirections(kinematics.n_joints, seed, rng)
         self.projection = Projection(kinematics, self.packing)
         self.virtual_robots = VirtualManipulator(kinematics, keep_out)
         self.objective = ObjectiveNeuron(rcm_point, rcm_weight, insertion_weight, kinematics.tool_length)
@@ -199,41 +204,55 @@ class BAORNNCell(nn.Module):
         self.check_state(state)
         self._check_reference(x_ref, state.theta.shape[0])
         if directions is None:
-            directions = self.directions(self.pairs, state.theta.shape[0], state.theta.dtype)
+            if not self.directions.in_graph:  # a torch.Generator cannot enter a compiled graph
+                directions = self.directions(self.pairs, state.theta.shape[0], state.theta.dtype)
         elif directions.shape != (self.pairs,) + tuple(state.theta.shape):
             raise ShapeError(f"directions must have shape {(self.pairs,) + tuple(state.theta.shape)}, got {tuple(directions.shape)}")
         if self._compiled_step is not None:
             if self._compiled_ok:
                 return self._compiled_step(state, x_ref, directions, bounds)
             try:  # torch.compile compiles at the first call: a failure there falls back to eager, loudly
+                counter = self.directions.get_state() if self.directions.in_graph else None
                 result = self._compiled_step(state, x_ref, directions, bounds)
             except Exception as exc:
                 warnings.warn(f"torch.compile of the BAORNN step failed ({type(exc).__name__}: {str(exc)[:200]}); running eager", stacklevel=2)
                 self._compiled_step = None
+                if counter is not None:  # the failed attempt may have advanced the stream
+                    self.directions.set_state(counter)
             else:
                 self._compiled_ok = True
                 return result
+        return self._iteration(state, x_ref, directions, bounds)
+
+    def _iteration(self, state, x_ref, directions, bounds):
+        """Draw (if ``directions`` is None) and step: what :meth:`compile` compiles."""
+        if directions is None:
+            directions = self.directions(self.pairs, state.theta.shape[0], state.theta.dtype)
         return self.step(state, x_ref, directions, bounds)
 
     def tick(self, state: CellState, x_ref: torch.Tensor, iterations: int, bounds=None) -> tuple[CellState, torch.Tensor]:
         """One real-time control tick: ``iterations`` cell iterations against ``x_ref`` as one call.
 
-        The directions of all iterations are drawn at once, (K, P, B, m), so the random stream
-        differs from K separate :meth:`forward` calls (each is reproducible under its seed). After
-        :meth:`compile_tick` the K iterations run as one compiled graph.
+        With a ``torch.Generator`` the directions of all iterations are drawn at once, (K, P, B, m), so
+        the random stream differs from K separate :meth:`forward` calls (each is reproducible under its
+        seed); the counter stream draws per iteration, inside the tick's graph, and gives the same
+        directions as K :meth:`forward` calls. After :meth:`compile_tick` the K iterations run as one
+        compiled graph.
         Returns the state and the number of accepted iterations per trial (B,).
         """
         self.check_state(state)
         self._check_reference(x_ref, state.theta.shape[0])
         batch = state.theta.shape[0]
-        directions = self.directions(iterations * self.pairs, batch, state.theta.dtype).reshape(iterations, self.pairs, batch, -1)
+        directions = None
+        if not self.directions.in_graph:
+            directions = self.directions(iterations * self.pairs, batch, state.theta.dtype).reshape(iterations, self.pairs, batch, -1)
         body = self._compiled_tick.get(iterations) if self._compiled_tick is not None else None
-        return (body or self._tick_body)(state, x_ref, directions, bounds)
+        return (body or self._tick_body)(state, x_ref, directions, bounds, iterations)
 
-    def _tick_body(self, state, x_ref, directions, bounds):
+    def _tick_body(self, state, x_ref, directions, bounds, iterations: int):
         accepted = torch.zeros(state.theta.shape[0], dtype=torch.long, device=state.theta.device)
-        for k in range(directions.shape[0]):
-            state, info = self.step(state, x_ref, directions[k], bounds)
+        for k in range(iterations):
+            state, info = self._iteration(state, x_ref, None if directions is None else directions[k], bounds)
             accepted = accepted + info.accepted.long()
         return state, accepted
 
@@ -277,9 +296,12 @@ class BAORNNCell(nn.Module):
         return CellState(theta=row[:, : pk.m], g=row[:, pk.g], tip=row[:, pk.tip], flange=row[:, pk.flange], scale=scale, penalty=row[:, pk.penalty])
 
     def compile(self, **options) -> BAORNNCell:
-        """Run the iteration through ``torch.compile(fullgraph=True)`` from now on (random draws stay eager).
+        """Run the iteration through ``torch.compile(fullgraph=True)`` from now on.
 
-        Every cell shares the ``step`` code object, so Dynamo's recompile limit (8) is shared too: a process
+        With ``rng="counter"`` the random draw is part of the compiled graph; a ``torch.Generator``'s
+        draws stay eager, between graphs.
+
+        Every cell shares the ``_iteration`` code object, so Dynamo's recompile limit (8) is shared too: a process
         that compiles many differently shaped cells should call ``torch._dynamo.reset()`` in between.
 
         Raises:
@@ -289,7 +311,7 @@ class BAORNNCell(nn.Module):
         options.setdefault("fullgraph", True)
         try:
             self._compiled_ok = False
-            self._compiled_step = torch.compile(self.step, **options)
+            self._compiled_step = torch.compile(self._iteration, **options)
         except Exception as exc:  # pragma: no cover - depends on the platform
             self._compiled_step = None
             raise ConfigError(f"torch.compile is unavailable here ({type(exc).__name__}: {exc}); use the eager cell") from None

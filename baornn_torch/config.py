@@ -75,6 +75,7 @@ class ControllerConfig:
     scale_min: float = 1e-6
     scale_max: float = 4.0
     insertion_weight: float = 10.0
+    rng: str = "generator"  # generator | counter (a hash-based stream drawn inside a compiled graph)
     predictive: bool = False  # BAORNN+: extrapolate the joint motion at each new control step
     lead_in_steps: int = 0  # unrecorded control steps on the path just before its start (arm starts in motion)
     rcm_weight_schedule: str = "constant"  # constant | adaptive (Λ per trial from d⊥; see RCMWeightSchedule)

@@ -45,6 +45,7 @@ def _baornn(cfg, kinematics, rcm_point, seed, keep_out=None):
         predictive=cfg.predictive,
         keep_out=keep_out,
         seed=seed,
+        rng=cfg.rng,
     )
 
 

@@ -238,17 +238,13 @@ class Kinematics(nn.Module):
 
     def check_joints(self, q: torch.Tensor) -> None:
         """Raise ShapeError unless ``q`` is a (B, m) tensor in this module's dtype and device."""
-        require(
-            isinstance(q, torch.Tensor) and q.dim() == 2 and q.shape[-1] == self.n_joints,
-            ShapeError,
-            f"joint batch must have shape (B, {self.n_joints}), got "
-            f"{tuple(q.shape) if isinstance(q, torch.Tensor) else type(q).__name__}",
-        )
-        require(
-            q.dtype == self.lower.dtype and q.device == self.lower.device,
-            ShapeError,
-            f"joint batch is {q.dtype} on {q.device}, the model is {self.lower.dtype} on {self.lower.device}",
-        )
+        # plain ifs: the hot path runs this every iteration, and the messages are built only on failure
+        if not isinstance(q, torch.Tensor) or q.dim() != 2 or q.shape[-1] != self.n_joints:
+            shape = tuple(q.shape) if isinstance(q, torch.Tensor) else type(q).__name__
+            raise ShapeError(f"joint batch must have shape (B, {self.n_joints}), got {shape}")
+        like = self.lower
+        if q.dtype != like.dtype or q.device != like.device:
+            raise ShapeError(f"joint batch is {q.dtype} on {q.device}, the model is {like.dtype} on {like.device}")
 
     def flange_transforms(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Joint origins (B, m, 3) and the flange's homogeneous transform (B, 4, 4)."""

@@ -15,6 +15,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from .counter_rng import counter_normals, key_of
+from .errors import ConfigError, require
 from .kinematics import Kinematics
 from .objective import Evaluation, evaluate
 
@@ -41,18 +43,37 @@ class Packing:
 
 
 class RandomDirections(nn.Module):
-    """The "random" block: normally distributed, normalised directions b (eq. 17), from a seeded generator.
+    """The "random" block: normally distributed, normalised directions b (eq. 17), seeded.
 
-    The generator lives on the device of the cell's buffers and is re-created there when the module
-    moves, seeded with ``seed``. Use :meth:`get_state`/:meth:`set_state` to checkpoint it.
+    Two streams, chosen by ``kind``:
+
+    - ``"generator"`` (default): a ``torch.Generator`` on the device of the cell's buffers, re-created
+      there when the module moves, seeded with ``seed``. Its draws stay eager in a compiled cell.
+    - ``"counter"``: :func:`~baornn_torch.counter_rng.counter_normals`, a pure function of (seed, draw
+      number, element) in tensor ops, so a compiled step or tick draws inside its own graph; the same
+      stream on every device; trial i's directions do not depend on the batch size.
+
+    Use :meth:`get_state`/:meth:`set_state` to checkpoint either.
     """
 
-    def __init__(self, n_joints: int, seed: int = 0) -> None:
+    KINDS = ("generator", "counter")
+
+    def __init__(self, n_joints: int, seed: int = 0, kind: str = "generator") -> None:
         super().__init__()
+        require(kind in self.KINDS, ConfigError, f"rng (the direction stream) must be one of {self.KINDS}, got {kind!r}")
         self.n_joints = n_joints
+        self.kind = kind
         self.seed = int(seed)
         self.register_buffer("_anchor", torch.zeros(()), persistent=False)  # follows .to(device)
+        # counter stream: its key and the number of draws so far (advanced in place, also in a compiled graph)
+        self.register_buffer("_key", torch.tensor(key_of(self.seed), dtype=torch.int64), persistent=False)
+        self.register_buffer("_counter", torch.zeros((), dtype=torch.int64), persistent=False)
         self._generator: torch.Generator | None = None
+
+    @property
+    def in_graph(self) -> bool:
+        """True when the draws can run inside a compiled graph (the counter stream)."""
+        return self.kind == "counter"
 
     @property
     def generator(self) -> torch.Generator:
@@ -65,12 +86,21 @@ class RandomDirections(nn.Module):
     def reseed(self, seed: int) -> None:
         self.seed = int(seed)
         self._generator = None
+        self._key.fill_(key_of(self.seed))
+        self._counter.zero_()
 
     def get_state(self) -> torch.Tensor:
-        return self.generator.get_state()
+        """The generator's byte state, or the counter stream's draw number (an int64 scalar)."""
+        return self._counter.clone() if self.in_graph else self.generator.get_state()
 
     def set_state(self, state: torch.Tensor) -> None:
-        self.generator.set_state(state)
+        if self.in_graph:
+            require(state.dtype == torch.int64 and state.dim() == 0, ConfigError,
+                    f"a counter stream's state is an int64 scalar, got {state.dtype} of shape {tuple(state.shape)}")
+            self._counter.copy_(state)
+        else:
+            require(state.dtype == torch.uint8, ConfigError, f"a generator's state is a uint8 tensor, got {state.dtype}")
+            self.generator.set_state(state)
 
     def forward(self, pairs: int, batch: int, dtype: torch.dtype) -> torch.Tensor:
         """(pairs, batch, m) unit vectors in ``dtype``.
@@ -78,9 +108,13 @@ class RandomDirections(nn.Module):
         Drawn in float32 whatever ``dtype`` (5× cheaper than float64 normals on CPU); a search direction
         needs no more resolution, and normalising happens in ``dtype``.
         """
-        b = torch.randn(
-            (pairs, batch, self.n_joints), generator=self.generator, dtype=torch.float32, device=self._anchor.device
-        ).to(dtype)
+        if self.in_graph:
+            b = counter_normals(self._key, self._counter, pairs, batch, self.n_joints, torch.float32).to(dtype)
+            self._counter.add_(1)
+        else:
+            b = torch.randn(
+                (pairs, batch, self.n_joints), generator=self.generator, dtype=torch.float32, device=self._anchor.device
+            ).to(dtype)
         return b / b.norm(dim=-1, keepdim=True)
 
 

@@ -11,10 +11,12 @@ the test suite). The JSON has four parts, a stable format read by people's own t
   "seeds" are independent trials of one batched run, each with its own random stream; us_per_step is
   the wall time of one control step for the whole batch.
 * ``speed``: rows {backend, compiled, dtype, batch, us_per_iteration, trial_iterations_per_s, fk_us,
-  overhead_ratio}. fk_us is the FK pass one iteration needs (2B poses), timed in the same process,
-  interleaved with the cell.
-* ``tick``: rows {backend, compiled, iterations, pairs, p50_us, p99_us, ticks}: one control tick (K
-  iterations, one arm, batch 1) on one thread.
+  overhead_ratio, fk_compiled, rng}. fk_us is the FK pass one iteration needs (2B poses), timed in
+  the same process, interleaved with the cell; for a compiled cell (whose random draws, rng
+  "counter", are inside its graph) that FK pass is compiled too (fk_compiled), so the ratio compares
+  like with like.
+* ``tick``: rows {backend, compiled, iterations, pairs, p50_us, p99_us, ticks, rng}: one control tick
+  (K iterations, one arm, batch 1) on one thread; compiled ticks draw inside their graph.
 * ``machine`` {cpu, cores, torch, threads} and ``date``.
 
 Timings are medians of repeats after warm-up. The sides that are compared run interleaved, so the
@@ -61,8 +63,8 @@ def machine() -> dict:
     return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "threads": torch.get_num_threads(), "python": platform.python_version()}
 
 
-def _cell(kin, pairs=1, seed=0, compiled=False):
-    cell = BAORNNCell(kin, torch.tensor(RCM, dtype=kin.lower.dtype), rcm_weight=2.5, pairs=pairs, seed=seed)
+def _cell(kin, pairs=1, seed=0, compiled=False, rng="generator"):
+    cell = BAORNNCell(kin, torch.tensor(RCM, dtype=kin.lower.dtype), rcm_weight=2.5, pairs=pairs, seed=seed, rng=rng)
     if compiled:
         # every cell compiles the same `step` code: without a reset, Dynamo's per-code cache fills up
         # (recompile limit) across configurations and quietly runs the later ones eager
@@ -87,13 +89,17 @@ def speed_table(backends, dtypes, batches, repeats, compiled_batches) -> list[di
                 for compiled in (False, True):
                     if compiled and (backend != "fused" or batch not in compiled_batches):
                         continue
-                    cell = _cell(kin, compiled=compiled)
+                    # compiled: the counter stream draws inside the step's graph, and the FK it is measured
+                    # against is compiled too (like for like)
+                    rng = "counter" if compiled else "generator"
+                    cell = _cell(kin, compiled=compiled, rng=rng)
+                    fk_call = torch.compile(kin.tool_points, fullgraph=True) if compiled else kin.tool_points
                     state, x_ref = _ready_state(cell, batch)
                     poses = state.theta.repeat(2, 1)
                     n = max(3, int(2000 / (1 + batch / 64)))  # ~constant work per repeat
                     for _ in range(3):  # warm-up (and compile)
                         state, _ = cell(state, x_ref)
-                        kin.tool_points(poses)
+                        fk_call(poses)
                     cell_t, fk_t = [], []
                     for _ in range(repeats):  # interleaved: cell, then its FK, in every repeat
                         t = time.perf_counter()
@@ -102,13 +108,13 @@ def speed_table(backends, dtypes, batches, repeats, compiled_batches) -> list[di
                         cell_t.append((time.perf_counter() - t) / n)
                         t = time.perf_counter()
                         for _ in range(n):
-                            kin.tool_points(poses)
+                            fk_call(poses)
                         fk_t.append((time.perf_counter() - t) / n)
                     us, fk = statistics.median(cell_t) * 1e6, statistics.median(fk_t) * 1e6
                     rows.append({
                         "backend": backend, "compiled": compiled, "dtype": dname, "batch": batch,
                         "us_per_iteration": us, "trial_iterations_per_s": batch / us * 1e6,
-                        "fk_us": fk, "overhead_ratio": us / fk,
+                        "fk_us": fk, "overhead_ratio": us / fk, "fk_compiled": compiled, "rng": rng,
                     })
                     print(f"speed {backend:5s} compiled={compiled!s:5s} {dname} B={batch:5d}: {us:9.1f} us/it, fk {fk:9.1f} us, x{us / fk:.2f}", flush=True)
     return rows
@@ -133,7 +139,8 @@ def _tick_rows(backends, pairs_list, ticks, iterations, compiled_options) -> lis
                 for compiled in compiled_options:
                     if compiled and backend != "fused":
                         continue
-                    cell = _cell(kin, pairs=pairs)
+                    rng = "counter" if compiled else "generator"  # compiled: the draws join the tick's graph
+                    cell = _cell(kin, pairs=pairs, rng=rng)
                     if compiled:
                         torch._dynamo.reset()
                         cell.compile_tick(iterations)  # the K iterations of a tick as one compiled graph
@@ -147,7 +154,7 @@ def _tick_rows(backends, pairs_list, ticks, iterations, compiled_options) -> lis
                         lat.append((time.perf_counter() - t) * 1e6)
                     lat.sort()
                     p50, p99 = lat[len(lat) // 2], lat[min(len(lat) - 1, int(0.99 * len(lat)))]
-                    rows.append({"backend": backend, "compiled": compiled, "iterations": iterations, "pairs": pairs, "p50_us": p50, "p99_us": p99, "ticks": ticks})
+                    rows.append({"backend": backend, "compiled": compiled, "iterations": iterations, "pairs": pairs, "p50_us": p50, "p99_us": p99, "ticks": ticks, "rng": rng})
                     print(f"tick  {backend:5s} compiled={compiled!s:5s} P={pairs:3d} K={iterations}: p50 {p50:8.1f} us, p99 {p99:8.1f} us", flush=True)
     finally:
         torch.set_num_threads(threads)

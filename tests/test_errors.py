@@ -64,6 +64,7 @@ CASES = [
      "x_ref is torch.float32 on cpu, the cell is torch.float64"),
     ("bad iterations", lambda t: UnrolledNetwork(cell(), iterations_per_step=0), ConfigError, "iterations_per_step must be an integer >= 1, got 0"),
     ("bad pairs", lambda t: cell(pairs=0), ConfigError, "pairs must be an integer >= 1, got 0"),
+    ("unknown rng", lambda t: cell(rng="mersenne"), ConfigError, r"rng \(the direction stream\) must be one of \('generator', 'counter'\), got 'mersenne'"),
     ("bad settle options", lambda t: SettleOptions(rcm_tolerance=0), ConfigError, "settle.rcm_tolerance must be > 0 m, got 0"),
     ("unreachable scene", lambda t: settle(BAORNNCell.for_settling(kin(), f64(3.0, 0, 0.35)), f64(*READY).repeat(2, 1),
                                            Circle().start(f64(3.0, 0, 0.35)), SettleOptions(max_iterations=200)),
