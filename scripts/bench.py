@@ -271,12 +271,12 @@ def markdown(result: dict) -> str:
             out.append(f"| {r['controller']} | {r['variant']} | {r['scene']} | {r['trajectory']} | failed: {r['error']} |")
             continue
         out.append(f"| {r['controller']} | {r['variant']} | {r['scene']} | {r['trajectory']} | {r['rcm_weight']:g} | {r['iterations_per_step']} | {r['pairs']} | {r['seeds']} | {r['steps']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {r['us_per_step']:.0f} |")
-    out += ["", "## Speed of one BAORNN iteration (paper mode)", "", "| backend | compiled | dtype | batch | µs/iteration | trial-iterations/s | FK µs | overhead |", "|---|---|---|---|---|---|---|---|"]
+    out += ["", "## Speed of one BAORNN iteration (paper mode)", "", "| backend | compiled | rng | dtype | batch | µs/iteration | trial-iterations/s | FK µs | FK compiled | overhead |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["speed"]:
-        out.append(f"| {r['backend']} | {r['compiled']} | {r['dtype']} | {r['batch']} | {r['us_per_iteration']:.1f} | {r['trial_iterations_per_s']:.3g} | {r['fk_us']:.1f} | {r['overhead_ratio']:.2f} |")
-    out += ["", "## Control tick latency (one arm, batch 1, one thread)", "", "| backend | compiled | K | pairs | p50 µs | p99 µs |", "|---|---|---|---|---|---|"]
+        out.append(f"| {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['dtype']} | {r['batch']} | {r['us_per_iteration']:.1f} | {r['trial_iterations_per_s']:.3g} | {r['fk_us']:.1f} | {r.get('fk_compiled', False)} | {r['overhead_ratio']:.2f} |")
+    out += ["", "## Control tick latency (one arm, batch 1, one thread)", "", "| backend | compiled | rng | K | pairs | p50 µs | p99 µs |", "|---|---|---|---|---|---|---|"]
     for r in result["tick"]:
-        out.append(f"| {r['backend']} | {r['compiled']} | {r['iterations']} | {r['pairs']} | {r['p50_us']:.0f} | {r['p99_us']:.0f} |")
+        out.append(f"| {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['iterations']} | {r['pairs']} | {r['p50_us']:.0f} | {r['p99_us']:.0f} |")
     return "\n".join(out) + "\n"
 
 
