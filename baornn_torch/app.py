@@ -229,7 +229,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     started = time.perf_counter()
     kinematics, network, home, reference, start, rcm_point, lead_in = build_experiment(cfg)
     observers = []
-    tensorboard = TensorBoardObserver(output_dir / "tb", cfg.logging.histogram_every) if cfg.logging.tensorboard else None
+    tensorboard = TensorBoardObserver(output_dir / "tb", cfg.logging.histogram_every, cfg.logging.scalar_every) if cfg.logging.tensorboard else None
     if tensorboard is not None:
         observers.append(tensorboard)
     progress_enabled = cfg.logging.progress if cfg.logging.progress is not None else (sys.stderr.isatty() and not _in_multirun())

@@ -114,6 +114,7 @@ class LoggingConfig:
     tensorboard: bool = True
     figures: bool = True
     histogram_every: int = 50  # control steps between TensorBoard histograms
+    scalar_every: int = 1  # control steps per TensorBoard scalar window (mean and max over the window)
     progress: bool | None = None  # None: a bar on an interactive console, none under --multirun
 
 

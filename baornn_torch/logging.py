@@ -11,24 +11,38 @@ from pathlib import Path
 
 import torch
 
+from .errors import ConfigError, require
 from .rollout import STACKED_FIELDS, Observer, Rollout, SettleReport, StepRecord
 
 MM = 1e3
 
 
 class TensorBoardObserver(Observer):
-    """Per-step scalars (mean and max over trials), histograms over trials, figures and HParams.
+    """Scalars (mean and max over trials), histograms over trials, figures and HParams.
 
     Everything goes into ``log_dir`` itself (HParams included), so ``tensorboard --logdir`` over a
     sweep directory shows every job in one HParams table.
+
+    With ``scalar_every`` = n > 1 the scalars are written once per window of n control steps, at its
+    last step: the mean over the window and its trials, the max over the window (so no spike is lost),
+    and safety counts summed over the window. The window is kept on the device and read once per
+    window, so a long run syncs with the host n times less often. A last, shorter window is written
+    at the end of the run.
     """
 
-    def __init__(self, log_dir: str | Path, histogram_every: int = 50) -> None:
+    SERIES = ("tracking_error_mm", "d_perp_mm", "kappa", "g", "acceptance_rate")
+
+    def __init__(self, log_dir: str | Path, histogram_every: int = 50, scalar_every: int = 1) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
+        require(int(scalar_every) == scalar_every and scalar_every >= 1, ConfigError,
+                f"logging.scalar_every must be an integer >= 1, got {scalar_every!r}")
         self.log_dir = Path(log_dir)
         self.writer = SummaryWriter(log_dir=str(self.log_dir))
         self.histogram_every = max(1, int(histogram_every))
+        self.scalar_every = int(scalar_every)
+        self._window: dict | None = None  # per series: [sum, max, count]; "safety": per-flag sums
+        self._last_step = -1
 
     def on_settled(self, report: SettleReport) -> None:
         self.writer.add_scalar("settle/iterations_max", float(report.iterations.max()), 0)
@@ -36,23 +50,42 @@ class TensorBoardObserver(Observer):
         self.writer.add_scalar("settle/rcm_mm_max", float(report.d_perp.max()) * MM, 0)
 
     def on_step(self, record: StepRecord) -> None:
-        step, w = record.step, self.writer
-        series = {
-            "tracking_error_mm": record.tracking_error * MM,
-            "d_perp_mm": record.d_perp * MM,
-            "kappa": record.kappa,
-            "g": record.g,
-            "acceptance_rate": record.acceptance,
-        }
+        step = record.step
+        series = dict(zip(self.SERIES, (record.tracking_error * MM, record.d_perp * MM, record.kappa, record.g, record.acceptance), strict=True))
+        window = self._window if self._window is not None else {}
         for name, values in series.items():
-            w.add_scalar(f"{name}/mean", float(values.mean()), step)
-            w.add_scalar(f"{name}/max", float(values.max()), step)
+            values = values.detach()
+            if name in window:
+                total, peak, count = window[name]
+                window[name] = [total + values.sum(), torch.maximum(peak, values.max()), count + values.numel()]
+            else:
+                window[name] = [values.sum(), values.max(), values.numel()]
         if record.flags is not None:
-            w.add_scalar("safety/incision_violations", float((record.flags & 1 > 0).sum()), step)
-            w.add_scalar("safety/held", float((record.flags & 8 > 0).sum()), step)
+            counts = torch.stack([(record.flags & 1 > 0).sum(), (record.flags & 8 > 0).sum()])
+            window["safety"] = window["safety"] + counts if "safety" in window else counts
+        self._window, self._last_step = window, step
+        if (step + 1) % self.scalar_every == 0:
+            self._write_window()
         if step % self.histogram_every == 0 and record.tracking_error.numel() > 1:
-            w.add_histogram("hist/tracking_error_mm", series["tracking_error_mm"].detach().cpu(), step)
-            w.add_histogram("hist/d_perp_mm", series["d_perp_mm"].detach().cpu(), step)
+            self.writer.add_histogram("hist/tracking_error_mm", series["tracking_error_mm"].detach().cpu(), step)
+            self.writer.add_histogram("hist/d_perp_mm", series["d_perp_mm"].detach().cpu(), step)
+
+    def _write_window(self) -> None:
+        window, step, w = self._window, self._last_step, self.writer
+        if not window:
+            return
+        for name in self.SERIES:
+            total, peak, count = window[name]
+            w.add_scalar(f"{name}/mean", float(total) / count, step)
+            w.add_scalar(f"{name}/max", float(peak), step)
+        if "safety" in window:
+            incision, held = window["safety"].tolist()
+            w.add_scalar("safety/incision_violations", float(incision), step)
+            w.add_scalar("safety/held", float(held), step)
+        self._window = None
+
+    def on_end(self, rollout: Rollout) -> None:
+        self._write_window()
 
     def add_figures(self, figures: dict) -> None:
         for name, fig in figures.items():
@@ -72,6 +105,7 @@ class TensorBoardObserver(Observer):
             self.writer.add_scalar(k, v, 0)
 
     def close(self) -> None:
+        self._write_window()  # a run cut short still gets its last window
         self.writer.flush()
         self.writer.close()
 

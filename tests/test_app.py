@@ -113,3 +113,31 @@ def test_cell_inside_a_larger_pipeline():
     lower, upper = model.follower.cell.kinematics.lower, model.follower.cell.kinematics.upper
     assert ((more >= lower) & (more <= upper)).all()
     assert torch.isfinite(state.g).all()
+
+
+def test_tensorboard_scalar_windows_keep_every_spike(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from baornn_torch.errors import ConfigError
+    from baornn_torch.logging import TensorBoardObserver
+    from baornn_torch.rollout import StepRecord
+
+    with pytest.raises(ConfigError, match="logging.scalar_every must be an integer >= 1, got 0"):
+        TensorBoardObserver(tmp_path / "bad", scalar_every=0)
+    obs = TensorBoardObserver(tmp_path / "tb", histogram_every=100, scalar_every=5)
+    zeros = torch.zeros(2, dtype=torch.float64)
+    for step in range(12):
+        track = torch.full((2,), 1e-6, dtype=torch.float64)
+        if step == 2:
+            track[1] = 1e-3  # a 1 mm spike inside the first window
+        flags = torch.tensor([1 if step in (1, 3) else 0, 0])  # incision bit, trial 0
+        obs.on_step(StepRecord(step, None, None, None, track, zeros, zeros, zeros, zeros + 1, flags))
+    obs.close()  # writes the last, shorter window (steps 10–11)
+    acc = EventAccumulator(str(tmp_path / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    peak = acc.Scalars("tracking_error_mm/max")
+    assert [e.step for e in peak] == [4, 9, 11]
+    assert peak[0].value == pytest.approx(1.0) and peak[1].value == pytest.approx(1e-3)
+    # mean over the window's 5 steps × 2 trials: one 1 mm sample and nine 0.001 mm ones
+    assert acc.Scalars("tracking_error_mm/mean")[0].value == pytest.approx((1.0 + 9e-3) / 10)
+    assert [e.value for e in acc.Scalars("safety/incision_violations")] == [2.0, 0.0, 0.0]
