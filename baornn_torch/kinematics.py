@@ -284,12 +284,13 @@ class Kinematics(nn.Module):
         joints = torch.stack(joints, dim=0).permute(2, 0, 1) if keep_joints else None
         return joints, rot, pos  # (B, m, 3) or None, (3, 3, B), (3, B)
 
-    def _structured_chain(self, q: torch.Tensor):
+    def _structured_chain(self, q: torch.Tensor, joints: list | None = None):
         """The fused chain for axis-aligned arms: rotation (3, 3, B) as columns, origin (3, B).
 
         Each joint's fixed rotation is a signed column permutation, its motion a rotation of two
         columns (c·a + s·b, c·b − s·a), and its translation touches only its non-zero components, so
         no 3×3 product is formed. ``_structure`` decides at build time whether the arm qualifies.
+        Given a list ``joints``, it appends each joint's origin (3, B) to it.
         """
         qt = q.transpose(0, 1)
         sin, cos = torch.sin(qt), torch.cos(qt)  # (m, B)
@@ -298,6 +299,8 @@ class Kinematics(nn.Module):
         pos = torch.zeros(3, q.shape[0], dtype=q.dtype, device=q.device)
         for j, (perm, signs, a, b, flip, trans) in enumerate(self._structured):
             pos = _add_columns(pos, cols, trans)  # origin of joint j: pos += R t_j
+            if joints is not None:
+                joints.append(pos)
             cols = [cols[p] if sg > 0 else -cols[p] for p, sg in zip(perm, signs, strict=True)]  # R O_j
             s_j = -sin[j] if flip else sin[j]
             ca, cb = cols[a], cols[b]
@@ -306,6 +309,11 @@ class Kinematics(nn.Module):
 
     def link_points(self, q: torch.Tensor) -> torch.Tensor:
         """The arm as a polyline (B, m + 2, 3): joint origins P_1..P_m, then the flange, then the tip."""
+        if self.backend == "fused" and self._structured is not None:
+            points: list[torch.Tensor] = []
+            cols, pos = self._structured_chain(q, points)
+            points += [_add_columns(pos, cols, terms) for terms in self._structured_end]
+            return torch.stack(points).permute(2, 0, 1)  # (m + 2, 3, B) → (B, m + 2, 3)
         pose = self(q)
         return torch.cat([pose.joints, pose.flange.unsqueeze(1), pose.tip.unsqueeze(1)], dim=1)
 

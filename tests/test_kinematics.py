@@ -143,6 +143,10 @@ def test_fused_tool_points_equal_pk(urdf):
     q = (torch.rand(300, ref.n_joints, dtype=torch.float64, generator=torch.Generator().manual_seed(8)) * 2 - 1) * 3
     for a, b in zip(fused.tool_points(q), ref.tool_points(q), strict=True):
         assert (a - b).abs().max() < 1e-6
+    # the whole polyline too (keep-out zones use it): joint origins, flange, tip
+    points = fused.link_points(q)
+    assert points.shape == (300, ref.n_joints + 2, 3)
+    assert (points - ref.link_points(q)).abs().max() < 1e-6
 
 
 def test_fused_falls_back_to_dense_chain_for_tilted_axes(tmp_path):
@@ -154,3 +158,4 @@ def test_fused_falls_back_to_dense_chain_for_tilted_axes(tmp_path):
     q = torch.rand(50, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(9)) * 2 - 1
     for a, b in zip(fused.tool_points(q), ref.tool_points(q), strict=True):
         assert (a - b).abs().max() < 1e-6
+    assert (fused.link_points(q) - ref.link_points(q)).abs().max() < 1e-6
