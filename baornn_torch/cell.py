@@ -49,6 +49,11 @@ class BAORNNCell(nn.Module):
         rng: the direction stream, ``"generator"`` (a ``torch.Generator``) or ``"counter"`` (a
             counter-based hash in tensor ops that a compiled step or tick draws inside its graph;
             see :class:`~baornn_torch.layers.RandomDirections`).
+        limit_avoidance: τ ∈ [0, 1) (with ``pairs`` > 1; 0 = off, the paper's choice of the best step):
+            among the pairs' steps that improve g by at least (1 − τ) of the best improvement, offer
+            the gate the one least deep in the joints' outer bands. It is a tie-breaker, not a term
+            of g, so λ = c_λ s √g and Theorem 1 are untouched; see :meth:`_away_from_limits`.
+        limit_band: where a joint's outer band starts, as a fraction of its half-range from the centre.
     """
 
     def __init__(
@@ -70,6 +75,8 @@ class BAORNNCell(nn.Module):
         keep_out: nn.Module | None = None,
         seed: int = 0,
         rng: str = "generator",
+        limit_avoidance: float = 0.0,
+        limit_band: float = 0.85,
     ) -> None:
         super().__init__()
         like = kinematics.lower
@@ -95,6 +102,10 @@ class BAORNNCell(nn.Module):
             f"{step_expand!r}, {step_shrink!r}, [{scale_min!r}, {scale_max!r}]",
         )
         require(int(pairs) == pairs and pairs >= 1, ConfigError, f"pairs must be an integer >= 1, got {pairs!r}")
+        require(math.isfinite(limit_avoidance) and 0.0 <= limit_avoidance < 1.0, ConfigError,
+                f"limit_avoidance (τ) must be in [0, 1), got {limit_avoidance!r}")
+        require(math.isfinite(limit_band) and 0.0 < limit_band < 1.0, ConfigError, f"limit_band must be in (0, 1), got {limit_band!r}")
+        self.limit_avoidance, self.limit_band = float(limit_avoidance), float(limit_band)
 
         require(
             math.isfinite(insertion_weight) and insertion_weight >= 0,
@@ -291,6 +302,25 @@ class BAORNNCell(nn.Module):
         rows = self.packing.pack(candidates, flange, tip, self.objective(flange, tip, x_ref), penalty)
         return self.projection(rows, row_k, strict)
 
+    def _away_from_limits(self, steps: torch.Tensor, best: torch.Tensor, g_k: torch.Tensor) -> torch.Tensor:
+        """Index (1, B) of the pairs' step (P, B, D) to offer the gate, steering clear of joint limits.
+
+        Among the steps that improve g by at least (1 − τ) of the best improvement (τ =
+        ``limit_avoidance``), the one least deep in the joints' outer bands: the part of each joint's
+        range beyond ``limit_band`` of its half-range from the centre. Where no candidate is in a band
+        (far from every limit) this is the best step, as without it.
+        """
+        pk = self.packing
+        g = steps[..., pk.g]  # (P, B)
+        g_best = g.gather(0, best)  # (1, B)
+        eligible = (g <= g_best + self.limit_avoidance * (g_k - g_best)) & (g < g_k)
+        kin = self.kinematics
+        centre, half = (kin.upper + kin.lower) / 2, (kin.upper - kin.lower) / 2
+        depth = (((steps[..., : pk.m] - centre).abs() / half - self.limit_band).clamp_min(0.0)).square().sum(-1)
+        depth = depth + (g - g_best) / (g_k - g_best).clamp_min(torch.finfo(g.dtype).tiny) * 1e-12  # ties: better g
+        score = torch.where(eligible, depth, torch.full_like(depth, math.inf))
+        return torch.where(eligible.any(0, keepdim=True), torch.argmin(score, dim=0, keepdim=True), best)
+
     def _unpack(self, row: torch.Tensor, scale: torch.Tensor) -> CellState:
         pk = self.packing
         return CellState(theta=row[:, : pk.m], g=row[:, pk.g], tip=row[:, pk.tip], flange=row[:, pk.flange], scale=scale, penalty=row[:, pk.penalty])
@@ -348,6 +378,8 @@ class BAORNNCell(nn.Module):
             step, pair_left, pair_right = steps[0], g_left[0], g_right[0]
         else:  # the gate sees the best of the pairs' steps
             best = torch.argmin(steps[..., pk.g], dim=0, keepdim=True)  # (1, B)
+            if self.limit_avoidance > 0:
+                best = self._away_from_limits(steps, best, g_k)
             step = steps.gather(0, best.unsqueeze(-1).expand(1, batch, pk.width))[0]
             pair_left, pair_right = g_left.gather(0, best)[0], g_right.gather(0, best)[0]
         row, accepted = self.if_gate(step, row_k)

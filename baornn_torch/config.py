@@ -78,6 +78,8 @@ class ControllerConfig:
     rng: str = "generator"  # generator | counter (a hash-based stream drawn inside a compiled graph)
     predictive: bool = False  # BAORNN+: extrapolate the joint motion at each new control step
     lead_in_steps: int = 0  # unrecorded control steps on the path just before its start (arm starts in motion)
+    limit_avoidance: float = 0.0  # τ: among steps within τ of the best improvement, the one clear of the limit bands
+    limit_band: float = 0.85  # a joint's outer band starts this fraction of its half-range from the centre
     rcm_weight_schedule: str = "constant"  # constant | adaptive (Λ per trial from d⊥; see RCMWeightSchedule)
     rcm_weight_min: float = 0.5  # adaptive Λ bounds
     rcm_weight_max: float = 100.0

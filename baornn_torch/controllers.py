@@ -46,6 +46,8 @@ def _baornn(cfg, kinematics, rcm_point, seed, keep_out=None):
         keep_out=keep_out,
         seed=seed,
         rng=cfg.rng,
+        limit_avoidance=cfg.limit_avoidance,
+        limit_band=cfg.limit_band,
     )
 
 

@@ -168,7 +168,7 @@ OTHER_SCENES = [
     # its 120° limit, and the extended-Jacobian controller diverges there too; it is not a feasible task)
     ("rcm(0.50,-0.10,0.30) tool 0.35 r 0.04", (0.50, -0.10, 0.30), 0.35, 0.04, 1.25),
 ]
-PLUS = dict(pairs=64, adaptive_step=True, predictive=True, lead_in=25, iterations=10)
+PLUS = dict(pairs=64, adaptive_step=True, predictive=True, lead_in=25, iterations=10, limit_avoidance=0.3)
 
 
 def _specs(quick: bool, tiny: bool, baornn_iterations) -> list[dict]:
@@ -189,6 +189,7 @@ def _specs(quick: bool, tiny: bool, baornn_iterations) -> list[dict]:
                 {**plus, "pairs": 1, "variant": "pairs=1"},
                 {**plus, "adaptive_step": False, "variant": "adaptive_step off"},
                 {**plus, "predictive": False, "lead_in": 0, "variant": "predictive off"},
+                {**plus, "limit_avoidance": 0.0, "variant": "limit_avoidance off"},
                 # smaller budgets that fit the real-time tick
                 {**plus, "pairs": 8, "iterations": 5, "variant": "P=8 K=5"},
                 {**plus, "pairs": 16, "iterations": 5, "variant": "P=16 K=5"},
@@ -212,7 +213,8 @@ def _run_spec(spec: dict, steps: int, seeds: int) -> dict:
     name = spec["controller"]
     if name in ("baornn", "baornn_plus"):
         cell = BAORNNCell(kin, rcm, rcm_weight=spec.get("rcm_weight", 0.0), pairs=spec.get("pairs", 1),
-                          adaptive_step=spec.get("adaptive_step", False), predictive=spec.get("predictive", False), seed=0)
+                          adaptive_step=spec.get("adaptive_step", False), predictive=spec.get("predictive", False),
+                          limit_avoidance=spec.get("limit_avoidance", 0.0), seed=0)
     elif name == "jmpi":
         cell = JacobianPseudoInverse(kin, rcm, damping=1e-6)
     else:

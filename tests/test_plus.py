@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from baornn_torch.cell import BAORNNCell
+from baornn_torch.errors import ConfigError
 from baornn_torch.keepout import HalfSpace, KeepOut, Sphere
 from baornn_torch.objective import evaluate
 from baornn_torch.rollout import RCMWeightSchedule, UnrolledNetwork
@@ -56,7 +57,8 @@ def test_all_switches_off_is_the_papers_algorithm(iiwa):
         torch.testing.assert_close(state.g[trial], g, atol=1e-15, rtol=0)
 
 
-@pytest.mark.parametrize("switch", [dict(pairs=16), dict(adaptive_step=True), dict(predictive=True)])
+@pytest.mark.parametrize("switch", [dict(pairs=16), dict(adaptive_step=True), dict(predictive=True),
+                                    dict(pairs=16, limit_avoidance=0.3, limit_band=0.5)])
 def test_each_switch_keeps_theorem1_and_limits(iiwa, switch):
     cell = BAORNNCell(iiwa, RCM, rcm_weight=2.5, seed=5, **switch)
     gen = torch.Generator().manual_seed(2)
@@ -70,6 +72,27 @@ def test_each_switch_keeps_theorem1_and_limits(iiwa, switch):
         assert (state.g <= g_prev).all()
         assert iiwa.within_limits(state.theta).all()
         g_prev = state.g
+
+
+def test_limit_avoidance_takes_the_nearly_best_step_clear_of_the_limit_bands(iiwa):
+    cell = BAORNNCell(iiwa, RCM, pairs=3, limit_avoidance=0.3, limit_band=0.85)
+    pk, upper = cell.packing, iiwa.upper
+    steps = torch.zeros(3, 2, pk.width, dtype=torch.float64)
+    steps[..., : pk.m] = 0.1  # near every joint's centre
+    steps[0, :, 1] = 0.95 * upper[1]  # the best step has joint 2 deep in its outer band
+    steps[..., pk.g] = f64(0.5, 0.6, 0.9)[:, None]
+    g_k = f64(1.0, 1.0)
+    best = torch.zeros(1, 2, dtype=torch.long)
+    # within τ of the best improvement (g ≤ 0.5 + 0.3·0.5 = 0.65): step 1, clear of the bands
+    assert cell._away_from_limits(steps, best, g_k).tolist() == [[1, 1]]
+    cell.limit_avoidance = 0.1  # now only the best is near enough: it is kept
+    assert cell._away_from_limits(steps, best, g_k).tolist() == [[0, 0]]
+    steps[0, :, 1] = 0.1  # nobody in a band: the best step, as without the switch
+    cell.limit_avoidance = 0.3
+    assert cell._away_from_limits(steps, best, g_k).tolist() == [[0, 0]]
+    for bad in (dict(limit_avoidance=1.0), dict(limit_band=0.0)):
+        with pytest.raises(ConfigError, match="limit_"):
+            BAORNNCell(iiwa, RCM, **bad)
 
 
 def test_velocity_limits_are_never_exceeded(iiwa_fused):

@@ -3,6 +3,8 @@
 #   adaptive_step: λ_k = s_k sqrt(g_k), s_k grown on success and shrunk on failure
 #   predictive + lead_in_steps: a virtual robot that extrapolates the last step's joint motion,
 #     started "in motion" by running the path's previous points before the recorded steps
+#   limit_avoidance: among the steps within 30% of the best improvement of g, offer the gate the one
+#     least deep in the joints' outer bands (beyond 85% of each half-range); far from limits, the best
 defaults:
   - controller_schema
 name: baornn_plus
@@ -12,3 +14,5 @@ pairs: 64
 adaptive_step: true
 predictive: true
 lead_in_steps: 25
+limit_avoidance: 0.3
+limit_band: 0.85
