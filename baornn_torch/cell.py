@@ -106,7 +106,6 @@ class BAORNNCell(nn.Module):
                 f"limit_avoidance (τ) must be in [0, 1), got {limit_avoidance!r}")
         require(math.isfinite(limit_band) and 0.0 < limit_band < 1.0, ConfigError, f"limit_band must be in (0, 1), got {limit_band!r}")
         self.limit_avoidance, self.limit_band = float(limit_avoidance), float(limit_band)
-
         require(
             math.isfinite(insertion_weight) and insertion_weight >= 0,
             ConfigError,
