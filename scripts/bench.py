@@ -17,6 +17,9 @@ the test suite). The JSON has four parts, a stable format read by people's own t
   like with like.
 * ``tick``: rows {backend, compiled, iterations, pairs, p50_us, p99_us, ticks, rng}: one control tick
   (K iterations, one arm, batch 1) on one thread; compiled ticks draw inside their graph.
+* ``seed_study`` (full runs only; ``--skip seeds`` leaves it out): accuracy rows of BAORNN+ on the
+  default circle for cell seeds 0–5 (``cell_seed``; the settling cell seeded alike), with
+  ``limit_avoidance`` 0 and 0.3, since the accuracy table's maxima are tail figures of one seed.
 * ``machine`` {cpu, cores, torch, threads} and ``date``.
 
 Timings are medians of repeats after warm-up. The sides that are compared run interleaved, so the
@@ -214,12 +217,14 @@ def _run_spec(spec: dict, steps: int, seeds: int) -> dict:
     if name in ("baornn", "baornn_plus"):
         cell = BAORNNCell(kin, rcm, rcm_weight=spec.get("rcm_weight", 0.0), pairs=spec.get("pairs", 1),
                           adaptive_step=spec.get("adaptive_step", False), predictive=spec.get("predictive", False),
-                          limit_avoidance=spec.get("limit_avoidance", 0.0), seed=0)
+                          limit_avoidance=spec.get("limit_avoidance", 0.0), seed=spec.get("seed", 0))
     elif name == "jmpi":
         cell = JacobianPseudoInverse(kin, rcm, damping=1e-6)
     else:
         cell = ExtendedJacobianRCM(kin, rcm, damping=1e-6)
-    net = UnrolledNetwork(cell, iterations_per_step=spec["iterations"])
+    # a spec with a seed seeds the settling cell alike (else the settling cell keeps its own default seed)
+    settle_cell = BAORNNCell.for_settling(kin, rcm, seed=spec["seed"]) if "seed" in spec else None
+    net = UnrolledNetwork(cell, iterations_per_step=spec["iterations"], settle_cell=settle_cell)
     lead = spec.get("lead_in", 0)
     lead_in = path(torch.arange(-lead, 0, dtype=torch.float64) / steps, rcm) if lead else None
     reference = path.reference(rcm, steps).unsqueeze(1).expand(-1, seeds, 3)
@@ -236,12 +241,29 @@ def _run_spec(spec: dict, steps: int, seeds: int) -> dict:
     return {
         "controller": name, "variant": spec.get("variant", ""), "scene": spec.get("scene", "default"),
         "trajectory": spec["trajectory"], "rcm_weight": spec.get("rcm_weight", 0.0), "iterations_per_step": spec["iterations"],
-        "pairs": spec.get("pairs", 1), "seeds": seeds, "steps": steps,
+        "pairs": spec.get("pairs", 1), "seeds": seeds, "steps": steps, "cell_seed": spec.get("seed", 0),
+        "limit_avoidance": spec.get("limit_avoidance", 0.0),
         "tracking_rms_mm": float(track.square().mean().sqrt()) * 1e3, "tracking_max_mm": float(track.max()) * 1e3,
         "rcm_rms_mm": float(dperp.square().mean().sqrt()) * 1e3, "rcm_max_mm": float(dperp.max()) * 1e3,
         "incision_violation_steps": int((dperp > 0.005).sum()), "us_per_step": wall / steps * 1e6,
         "settled_trials": int(recorder.settle.settled.sum()),
     }
+
+
+def seed_study(cell_seeds=range(6), trials: int = 8) -> list[dict]:
+    """BAORNN+ on the default circle over several cell seeds, with and without limit avoidance.
+
+    The accuracy table's maxima are tail figures of one seed's trials; this shows how they vary.
+    """
+    rows = []
+    for avoidance in (0.0, PLUS["limit_avoidance"]):
+        for seed in cell_seeds:
+            spec = dict(controller="baornn_plus", trajectory="circle", rcm_weight=2.5, **{**PLUS, "limit_avoidance": avoidance}, seed=seed)
+            row = _run_spec(spec, 1000, trials)
+            rows.append(row)
+            print(f"seed  limit_avoidance={avoidance} seed={seed}: track rms {row['tracking_rms_mm']:.4f} max {row['tracking_max_mm']:.4f}"
+                  f" | rcm max {row['rcm_max_mm']:.4f} mm", flush=True)
+    return rows
 
 
 def accuracy_table(steps, seeds, baornn_iterations, quick=False, tiny=False, plus_seeds=None) -> list[dict]:
@@ -273,6 +295,11 @@ def markdown(result: dict) -> str:
             out.append(f"| {r['controller']} | {r['variant']} | {r['scene']} | {r['trajectory']} | failed: {r['error']} |")
             continue
         out.append(f"| {r['controller']} | {r['variant']} | {r['scene']} | {r['trajectory']} | {r['rcm_weight']:g} | {r['iterations_per_step']} | {r['pairs']} | {r['seeds']} | {r['steps']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {r['us_per_step']:.0f} |")
+    if result.get("seed_study"):
+        out += ["", "## BAORNN+ over cell seeds (default circle, 8 trials each; maxima in mm)", "",
+                "| limit_avoidance | cell seed | tracking RMS | tracking max | RCM max |", "|---|---|---|---|---|"]
+        for r in result["seed_study"]:
+            out.append(f"| {r['limit_avoidance']:g} | {r['cell_seed']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_max_mm']:.4f} |")
     out += ["", "## Speed of one BAORNN iteration (paper mode)", "", "| backend | compiled | rng | dtype | batch | µs/iteration | trial-iterations/s | FK µs | FK compiled | overhead |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["speed"]:
         out.append(f"| {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['dtype']} | {r['batch']} | {r['us_per_iteration']:.1f} | {r['trial_iterations_per_s']:.3g} | {r['fk_us']:.1f} | {r.get('fk_compiled', False)} | {r['overhead_ratio']:.2f} |")
@@ -287,7 +314,7 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="smaller sizes: under 3 minutes")
     parser.add_argument("--tiny", action="store_true", help="minimal sizes, for the test suite")
     parser.add_argument("--out", type=Path, default=None, help="write every figure as JSON here")
-    parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick"])
+    parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick", "seeds"])
     args = parser.parse_args(argv)
     os.chdir(ROOT)
     if args.tiny:
@@ -306,6 +333,8 @@ def main(argv=None) -> int:
     if "accuracy" not in args.skip:
         result["accuracy"] = accuracy_table(sizes["steps"], sizes["seeds"], sizes["ks"], quick=args.quick, tiny=args.tiny,
                                             plus_seeds=sizes.get("plus_seeds"))
+    if not (args.quick or args.tiny) and "seeds" not in args.skip:
+        result["seed_study"] = seed_study()
     result["wall_s"] = time.perf_counter() - started
     if args.out is not None:
         write_json(args.out, result)
