@@ -6,8 +6,9 @@ function of (key, counter, element index): a 32-bit integer hash (xor-shift/mult
 murmur3 finaliser's constants) turned into normals by the Box–Muller transform. That buys:
 
 - the draw compiles into the same kernel as the cell's step (and a whole tick's draws into the tick);
-- the stream is the same on every device, and in eager and compiled mode up to the last bits of
-  ``log``/``cos`` (the integers are exact everywhere);
+- the integers are exact, so the stream is the same on every device and in eager and compiled mode,
+  up to the last bits of float32 ``log``/``cos`` (checked on CPU, eager against compiled; no GPU was
+  available to check a device);
 - a checkpoint of the generator is one integer (the counter);
 - element (p, i, j) of a draw depends on the trial index i, not on the batch size, so trial i of a
   batch sees the same directions as trial i of a larger batch.

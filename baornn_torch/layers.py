@@ -50,8 +50,9 @@ class RandomDirections(nn.Module):
     - ``"generator"`` (default): a ``torch.Generator`` on the device of the cell's buffers, re-created
       there when the module moves, seeded with ``seed``. Its draws stay eager in a compiled cell.
     - ``"counter"``: :func:`~baornn_torch.counter_rng.counter_normals`, a pure function of (seed, draw
-      number, element) in tensor ops, so a compiled step or tick draws inside its own graph; the same
-      stream on every device; trial i's directions do not depend on the batch size.
+      number, element) in tensor ops, so a compiled step or tick draws inside its own graph; exact
+      integers, so the same stream on any device up to float32 rounding in log/cos; trial i's
+      directions do not depend on the batch size.
 
     Use :meth:`get_state`/:meth:`set_state` to checkpoint either.
     """

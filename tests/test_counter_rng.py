@@ -113,3 +113,13 @@ def test_compiled_counter_cell_draws_inside_its_graph_and_equals_eager(iiwa_fuse
     # the integers are exact; float32 log/cos may differ in the last bit between eager and compiled
     torch.testing.assert_close(a.theta, b.theta, atol=1e-6, rtol=0)
     assert compiled._compiled_ok and int(compiled.directions.get_state()) == 20
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_counter_stream_is_the_same_on_a_gpu():
+    values = torch.randint(0, 2**32, (1000,), dtype=torch.int64)
+    assert torch.equal(hash32(values.cuda()).cpu(), hash32(values))  # integers: exact
+    key, counter = torch.tensor(key_of(3)), torch.tensor(9)
+    cpu = counter_normals(key, counter, 4, 64, 7, torch.float32)
+    gpu = counter_normals(key.cuda(), counter.cuda(), 4, 64, 7, torch.float32).cpu()
+    torch.testing.assert_close(gpu, cpu, atol=1e-5, rtol=1e-5)  # float32 log/cos may round differently
