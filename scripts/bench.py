@@ -69,7 +69,7 @@ def machine() -> dict:
 def _cell(kin, pairs=1, seed=0, compiled=False, rng="generator"):
     cell = BAORNNCell(kin, torch.tensor(RCM, dtype=kin.lower.dtype), rcm_weight=2.5, pairs=pairs, seed=seed, rng=rng)
     if compiled:
-        # every cell compiles the same `step` code: without a reset, Dynamo's per-code cache fills up
+        # every cell compiles the same `_iteration` code: without a reset, Dynamo's per-code cache fills up
         # (recompile limit) across configurations and quietly runs the later ones eager
         torch._dynamo.reset()
         cell.compile()
