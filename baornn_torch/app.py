@@ -26,7 +26,7 @@ from .kinematics import PROJECT_ROOT, Kinematics, build_kinematics
 from .logging import ProgressObserver, TensorBoardObserver, to_numpy
 from .metrics import compute_metrics
 from .rollout import RCMWeightSchedule, Recorder, SafetyMonitor, SettleOptions, UnrolledNetwork
-from .trajectories import make_trajectory
+from .trajectories import LEAD_IN_PROFILES, make_trajectory
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
@@ -134,10 +134,12 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     )
     lead_steps = int(controller.lead_in_steps)
     require(lead_steps >= 0, ConfigError, f"controller.lead_in_steps must be >= 0, got {lead_steps}")
+    require(controller.lead_in_profile in LEAD_IN_PROFILES, ConfigError,
+            f"controller.lead_in_profile must be one of {list(LEAD_IN_PROFILES)}, got {controller.lead_in_profile!r}")
     lead_in = None
     if lead_steps:
-        s = torch.arange(-lead_steps, 0, dtype=torch.float64) / int(cfg.steps)
-        lead_in = trajectory(s, rcm_point).unsqueeze(1).expand(-1, int(cfg.trials), 3).contiguous()
+        lead_in = trajectory.lead_in(rcm_point, int(cfg.steps), lead_steps, controller.lead_in_profile)
+        lead_in = lead_in.unsqueeze(1).expand(-1, int(cfg.trials), 3).contiguous()
     return Experiment(kinematics, network, home.expand(int(cfg.trials), -1).clone(), reference, start, rcm_point, lead_in)
 
 

@@ -22,6 +22,33 @@ def _as_tensor(value, like: torch.Tensor) -> torch.Tensor:
     return torch.as_tensor(value, dtype=like.dtype, device=like.device)
 
 
+#: shaped antennae: the most a weak direction's antenna is lengthened against the stiffest's (100 ⇔ a
+#: curvature ratio of 1e-4, the weakest task curvature measured along the benchmark's paths)
+ANTENNA_CONDITION_CAP = 100.0
+
+
+def _along(vectors: torch.Tensor, selected: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:
+    """The part of ``velocity`` (B, m) in the span of the ``selected`` (B, m) eigenvectors (B, m, m)."""
+    coordinates = (vectors.transpose(1, 2) @ velocity.unsqueeze(-1)).squeeze(-1) * selected
+    return (vectors @ coordinates.unsqueeze(-1)).squeeze(-1)
+
+
+def _antenna_shape(values: torch.Tensor, vectors: torch.Tensor, flat: torch.Tensor) -> torch.Tensor:
+    """A = V diag(w) Vᵀ (B, m, m): w = sqrt(μ_max / |μ|) on curved directions (at most the cap), 1 on flat ones."""
+    largest = values.abs().amax(-1, keepdim=True)
+    weight = torch.sqrt(largest / values.abs().clamp_min(largest / ANTENNA_CONDITION_CAP**2))
+    weight = torch.where(flat | (largest <= 0), torch.ones_like(weight), weight)
+    return (vectors * weight.unsqueeze(-2)) @ vectors.transpose(1, 2)
+
+
+def _shaped(directions: torch.Tensor, antennae: torch.Tensor | None) -> torch.Tensor:
+    """Unit directions (..., B, m) through the antennae's shape A (B, m, m), normalised again."""
+    if antennae is None:
+        return directions
+    shaped = torch.einsum("bij,...bj->...bi", antennae, directions)
+    return shaped / torch.linalg.vector_norm(shaped, dim=-1, keepdim=True)
+
+
 class BAORNNCell(nn.Module):
     """Beetle Antennae Olfactory RNN cell (eq. 17–24) for tracking under RCM constraints.
 
@@ -44,6 +71,19 @@ class BAORNNCell(nn.Module):
             settling phase uses it, since the hard boundary κ = 1 can trap the tip at the incision).
         predictive: BAORNN+'s predictive virtual robot. At each new control step the unrolled network
             offers :meth:`predict` the last step's joint motion, extrapolated.
+        self_motion_filter: the predictive robot extrapolates only the task-relevant part of that
+            motion: the part along g's flat directions (the arm's self-motion, which moves neither the
+            tip nor the tool's line) is dropped. The flat directions come from a curvature probe of g
+            by virtual robots (:meth:`self_motion`), not from a Jacobian. Without it, search noise along
+            the self-motion enters the extrapolated velocity and is carried on forever: the arm drifts
+            along its self-motion, into joint limits and near-singular postures.
+        shaped_antennae: draw the antennae's directions from the curvature of g, probed once per
+            control step (:meth:`begin_control_step`): b = A z / |A z|, z ~ N(0, I), with A = H^(-1/2)
+            on g's curved directions (normalised to 1 along the stiffest, capped at
+            ``ANTENNA_CONDITION_CAP``) and 1 along the flat ones. g's narrow valleys (Λ, near-singular
+            postures, where the weakest task direction is ~1e-4 as curved as the stiffest) then look
+            round to the beetle, as a covariance-adapting evolution strategy makes them; the random
+            search, λ = c_λ s_k √g, the projection and the if-gate are unchanged.
         keep_out: a :class:`~baornn_torch.keepout.KeepOut` whose penalty on the arm's links joins g.
         seed: seed of the direction generator; the same seed gives bit-identical runs.
         rng: the direction stream, ``"generator"`` (a ``torch.Generator``) or ``"counter"`` (a
@@ -72,6 +112,8 @@ class BAORNNCell(nn.Module):
         insertion_weight: float = 10.0,
         kappa_mode: str = "strict",
         predictive: bool = False,
+        self_motion_filter: bool = False,
+        shaped_antennae: bool = False,
         keep_out: nn.Module | None = None,
         seed: int = 0,
         rng: str = "generator",
@@ -114,6 +156,10 @@ class BAORNNCell(nn.Module):
         require(kappa_mode in ("strict", "penalty"), ConfigError, f"kappa_mode must be 'strict' or 'penalty', got {kappa_mode!r}")
         self.kappa_mode = kappa_mode
         self.predictive = bool(predictive)
+        require(not self_motion_filter or predictive, ConfigError,
+                "self_motion_filter=True needs predictive=True (it filters the predictive robot's extrapolated motion)")
+        self.self_motion_filter = bool(self_motion_filter)
+        self.shaped_antennae = bool(shaped_antennae)
         self.kinematics = kinematics
         self.antenna_gain = float(antenna_gain)
         self.step_gain = float(step_gain)
@@ -128,6 +174,12 @@ class BAORNNCell(nn.Module):
         self.virtual_robots = VirtualManipulator(kinematics, keep_out)
         self.objective = ObjectiveNeuron(rcm_point, rcm_weight, insertion_weight, kinematics.tool_length)
         self.if_gate = IfGate(self.packing)
+        # the curvature probe's directions: e_i and (e_i + e_j)/√2 (i < j), which fix a symmetric H exactly
+        m = kinematics.n_joints
+        eye = torch.eye(m, dtype=like.dtype, device=like.device)
+        upper_i, upper_j = torch.triu_indices(m, m, 1, device=like.device)
+        self.register_buffer("_probe_directions", torch.cat([eye, (eye[upper_i] + eye[upper_j]) / math.sqrt(2)]), persistent=False)
+        self.register_buffer("_probe_pairs", torch.stack([upper_i, upper_j]), persistent=False)
         self._compiled_step = None
         self._compiled_ok = False  # the compiled step has run once (later failures are real errors)
         self._compiled_tick: dict | None = None
@@ -192,6 +244,9 @@ class BAORNNCell(nn.Module):
             shape = (batch, 3) if name in ("tip", "flange") else (batch,)
             if value.shape != shape:
                 raise ShapeError(f"state.{name} must have shape {shape}, got {tuple(value.shape)}")
+        square = (batch,) + 2 * tuple(state.theta.shape[1:])
+        if state.antennae is not None and state.antennae.shape != square:
+            raise ShapeError(f"state.antennae must have shape {square} or be None, got {tuple(state.antennae.shape)}")
 
     def forward(
         self,
@@ -205,7 +260,8 @@ class BAORNNCell(nn.Module):
         Args:
             state: θ_k (B, m), g_k (B,), tip and flange (B, 3), step scale (B,).
             x_ref: reference x_r(t), (B, 3) or (3,).
-            directions: unit directions b (P, B, m); by default drawn from the cell's seeded generator.
+            directions: unit directions b (P, B, m), used as given; by default drawn from the cell's
+                seeded stream (and shaped by ``state.antennae`` when it is set).
             bounds: optional per-trial joint box (lower, upper), each (B, m), inside the limits: the
                 projection then clamps to it (joint velocity limits over one control step).
         Returns:
@@ -215,7 +271,7 @@ class BAORNNCell(nn.Module):
         self._check_reference(x_ref, state.theta.shape[0])
         if directions is None:
             if not self.directions.in_graph:  # a torch.Generator cannot enter a compiled graph
-                directions = self.directions(self.pairs, state.theta.shape[0], state.theta.dtype)
+                directions = _shaped(self.directions(self.pairs, state.theta.shape[0], state.theta.dtype), state.antennae)
         elif directions.shape != (self.pairs,) + tuple(state.theta.shape):
             raise ShapeError(f"directions must have shape {(self.pairs,) + tuple(state.theta.shape)}, got {tuple(directions.shape)}")
         if self._compiled_step is not None:
@@ -237,7 +293,7 @@ class BAORNNCell(nn.Module):
     def _iteration(self, state, x_ref, directions, bounds):
         """Draw (if ``directions`` is None) and step: what :meth:`compile` compiles."""
         if directions is None:
-            directions = self.directions(self.pairs, state.theta.shape[0], state.theta.dtype)
+            directions = _shaped(self.directions(self.pairs, state.theta.shape[0], state.theta.dtype), state.antennae)
         return self.step(state, x_ref, directions, bounds)
 
     def tick(self, state: CellState, x_ref: torch.Tensor, iterations: int, bounds=None) -> tuple[CellState, torch.Tensor]:
@@ -256,6 +312,7 @@ class BAORNNCell(nn.Module):
         directions = None
         if not self.directions.in_graph:
             directions = self.directions(iterations * self.pairs, batch, state.theta.dtype).reshape(iterations, self.pairs, batch, -1)
+            directions = _shaped(directions, state.antennae)
         body = self._compiled_tick.get(iterations) if self._compiled_tick is not None else None
         return (body or self._tick_body)(state, x_ref, directions, bounds, iterations)
 
@@ -283,10 +340,95 @@ class BAORNNCell(nn.Module):
         same projection, virtual robot, objective neuron and if-gate as an antenna, so Theorem 1 and
         the limits hold. Returns the state and which trials took the prediction (B,).
         """
+        self._check_velocity(velocity, state)
         row_k, strict = self._current_row(state, x_ref)
         guess = self.projection.clamp((state.theta + velocity).unsqueeze(0), bounds)
         row, accepted = self.if_gate(self._project(guess, x_ref, row_k, strict)[0], row_k)
-        return self._unpack(row, state.scale), accepted
+        return self._unpack(row, state.scale, state.antennae), accepted
+
+    def begin_control_step(
+        self, state: CellState, x_ref: torch.Tensor, velocity: torch.Tensor | None = None, bounds=None
+    ) -> tuple[CellState, torch.Tensor | None]:
+        """What the unrolled network runs once per control step, before its K iterations.
+
+        With ``shaped_antennae`` or ``self_motion_filter`` on, one curvature probe of g at θ_k
+        (:meth:`curvature`); with shaped antennae, the state's ``antennae`` are set from it; then, with
+        ``predictive`` on and a ``velocity`` (B, m) (the last step's joint motion; None at the first
+        step), the predictive robot, offered only the task-relevant part of the motion when the
+        self-motion filter is on. Returns the state and which trials took the prediction (None if
+        no prediction was offered).
+        """
+        if velocity is not None:
+            self._check_velocity(velocity, state)
+        predict = self.predictive and velocity is not None
+        if self.shaped_antennae or (predict and self.self_motion_filter):
+            values, vectors, flat = self._curvature_eigen(state)
+            if self.shaped_antennae:
+                state = state._replace(antennae=_antenna_shape(values, vectors, flat))
+            if predict and self.self_motion_filter:
+                velocity = velocity - _along(vectors, flat, velocity)
+        if not predict:
+            return state, None
+        return self.predict(state, x_ref, velocity, bounds)
+
+    @staticmethod
+    def _check_velocity(velocity: torch.Tensor, state: CellState) -> None:
+        if not isinstance(velocity, torch.Tensor) or velocity.shape != state.theta.shape:
+            got = tuple(velocity.shape) if isinstance(velocity, torch.Tensor) else type(velocity).__name__
+            raise ShapeError(f"velocity must be a tensor of shape {tuple(state.theta.shape)} (the joint batch's), got {got}")
+        if not bool(torch.isfinite(velocity).all()):
+            raise NonFiniteError("velocity must be finite (the last control step's joint motion), got NaN or infinite values")
+
+    def curvature(self, state: CellState) -> torch.Tensor:
+        """H (B, m, m), the curvature of g at θ_k, from central second differences of g alone.
+
+        The reference is the state's own tip, so the tracking residual is zero and H is g's Gauss–Newton
+        curvature 2 Jᵀ W J: its flat directions are exactly those that move neither the tip nor (with
+        Λ > 0) the tool's line past P_rcm. Virtual robots at θ_k ± ρ u for the m(m+1)/2 probe
+        directions u ∈ {e_i, (e_i + e_j)/√2} give uᵀ H u to O(ρ²), which fixes H; ρ = ε^(1/4) (about 1e-4 rad
+        in float64), the step that balances truncation against rounding. As in model-based
+        derivative-free optimisation (Powell's UOBYQA), only values of g are used: no derivative of
+        the kinematics. The probes are virtual: they are not clamped to the limits and never executed.
+        """
+        theta = state.theta
+        batch, m = theta.shape
+        rho = torch.finfo(theta.dtype).eps ** 0.25
+        u = self._probe_directions  # (n, m)
+        n = u.shape[0]
+        probes = torch.cat([theta + rho * u[:, None], theta - rho * u[:, None]])  # (2n, B, m)
+        flange, tip, penalty = self.virtual_robots(probes)
+        g = self.objective(flange, tip, state.tip).g + penalty  # (2n, B)
+        g_k = self.objective(state.flange, state.tip, state.tip).g + state.penalty
+        along = ((g[:n] + g[n:] - 2 * g_k) / rho**2).T  # (B, n): uᵀ H u
+        diagonal = along[:, :m]
+        i, j = self._probe_pairs
+        off = along[:, m:] - (diagonal[:, i] + diagonal[:, j]) / 2  # (e_i + e_j)ᵀH(e_i + e_j)/2 = (H_ii + H_jj)/2 + H_ij
+        curvature = torch.diag_embed(diagonal)
+        curvature[:, i, j] = off
+        curvature[:, j, i] = off
+        return curvature
+
+    def _curvature_eigen(self, state: CellState):
+        """Eigenvalues (B, m), eigenvectors (B, m, m) of :meth:`curvature`, and which are flat (B, m).
+
+        Flat: an eigenvalue below ``max(1e-6, 100 √ε)`` of the largest in size, far below any task
+        direction's short of a singularity (for the iiwa along the benchmark's paths the weakest task
+        curvature is about 1e-4 of the largest, the self-motion's about 1e-12). In float32 the
+        threshold is 3.5e-2, so weak task directions may count as flat too.
+        """
+        values, vectors = torch.linalg.eigh(self.curvature(state))
+        largest = values.abs().amax(-1, keepdim=True)
+        threshold = max(1e-6, 100 * torch.finfo(values.dtype).eps ** 0.5)
+        return values, vectors, (values.abs() <= threshold * largest) & (largest > 0)
+
+    def self_motion(self, state: CellState, velocity: torch.Tensor) -> torch.Tensor:
+        """The part of ``velocity`` (B, m) along g's flat directions at θ_k: the arm's self-motion."""
+        _, vectors, flat = self._curvature_eigen(state)
+        return _along(vectors, flat, velocity)
+
+    def antenna_shape(self, state: CellState) -> torch.Tensor:
+        """A (B, m, m), the shape of the antennae at θ_k that ``shaped_antennae`` puts in the state."""
+        return _antenna_shape(*self._curvature_eigen(state))
 
     def _current_row(self, state: CellState, x_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """θ_k's packed row with g_k against the current reference (which moves between control steps,
@@ -320,9 +462,10 @@ class BAORNNCell(nn.Module):
         score = torch.where(eligible, depth, torch.full_like(depth, math.inf))
         return torch.where(eligible.any(0, keepdim=True), torch.argmin(score, dim=0, keepdim=True), best)
 
-    def _unpack(self, row: torch.Tensor, scale: torch.Tensor) -> CellState:
+    def _unpack(self, row: torch.Tensor, scale: torch.Tensor, antennae: torch.Tensor | None) -> CellState:
         pk = self.packing
-        return CellState(theta=row[:, : pk.m], g=row[:, pk.g], tip=row[:, pk.tip], flange=row[:, pk.flange], scale=scale, penalty=row[:, pk.penalty])
+        return CellState(theta=row[:, : pk.m], g=row[:, pk.g], tip=row[:, pk.tip], flange=row[:, pk.flange], scale=scale,
+                         penalty=row[:, pk.penalty], antennae=antennae)
 
     def compile(self, **options) -> BAORNNCell:
         """Run the iteration through ``torch.compile(fullgraph=True)`` from now on.
@@ -395,4 +538,4 @@ class BAORNNCell(nn.Module):
         scale = state.scale
         if self.adaptive_step:
             scale = (scale * torch.where(accepted, self.step_expand, self.step_shrink)).clamp(self.scale_min, self.scale_max)
-        return self._unpack(row, scale), info
+        return self._unpack(row, scale, state.antennae), info

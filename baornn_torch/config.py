@@ -77,7 +77,10 @@ class ControllerConfig:
     insertion_weight: float = 10.0
     rng: str = "generator"  # generator | counter (a hash-based stream drawn inside a compiled graph)
     predictive: bool = False  # BAORNN+: extrapolate the joint motion at each new control step
+    self_motion_filter: bool = False  # extrapolate only its task-relevant part (g's flat directions dropped)
+    shaped_antennae: bool = False  # draw antenna directions shaped by g's probed curvature (H^-1/2)
     lead_in_steps: int = 0  # unrecorded control steps on the path just before its start (arm starts in motion)
+    lead_in_profile: str = "ramp"  # ramp (accelerate smoothly from rest) | constant (full path speed at once)
     limit_avoidance: float = 0.0  # τ: among steps within τ of the best improvement, the one clear of the limit bands
     limit_band: float = 0.85  # a joint's outer band starts this fraction of its half-range from the centre
     rcm_weight_schedule: str = "constant"  # constant | adaptive (Λ per trial from d⊥; see RCMWeightSchedule)

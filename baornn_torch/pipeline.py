@@ -33,8 +33,13 @@ class PathToJoints(nn.Module):
             raise ShapeError(f"paths must have shape (B, T, 3), got {tuple(paths.shape)}")
         if isinstance(state, torch.Tensor):
             state = self.cell.initial_state(state, paths[:, 0])
-        out = []
+        out, previous = [], None
         for t in range(paths.shape[1]):
+            # the cell's per-point layer (curvature probe, predictive robot) when its switches are on; a
+            # chunk's first point has no velocity to extrapolate yet
+            velocity = None if previous is None else state.theta - previous
+            previous = state.theta
+            state, _ = self.cell.begin_control_step(state, paths[:, t], velocity)
             for _ in range(self.iterations_per_step):
                 state, _ = self.cell(state, paths[:, t])
             out.append(state.theta)

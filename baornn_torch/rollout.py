@@ -175,7 +175,7 @@ def settle(
             noise = torch.randn(theta_home.shape, generator=generator, dtype=theta_home.dtype, device=theta_home.device)
             spread = options.restart_spread * (1 + restarts).to(theta_home.dtype).unsqueeze(-1)
             fresh = cell.initial_state(cell.kinematics.clamp(theta_home + spread * noise), target)
-            state = type(state)(*(torch.where(_rows(stalled, a), b, a) for a, b in zip(state, fresh, strict=True)))
+            state = type(state)(*(a if a is None else torch.where(_rows(stalled, a), b, a) for a, b in zip(state, fresh, strict=True)))
             restarts = restarts + stalled.long()
         g_before = state.g
         for _ in range(min(options.check_every, options.max_iterations - done_at)):
@@ -370,10 +370,12 @@ class UnrolledNetwork(nn.Module):
         return torch.maximum(theta - reach, kin.lower), torch.minimum(theta + reach, kin.upper)
 
     def step(self, state, x_ref: torch.Tensor, previous_theta: torch.Tensor | None = None):
-        """One control step: (prediction,) K cell iterations against ``x_ref``; → state, acceptance rate."""
+        """One control step: the cell's per-step layer (curvature probe, prediction), then K cell
+        iterations against ``x_ref``; → state, acceptance rate."""
         bounds = self._velocity_box(state.theta)
-        if getattr(self.cell, "predictive", False) and previous_theta is not None:
-            state, _ = self.cell.predict(state, x_ref, state.theta - previous_theta, bounds)
+        if hasattr(self.cell, "begin_control_step"):
+            velocity = None if previous_theta is None else state.theta - previous_theta
+            state, _ = self.cell.begin_control_step(state, x_ref, velocity, bounds)
         accepted = torch.zeros(state.theta.shape[0], dtype=state.theta.dtype, device=state.theta.device)
         for _ in range(self.iterations_per_step):
             if self._bounded:

@@ -20,13 +20,16 @@ class CellState(NamedTuple):
     flange: torch.Tensor  # (B, 3) the flange, where the tool starts [m]
     scale: torch.Tensor  # (B,) step scale s_k in λ_k = c_λ s_k sqrt(g_k); stays 1 in the paper's mode
     penalty: torch.Tensor  # (B,) keep-out penalty of θ_k (part of g_k; independent of the reference); 0 without zones
+    # (B, m, m) shape A of the antennae, b = A z / |A z| with z ~ N(0, I) (BAORNN+'s shaped antennae);
+    # None: isotropic directions, the paper's
+    antennae: torch.Tensor | None = None
 
     def detach(self) -> CellState:
-        return CellState(*(t.detach() for t in self))
+        return CellState(*(None if t is None else t.detach() for t in self))
 
     def index(self, rows: torch.Tensor) -> CellState:
         """Select trials (rows of the batch) by index or mask."""
-        return CellState(*(t[rows] for t in self))
+        return CellState(*(None if t is None else t[rows] for t in self))
 
 
 class StepInfo(NamedTuple):

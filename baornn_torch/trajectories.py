@@ -39,6 +39,14 @@ class Trajectory:
         s = torch.arange(1, steps + 1, dtype=torch.float64) / steps
         return self(s, rcm_point)
 
+    def lead_in(self, rcm_point: torch.Tensor, steps: int, lead_steps: int, profile: str = "ramp") -> torch.Tensor:
+        """The L = ``lead_steps`` points before x_r(0) that a lead-in runs through, (L, 3) or (L, B, 3).
+
+        Settling brings the tip to the first of them, at rest; the controller then runs the rest and
+        x_r(0) before the T recorded steps, so the arm starts them in motion (see :func:`lead_in_times`).
+        """
+        return self(lead_in_times(steps, lead_steps, profile), rcm_point)
+
     def start(self, rcm_point: torch.Tensor) -> torch.Tensor:
         """x_r(0), the point settling brings the tip to."""
         return self(torch.zeros(1, dtype=torch.float64), rcm_point)[0]
@@ -109,6 +117,30 @@ class Hold(Trajectory):
 
     def offsets(self, s: torch.Tensor) -> torch.Tensor:
         return self._offset.expand(s.shape[0], 3)
+
+
+LEAD_IN_PROFILES = ("ramp", "constant")
+
+
+def lead_in_times(steps: int, lead_steps: int, profile: str = "ramp") -> torch.Tensor:
+    """Normalised times (L,) of the lead-in points before s = 0, for a run of T = ``steps`` steps.
+
+    ``constant``: the path's own previous points, s = −L/T … −1/T, so the arm is asked for full path
+    speed at the first lead-in step, straight from rest.
+    ``ramp``: the arm accelerates smoothly from rest. The lead-in's j-th step advances the path by
+    u_j/T with u_j = S(j/(L+1)), S(x) = x²(3 − 2x), j = 1..L: u rises from about 3/L² to nearly 1
+    with zero slope at both ends, and the first recorded step (x_r(0) → x_r(1/T)) is u = 1, so speed
+    and acceleration join the path's continuously. The search's correction at each step then stays
+    small, and so does the search noise that the predictive robot would carry into the run.
+    """
+    require(profile in LEAD_IN_PROFILES, ConfigError, f"lead-in profile must be one of {list(LEAD_IN_PROFILES)}, got {profile!r}")
+    require(int(steps) == steps and steps >= 1, ConfigError, f"steps must be an integer >= 1, got {steps!r}")
+    require(int(lead_steps) == lead_steps and lead_steps >= 1, ConfigError, f"lead-in steps must be an integer >= 1, got {lead_steps!r}")
+    if profile == "constant":
+        return torch.arange(-lead_steps, 0, dtype=torch.float64) / steps
+    x = torch.arange(1, lead_steps + 1, dtype=torch.float64) / (lead_steps + 1)
+    advance = x * x * (3 - 2 * x)  # u_1..u_L: step j goes from the point at s_{j-1} to s_j (s_L = 0)
+    return -torch.flip(torch.cumsum(torch.flip(advance, [0]), 0), [0]) / steps  # s_{j-1} = s_j − u_j/T
 
 
 TRAJECTORIES = {"circle": Circle, "line": Line, "hold": Hold}

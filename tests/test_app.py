@@ -88,7 +88,9 @@ def test_multirun_and_summary(tmp_path):
     assert len(csv_rows) == 3 and (sweep / "summary.png").exists()
 
 
-def test_cell_inside_a_larger_pipeline():
+@pytest.mark.parametrize("plus", [{}, dict(pairs=8, adaptive_step=True, predictive=True, self_motion_filter=True, shaped_antennae=True)],
+                         ids=["paper", "baornn_plus"])
+def test_cell_inside_a_larger_pipeline(plus):
     class Planner(torch.nn.Module):
         """A toy upstream stage (an offset in the patient frame) feeding the BAORNN layer."""
 
@@ -102,7 +104,7 @@ def test_cell_inside_a_larger_pipeline():
 
     rcm = f64(*RCM_POINT)
     kin = build_kinematics("urdf/iiwa14.urdf")  # its own: .float() below converts in place
-    model = Planner(PathToJoints(BAORNNCell(kin, rcm, rcm_weight=2.5, seed=0), iterations_per_step=5)).float()
+    model = Planner(PathToJoints(BAORNNCell(kin, rcm, rcm_weight=2.5, seed=0, **plus), iterations_per_step=5)).float()
     assert model.follower.cell.kinematics.lower.dtype == torch.float32
     path = Circle().reference(rcm, 8).float()
     paths = path.unsqueeze(0).expand(3, -1, -1)
@@ -113,6 +115,7 @@ def test_cell_inside_a_larger_pipeline():
     lower, upper = model.follower.cell.kinematics.lower, model.follower.cell.kinematics.upper
     assert ((more >= lower) & (more <= upper)).all()
     assert torch.isfinite(state.g).all()
+    assert (state.antennae is not None) == bool(plus)  # BAORNN+ shapes its antennae per point, in float32 too
 
 
 def test_tensorboard_scalar_windows_keep_every_spike(tmp_path):

@@ -56,6 +56,19 @@ def test_presets_set_the_paper_values():
     assert cfg.controller.rcm_weight == 3.0 and cfg.trajectory.kind == "line"
 
 
+def test_baornn_plus_preset_turns_every_switch_on():
+    cfg = make(["controller=baornn_plus"])
+    kin, net, home, reference, start, rcm, lead_in = build_experiment(cfg)
+    cell = net.cell
+    assert (cell.pairs, cell.adaptive_step, cell.predictive, cell.self_motion_filter, cell.shaped_antennae) == (64, True, True, True, True)
+    assert net.iterations_per_step == 10 and lead_in.shape == (50, cfg.trials, 3)
+    # the ramp lead-in ends one slow step (u_L < 1 path step) before x_r(0) and starts from rest
+    first_step = torch.linalg.vector_norm(reference[1, 0] - reference[0, 0])
+    into_start = torch.linalg.vector_norm(start - lead_in[-1, 0])
+    assert 0.9 * first_step < into_start < first_step
+    assert torch.linalg.vector_norm(lead_in[1, 0] - lead_in[0, 0]) < 0.01 * first_step
+
+
 def test_unknown_key_and_wrong_type_are_refused_by_the_schema():
     with pytest.raises(ConfigCompositionException, match="controller.nonsense"):
         make(["controller.nonsense=1"])
@@ -80,6 +93,9 @@ def test_unknown_key_and_wrong_type_are_refused_by_the_schema():
         (["scene.home=[0,0,0]"], ConfigError, "home pose has 3 joints, iiwa14 has 7"),
         (["scene.home=[0,3,0,0,0,0,0]"], ConfigError, "outside the joint limits"),
         (["trials=0"], ConfigError, "trials must be >= 1"),
+        (["controller=baornn_plus", "controller.lead_in_profile=jerk"], ConfigError,
+         r"controller.lead_in_profile must be one of \['ramp', 'constant'\], got 'jerk'"),
+        (["controller=baornn_plus", "controller.predictive=false"], ConfigError, "self_motion_filter=True needs predictive=True"),
     ],
 )
 def test_bad_values_fail_with_one_clear_message(overrides, error, message):

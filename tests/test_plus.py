@@ -5,12 +5,12 @@ import warnings
 import pytest
 import torch
 
-from baornn_torch.cell import BAORNNCell
+from baornn_torch.cell import ANTENNA_CONDITION_CAP, BAORNNCell, _antenna_shape, _shaped
 from baornn_torch.errors import ConfigError
 from baornn_torch.keepout import HalfSpace, KeepOut, Sphere
 from baornn_torch.objective import evaluate
 from baornn_torch.rollout import RCMWeightSchedule, UnrolledNetwork
-from baornn_torch.trajectories import Circle
+from baornn_torch.trajectories import Circle, lead_in_times
 
 from .conftest import RCM_POINT, READY, f64
 
@@ -58,6 +58,7 @@ def test_all_switches_off_is_the_papers_algorithm(iiwa):
 
 
 @pytest.mark.parametrize("switch", [dict(pairs=16), dict(adaptive_step=True), dict(predictive=True),
+                                    dict(predictive=True, self_motion_filter=True), dict(shaped_antennae=True),
                                     dict(pairs=16, limit_avoidance=0.3, limit_band=0.5)])
 def test_each_switch_keeps_theorem1_and_limits(iiwa, switch):
     cell = BAORNNCell(iiwa, RCM, rcm_weight=2.5, seed=5, **switch)
@@ -65,13 +66,121 @@ def test_each_switch_keeps_theorem1_and_limits(iiwa, switch):
     state = cell.initial_state(iiwa.clamp(f64(*READY) + 0.3 * torch.randn(8, 7, generator=gen, dtype=torch.float64)), X_REF)
     g_prev = state.g
     for i in range(120):
-        if cell.predictive and i % 10 == 0:  # the predictive robot offers a (wild) extrapolation
-            state, _ = cell.predict(state, X_REF, 0.5 * torch.randn(8, 7, generator=gen, dtype=torch.float64))
+        if i % 10 == 0:  # a control step's own layer: curvature probe, a (wild) extrapolation to predict from
+            state, _ = cell.begin_control_step(state, X_REF, 0.5 * torch.randn(8, 7, generator=gen, dtype=torch.float64))
+            assert (state.antennae is not None) == cell.shaped_antennae
         else:
             state, _ = cell(state, X_REF)
         assert (state.g <= g_prev).all()
         assert iiwa.within_limits(state.theta).all()
         g_prev = state.g
+
+
+def g_by_autograd(iiwa, theta, x_ref, rcm, rcm_weight):
+    """g(θ) (eq. 16) written out from the kinematics' tip and flange, differentiable by autograd."""
+    pose = iiwa(theta[None])
+    flange, tip = pose.flange[0], pose.tip[0]
+    axis = (tip - flange) / torch.linalg.vector_norm(tip - flange)
+    offset = rcm - flange
+    d_perp = offset - (offset @ axis) * axis  # P_rcm minus its foot on the tool's line
+    return ((x_ref - tip) ** 2).sum() + rcm_weight * (d_perp**2).sum()
+
+
+def test_curvature_probe_is_the_hessian_of_g(iiwa):
+    theta = f64(*READY) + f64(0.1, -0.2, 0.3, 0.1, -0.2, 0.1, 0.4)
+    cell = BAORNNCell(iiwa, RCM, rcm_weight=2.5)
+    state = cell.initial_state(theta[None], X_REF)
+    probed = cell.curvature(state)[0]
+    tip = state.tip[0]  # the probe's reference is the state's own tip
+    exact = torch.autograd.functional.hessian(lambda q: g_by_autograd(iiwa, q, tip, RCM, 2.5), theta)
+    assert (probed - probed.T).abs().max() == 0  # symmetric by construction
+    torch.testing.assert_close(probed, exact, atol=1e-6 * exact.abs().max().item(), rtol=0)
+
+
+def rcm_on_the_tool(iiwa, theta, kappa=0.5):
+    """An incision on the tool's own line at θ (d⊥ = 0), κ along it."""
+    pose = iiwa(theta[None])
+    return pose.flange[0] + kappa * (pose.tip[0] - pose.flange[0])
+
+
+def task_jacobian(iiwa, theta, rcm):
+    """(6, m): the tip's Jacobian over the Jacobian of P_rcm's offset from the tool's line, by autograd."""
+    def task(q):
+        pose = iiwa(q[None])
+        flange, tip = pose.flange[0], pose.tip[0]
+        axis = (tip - flange) / torch.linalg.vector_norm(tip - flange)
+        offset = rcm - flange
+        return torch.cat([tip, offset - (offset @ axis) * axis])
+    return torch.autograd.functional.jacobian(task, theta)
+
+
+def test_self_motion_is_the_task_jacobians_null_space(iiwa):
+    theta = f64(*READY) + f64(0.2, 0.1, -0.3, 0.2, 0.1, -0.1, 0.3)
+    rcm = rcm_on_the_tool(iiwa, theta)
+    cell = BAORNNCell(iiwa, rcm, rcm_weight=2.5, predictive=True, self_motion_filter=True)
+    state = cell.initial_state(theta[None], iiwa(theta[None]).tip)
+    _, singular, vh = torch.linalg.svd(task_jacobian(iiwa, theta, rcm))
+    assert singular[4] > 1e-2  # rank 5: tip (3) and the line through P_rcm (2)
+    null, row = vh[5:], vh[:5]  # m - 5 = 2 self-motions: the tool's roll (q7) and the elbow's
+    assert torch.linalg.vector_norm(null[:, 6]) > 1 - 1e-9  # e_7 lies in it: the tool runs along q7's axis
+    e7 = f64(0, 0, 0, 0, 0, 0, 1)[None]
+    torch.testing.assert_close(cell.self_motion(state, e7), e7, atol=1e-6, rtol=0)
+    for n in null:
+        kept = cell.self_motion(state, n[None])[0]
+        torch.testing.assert_close(kept, n, atol=1e-6, rtol=0)  # self-motion: kept whole
+    for r in row:
+        assert torch.linalg.vector_norm(cell.self_motion(state, r[None])[0]) < 1e-5  # task motion: (almost) none of it
+    # the predictive robot is offered velocity minus its self-motion: a pure self-motion is not tried
+    velocity = 0.01 * null[0][None]
+    predicted, accepted = cell.begin_control_step(state, state.tip, velocity)
+    assert not accepted.any() and torch.equal(predicted.theta, state.theta)
+
+
+def test_antenna_shape_rounds_the_valley_and_leaves_flat_directions_alone():
+    gen = torch.Generator().manual_seed(0)
+    vectors = torch.linalg.qr(torch.randn(1, 5, 5, generator=gen, dtype=torch.float64))[0]
+    values = f64(4.0, 1.0, 0.04, 1e-5, 1e-12)[None]  # stiffest, 1/4, 1/100, beyond the cap, flat
+    flat = f64(0, 0, 0, 0, 1)[None].bool()
+    weights = f64(1.0, 2.0, 10.0, ANTENNA_CONDITION_CAP, 1.0)  # sqrt(4/μ), capped; 1 on the flat one
+    expected = vectors @ torch.diag_embed(weights[None]) @ vectors.transpose(1, 2)
+    torch.testing.assert_close(_antenna_shape(values, vectors, flat), expected, atol=1e-12, rtol=0)
+
+
+def test_shaped_antennae_are_unit_directions_stretched_along_the_valley(iiwa):
+    theta = f64(*READY) + f64(0.2, 0.1, -0.3, 0.2, 0.1, -0.1, 0.3)
+    cell = BAORNNCell(iiwa, rcm_on_the_tool(iiwa, theta), rcm_weight=2.5, pairs=4000, shaped_antennae=True, seed=3)
+    state, accepted = cell.begin_control_step(cell.initial_state(theta[None], X_REF), X_REF)
+    assert accepted is None and state.antennae.shape == (1, 7, 7)
+    draws = _shaped(cell.directions(4000, 1, torch.float64), state.antennae)[:, 0]
+    torch.testing.assert_close(torch.linalg.vector_norm(draws, dim=-1), torch.ones(4000, dtype=torch.float64))
+    values, vectors = torch.linalg.eigh(cell.curvature(state)[0])
+    spread = (draws @ vectors).pow(2).mean(0)  # mean squared component along each eigenvector
+    size = values.abs()
+    stiff = size.argmax()
+    weak = torch.where(size > 1e-6 * size.max(), size, torch.inf).argmin()  # the weakest curved (task) direction
+    assert spread[weak] > 10 * spread[stiff]  # is searched far more than the stiffest (isotropic: the same)
+
+
+def test_switches_off_leave_a_control_step_to_the_paper(iiwa):
+    cell = BAORNNCell(iiwa, RCM, rcm_weight=2.5, seed=12)
+    state = cell.initial_state(f64(*READY).repeat(3, 1), X_REF)
+    same, accepted = cell.begin_control_step(state, X_REF, torch.full((3, 7), 0.01, dtype=torch.float64))
+    assert accepted is None and same is state  # no probe, no prediction, no antennae
+    with pytest.raises(ConfigError, match="self_motion_filter=True needs predictive=True"):
+        BAORNNCell(iiwa, RCM, self_motion_filter=True)
+
+
+def test_ramp_lead_in_accelerates_from_rest_into_the_path():
+    steps, lead = 1000, 50
+    times = lead_in_times(steps, lead, "ramp")
+    assert times.shape == (lead,) and (times < 0).all()
+    advance = torch.diff(torch.cat([times, torch.zeros(1, dtype=torch.float64)])) * steps  # u_1..u_L in path steps
+    x = torch.arange(1, lead + 1, dtype=torch.float64) / (lead + 1)
+    torch.testing.assert_close(advance, 3 * x**2 - 2 * x**3, atol=1e-9, rtol=0)  # S(j/(L+1))
+    assert (advance.diff() > 0).all() and advance[0] < 3 / lead**2 and advance[-1] < 1  # slow start, then path speed (1)
+    torch.testing.assert_close(lead_in_times(steps, 3, "constant"), f64(-3, -2, -1) / steps)
+    with pytest.raises(ConfigError, match="lead-in profile must be one of \\['ramp', 'constant'\\], got 'jerk'"):
+        lead_in_times(steps, lead, "jerk")
 
 
 def test_limit_avoidance_takes_the_nearly_best_step_clear_of_the_limit_bands(iiwa):
