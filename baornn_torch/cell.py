@@ -296,39 +296,51 @@ class BAORNNCell(nn.Module):
             directions = _shaped(self.directions(self.pairs, state.theta.shape[0], state.theta.dtype), state.antennae)
         return self.step(state, x_ref, directions, bounds)
 
-    def tick(self, state: CellState, x_ref: torch.Tensor, iterations: int, bounds=None) -> tuple[CellState, torch.Tensor]:
-        """One real-time control tick: ``iterations`` cell iterations against ``x_ref`` as one call.
+    def tick(
+        self, state: CellState, x_ref: torch.Tensor, iterations: int, bounds=None, velocity: torch.Tensor | None = None
+    ) -> tuple[CellState, torch.Tensor]:
+        """One real-time control tick: the per-step layer (:meth:`begin_control_step`, given the last
+        tick's joint motion ``velocity`` (B, m) or None) and ``iterations`` cell iterations against
+        ``x_ref``, as one call. Without BAORNN+'s per-step switches the first part does nothing.
 
         With a ``torch.Generator`` the directions of all iterations are drawn at once, (K, P, B, m), so
         the random stream differs from K separate :meth:`forward` calls (each is reproducible under its
         seed); the counter stream draws per iteration, inside the tick's graph, and gives the same
-        directions as K :meth:`forward` calls. After :meth:`compile_tick` the K iterations run as one
-        compiled graph.
+        directions as K :meth:`forward` calls. After :meth:`compile_tick` the whole tick (curvature
+        probe and prediction included) runs compiled.
         Returns the state and the number of accepted iterations per trial (B,).
         """
         self.check_state(state)
         self._check_reference(x_ref, state.theta.shape[0])
+        if velocity is not None:
+            self._check_velocity(velocity, state)
         batch = state.theta.shape[0]
         directions = None
         if not self.directions.in_graph:
             directions = self.directions(iterations * self.pairs, batch, state.theta.dtype).reshape(iterations, self.pairs, batch, -1)
-            directions = _shaped(directions, state.antennae)
-        body = self._compiled_tick.get(iterations) if self._compiled_tick is not None else None
-        return (body or self._tick_body)(state, x_ref, directions, bounds, iterations)
+        compiled = self._compiled_tick or {}
+        state, _ = compiled.get("begin", self._begin_control_step)(state, x_ref, velocity, bounds)
+        return compiled.get(iterations, self._tick_body)(state, x_ref, directions, bounds, iterations)
 
     def _tick_body(self, state, x_ref, directions, bounds, iterations: int):
         accepted = torch.zeros(state.theta.shape[0], dtype=torch.long, device=state.theta.device)
         for k in range(iterations):
-            state, info = self._iteration(state, x_ref, None if directions is None else directions[k], bounds)
+            # drawn before the tick, shaped by the antennae the per-step layer has just set
+            drawn = None if directions is None else _shaped(directions[k], state.antennae)
+            state, info = self._iteration(state, x_ref, drawn, bounds)
             accepted = accepted + info.accepted.long()
         return state, accepted
 
     def compile_tick(self, iterations: int, **options) -> BAORNNCell:
-        """Compile :meth:`tick` for ``iterations`` (fullgraph; K is unrolled inside the graph)."""
+        """Compile :meth:`tick` for ``iterations``: the K unrolled iterations as one graph and, with
+        BAORNN+'s per-step switches on, the per-step layer as another (fullgraph both; one graph for
+        both takes inductor many minutes to build, two take seconds)."""
         options.setdefault("fullgraph", True)
         if self._compiled_tick is None:
             self._compiled_tick = {}
         self._compiled_tick[int(iterations)] = torch.compile(self._tick_body, **options)
+        if self.shaped_antennae or self.predictive:
+            self._compiled_tick.setdefault("begin", torch.compile(self._begin_control_step, **options))
         return self
 
     def predict(
@@ -341,6 +353,9 @@ class BAORNNCell(nn.Module):
         the limits hold. Returns the state and which trials took the prediction (B,).
         """
         self._check_velocity(velocity, state)
+        return self._predict(state, x_ref, velocity, bounds)
+
+    def _predict(self, state, x_ref, velocity, bounds):
         row_k, strict = self._current_row(state, x_ref)
         guess = self.projection.clamp((state.theta + velocity).unsqueeze(0), bounds)
         row, accepted = self.if_gate(self._project(guess, x_ref, row_k, strict)[0], row_k)
@@ -360,6 +375,9 @@ class BAORNNCell(nn.Module):
         """
         if velocity is not None:
             self._check_velocity(velocity, state)
+        return self._begin_control_step(state, x_ref, velocity, bounds)
+
+    def _begin_control_step(self, state, x_ref, velocity, bounds):
         predict = self.predictive and velocity is not None
         if self.shaped_antennae or (predict and self.self_motion_filter):
             values, vectors, flat = self._curvature_eigen(state)
@@ -369,7 +387,7 @@ class BAORNNCell(nn.Module):
                 velocity = velocity - _along(vectors, flat, velocity)
         if not predict:
             return state, None
-        return self.predict(state, x_ref, velocity, bounds)
+        return self._predict(state, x_ref, velocity, bounds)
 
     @staticmethod
     def _check_velocity(velocity: torch.Tensor, state: CellState) -> None:

@@ -15,11 +15,14 @@ the test suite). The JSON has four parts, a stable format read by people's own t
   the same process, interleaved with the cell; for a compiled cell (whose random draws, rng
   "counter", are inside its graph) that FK pass is compiled too (fk_compiled), so the ratio compares
   like with like.
-* ``tick``: rows {backend, compiled, iterations, pairs, p50_us, p99_us, ticks, rng}: one control tick
-  (K iterations, one arm, batch 1) on one thread; compiled ticks draw inside their graph.
-* ``seed_study`` (full runs only; ``--skip seeds`` leaves it out): accuracy rows of BAORNN+ on the
-  default circle for cell seeds 0–5 (``cell_seed``; the settling cell seeded alike), with
-  ``limit_avoidance`` 0 and 0.3, since the accuracy table's maxima are tail figures of one seed.
+* ``tick``: rows {cell, backend, compiled, iterations, pairs, p50_us, p99_us, ticks, rng}: one control
+  tick (one arm, batch 1) on one thread; compiled ticks draw inside their graph. ``cell`` "baornn":
+  K iterations of the paper's cell with P pairs; "baornn_plus": the whole BAORNN+ tick, its per-step
+  layer (curvature probe, shaped antennae, filtered prediction) and K iterations.
+* ``seed_study`` (full runs only; ``--skip seeds`` leaves it out): accuracy rows of BAORNN+ for cell
+  seeds 0–7 (``cell_seed``; the settling cell seeded alike) of 8 trials each, on every scene and
+  path, at P=64 K=10 and at the tick-sized P=16 K=5, since the accuracy table's maxima are tail
+  figures of one seed. The Markdown copy adds the worst seed's figures against the targets.
 * ``machine`` {cpu, cores, torch, threads} and ``date``.
 
 Timings are medians of repeats after warm-up. The sides that are compared run interleaved, so the
@@ -66,8 +69,10 @@ def machine() -> dict:
     return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "threads": torch.get_num_threads(), "python": platform.python_version()}
 
 
-def _cell(kin, pairs=1, seed=0, compiled=False, rng="generator"):
-    cell = BAORNNCell(kin, torch.tensor(RCM, dtype=kin.lower.dtype), rcm_weight=2.5, pairs=pairs, seed=seed, rng=rng)
+def _cell(kin, pairs=1, seed=0, compiled=False, rng="generator", plus=False):
+    """The paper's cell with P pairs or (``plus``) BAORNN+ with the preset's switches."""
+    switches = dict(adaptive_step=True, predictive=True, self_motion_filter=True, shaped_antennae=True, limit_avoidance=0.3) if plus else {}
+    cell = BAORNNCell(kin, torch.tensor(RCM, dtype=kin.lower.dtype), rcm_weight=2.5, pairs=pairs, seed=seed, rng=rng, **switches)
     if compiled:
         # every cell compiles the same `_iteration` code: without a reset, Dynamo's per-code cache fills up
         # (recompile limit) across configurations and quietly runs the later ones eager
@@ -124,14 +129,15 @@ def speed_table(backends, dtypes, batches, repeats, compiled_batches) -> list[di
 
 
 def tick_table(backends, pairs_list, ticks, iterations=5, compiled_options=(False, True), extra=()) -> list[dict]:
-    """Tick latency rows; ``extra`` adds (pairs, iterations) settings run compiled only (BAORNN+ budgets)."""
+    """Tick latency rows; ``extra`` adds (pairs, iterations) budgets of the whole BAORNN+ tick (its
+    per-step layer, curvature probe and prediction, included), run compiled on the fused backend."""
     rows = _tick_rows(backends, pairs_list, ticks, iterations, compiled_options)
     for pairs, k in extra:
-        rows += _tick_rows(("fused",), (pairs,), ticks, k, (True,))
+        rows += _tick_rows(("fused",), (pairs,), ticks, k, (True,), plus=True)
     return rows
 
 
-def _tick_rows(backends, pairs_list, ticks, iterations, compiled_options) -> list[dict]:
+def _tick_rows(backends, pairs_list, ticks, iterations, compiled_options, plus=False) -> list[dict]:
     rows = []
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # one CPU core, as a real-time controller would get
@@ -143,22 +149,28 @@ def _tick_rows(backends, pairs_list, ticks, iterations, compiled_options) -> lis
                     if compiled and backend != "fused":
                         continue
                     rng = "counter" if compiled else "generator"  # compiled: the draws join the tick's graph
-                    cell = _cell(kin, pairs=pairs, rng=rng)
+                    cell = _cell(kin, pairs=pairs, rng=rng, plus=plus)
                     if compiled:
                         torch._dynamo.reset()
                         cell.compile_tick(iterations)  # the K iterations of a tick as one compiled graph
                     state, x_ref = _ready_state(cell, 1)
+                    previous = state.theta
                     for _ in range(5):
-                        state, _ = cell.tick(state, x_ref, iterations)
+                        state, _ = cell.tick(state, x_ref, iterations, velocity=state.theta - previous if plus else None)
                     lat = []
                     for _ in range(ticks):
                         t = time.perf_counter()
-                        state, _ = cell.tick(state, x_ref, iterations)
+                        velocity = state.theta - previous if plus else None  # the last tick's motion, for the prediction
+                        previous = state.theta
+                        state, _ = cell.tick(state, x_ref, iterations, velocity=velocity)
                         lat.append((time.perf_counter() - t) * 1e6)
                     lat.sort()
                     p50, p99 = lat[len(lat) // 2], lat[min(len(lat) - 1, int(0.99 * len(lat)))]
-                    rows.append({"backend": backend, "compiled": compiled, "iterations": iterations, "pairs": pairs, "p50_us": p50, "p99_us": p99, "ticks": ticks, "rng": rng})
-                    print(f"tick  {backend:5s} compiled={compiled!s:5s} P={pairs:3d} K={iterations}: p50 {p50:8.1f} us, p99 {p99:8.1f} us", flush=True)
+                    name = "baornn_plus" if plus else "baornn"
+                    rows.append({"cell": name, "backend": backend, "compiled": compiled, "iterations": iterations, "pairs": pairs,
+                                 "p50_us": p50, "p99_us": p99, "ticks": ticks, "rng": rng})
+                    print(f"tick  {name:11s} {backend:5s} compiled={compiled!s:5s} P={pairs:3d} K={iterations}: p50 {p50:8.1f} us, p99 {p99:8.1f} us",
+                          flush=True)
     finally:
         torch.set_num_threads(threads)
     return rows
@@ -171,7 +183,8 @@ OTHER_SCENES = [
     # its 120° limit, and the extended-Jacobian controller diverges there too; it is not a feasible task)
     ("rcm(0.50,-0.10,0.30) tool 0.35 r 0.04", (0.50, -0.10, 0.30), 0.35, 0.04, 1.25),
 ]
-PLUS = dict(pairs=64, adaptive_step=True, predictive=True, lead_in=25, iterations=10, limit_avoidance=0.3)
+PLUS = dict(pairs=64, adaptive_step=True, predictive=True, self_motion_filter=True, shaped_antennae=True, lead_in=50, lead_in_profile="ramp",
+            iterations=10, limit_avoidance=0.3)
 
 
 def _specs(quick: bool, tiny: bool, baornn_iterations) -> list[dict]:
@@ -191,7 +204,10 @@ def _specs(quick: bool, tiny: bool, baornn_iterations) -> list[dict]:
             specs += [  # what each switch buys: turn one off at a time
                 {**plus, "pairs": 1, "variant": "pairs=1"},
                 {**plus, "adaptive_step": False, "variant": "adaptive_step off"},
-                {**plus, "predictive": False, "lead_in": 0, "variant": "predictive off"},
+                {**plus, "predictive": False, "self_motion_filter": False, "lead_in": 0, "variant": "predictive off"},
+                {**plus, "self_motion_filter": False, "variant": "self_motion_filter off"},
+                {**plus, "shaped_antennae": False, "variant": "shaped_antennae off"},
+                {**plus, "lead_in_profile": "constant", "lead_in": 25, "variant": "constant-speed lead-in (25)"},
                 {**plus, "limit_avoidance": 0.0, "variant": "limit_avoidance off"},
                 # smaller budgets that fit the real-time tick
                 {**plus, "pairs": 8, "iterations": 5, "variant": "P=8 K=5"},
@@ -217,6 +233,7 @@ def _run_spec(spec: dict, steps: int, seeds: int) -> dict:
     if name in ("baornn", "baornn_plus"):
         cell = BAORNNCell(kin, rcm, rcm_weight=spec.get("rcm_weight", 0.0), pairs=spec.get("pairs", 1),
                           adaptive_step=spec.get("adaptive_step", False), predictive=spec.get("predictive", False),
+                          self_motion_filter=spec.get("self_motion_filter", False), shaped_antennae=spec.get("shaped_antennae", False),
                           limit_avoidance=spec.get("limit_avoidance", 0.0), seed=spec.get("seed", 0))
     elif name == "jmpi":
         cell = JacobianPseudoInverse(kin, rcm, damping=1e-6)
@@ -226,7 +243,7 @@ def _run_spec(spec: dict, steps: int, seeds: int) -> dict:
     settle_cell = BAORNNCell.for_settling(kin, rcm, seed=spec["seed"]) if "seed" in spec else None
     net = UnrolledNetwork(cell, iterations_per_step=spec["iterations"], settle_cell=settle_cell)
     lead = spec.get("lead_in", 0)
-    lead_in = path(torch.arange(-lead, 0, dtype=torch.float64) / steps, rcm) if lead else None
+    lead_in = path.lead_in(rcm, steps, lead, spec.get("lead_in_profile", "ramp")) if lead else None
     reference = path.reference(rcm, steps).unsqueeze(1).expand(-1, seeds, 3)
     # settle and lead in outside the timing, then time the recorded tracking loop alone
     recorder = Recorder()
@@ -250,20 +267,45 @@ def _run_spec(spec: dict, steps: int, seeds: int) -> dict:
     }
 
 
-def seed_study(cell_seeds=range(6), trials: int = 8) -> list[dict]:
-    """BAORNN+ on the default circle over several cell seeds, with and without limit avoidance.
+#: BAORNN+'s accuracy targets (issue 5): tracking RMS, tracking max, RCM max [mm]
+TARGETS_MM = {"tracking_rms_mm": 0.005, "tracking_max_mm": 0.02, "rcm_max_mm": 0.01}
+#: the seed study's budgets (P, K): the preset's, and one that fits the 1 ms tick
+SEED_STUDY_BUDGETS = ((64, 10), (16, 5))
 
-    The accuracy table's maxima are tail figures of one seed's trials; this shows how they vary.
+
+def seed_study(cell_seeds=range(8), trials: int = 8, budgets=SEED_STUDY_BUDGETS) -> list[dict]:
+    """BAORNN+ over cell seeds on every scene and path, at the preset's budget and a tick-sized one.
+
+    The accuracy table's maxima are tail figures of one seed's trials; this gives each (scene, path,
+    budget) 8 cell seeds of 8 trials (the settling cell seeded alike), 64 runs of the path in all.
     """
+    scenes = [dict(scene="default")] + [dict(scene=name, rcm=rcm, tool=tool, radius=radius, line_scale=scale)
+                                        for name, rcm, tool, radius, scale in OTHER_SCENES]
     rows = []
-    for avoidance in (0.0, PLUS["limit_avoidance"]):
-        for seed in cell_seeds:
-            spec = dict(controller="baornn_plus", trajectory="circle", rcm_weight=2.5, **{**PLUS, "limit_avoidance": avoidance}, seed=seed)
-            row = _run_spec(spec, 1000, trials)
-            rows.append(row)
-            print(f"seed  limit_avoidance={avoidance} seed={seed}: track rms {row['tracking_rms_mm']:.4f} max {row['tracking_max_mm']:.4f}"
-                  f" | rcm max {row['rcm_max_mm']:.4f} mm", flush=True)
+    for pairs, k in budgets:
+        for scene in scenes:
+            for trajectory in ("circle", "line"):
+                for seed in cell_seeds:
+                    spec = dict(controller="baornn_plus", trajectory=trajectory, rcm_weight=2.5,
+                                **{**PLUS, "pairs": pairs, "iterations": k}, **scene, seed=seed)
+                    row = _run_spec(spec, 1000, trials)
+                    rows.append(row)
+                    print(f"seed  P={pairs} K={k} {scene['scene'][:14]:14s} {trajectory:6s} seed={seed}: track rms {row['tracking_rms_mm']:.4f}"
+                          f" max {row['tracking_max_mm']:.4f} | rcm max {row['rcm_max_mm']:.4f} mm", flush=True)
     return rows
+
+
+def seed_summary(rows: list[dict]) -> list[dict]:
+    """Per (scene, path, P, K): the worst over the cell seeds of each target figure, and whether it is met."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["scene"], r["trajectory"], r["pairs"], r["iterations_per_step"]), []).append(r)
+    out = []
+    for (scene, trajectory, pairs, k), group in groups.items():
+        worst = {key: max(r[key] for r in group) for key in TARGETS_MM}
+        out.append({"scene": scene, "trajectory": trajectory, "pairs": pairs, "iterations_per_step": k, "cell_seeds": len(group),
+                    "trials": sum(r["seeds"] for r in group), **worst, "meets_targets": all(worst[key] <= TARGETS_MM[key] for key in TARGETS_MM)})
+    return out
 
 
 def accuracy_table(steps, seeds, baornn_iterations, quick=False, tiny=False, plus_seeds=None) -> list[dict]:
@@ -296,16 +338,22 @@ def markdown(result: dict) -> str:
             continue
         out.append(f"| {r['controller']} | {r['variant']} | {r['scene']} | {r['trajectory']} | {r['rcm_weight']:g} | {r['iterations_per_step']} | {r['pairs']} | {r['seeds']} | {r['steps']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {r['us_per_step']:.0f} |")
     if result.get("seed_study"):
-        out += ["", "## BAORNN+ over cell seeds (default circle, 8 trials each; maxima in mm)", "",
-                "| limit_avoidance | cell seed | tracking RMS | tracking max | RCM max |", "|---|---|---|---|---|"]
+        out += ["", "## BAORNN+ over cell seeds (8 trials each; the worst seed's figures, mm)", "",
+                "| scene | path | P | K | cell seeds | trials | tracking RMS | tracking max | RCM max | targets met |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for r in seed_summary(result["seed_study"]):
+            out.append(f"| {r['scene']} | {r['trajectory']} | {r['pairs']} | {r['iterations_per_step']} | {r['cell_seeds']} | {r['trials']} | "
+                       f"{r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_max_mm']:.4f} | {'yes' if r['meets_targets'] else 'no'} |")
+        out += ["", "Per seed:", "", "| scene | path | P | K | cell seed | tracking RMS | tracking max | RCM max |", "|---|---|---|---|---|---|---|---|"]
         for r in result["seed_study"]:
-            out.append(f"| {r['limit_avoidance']:g} | {r['cell_seed']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_max_mm']:.4f} |")
+            out.append(f"| {r['scene']} | {r['trajectory']} | {r['pairs']} | {r['iterations_per_step']} | {r['cell_seed']} | "
+                       f"{r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_max_mm']:.4f} |")
     out += ["", "## Speed of one BAORNN iteration (paper mode)", "", "| backend | compiled | rng | dtype | batch | µs/iteration | trial-iterations/s | FK µs | FK compiled | overhead |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["speed"]:
         out.append(f"| {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['dtype']} | {r['batch']} | {r['us_per_iteration']:.1f} | {r['trial_iterations_per_s']:.3g} | {r['fk_us']:.1f} | {r.get('fk_compiled', False)} | {r['overhead_ratio']:.2f} |")
-    out += ["", "## Control tick latency (one arm, batch 1, one thread)", "", "| backend | compiled | rng | K | pairs | p50 µs | p99 µs |", "|---|---|---|---|---|---|---|"]
+    out += ["", "## Control tick latency (one arm, batch 1, one thread)", "", "| cell | backend | compiled | rng | K | pairs | p50 µs | p99 µs |", "|---|---|---|---|---|---|---|---|"]
     for r in result["tick"]:
-        out.append(f"| {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['iterations']} | {r['pairs']} | {r['p50_us']:.0f} | {r['p99_us']:.0f} |")
+        out.append(f"| {r.get('cell', 'baornn')} | {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['iterations']} | {r['pairs']} | "
+                   f"{r['p50_us']:.0f} | {r['p99_us']:.0f} |")
     return "\n".join(out) + "\n"
 
 
@@ -320,9 +368,9 @@ def main(argv=None) -> int:
     if args.tiny:
         sizes = dict(batches=(1, 4), repeats=2, dtypes=("float64",), compiled_batches=(), ticks=20, pairs=(1, 8), tick_compiled=(False,), steps=8, seeds=2, ks=(2,))
     elif args.quick:
-        sizes = dict(batches=(1, 64, 1024, 4096), repeats=3, dtypes=("float32", "float64"), compiled_batches=(), ticks=300, pairs=(1, 8, 64), tick_compiled=(False, True), steps=200, seeds=2, ks=(5,), tick_extra=((64, 10),))
+        sizes = dict(batches=(1, 64, 1024, 4096), repeats=3, dtypes=("float32", "float64"), compiled_batches=(), ticks=300, pairs=(1, 8, 64), tick_compiled=(False, True), steps=200, seeds=2, ks=(5,), tick_extra=((8, 5),))
     else:
-        sizes = dict(batches=(1, 64, 1024, 4096), repeats=5, dtypes=("float32", "float64"), compiled_batches=(1, 1024, 4096), ticks=2000, pairs=(1, 8, 64), tick_compiled=(False, True), steps=1000, seeds=4, ks=(5, 20, 30), plus_seeds=8, tick_extra=((16, 10), (64, 10)))
+        sizes = dict(batches=(1, 64, 1024, 4096), repeats=5, dtypes=("float32", "float64"), compiled_batches=(1, 1024, 4096), ticks=2000, pairs=(1, 8, 64), tick_compiled=(False, True), steps=1000, seeds=4, ks=(5, 20, 30), plus_seeds=8, tick_extra=((64, 10), (16, 5), (8, 5)))
     started = time.perf_counter()
     result = {"date": dt.datetime.now().isoformat(timespec="seconds"), "quick": bool(args.quick or args.tiny), "machine": machine(), "accuracy": [], "speed": [], "tick": []}
     if "speed" not in args.skip:

@@ -83,6 +83,32 @@ def test_compiled_tick_equals_eager_tick(iiwa_fused):
     assert torch.equal(na, nb)
 
 
+@pytest.mark.slow
+def test_compiled_baornn_plus_tick_equals_eager_tick(iiwa_fused):
+    """The whole BAORNN+ tick (probe, antennae, filtered prediction, K iterations) compiles as one graph.
+
+    Each tick is compared from the same state: the probe's second differences divide by ρ² ≈ 1.5e-8, so
+    the compiled kernels' last-bit rounding reaches the antennae at ~1e-7 and, over many ticks, the
+    random search's path; one tick's result agrees to ~1e-10 rad.
+    """
+    torch._dynamo.reset()
+    plus = dict(pairs=8, adaptive_step=True, predictive=True, self_motion_filter=True, shaped_antennae=True)
+    x_ref = f64(0.58, 0.02, 0.24)
+    eager = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, seed=6, **plus)
+    compiled = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, seed=6, **plus).compile_tick(3)
+    state, previous = eager.initial_state(f64(*READY)[None], x_ref), None
+    for step in range(6):
+        target = x_ref + f64(0.0, 0.001, 0.0) * step
+        velocity = None if previous is None else state.theta - previous
+        previous = state.theta
+        a, na = eager.tick(state, target, 3, velocity=velocity)
+        b, nb = compiled.tick(state, target, 3, velocity=velocity)
+        torch.testing.assert_close(a.theta, b.theta, atol=1e-8, rtol=0)
+        torch.testing.assert_close(a.antennae, b.antennae, atol=1e-5, rtol=0)
+        assert torch.equal(na, nb)
+        state = a  # (fullgraph=True: a graph break in the per-step layer would raise, not run eager)
+
+
 def test_baseline_under_velocity_limits(iiwa):
     circle = Circle()
     ref = circle.reference(RCM, 200)

@@ -86,18 +86,29 @@ def test_counter_cell_keeps_theorem_1_and_reaches_a_static_target(iiwa):
     assert g[-1].max() < 1e-6 * g[0].min()  # as the generator stream does on this target (≈ 1e-8 after 1500)
 
 
-def test_counter_tick_equals_k_forward_calls(iiwa):
+PLUS_STEP = dict(adaptive_step=True, predictive=True, self_motion_filter=True, shaped_antennae=True)
+
+
+@pytest.mark.parametrize("plus", [{}, PLUS_STEP], ids=["paper", "baornn_plus"])
+def test_counter_tick_equals_k_forward_calls(iiwa, plus):
+    """A tick is the per-step layer (BAORNN+'s probe and prediction) and K iterations, nothing else."""
     x_ref = f64(0.58, 0.02, 0.24)
-    a = BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, pairs=2, seed=5, rng="counter")
-    b = BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, pairs=2, seed=5, rng="counter")
+    a = BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, pairs=2, seed=5, rng="counter", **plus)
+    b = BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, pairs=2, seed=5, rng="counter", **plus)
     sa = sb = a.initial_state(f64(*READY).repeat(2, 1), x_ref)
     accepted = torch.zeros(2, dtype=torch.long)
-    for _ in range(4):
-        sa, n = a.tick(sa, x_ref, 3)
+    previous = None
+    for step in range(4):
+        target = x_ref + f64(0.001, 0.0, 0.0) * step  # a moving reference, so the prediction has work
+        velocity = None if previous is None else sa.theta - previous
+        previous = sa.theta
+        sa, n = a.tick(sa, target, 3, velocity=velocity)
         accepted += n
+        sb, _ = b.begin_control_step(sb, target, velocity)
         for _ in range(3):
-            sb, info = b(sb, x_ref)
+            sb, info = b(sb, target)
     assert torch.equal(sa.theta, sb.theta) and accepted.sum() > 0
+    assert (sa.antennae is None) == (not plus) and (sa.antennae is None or torch.equal(sa.antennae, sb.antennae))
 
 
 @pytest.mark.slow
