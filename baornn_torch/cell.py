@@ -401,9 +401,9 @@ class BAORNNCell(nn.Module):
         """H (B, m, m), the curvature of g at θ_k, from central second differences of g alone.
 
         The reference is the state's own tip, so the tracking residual is zero and H is g's Gauss–Newton
-        curvature 2 Jᵀ W J: its flat directions are exactly those that move neither the tip nor (with
-        Λ > 0) the tool's line past P_rcm. Virtual robots at θ_k ± ρ u for the m(m+1)/2 probe
-        directions u ∈ {e_i, (e_i + e_j)/√2} give uᵀ H u to O(ρ²), which fixes H; ρ = ε^(1/4) (about 1e-4 rad
+        curvature 2 Jᵀ W J (plus the small RCM residual's own curvature where d⊥ ≠ 0): its flat
+        directions are those that move neither the tip nor (with Λ > 0) the tool's line past P_rcm. Virtual robots at θ_k ± ρ u for the m(m+1)/2 probe
+        directions u ∈ {e_i, (e_i + e_j)/√2} give uᵀ H u to O(ρ²), which fixes H; ρ = ε^(1/4) (1.2e-4 rad
         in float64), the step that balances truncation against rounding. As in model-based
         derivative-free optimisation (Powell's UOBYQA), only values of g are used: no derivative of
         the kinematics. The probes are virtual: they are not clamped to the limits and never executed.

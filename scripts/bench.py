@@ -215,6 +215,12 @@ def _specs(quick: bool, tiny: bool, baornn_iterations) -> list[dict]:
             ]
             for name, rcm, tool, radius, scale in OTHER_SCENES:
                 specs.append({**plus, "scene": name, "rcm": rcm, "tool": tool, "radius": radius, "line_scale": scale})
+            if trajectory == "circle":  # the hard scene (its path near joint 6's limit) shows what the new switches buy
+                name, rcm, tool, radius, scale = OTHER_SCENES[-1]
+                hard = {**plus, "scene": name, "rcm": rcm, "tool": tool, "radius": radius, "line_scale": scale}
+                specs += [{**hard, "self_motion_filter": False, "variant": "self_motion_filter off"},
+                          {**hard, "shaped_antennae": False, "variant": "shaped_antennae off"},
+                          {**hard, "lead_in_profile": "constant", "lead_in": 25, "variant": "constant-speed lead-in (25)"}]
     return specs
 
 

@@ -29,3 +29,22 @@ def test_bench_tiny_writes_every_table(tmp_path):
         assert r["overhead_ratio"] == r["us_per_iteration"] / r["fk_us"]
         assert r["trial_iterations_per_s"] == r["batch"] / r["us_per_iteration"] * 1e6
     assert all(r["p99_us"] >= r["p50_us"] > 0 for r in data["tick"])
+
+
+def test_seed_summary_takes_each_groups_worst_seed_against_the_targets():
+    sys.path.insert(0, str(PROJECT_ROOT / "scripts"))
+    from bench import TARGETS_MM, markdown, seed_summary
+
+    def row(seed, rms, peak, rcm, trajectory="circle"):
+        return {"scene": "default", "trajectory": trajectory, "pairs": 64, "iterations_per_step": 10, "seeds": 8, "cell_seed": seed,
+                "tracking_rms_mm": rms, "tracking_max_mm": peak, "rcm_max_mm": rcm}
+
+    rows = [row(0, 0.001, 0.004, 0.002), row(1, 0.002, 0.030, 0.001), row(0, 0.001, 0.002, 0.001, "line")]
+    circle, line = seed_summary(rows)
+    assert (circle["cell_seeds"], circle["trials"]) == (2, 16)
+    assert (circle["tracking_rms_mm"], circle["tracking_max_mm"], circle["rcm_max_mm"]) == (0.002, 0.030, 0.002)
+    assert not circle["meets_targets"] and TARGETS_MM["tracking_max_mm"] < 0.030  # seed 1's 0.030 mm maximum fails it
+    assert line["meets_targets"]
+    text = markdown({"date": "d", "quick": False, "machine": {"cpu": "c", "cores": 2, "torch": "t"}, "accuracy": [], "speed": [], "tick": [],
+                     "seed_study": rows})
+    assert "| default | circle | 64 | 10 | 2 | 16 | 0.0020 | 0.0300 | 0.0020 | no |" in text

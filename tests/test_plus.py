@@ -120,7 +120,7 @@ def test_self_motion_is_the_task_jacobians_null_space(iiwa):
     cell = BAORNNCell(iiwa, rcm, rcm_weight=2.5, predictive=True, self_motion_filter=True)
     state = cell.initial_state(theta[None], iiwa(theta[None]).tip)
     _, singular, vh = torch.linalg.svd(task_jacobian(iiwa, theta, rcm))
-    assert singular[4] > 1e-2  # rank 5: tip (3) and the line through P_rcm (2)
+    assert singular[4] > 1e-2 and singular[5] < 1e-9  # rank 5: tip (3) and the line through P_rcm (2)
     null, row = vh[5:], vh[:5]  # m - 5 = 2 self-motions: the tool's roll (q7) and the elbow's
     assert torch.linalg.vector_norm(null[:, 6]) > 1 - 1e-9  # e_7 lies in it: the tool runs along q7's axis
     e7 = f64(0, 0, 0, 0, 0, 0, 1)[None]
