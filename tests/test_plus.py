@@ -264,3 +264,35 @@ def test_adaptive_rcm_weight_rule():
     for _ in range(20):
         new = rule.update(new, d_perp)
     assert new[0] == 10.0 and new[2] >= 0.5  # bounded both ways
+
+
+def test_baornn_plus_resumes_from_a_checkpoint_bit_identically(iiwa_fused, tmp_path):
+    from baornn_torch.checkpoint import load_checkpoint, save_checkpoint
+    from baornn_torch.rollout import Recorder
+
+    circle, steps = Circle(), 30
+
+    def network():
+        cell = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, pairs=8, adaptive_step=True, predictive=True, self_motion_filter=True,
+                          shaped_antennae=True, seed=4)
+        return cell, UnrolledNetwork(cell, iterations_per_step=3)
+
+    def prepared(net):
+        recorder = Recorder()
+        state, _ = net.prepare(f64(*READY).repeat(2, 1), circle.reference(RCM, steps), circle.start(RCM), recorder=recorder,
+                               lead_in=circle.lead_in(RCM, steps, 5))
+        return state, recorder
+
+    _, whole = network()
+    state, full = prepared(whole)
+    whole.run_steps(state, full, 0, steps)
+    cell, first = network()
+    state, part = prepared(first)
+    first.run_steps(state, part, 0, 12)
+    assert part.state.antennae is not None  # the shaped antennae are part of the saved state
+    save_checkpoint(tmp_path / "checkpoint.pt", part, cell)
+    cell, second = network()
+    resumed = Recorder()
+    load_checkpoint(tmp_path / "checkpoint.pt", resumed, cell)
+    second.run_steps(resumed.state, resumed, resumed.steps_done, steps)
+    assert torch.equal(resumed.buffers["theta"], full.buffers["theta"])
