@@ -15,7 +15,9 @@ class PathToJoints(nn.Module):
 
     The recurrent state goes in and out, so long paths can be fed in chunks (a streaming teleoperation
     front end, say) and the module composes with other ``nn.Module`` stages, ``.to()`` and
-    ``torch.inference_mode()``.
+    ``torch.inference_mode()``. With BAORNN+'s switches on, each point runs the cell's per-step layer
+    (:meth:`BAORNNCell.begin_control_step`); the predictive robot starts anew with each chunk, since
+    the state carries no joint motion.
 
     Args:
         cell: a :class:`BAORNNCell` (its kinematics, RCM point and Λ define the task).
