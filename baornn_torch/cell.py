@@ -313,7 +313,7 @@ class BAORNNCell(nn.Module):
         self.check_state(state)
         self._check_reference(x_ref, state.theta.shape[0])
         if velocity is not None:
-            self._check_velocity(velocity, state)
+            self._check_velocity(velocity, state, finite=self.predictive)
         batch = state.theta.shape[0]
         directions = None
         if not self.directions.in_graph:
@@ -374,7 +374,7 @@ class BAORNNCell(nn.Module):
         no prediction was offered).
         """
         if velocity is not None:
-            self._check_velocity(velocity, state)
+            self._check_velocity(velocity, state, finite=self.predictive)
         return self._begin_control_step(state, x_ref, velocity, bounds)
 
     def _begin_control_step(self, state, x_ref, velocity, bounds):
@@ -390,11 +390,12 @@ class BAORNNCell(nn.Module):
         return self._predict(state, x_ref, velocity, bounds)
 
     @staticmethod
-    def _check_velocity(velocity: torch.Tensor, state: CellState) -> None:
+    def _check_velocity(velocity: torch.Tensor, state: CellState, finite: bool = True) -> None:
+        """Shape always; finiteness (a host sync) only where a prediction will read the velocity."""
         if not isinstance(velocity, torch.Tensor) or velocity.shape != state.theta.shape:
             got = tuple(velocity.shape) if isinstance(velocity, torch.Tensor) else type(velocity).__name__
             raise ShapeError(f"velocity must be a tensor of shape {tuple(state.theta.shape)} (the joint batch's), got {got}")
-        if not bool(torch.isfinite(velocity).all()):
+        if finite and not bool(torch.isfinite(velocity).all()):
             raise NonFiniteError("velocity must be finite (the last control step's joint motion), got NaN or infinite values")
 
     def curvature(self, state: CellState) -> torch.Tensor:
@@ -443,10 +444,6 @@ class BAORNNCell(nn.Module):
         """The part of ``velocity`` (B, m) along g's flat directions at θ_k: the arm's self-motion."""
         _, vectors, flat = self._curvature_eigen(state)
         return _along(vectors, flat, velocity)
-
-    def antenna_shape(self, state: CellState) -> torch.Tensor:
-        """A (B, m, m), the shape of the antennae at θ_k that ``shaped_antennae`` puts in the state."""
-        return _antenna_shape(*self._curvature_eigen(state))
 
     def _current_row(self, state: CellState, x_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """θ_k's packed row with g_k against the current reference (which moves between control steps,
