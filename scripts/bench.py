@@ -71,7 +71,7 @@ def machine() -> dict:
 
 def _cell(kin, pairs=1, seed=0, compiled=False, rng="generator", plus=False):
     """The paper's cell with P pairs or (``plus``) BAORNN+ with the preset's switches."""
-    switches = dict(adaptive_step=True, predictive=True, self_motion_filter=True, shaped_antennae=True, limit_avoidance=0.3) if plus else {}
+    switches = {key: PLUS[key] for key in PLUS_CELL_SWITCHES} if plus else {}
     cell = BAORNNCell(kin, torch.tensor(RCM, dtype=kin.lower.dtype), rcm_weight=2.5, pairs=pairs, seed=seed, rng=rng, **switches)
     if compiled:
         # every cell compiles the same `_iteration` code: without a reset, Dynamo's per-code cache fills up
@@ -185,6 +185,19 @@ OTHER_SCENES = [
 ]
 PLUS = dict(pairs=64, adaptive_step=True, predictive=True, self_motion_filter=True, shaped_antennae=True, lead_in=50, lead_in_profile="ramp",
             iterations=10, limit_avoidance=0.3)
+#: the PLUS entries that are BAORNNCell switches (the rest are the budget and the lead-in)
+PLUS_CELL_SWITCHES = ("adaptive_step", "predictive", "self_motion_filter", "shaped_antennae", "limit_avoidance")
+#: the switches turned off one at a time on the default and on the hard scene
+PER_STEP_VARIANTS = (
+    {"self_motion_filter": False, "variant": "self_motion_filter off"},
+    {"shaped_antennae": False, "variant": "shaped_antennae off"},
+    {"lead_in_profile": "constant", "lead_in": 25, "variant": "constant-speed lead-in (25)"},
+)
+
+
+def _scene(name, rcm, tool, radius, scale) -> dict:
+    """The spec entries of one of OTHER_SCENES."""
+    return {"scene": name, "rcm": rcm, "tool": tool, "radius": radius, "line_scale": scale}
 
 
 def _specs(quick: bool, tiny: bool, baornn_iterations) -> list[dict]:
@@ -205,22 +218,15 @@ def _specs(quick: bool, tiny: bool, baornn_iterations) -> list[dict]:
                 {**plus, "pairs": 1, "variant": "pairs=1"},
                 {**plus, "adaptive_step": False, "variant": "adaptive_step off"},
                 {**plus, "predictive": False, "self_motion_filter": False, "lead_in": 0, "variant": "predictive off"},
-                {**plus, "self_motion_filter": False, "variant": "self_motion_filter off"},
-                {**plus, "shaped_antennae": False, "variant": "shaped_antennae off"},
-                {**plus, "lead_in_profile": "constant", "lead_in": 25, "variant": "constant-speed lead-in (25)"},
+                *({**plus, **variant} for variant in PER_STEP_VARIANTS),
                 {**plus, "limit_avoidance": 0.0, "variant": "limit_avoidance off"},
                 # smaller budgets that fit the real-time tick
                 {**plus, "pairs": 8, "iterations": 5, "variant": "P=8 K=5"},
                 {**plus, "pairs": 16, "iterations": 5, "variant": "P=16 K=5"},
             ]
-            for name, rcm, tool, radius, scale in OTHER_SCENES:
-                specs.append({**plus, "scene": name, "rcm": rcm, "tool": tool, "radius": radius, "line_scale": scale})
+            specs += [{**plus, **_scene(*scene)} for scene in OTHER_SCENES]
             if trajectory == "circle":  # the hard scene (its path near joint 6's limit) shows what the new switches buy
-                name, rcm, tool, radius, scale = OTHER_SCENES[-1]
-                hard = {**plus, "scene": name, "rcm": rcm, "tool": tool, "radius": radius, "line_scale": scale}
-                specs += [{**hard, "self_motion_filter": False, "variant": "self_motion_filter off"},
-                          {**hard, "shaped_antennae": False, "variant": "shaped_antennae off"},
-                          {**hard, "lead_in_profile": "constant", "lead_in": 25, "variant": "constant-speed lead-in (25)"}]
+                specs += [{**plus, **_scene(*OTHER_SCENES[-1]), **variant} for variant in PER_STEP_VARIANTS]
     return specs
 
 
@@ -285,8 +291,7 @@ def seed_study(cell_seeds=range(8), trials: int = 8, budgets=SEED_STUDY_BUDGETS)
     The accuracy table's maxima are tail figures of one seed's trials; this gives each (scene, path,
     budget) 8 cell seeds of 8 trials (the settling cell seeded alike), 64 runs of the path in all.
     """
-    scenes = [dict(scene="default")] + [dict(scene=name, rcm=rcm, tool=tool, radius=radius, line_scale=scale)
-                                        for name, rcm, tool, radius, scale in OTHER_SCENES]
+    scenes = [dict(scene="default")] + [_scene(*scene) for scene in OTHER_SCENES]
     rows = []
     for pairs, k in budgets:
         for scene in scenes:
