@@ -1,6 +1,8 @@
 """baornn_torch: the BAORNN controller of Khan, Li & Cao (2021) for RCM-constrained tracking, in PyTorch."""
 
+from . import presets
 from .cell import BAORNNCell
+from .controller import Controller
 from .errors import BAORNNError, ConfigError, ModelError, NonFiniteError, RunInterrupted, SettleError, ShapeError
 from .kinematics import ArmPose, Kinematics, build_kinematics, load_serial_chain
 from .objective import Evaluation, RCMGeometry, combined_objective, evaluate, kappa_violation, rcm_geometry, tracking_sq
@@ -17,6 +19,7 @@ __all__ = [
     "CellState",
     "Circle",
     "ConfigError",
+    "Controller",
     "Evaluation",
     "Hold",
     "Kinematics",
@@ -41,6 +44,7 @@ __all__ = [
     "kappa_violation",
     "load_serial_chain",
     "make_trajectory",
+    "presets",
     "rcm_geometry",
     "settle",
     "tracking_sq",

@@ -17,7 +17,7 @@ from typing import NamedTuple
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from .cell import BAORNNCell
+from . import presets
 from .checkpoint import CHECKPOINT, CheckpointObserver, load_checkpoint
 from .controllers import build_controller
 from .errors import BAORNNError, ConfigError, RunInterrupted, finite_vector, require
@@ -103,9 +103,8 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     keep_out = _keep_out(scene)
     cell = build_controller(cfg.controller, kinematics, rcm_point, seed=int(cfg.seed), keep_out=keep_out)
     if cfg.kinematics.compile:
-        require(hasattr(cell, "compile"), ConfigError, f"controller {cfg.controller.name} has no compiled step")
         cell.compile()
-    settle_cell = BAORNNCell.for_settling(
+    settle_cell = presets.settling(
         kinematics, rcm_point, rcm_weight=cfg.settle.rcm_weight, pairs=cfg.settle.pairs, seed=int(cfg.seed) + 10_000,
         keep_out=keep_out,
     )
@@ -126,7 +125,8 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     if controller.rcm_weight_schedule == "adaptive":
         initial = min(max(float(controller.rcm_weight), controller.rcm_weight_min), controller.rcm_weight_max)
         schedule = RCMWeightSchedule(scene.incision_radius, initial=initial, minimum=controller.rcm_weight_min, maximum=controller.rcm_weight_max)
-        cell.objective.rcm_weight = torch.full((int(cfg.trials),), initial, dtype=dtype, device=device)
+        require(cell.adapts_rcm_weight, ConfigError, "adaptive Λ (rcm_weight_schedule=adaptive) needs a BAORNN-family controller")
+        cell.set_rcm_weight(torch.full((int(cfg.trials),), initial, dtype=dtype, device=device))
     safety = SafetyMonitor(scene.incision_radius, cfg.safety.on_violation, cfg.safety.limit_margin, cfg.safety.lost_tracking)
     network = UnrolledNetwork(
         cell, controller.iterations_per_step, settle_cell=settle_cell, settle_options=options,

@@ -7,9 +7,9 @@
   parameter λ along the tool. The task stacks the tip error and the RCM error (6 rows), solved by
   damped least squares, with the joints kept in their limits.
 
-Jacobians come from pytorch-kinematics (``SerialChain.jacobian_tensor``). Each controller has the cell's
-interface, ``initial_state(θ, x_ref)`` and ``forward(state, x_ref) -> (state, info)``, so the
-unrolled network, the metrics and the figures treat all controllers alike.
+Jacobians come from pytorch-kinematics (``SerialChain.jacobian_tensor``). Each controller implements the
+:class:`~baornn_torch.controller.Controller` contract, as the cell does, so the unrolled network, the
+checkpoint, the metrics and the figures treat all controllers alike.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ import math
 from typing import NamedTuple
 
 import torch
-from torch import nn
 
+from .controller import Controller
 from .errors import ConfigError, require
 from .kinematics import Kinematics
 from .objective import evaluate
@@ -49,7 +49,7 @@ def _skew(v: torch.Tensor) -> torch.Tensor:
     )
 
 
-class _JacobianController(nn.Module):
+class _JacobianController(Controller):
     def __init__(self, kinematics: Kinematics, rcm_point, rcm_weight=0.0, gain: float = 1.0, damping: float = 1e-4) -> None:
         super().__init__()
         require(math.isfinite(gain) and 0 < gain <= 2, ConfigError, f"controller.gain must be in (0, 2], got {gain!r}")
@@ -94,18 +94,23 @@ class _JacobianController(nn.Module):
         self.kinematics.check_joints(theta)
         return self._state(theta, x_ref)[0]
 
-    def with_theta(self, state: JacobianState, theta: torch.Tensor, x_ref: torch.Tensor) -> JacobianState:
-        """``state`` moved to ``theta`` (e.g. clamped into a velocity box), keeping its RCM parameter."""
+    def rebase(self, state: JacobianState, theta: torch.Tensor, x_ref: torch.Tensor) -> JacobianState:
+        """``state`` moved to ``theta`` (e.g. as measured on a plant), keeping its RCM parameter."""
         return self._state(theta, x_ref, rcm_parameter=state.rcm_parameter)[0]
+
+    def _clamp(self, theta: torch.Tensor, bounds) -> torch.Tensor:
+        """Within the joint limits, then within the step's velocity box ``bounds`` (lower, upper) if given."""
+        theta = self.kinematics.clamp(theta)
+        return theta if bounds is None else torch.maximum(torch.minimum(theta, bounds[1]), bounds[0])
 
 
 class JacobianPseudoInverse(_JacobianController):
     """θ ← clamp(θ + J_tip⁺ · gain · (x_r − f(θ))): tip tracking only, the RCM ignored (JMPI)."""
 
-    def forward(self, state: JacobianState, x_ref: torch.Tensor):
+    def forward(self, state: JacobianState, x_ref: torch.Tensor, bounds=None):
         _, tip, _, j_tip = self._jacobians(state.theta)
         step = self._solve(j_tip, self.gain * (x_ref - tip))
-        return self._state(self.kinematics.clamp(state.theta + step), x_ref)
+        return self._state(self._clamp(state.theta + step, bounds), x_ref)
 
 
 class ExtendedJacobianRCM(_JacobianController):
@@ -116,7 +121,7 @@ class ExtendedJacobianRCM(_JacobianController):
     kept in [0, 1] (the κ condition of eq. 10) and θ within its limits.
     """
 
-    def forward(self, state: JacobianState, x_ref: torch.Tensor):
+    def forward(self, state: JacobianState, x_ref: torch.Tensor, bounds=None):
         flange, tip, j_flange, j_tip = self._jacobians(state.theta)
         lam = state.rcm_parameter
         tool = tip - flange
@@ -126,5 +131,5 @@ class ExtendedJacobianRCM(_JacobianController):
         jac = torch.cat([top, bottom], dim=1)  # (B, 6, m + 1)
         rcm_error = self.rcm_point - (flange + lam[:, None] * tool)
         step = self._solve(jac, self.gain * torch.cat([x_ref - tip, rcm_error], dim=-1))
-        theta = self.kinematics.clamp(state.theta + step[:, :-1])
+        theta = self._clamp(state.theta + step[:, :-1], bounds)
         return self._state(theta, x_ref, rcm_parameter=(lam + step[:, -1]).clamp(0.0, 1.0))

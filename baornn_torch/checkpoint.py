@@ -1,8 +1,10 @@
 """Checkpoints of a running experiment, and resuming one to bit-identical results.
 
-A checkpoint is taken at a control-step boundary: the recorder (buffers, state, motion, safety memory),
-the cell's direction generator and its per-trial Λ. Resuming restores them and runs the remaining
-steps. Since the generator state is the one at that boundary, the rest of the run replays exactly.
+A checkpoint is taken at a control-step boundary: the recorder (buffers, the controller's state, safety
+memory) and what the controller itself must keep (:meth:`~baornn_torch.controller.Controller.checkpoint_state`:
+its direction stream and per-trial Λ). Resuming restores them and runs the remaining steps. Since the
+stream's state is the one at that boundary, the rest of the run replays exactly. Checkpoints written
+before the controller contract (with ``generator`` and ``previous_theta`` keys) still resume.
 """
 
 from __future__ import annotations
@@ -25,13 +27,11 @@ def save_checkpoint(path: Path, recorder: Recorder, cell) -> Path:
         "buffers": recorder.buffers,
         "state": tuple(recorder.state),
         "state_type": type(recorder.state).__name__,
-        "previous_theta": recorder.previous_theta,
         "theta_settled": recorder.theta_settled,
         "settle": tuple(recorder.settle),
         "safe": recorder.safe,
         "violating": recorder.violating,
-        "generator": cell.directions.get_state() if hasattr(cell, "directions") else None,
-        "rcm_weight": cell.rcm_weight,
+        "controller": cell.checkpoint_state(),
     }
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=".checkpoint.", dir=path.parent)
@@ -55,14 +55,20 @@ def load_checkpoint(path: Path, recorder: Recorder, cell) -> None:
     recorder.steps_done = data["steps_done"]
     recorder.buffers = data["buffers"]
     recorder.state = types[data["state_type"]](*data["state"])
-    recorder.previous_theta = data["previous_theta"]
     recorder.theta_settled = data["theta_settled"]
     recorder.settle = SettleReport(*data["settle"])
     recorder.safe, recorder.violating = data["safe"], data["violating"]
+    if "controller" in data:
+        cell.load_checkpoint_state(data["controller"])
+        return
+    # written before the controller contract: the stream and Λ under their own keys, and the predictive
+    # robot's last θ in the recorder (now in the cell's state)
+    saved = {"rcm_weight": data["rcm_weight"]}
     if data["generator"] is not None:
-        cell.directions.set_state(data["generator"])
-    if hasattr(cell, "objective"):
-        cell.objective.rcm_weight = data["rcm_weight"]
+        saved["directions"] = data["generator"]
+    cell.load_checkpoint_state(saved)
+    if isinstance(recorder.state, CellState) and data.get("previous_theta") is not None:
+        recorder.state = recorder.state._replace(last_theta=data["previous_theta"])
 
 
 class CheckpointObserver(Observer):

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from . import presets
 from .baselines import ExtendedJacobianRCM, JacobianPseudoInverse
-from .cell import BAORNNCell
 from .errors import ConfigError, require
 from .kinematics import Kinematics
 
@@ -29,27 +29,29 @@ def build_controller(cfg, kinematics: Kinematics, rcm_point, seed: int, keep_out
 
 
 def _baornn(cfg, kinematics, rcm_point, seed, keep_out=None):
-    return BAORNNCell(
+    """Both names build through :func:`~baornn_torch.presets.compose`: their YAML files hold the preset's
+    switches, and any switch can be overridden on the command line."""
+    return presets.compose(
         kinematics,
         rcm_point,
-        rcm_weight=cfg.rcm_weight,
-        antenna_gain=cfg.antenna_gain,
-        step_gain=cfg.step_gain,
+        cfg.rcm_weight,
         pairs=cfg.pairs,
         adaptive_step=cfg.adaptive_step,
+        shaped_antennae=cfg.shaped_antennae,
+        predictive=cfg.predictive,
+        self_motion_filter=cfg.self_motion_filter,
+        limit_avoidance=cfg.limit_avoidance,
+        limit_band=cfg.limit_band,
+        antenna_gain=cfg.antenna_gain,
+        step_gain=cfg.step_gain,
         step_expand=cfg.step_expand,
         step_shrink=cfg.step_shrink,
         scale_min=cfg.scale_min,
         scale_max=cfg.scale_max,
         insertion_weight=cfg.insertion_weight,
-        predictive=cfg.predictive,
-        self_motion_filter=cfg.self_motion_filter,
-        shaped_antennae=cfg.shaped_antennae,
         keep_out=keep_out,
         seed=seed,
         rng=cfg.rng,
-        limit_avoidance=cfg.limit_avoidance,
-        limit_band=cfg.limit_band,
     )
 
 

@@ -119,6 +119,17 @@ class RandomDirections(nn.Module):
         return b / b.norm(dim=-1, keepdim=True)
 
 
+def shape_directions(directions: torch.Tensor, antennae: torch.Tensor | None) -> torch.Tensor:
+    """Unit directions (..., B, m) through the antennae's shape A (B, m, m), normalised again: b = A z / |A z|.
+
+    ``antennae`` None (the paper's isotropic antennae) returns the directions as they are.
+    """
+    if antennae is None:
+        return directions
+    shaped = torch.einsum("bij,...bj->...bi", antennae, directions)
+    return shaped / torch.linalg.vector_norm(shaped, dim=-1, keepdim=True)
+
+
 class Projection(nn.Module):
     """Projection neurons P_Ω (eq. 18–19): clamp to the joint limits; where κ ∉ [0, 1], fall back to θ_k.
 

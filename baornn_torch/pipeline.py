@@ -16,8 +16,8 @@ class PathToJoints(nn.Module):
     The recurrent state goes in and out, so long paths can be fed in chunks (a streaming teleoperation
     front end, say) and the module composes with other ``nn.Module`` stages, ``.to()`` and
     ``torch.inference_mode()``. With BAORNN+'s switches on, each point runs the cell's per-step layer
-    (:meth:`BAORNNCell.begin_control_step`); the predictive robot starts anew with each chunk, since
-    the state carries no joint motion.
+    (:meth:`BAORNNCell.begin_control_step`); the motion the predictive robot extrapolates is part of the
+    state (``last_theta``), so it carries on from one chunk into the next.
 
     Args:
         cell: a :class:`BAORNNCell` (its kinematics, RCM point and Λ define the task).
@@ -35,13 +35,10 @@ class PathToJoints(nn.Module):
             raise ShapeError(f"paths must have shape (B, T, 3), got {tuple(paths.shape)}")
         if isinstance(state, torch.Tensor):
             state = self.cell.initial_state(state, paths[:, 0])
-        out, previous = [], None
+        out = []
         for t in range(paths.shape[1]):
-            # the cell's per-point layer (curvature probe, predictive robot) when its switches are on; a
-            # chunk's first point has no velocity to extrapolate yet
-            velocity = None if previous is None else state.theta - previous
-            previous = state.theta
-            state, _ = self.cell.begin_control_step(state, paths[:, t], velocity)
+            # the cell's per-point layer (curvature probe, predictive robot) when it has one
+            state, _ = self.cell.begin_control_step(state, paths[:, t])
             for _ in range(self.iterations_per_step):
                 state, _ = self.cell(state, paths[:, t])
             out.append(state.theta)

@@ -13,28 +13,17 @@ import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol
+from typing import NamedTuple
 
 import torch
 from torch import nn
 
-from .cell import BAORNNCell
+from . import presets
+from .controller import Controller
 from .errors import ConfigError, NonFiniteError, RunInterrupted, SettleError, ShapeError, require
 from .layers import kappa_admissible
 from .objective import evaluate
 from .state import CellState
-
-
-class Controller(Protocol):
-    """What the unrolled network needs of a cell: BAORNN and the Jacobian baselines alike."""
-
-    kinematics: nn.Module
-    rcm_point: torch.Tensor
-    rcm_weight: torch.Tensor
-
-    def initial_state(self, theta: torch.Tensor, x_ref: torch.Tensor) -> CellState: ...
-
-    def __call__(self, state: CellState, x_ref: torch.Tensor): ...
 
 
 class SettleReport(NamedTuple):
@@ -223,8 +212,7 @@ class Recorder:
         self.steps_done = 0
         self.settle: SettleReport | None = None
         self.theta_settled: torch.Tensor | None = None
-        self.state: CellState | None = None  # the state after the last completed step
-        self.previous_theta: torch.Tensor | None = None  # θ at the start of the last step (for prediction)
+        self.state: CellState | None = None  # the controller's state after the last completed step
         self.lead_in: torch.Tensor | None = None  # (L, B, 3) unrecorded steps before the start
         self.safe = None  # the last executed (safe) pose under safety.on_violation=hold
         self.violating: torch.Tensor | None = None
@@ -300,9 +288,10 @@ class UnrolledNetwork(nn.Module):
     """The controller cell unrolled over T control steps × K iterations per step.
 
     Args:
-        cell: the controller run along the trajectory (a :class:`~baornn_torch.cell.BAORNNCell` or a baseline).
+        cell: the :class:`~baornn_torch.controller.Controller` run along the trajectory (a
+            :class:`~baornn_torch.cell.BAORNNCell` or a Jacobian baseline).
         iterations_per_step: K, cell iterations per control step.
-        settle_cell: the cell used for insertion (default: :meth:`BAORNNCell.for_settling`).
+        settle_cell: the cell used for insertion (default: :func:`~baornn_torch.presets.settling`).
         settle_options: tolerances and cap of the insertion phase.
         dt: seconds per control step. When set, joint velocity limits hold: each control step keeps
             |Δθ| ≤ θ̇_max·dt, enforced inside the projection (BAORNN family) or by clamping (baselines).
@@ -312,7 +301,7 @@ class UnrolledNetwork(nn.Module):
 
     def __init__(
         self,
-        cell: nn.Module,
+        cell: Controller,
         iterations_per_step: int = 1,
         settle_cell: nn.Module | None = None,
         settle_options: SettleOptions = SettleOptions(),
@@ -329,7 +318,7 @@ class UnrolledNetwork(nn.Module):
         require(dt is None or (math.isfinite(dt) and dt > 0), ConfigError, f"dt must be > 0 s, got {dt!r}")
         self.cell = cell
         if settle_cell is None:
-            settle_cell = BAORNNCell.for_settling(cell.kinematics, cell.rcm_point)
+            settle_cell = presets.settling(cell.kinematics, cell.rcm_point)
         self.settle_cell = settle_cell
         self.iterations_per_step = int(iterations_per_step)
         self.settle_options = settle_options
@@ -337,11 +326,10 @@ class UnrolledNetwork(nn.Module):
         self.rcm_schedule = rcm_schedule
         self.safety = safety
         require(
-            rcm_schedule is None or hasattr(cell, "objective"),
+            rcm_schedule is None or cell.adapts_rcm_weight,
             ConfigError,
             "adaptive Λ (rcm_weight_schedule=adaptive) needs a BAORNN-family controller",
         )
-        self._bounded = hasattr(cell, "projection")  # the BAORNN family takes the box in its projection
 
     def allocate(self, reference: torch.Tensor, m: int) -> dict[str, torch.Tensor]:
         steps, batch = reference.shape[:2]
@@ -369,68 +357,68 @@ class UnrolledNetwork(nn.Module):
         reach = kin.velocity_limit * self.dt
         return torch.maximum(theta - reach, kin.lower), torch.minimum(theta + reach, kin.upper)
 
-    def step(self, state, x_ref: torch.Tensor, previous_theta: torch.Tensor | None = None):
-        """One control step: the cell's per-step layer (curvature probe, prediction), then K cell
-        iterations against ``x_ref``; → state, acceptance rate."""
+    def step(self, state, x_ref: torch.Tensor):
+        """One control step of the controller: its per-step layer (BAORNN+'s curvature probe and
+        prediction; nothing for the others), then K iterations against ``x_ref`` → state, acceptance rate."""
         bounds = self._velocity_box(state.theta)
-        if hasattr(self.cell, "begin_control_step"):
-            velocity = None if previous_theta is None else state.theta - previous_theta
-            state, _ = self.cell.begin_control_step(state, x_ref, velocity, bounds)
+        state, _ = self.cell.begin_control_step(state, x_ref, bounds=bounds)
         accepted = torch.zeros(state.theta.shape[0], dtype=state.theta.dtype, device=state.theta.device)
         for _ in range(self.iterations_per_step):
-            if self._bounded:
-                state, info = self.cell(state, x_ref, bounds=bounds)
-            else:
-                state, info = self.cell(state, x_ref)
-                if bounds is not None:  # baselines: clamp their step into the velocity box
-                    state = self.cell.with_theta(state, torch.maximum(torch.minimum(state.theta, bounds[1]), bounds[0]), x_ref)
-            accepted = accepted + getattr(info, "accepted", torch.ones_like(accepted, dtype=torch.bool))
+            state, info = self.cell(state, x_ref, bounds=bounds)
+            accepted = accepted + info.accepted
         return state, accepted / self.iterations_per_step
 
     def run_steps(self, state, recorder: Recorder, start: int, stop: int, observers: Sequence[Observer] = (), record: bool = True):
         """Run control steps ``start``..``stop-1`` from ``state``, writing into the recorder's buffers.
 
-        With ``record`` False (the lead-in) nothing is written: only the state and motion advance.
+        Each step is three phases: the controller's step, the Λ schedule, then the record (safety
+        monitor, buffers, observers). With ``record`` False (the lead-in) nothing is recorded: only the
+        state and its motion advance.
         """
-        buffers = recorder.buffers
         for k in range(start, stop):
-            x_ref = buffers["reference"][k] if record else recorder.lead_in[k]
-            before = state.theta
-            state, acceptance = self.step(state, x_ref, recorder.previous_theta)
-            recorder.previous_theta = before
-            weight = self.cell.rcm_weight
+            x_ref = recorder.buffers["reference"][k] if record else recorder.lead_in[k]
+            state, acceptance = self.step(state, x_ref)
+            weight = self.cell.rcm_weight  # the Λ this step ran with
             geom = evaluate(state.flange, state.tip, x_ref, self.cell.rcm_point, weight)
-            if self.rcm_schedule is not None:
-                self.cell.objective.rcm_weight = self.rcm_schedule.update(weight.expand_as(geom.g), geom.d_perp_sq.sqrt())
-            if not record:
+            self._schedule_rcm_weight(weight, geom)
+            if record:
+                self._record(k, state, geom, weight, x_ref, acceptance, recorder, observers)
+            else:
                 recorder.state = state
-                continue
-            executed, flags = self._monitor(state, geom, x_ref, recorder, k)
-            theta, tip, flange = executed
-            if flags is not None and bool((flags & HELD).any()):
-                geom = evaluate(flange, tip, x_ref, self.cell.rcm_point, weight)
-            step_record = StepRecord(
-                step=k, theta=theta, tip=tip, reference=x_ref, tracking_error=geom.tracking_sq.sqrt(),
-                d_perp=geom.d_perp_sq.sqrt(), kappa=geom.kappa, g=geom.g, acceptance=acceptance, flags=flags,
-            )
-            buffers["theta"][k], buffers["tip"][k], buffers["flange"][k] = theta, tip, flange
-            for name in ("tracking_error", "d_perp", "kappa", "g", "acceptance"):
-                buffers[name][k] = getattr(step_record, name)
-            buffers["rcm_weight"][k] = weight.expand_as(geom.g)
-            if flags is not None:
-                buffers["safety_flags"][k] = flags
-            keep_out = getattr(getattr(self.cell, "virtual_robots", None), "keep_out", None)
-            if keep_out is not None:  # clearance of the executed pose from the keep-out zones
-                buffers["clearance"][k] = keep_out(self.cell.kinematics.link_points(theta))[1]
-            recorder.steps_done, recorder.state = k + 1, state
-            for observer in observers:
-                observer.on_step(step_record)
-            if flags is not None and self.safety.on_violation == "stop" and bool((flags & INCISION).any()):
-                raise RunInterrupted(
-                    f"safety stop at control step {k}: d_perp above the incision radius "
-                    f"{self.safety.incision_radius * 1e3:g} mm for {_trial_list((flags & INCISION) > 0)}"
-                )
         return state
+
+    def _schedule_rcm_weight(self, weight: torch.Tensor, geom) -> None:
+        """Adaptive Λ, after the step (never inside an iteration, so Theorem 1 holds)."""
+        if self.rcm_schedule is not None:
+            self.cell.set_rcm_weight(self.rcm_schedule.update(weight.expand_as(geom.g), geom.d_perp_sq.sqrt()))
+
+    def _record(self, k: int, state, geom, weight, x_ref, acceptance, recorder: Recorder, observers: Sequence[Observer]) -> None:
+        """Safety monitor, buffers and observers of recorded step k."""
+        buffers = recorder.buffers
+        executed, flags = self._monitor(state, geom, x_ref, recorder, k)
+        theta, tip, flange = executed
+        if flags is not None and bool((flags & HELD).any()):
+            geom = evaluate(flange, tip, x_ref, self.cell.rcm_point, weight)
+        step_record = StepRecord(
+            step=k, theta=theta, tip=tip, reference=x_ref, tracking_error=geom.tracking_sq.sqrt(),
+            d_perp=geom.d_perp_sq.sqrt(), kappa=geom.kappa, g=geom.g, acceptance=acceptance, flags=flags,
+        )
+        buffers["theta"][k], buffers["tip"][k], buffers["flange"][k] = theta, tip, flange
+        for name in ("tracking_error", "d_perp", "kappa", "g", "acceptance"):
+            buffers[name][k] = getattr(step_record, name)
+        buffers["rcm_weight"][k] = weight.expand_as(geom.g)
+        if flags is not None:
+            buffers["safety_flags"][k] = flags
+        if self.cell.keep_out is not None:  # clearance of the executed pose from the keep-out zones
+            buffers["clearance"][k] = self.cell.keep_out(self.cell.kinematics.link_points(theta))[1]
+        recorder.steps_done, recorder.state = k + 1, state
+        for observer in observers:
+            observer.on_step(step_record)
+        if flags is not None and self.safety.on_violation == "stop" and bool((flags & INCISION).any()):
+            raise RunInterrupted(
+                f"safety stop at control step {k}: d_perp above the incision radius "
+                f"{self.safety.incision_radius * 1e3:g} mm for {_trial_list((flags & INCISION) > 0)}"
+            )
 
     def _monitor(self, state, geom, x_ref, recorder: Recorder, k: int):
         """Safety flags of step k and the pose the arm executes (the held one under ``hold``)."""

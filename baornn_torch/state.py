@@ -23,6 +23,9 @@ class CellState(NamedTuple):
     # (B, m, m) shape A of the antennae, b = A z / |A z| with z ~ N(0, I) (BAORNN+'s shaped antennae);
     # None: isotropic directions, the paper's
     antennae: torch.Tensor | None = None
+    # (B, m) θ at the start of the last control step, kept by BAORNN+'s predictive robot (θ_k − last θ is
+    # the motion it extrapolates); None: no motion remembered (the paper's cell, or before the first step)
+    last_theta: torch.Tensor | None = None
 
     def detach(self) -> CellState:
         return CellState(*(None if t is None else t.detach() for t in self))
@@ -42,3 +45,13 @@ class StepInfo(NamedTuple):
     kappa: torch.Tensor  # κ of θ_{k+1}
     d_perp: torch.Tensor  # d⊥ of θ_{k+1} [m]
     tracking_error: torch.Tensor  # ||x_r − f(θ_{k+1})|| [m]
+
+
+class ControlStep(NamedTuple):
+    """What flows through BAORNN+'s per-step layer (:mod:`baornn_torch.plus.per_step`), part by part."""
+
+    state: CellState
+    x_ref: torch.Tensor  # (B, 3) or (3,): this control step's reference
+    bounds: tuple[torch.Tensor, torch.Tensor] | None  # the step's joint box (velocity limits), or None
+    velocity: torch.Tensor | None  # (B, m) the joint motion to extrapolate; None at the first step
+    accepted: torch.Tensor | None = None  # (B,) which trials took the prediction; None if none was offered

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from baornn_torch.cell import BAORNNCell
 from baornn_torch.kinematics import PROJECT_ROOT, build_kinematics
 from baornn_torch.pipeline import PathToJoints
+from baornn_torch.presets import compose
 from baornn_torch.trajectories import Circle
 
 from .conftest import RCM_POINT, READY, f64
@@ -104,7 +104,7 @@ def test_cell_inside_a_larger_pipeline(plus):
 
     rcm = f64(*RCM_POINT)
     kin = build_kinematics("urdf/iiwa14.urdf")  # its own: .float() below converts in place
-    model = Planner(PathToJoints(BAORNNCell(kin, rcm, rcm_weight=2.5, seed=0, **plus), iterations_per_step=5)).float()
+    model = Planner(PathToJoints(compose(kin, rcm, rcm_weight=2.5, seed=0, **plus), iterations_per_step=5)).float()
     assert model.follower.cell.kinematics.lower.dtype == torch.float32
     path = Circle().reference(rcm, 8).float()
     paths = path.unsqueeze(0).expand(3, -1, -1)

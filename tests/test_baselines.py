@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from baornn_torch.baselines import ExtendedJacobianRCM, JacobianPseudoInverse
-from baornn_torch.cell import BAORNNCell
+from baornn_torch.presets import compose
 from baornn_torch.rollout import UnrolledNetwork
 from baornn_torch.trajectories import Circle
 
@@ -57,23 +57,23 @@ def test_baselines_respect_joint_limits_when_pushed(iiwa):
 @pytest.mark.slow
 def test_compiled_cell_equals_eager(iiwa_fused):
     x_ref = f64(0.58, 0.02, 0.24)
-    eager = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, seed=4)
-    compiled = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, seed=4).compile()
+    eager = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=4)
+    compiled = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=4).compile()
     a = eager.initial_state(f64(*READY).repeat(4, 1), x_ref)
     b = a
     for _ in range(20):
         a, _ = eager(a, x_ref)
         b, _ = compiled(b, x_ref)
     torch.testing.assert_close(a.theta, b.theta, atol=1e-12, rtol=0)
-    assert compiled._compiled_step is not None  # it did compile, not fall back
+    assert compiled.compiled.iteration is not None and compiled.compiled.iteration_ran  # it did compile, not fall back
 
 
 @pytest.mark.slow
 def test_compiled_tick_equals_eager_tick(iiwa_fused):
     torch._dynamo.reset()
     x_ref = f64(0.58, 0.02, 0.24)
-    eager = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, seed=6)
-    compiled = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, seed=6).compile_tick(3)
+    eager = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=6)
+    compiled = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=6).compile_tick(3)
     a = eager.initial_state(f64(*READY)[None], x_ref)
     b = a
     for _ in range(4):
@@ -94,8 +94,8 @@ def test_compiled_baornn_plus_tick_equals_eager_tick(iiwa_fused):
     torch._dynamo.reset()
     plus = dict(pairs=8, adaptive_step=True, predictive=True, self_motion_filter=True, shaped_antennae=True)
     x_ref = f64(0.58, 0.02, 0.24)
-    eager = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, seed=6, **plus)
-    compiled = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, seed=6, **plus).compile_tick(3)
+    eager = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=6, **plus)
+    compiled = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=6, **plus).compile_tick(3)
     state, previous = eager.initial_state(f64(*READY)[None], x_ref), None
     for step in range(6):
         target = x_ref + f64(0.0, 0.001, 0.0) * step

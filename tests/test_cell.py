@@ -6,6 +6,8 @@ import torch
 from baornn_torch.cell import BAORNNCell
 from baornn_torch.errors import ConfigError, NonFiniteError, ShapeError
 from baornn_torch.layers import Packing, Projection
+from baornn_torch.plus.step_size import PaperStepSize
+from baornn_torch.presets import compose
 
 from .conftest import RCM_POINT, READY, f64
 
@@ -42,7 +44,7 @@ def test_projection_clamps_and_falls_back(iiwa):
 
 def test_projection_in_the_cell_never_leaves_the_limits(iiwa):
     # a huge antenna (g large, far target) would throw the joints far outside their limits unclamped
-    cell = BAORNNCell(iiwa, RCM_POINT, rcm_weight=0.0, antenna_gain=50.0, seed=3)
+    cell = compose(iiwa, RCM_POINT, rcm_weight=0.0, antenna_gain=50.0, seed=3)
     state = cell.initial_state(ready(64), f64(0.9, 0.4, 0.9))
     for _ in range(30):
         state, _ = cell(state, f64(0.9, 0.4, 0.9))
@@ -51,7 +53,7 @@ def test_projection_in_the_cell_never_leaves_the_limits(iiwa):
 
 @pytest.mark.parametrize("rcm_weight, pairs, step_gain", [(0.0, 1, 1.0), (2.5, 1, 1.0), (3.0, 4, 1.0), (2.5, 1, 0.5)])
 def test_theorem1_g_never_increases_and_limits_hold(iiwa, rcm_weight, pairs, step_gain):
-    cell = BAORNNCell(iiwa, RCM_POINT, rcm_weight=rcm_weight, pairs=pairs, step_gain=step_gain, seed=11)
+    cell = compose(iiwa, RCM_POINT, rcm_weight=rcm_weight, pairs=pairs, step_gain=step_gain, seed=11)
     theta = ready(16) + 0.3 * torch.randn(16, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
     theta = iiwa.clamp(theta)
     x_ref = f64(0.58, 0.02, 0.24)
@@ -63,7 +65,7 @@ def test_theorem1_g_never_increases_and_limits_hold(iiwa, rcm_weight, pairs, ste
 
 
 def test_accepted_states_keep_kappa_in_range(iiwa):
-    cell = BAORNNCell(iiwa, RCM_POINT, rcm_weight=1.0, seed=2)
+    cell = compose(iiwa, RCM_POINT, rcm_weight=1.0, seed=2)
     state = cell.initial_state(ready(32), f64(0.60, 0.05, 0.22))
     for _ in range(200):
         state, info = cell(state, f64(0.60, 0.05, 0.22))
@@ -72,7 +74,7 @@ def test_accepted_states_keep_kappa_in_range(iiwa):
 
 def test_lambda0_converges_on_static_target(iiwa):
     # a target reachable with the tool through the incision (1 cm beside the ready tip)
-    cell = BAORNNCell(iiwa, RCM_POINT, rcm_weight=0.0, seed=3)
+    cell = compose(iiwa, RCM_POINT, rcm_weight=0.0, seed=3)
     x_ref = iiwa(ready(1)).tip[0] + f64(0.01, -0.01, 0.005)
     _, info, _ = run(cell, ready(4), x_ref, 2000)
     assert (info.tracking_error < 1e-6).all()  # under 1e-3 mm
@@ -80,18 +82,18 @@ def test_lambda0_converges_on_static_target(iiwa):
 
 def test_same_seed_same_run_different_seed_differs(iiwa):
     x_ref = f64(0.58, 0.02, 0.24)
-    a = run(BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, seed=5), ready(8), x_ref, 50)[0]
-    b = run(BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, seed=5), ready(8), x_ref, 50)[0]
-    c = run(BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, seed=6), ready(8), x_ref, 50)[0]
+    a = run(compose(iiwa, RCM_POINT, rcm_weight=2.5, seed=5), ready(8), x_ref, 50)[0]
+    b = run(compose(iiwa, RCM_POINT, rcm_weight=2.5, seed=5), ready(8), x_ref, 50)[0]
+    c = run(compose(iiwa, RCM_POINT, rcm_weight=2.5, seed=6), ready(8), x_ref, 50)[0]
     assert torch.equal(a.theta, b.theta) and torch.equal(a.g, b.g)
     assert not torch.equal(a.theta, c.theta)
 
 
 def test_step_shortcut_equals_general_path(iiwa, monkeypatch):
     x_ref = f64(0.58, 0.02, 0.24)
-    fast = run(BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, seed=7), ready(8), x_ref, 100)[0]
+    fast = run(compose(iiwa, RCM_POINT, rcm_weight=2.5, seed=7), ready(8), x_ref, 100)[0]
     monkeypatch.setattr(BAORNNCell, "uses_step_shortcut", property(lambda self: False))
-    general_cell = BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, seed=7)
+    general_cell = compose(iiwa, RCM_POINT, rcm_weight=2.5, seed=7)
     assert not general_cell.uses_step_shortcut
     general = run(general_cell, ready(8), x_ref, 100)[0]
     torch.testing.assert_close(fast.theta, general.theta, atol=1e-12, rtol=0)
@@ -107,12 +109,12 @@ def test_shortcut_runs_one_fk_pass_per_iteration(iiwa, monkeypatch):
         return real(q)
 
     monkeypatch.setattr(iiwa, "tool_points", counting)
-    cell = BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, seed=1)
+    cell = compose(iiwa, RCM_POINT, rcm_weight=2.5, seed=1)
     state = cell.initial_state(ready(5), f64(0.58, 0.02, 0.24))
     calls.clear()
     cell(state, f64(0.58, 0.02, 0.24))
     assert calls == [10]  # both antennae of 5 trials, one batch
-    cell.step_gain = 0.5
+    cell.step_size = PaperStepSize(step_gain=0.5)
     calls.clear()
     cell(state, f64(0.58, 0.02, 0.24))
     assert calls == [10, 5]  # the general path adds the third virtual robot
@@ -120,7 +122,7 @@ def test_shortcut_runs_one_fk_pass_per_iteration(iiwa, monkeypatch):
 
 def test_float32_cell_runs(iiwa):
     kin32 = type(iiwa)(iiwa.chain, tool_length=0.3).float()
-    cell = BAORNNCell(kin32, RCM_POINT, rcm_weight=2.5, seed=1)
+    cell = compose(kin32, RCM_POINT, rcm_weight=2.5, seed=1)
     state, info, history = run(cell, ready(4).float(), torch.tensor([0.58, 0.02, 0.24]), 100)
     assert state.theta.dtype == torch.float32 and (history[1:] <= history[:-1]).all()
 
@@ -129,7 +131,7 @@ def test_second_arm_cell_converges(ur5e):
     q0 = f64(0.0, -1.2, 1.6, -1.9, -1.57, 0.0).repeat(4, 1)
     pose = ur5e(q0)
     rcm = (pose.flange[0] + 0.5 * (pose.tip[0] - pose.flange[0])).tolist()
-    cell = BAORNNCell(ur5e, rcm, rcm_weight=2.5, seed=1)
+    cell = compose(ur5e, rcm, rcm_weight=2.5, seed=1)
     x_ref = pose.tip[0] + f64(0.005, 0.005, -0.005)
     _, info, history = run(cell, q0, x_ref, 1500)
     assert (history[1:] <= history[:-1]).all()
@@ -138,26 +140,26 @@ def test_second_arm_cell_converges(ur5e):
 
 def test_bad_cell_parameters(iiwa):
     with pytest.raises(ConfigError, match="rcm_weight"):
-        BAORNNCell(iiwa, RCM_POINT, rcm_weight=-1.0)
+        compose(iiwa, RCM_POINT, rcm_weight=-1.0)
     with pytest.raises(NonFiniteError, match="rcm_point must be finite"):
-        BAORNNCell(iiwa, (0.5, float("nan"), 0.3))
+        compose(iiwa, (0.5, float("nan"), 0.3))
     with pytest.raises(ShapeError, match="rcm_point must have shape"):
-        BAORNNCell(iiwa, (0.5, 0.3))
-    cell = BAORNNCell(iiwa, RCM_POINT)
+        compose(iiwa, (0.5, 0.3))
+    cell = compose(iiwa, RCM_POINT)
     state = cell.initial_state(ready(2), f64(0.5, 0, 0.3))
     with pytest.raises(ShapeError, match=r"x_ref must have shape \(3,\) or \(2, 3\)"):
         cell(state, torch.zeros(3, 3, dtype=torch.float64))
 
 
 def test_tick_runs_k_iterations_and_keeps_theorem1(iiwa):
-    cell = BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, seed=9)
+    cell = compose(iiwa, RCM_POINT, rcm_weight=2.5, seed=9)
     state = cell.initial_state(ready(3), f64(0.58, 0.02, 0.24))
     g0 = state.g
     after, accepted = cell.tick(state, f64(0.58, 0.02, 0.24), iterations=5)
     assert accepted.shape == (3,) and ((accepted >= 0) & (accepted <= 5)).all()
     assert (after.g <= g0).all() and iiwa.within_limits(after.theta).all()
     # the same K steps, fed the tick's directions one by one, give the same state
-    replay = BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, seed=9)
+    replay = compose(iiwa, RCM_POINT, rcm_weight=2.5, seed=9)
     b = replay.directions(5, 3, torch.float64).reshape(5, 1, 3, 7)
     for k in range(5):
         state, _ = replay(state, f64(0.58, 0.02, 0.24), directions=b[k])

@@ -10,6 +10,8 @@ from baornn_torch.app import build_experiment
 from baornn_torch.config import register_configs
 from baornn_torch.errors import ConfigError, ModelError
 from baornn_torch.kinematics import PROJECT_ROOT
+from baornn_torch.plus import AdaptiveStepSize, LimitAwareStep, PredictiveRobot, SelfMotionFilter, ShapedAntennae
+from baornn_torch.presets import PAPER_SWITCHES, PLUS_BUDGET, PLUS_SWITCHES
 
 CONF = str(PROJECT_ROOT / "conf")
 register_configs()
@@ -56,11 +58,20 @@ def test_presets_set_the_paper_values():
     assert cfg.controller.rcm_weight == 3.0 and cfg.trajectory.kind == "line"
 
 
-def test_baornn_plus_preset_turns_every_switch_on():
+@pytest.mark.parametrize("name, switches", [("baornn", PAPER_SWITCHES), ("baornn_plus", PLUS_SWITCHES)])
+def test_controller_configs_hold_their_presets_switches(name, switches):
+    cfg = make([f"controller={name}"])
+    assert {key: cfg.controller[key] for key in switches} == switches  # the YAML spells the preset's switches
+    if name == "baornn_plus":
+        assert {key: cfg.controller[key] for key in PLUS_BUDGET} == PLUS_BUDGET and cfg.controller.rcm_weight == 2.5
+
+
+def test_baornn_plus_preset_turns_every_part_on():
     cfg = make(["controller=baornn_plus"])
     kin, net, home, reference, start, rcm, lead_in = build_experiment(cfg)
     cell = net.cell
-    assert (cell.pairs, cell.adaptive_step, cell.predictive, cell.self_motion_filter, cell.shaped_antennae) == (64, True, True, True, True)
+    assert cell.pairs == 64 and isinstance(cell.step_size, AdaptiveStepSize) and isinstance(cell.selector, LimitAwareStep)
+    assert [type(p) for p in cell.per_step.parts] == [ShapedAntennae, SelfMotionFilter, PredictiveRobot]
     assert net.iterations_per_step == 10 and lead_in.shape == (50, cfg.trials, 3)
     # the ramp lead-in ends one slow step (u_L < 1 path step) before x_r(0) and starts from rest
     first_step = torch.linalg.vector_norm(reference[1, 0] - reference[0, 0])

@@ -6,10 +6,10 @@ import math
 import pytest
 import torch
 
-from baornn_torch.cell import BAORNNCell
 from baornn_torch.counter_rng import MASK32, counter_normals, hash32, key_of
 from baornn_torch.errors import ConfigError
 from baornn_torch.layers import RandomDirections
+from baornn_torch.presets import compose
 
 from .conftest import RCM_POINT, READY, f64
 
@@ -75,7 +75,7 @@ def test_bad_kind_and_state_are_refused():
 
 def test_counter_cell_keeps_theorem_1_and_reaches_a_static_target(iiwa):
     x_ref = f64(0.58, 0.02, 0.24)
-    cell = BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, pairs=4, adaptive_step=True, seed=3, rng="counter")
+    cell = compose(iiwa, RCM_POINT, rcm_weight=2.5, pairs=4, adaptive_step=True, seed=3, rng="counter")
     state = cell.initial_state(f64(*READY).repeat(3, 1), x_ref)
     g = [state.g]
     for _ in range(1500):
@@ -93,8 +93,8 @@ PLUS_STEP = dict(adaptive_step=True, predictive=True, self_motion_filter=True, s
 def test_counter_tick_equals_k_forward_calls(iiwa, plus):
     """A tick is the per-step layer (BAORNN+'s probe and prediction) and K iterations, nothing else."""
     x_ref = f64(0.58, 0.02, 0.24)
-    a = BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, pairs=2, seed=5, rng="counter", **plus)
-    b = BAORNNCell(iiwa, RCM_POINT, rcm_weight=2.5, pairs=2, seed=5, rng="counter", **plus)
+    a = compose(iiwa, RCM_POINT, rcm_weight=2.5, pairs=2, seed=5, rng="counter", **plus)
+    b = compose(iiwa, RCM_POINT, rcm_weight=2.5, pairs=2, seed=5, rng="counter", **plus)
     sa = sb = a.initial_state(f64(*READY).repeat(2, 1), x_ref)
     accepted = torch.zeros(2, dtype=torch.long)
     previous = None
@@ -115,15 +115,15 @@ def test_counter_tick_equals_k_forward_calls(iiwa, plus):
 def test_compiled_counter_cell_draws_inside_its_graph_and_equals_eager(iiwa_fused):
     torch._dynamo.reset()
     x_ref = f64(0.58, 0.02, 0.24)
-    eager = BAORNNCell(iiwa_fused, RCM_POINT, rcm_weight=2.5, seed=4, rng="counter")
-    compiled = BAORNNCell(iiwa_fused, RCM_POINT, rcm_weight=2.5, seed=4, rng="counter").compile()
+    eager = compose(iiwa_fused, RCM_POINT, rcm_weight=2.5, seed=4, rng="counter")
+    compiled = compose(iiwa_fused, RCM_POINT, rcm_weight=2.5, seed=4, rng="counter").compile()
     a = b = eager.initial_state(f64(*READY).repeat(4, 1), x_ref)
     for _ in range(20):
         a, _ = eager(a, x_ref)
         b, _ = compiled(b, x_ref)
     # the integers are exact; float32 log/cos may differ in the last bit between eager and compiled
     torch.testing.assert_close(a.theta, b.theta, atol=1e-6, rtol=0)
-    assert compiled._compiled_ok and int(compiled.directions.get_state()) == 20
+    assert compiled.compiled.iteration_ran and int(compiled.directions.get_state()) == 20
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")

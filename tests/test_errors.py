@@ -5,9 +5,10 @@ import warnings
 import pytest
 import torch
 
-from baornn_torch import BAORNNCell, Circle, SettleOptions, UnrolledNetwork, build_kinematics, settle
+from baornn_torch import Circle, SettleOptions, UnrolledNetwork, build_kinematics, settle
 from baornn_torch.errors import BAORNNError, ConfigError, ModelError, NonFiniteError, SettleError, ShapeError
 from baornn_torch.kinematics import PROJECT_ROOT
+from baornn_torch.presets import compose, settling
 
 from .conftest import RCM_POINT, READY, f64
 
@@ -19,7 +20,7 @@ def kin():
 
 
 def cell(**kw):
-    return BAORNNCell(kin(), RCM, **kw)
+    return compose(kin(), RCM, **kw)
 
 
 def state_of(c, batch=2):
@@ -42,8 +43,8 @@ CASES = [
      "tool_length must be a finite length > 0 m, got -0.1"),
     ("unknown backend", lambda t: build_kinematics("urdf/iiwa14.urdf", backend="gpu"), ModelError, "backend must be one of"),
     ("negative Λ", lambda t: cell(rcm_weight=-0.5), ConfigError, r"rcm_weight \(Λ\) must be finite and >= 0, got \[?-0.5"),
-    ("NaN RCM point", lambda t: BAORNNCell(kin(), (0.5, float("nan"), 0.3)), NonFiniteError, "rcm_point must be finite"),
-    ("infinite RCM point", lambda t: BAORNNCell(kin(), (0.5, 0.0, float("inf"))), NonFiniteError, "rcm_point must be finite"),
+    ("NaN RCM point", lambda t: compose(kin(), (0.5, float("nan"), 0.3)), NonFiniteError, "rcm_point must be finite"),
+    ("infinite RCM point", lambda t: compose(kin(), (0.5, 0.0, float("inf"))), NonFiniteError, "rcm_point must be finite"),
     ("NaN reference at start", lambda t: cell().initial_state(f64(*READY)[None], f64(0.5, float("nan"), 0.2)), NonFiniteError,
      "must be finite"),
     ("NaN reference in a rollout", lambda t: UnrolledNetwork(cell())(f64(*READY)[None], torch.full((3, 3), float("nan"), dtype=torch.float64)),
@@ -52,7 +53,7 @@ CASES = [
      r"x_ref must have shape \(3,\) or \(2, 3\), got \(3, 3\)"),
     ("rollout batch mismatch", lambda t: UnrolledNetwork(cell())(f64(*READY).repeat(2, 1), torch.zeros(4, 3, 3, dtype=torch.float64)),
      ShapeError, "reference has 3 trials, theta_home has 2"),
-    ("RCM point batch mismatch", lambda t: BAORNNCell(kin(), RCM.repeat(3, 1))(state_of(cell(), 2), f64(0.58, 0.0, 0.25)),
+    ("RCM point batch mismatch", lambda t: compose(kin(), RCM.repeat(3, 1))(state_of(cell(), 2), f64(0.58, 0.0, 0.25)),
      ShapeError, r"rcm_point has shape \(3, 3\), which does not fit a batch of 2"),
     ("state shape mismatch", lambda t: cell()(state_of(cell(), 2)._replace(g=torch.zeros(3, dtype=torch.float64)), f64(0.58, 0.0, 0.25)),
      ShapeError, r"state.g must have shape \(2,\), got \(3,\)"),
@@ -68,13 +69,13 @@ CASES = [
     ("velocity shape mismatch", lambda t: cell(predictive=True).begin_control_step(state_of(cell(), 2), f64(0.58, 0.0, 0.25),
                                                                                   torch.zeros(2, 6, dtype=torch.float64)),
      ShapeError, r"velocity must be a tensor of shape \(2, 7\) \(the joint batch's\), got \(2, 6\)"),
-    ("NaN velocity", lambda t: cell(predictive=True).predict(state_of(cell(), 2), f64(0.58, 0.0, 0.25),
+    ("NaN velocity", lambda t: cell(predictive=True).begin_control_step(state_of(cell(), 2), f64(0.58, 0.0, 0.25),
                                                              torch.full((2, 7), float("nan"), dtype=torch.float64)),
      NonFiniteError, "velocity must be finite"),
     ("antennae shape mismatch", lambda t: cell()(state_of(cell(), 2)._replace(antennae=torch.eye(7, dtype=torch.float64)), f64(0.58, 0.0, 0.25)),
      ShapeError, r"state.antennae must have shape \(2, 7, 7\) or be None, got \(7, 7\)"),
     ("bad settle options", lambda t: SettleOptions(rcm_tolerance=0), ConfigError, "settle.rcm_tolerance must be > 0 m, got 0"),
-    ("unreachable scene", lambda t: settle(BAORNNCell.for_settling(kin(), f64(3.0, 0, 0.35)), f64(*READY).repeat(2, 1),
+    ("unreachable scene", lambda t: settle(settling(kin(), f64(3.0, 0, 0.35)), f64(*READY).repeat(2, 1),
                                            Circle().start(f64(3.0, 0, 0.35)), SettleOptions(max_iterations=200)),
      SettleError, "settling found no valid start for any of 2 trial"),
 ]
@@ -91,8 +92,8 @@ def test_bad_input(tmp_path, name, call, error, message):
 def test_unreachable_trial_is_reported_and_the_others_run():
     k = kin()
     rcm = torch.stack([RCM, f64(3.0, 0.0, 0.35)])  # trial 1's incision is 3 m away
-    c = BAORNNCell(k, rcm, rcm_weight=2.5, seed=0)
-    settle_cell = BAORNNCell.for_settling(k, rcm)
+    c = compose(k, rcm, rcm_weight=2.5, seed=0)
+    settle_cell = settling(k, rcm)
     net = UnrolledNetwork(c, iterations_per_step=2, settle_cell=settle_cell, settle_options=SettleOptions(max_iterations=3000))
     ref = Circle().reference(rcm, 5)
     with pytest.warns(UserWarning, match=r"trials \[1\] did not settle"):

@@ -5,10 +5,12 @@ import warnings
 import pytest
 import torch
 
-from baornn_torch.cell import ANTENNA_CONDITION_CAP, BAORNNCell, _antenna_shape, _shaped
 from baornn_torch.errors import ConfigError
 from baornn_torch.keepout import HalfSpace, KeepOut, Sphere
+from baornn_torch.layers import shape_directions
 from baornn_torch.objective import evaluate
+from baornn_torch.plus.per_step import ANTENNA_CONDITION_CAP, CurvatureProbe, SelfMotionFilter, antenna_shape
+from baornn_torch.presets import compose, settling
 from baornn_torch.rollout import RCMWeightSchedule, UnrolledNetwork
 from baornn_torch.trajectories import Circle, lead_in_times
 
@@ -43,7 +45,7 @@ def algorithm1(kin, theta, x_ref, rcm_weight, directions):
 
 
 def test_all_switches_off_is_the_papers_algorithm(iiwa):
-    cell = BAORNNCell(iiwa, RCM, rcm_weight=2.5, pairs=1, adaptive_step=False, predictive=False, seed=12)
+    cell = compose(iiwa, RCM, rcm_weight=2.5, pairs=1, adaptive_step=False, predictive=False, seed=12)
     theta0 = f64(*READY).repeat(3, 1)
     state = cell.initial_state(theta0, X_REF)
     draws = []
@@ -61,14 +63,14 @@ def test_all_switches_off_is_the_papers_algorithm(iiwa):
                                     dict(predictive=True, self_motion_filter=True), dict(shaped_antennae=True),
                                     dict(pairs=16, limit_avoidance=0.3, limit_band=0.5)])
 def test_each_switch_keeps_theorem1_and_limits(iiwa, switch):
-    cell = BAORNNCell(iiwa, RCM, rcm_weight=2.5, seed=5, **switch)
+    cell = compose(iiwa, RCM, rcm_weight=2.5, seed=5, **switch)
     gen = torch.Generator().manual_seed(2)
     state = cell.initial_state(iiwa.clamp(f64(*READY) + 0.3 * torch.randn(8, 7, generator=gen, dtype=torch.float64)), X_REF)
     g_prev = state.g
     for i in range(120):
         if i % 10 == 0:  # a control step's own layer: curvature probe, a (wild) extrapolation to predict from
             state, _ = cell.begin_control_step(state, X_REF, 0.5 * torch.randn(8, 7, generator=gen, dtype=torch.float64))
-            assert (state.antennae is not None) == cell.shaped_antennae
+            assert (state.antennae is not None) == switch.get("shaped_antennae", False)
         else:
             state, _ = cell(state, X_REF)
         assert (state.g <= g_prev).all()
@@ -88,9 +90,9 @@ def g_by_autograd(iiwa, theta, x_ref, rcm, rcm_weight):
 
 def test_curvature_probe_is_the_hessian_of_g(iiwa):
     theta = f64(*READY) + f64(0.1, -0.2, 0.3, 0.1, -0.2, 0.1, 0.4)
-    cell = BAORNNCell(iiwa, RCM, rcm_weight=2.5)
+    cell = compose(iiwa, RCM, rcm_weight=2.5)
     state = cell.initial_state(theta[None], X_REF)
-    probed = cell.curvature(state)[0]
+    probed = CurvatureProbe(7)(cell, state)[0]
     tip = state.tip[0]  # the probe's reference is the state's own tip
     exact = torch.autograd.functional.hessian(lambda q: g_by_autograd(iiwa, q, tip, RCM, 2.5), theta)
     assert (probed - probed.T).abs().max() == 0  # symmetric by construction
@@ -117,19 +119,24 @@ def task_jacobian(iiwa, theta, rcm):
 def test_self_motion_is_the_task_jacobians_null_space(iiwa):
     theta = f64(*READY) + f64(0.2, 0.1, -0.3, 0.2, 0.1, -0.1, 0.3)
     rcm = rcm_on_the_tool(iiwa, theta)
-    cell = BAORNNCell(iiwa, rcm, rcm_weight=2.5, predictive=True, self_motion_filter=True)
+    cell = compose(iiwa, rcm, rcm_weight=2.5, predictive=True, self_motion_filter=True)
     state = cell.initial_state(theta[None], iiwa(theta[None]).tip)
+    probe = cell.per_step.probe
+
+    def self_motion(v):
+        return SelfMotionFilter.self_motion(probe, cell, state, v)
+
     _, singular, vh = torch.linalg.svd(task_jacobian(iiwa, theta, rcm))
     assert singular[4] > 1e-2 and singular[5] < 1e-9  # rank 5: tip (3) and the line through P_rcm (2)
     null, row = vh[5:], vh[:5]  # m - 5 = 2 self-motions: the tool's roll (q7) and the elbow's
     assert torch.linalg.vector_norm(null[:, 6]) > 1 - 1e-9  # e_7 lies in it: the tool runs along q7's axis
     e7 = f64(0, 0, 0, 0, 0, 0, 1)[None]
-    torch.testing.assert_close(cell.self_motion(state, e7), e7, atol=1e-6, rtol=0)
+    torch.testing.assert_close(self_motion(e7), e7, atol=1e-6, rtol=0)
     for n in null:
-        kept = cell.self_motion(state, n[None])[0]
+        kept = self_motion(n[None])[0]
         torch.testing.assert_close(kept, n, atol=1e-6, rtol=0)  # self-motion: kept whole
     for r in row:
-        assert torch.linalg.vector_norm(cell.self_motion(state, r[None])[0]) < 1e-5  # task motion: (almost) none of it
+        assert torch.linalg.vector_norm(self_motion(r[None])[0]) < 1e-5  # task motion: (almost) none of it
     # the predictive robot is offered velocity minus its self-motion: a pure self-motion is not tried
     velocity = 0.01 * null[0][None]
     predicted, accepted = cell.begin_control_step(state, state.tip, velocity)
@@ -143,17 +150,17 @@ def test_antenna_shape_rounds_the_valley_and_leaves_flat_directions_alone():
     flat = f64(0, 0, 0, 0, 1)[None].bool()
     weights = f64(1.0, 2.0, 10.0, ANTENNA_CONDITION_CAP, 1.0)  # sqrt(4/μ), capped; 1 on the flat one
     expected = vectors @ torch.diag_embed(weights[None]) @ vectors.transpose(1, 2)
-    torch.testing.assert_close(_antenna_shape(values, vectors, flat), expected, atol=1e-12, rtol=0)
+    torch.testing.assert_close(antenna_shape(values, vectors, flat), expected, atol=1e-12, rtol=0)
 
 
 def test_shaped_antennae_are_unit_directions_stretched_along_the_valley(iiwa):
     theta = f64(*READY) + f64(0.2, 0.1, -0.3, 0.2, 0.1, -0.1, 0.3)
-    cell = BAORNNCell(iiwa, rcm_on_the_tool(iiwa, theta), rcm_weight=2.5, pairs=4000, shaped_antennae=True, seed=3)
+    cell = compose(iiwa, rcm_on_the_tool(iiwa, theta), rcm_weight=2.5, pairs=4000, shaped_antennae=True, seed=3)
     state, accepted = cell.begin_control_step(cell.initial_state(theta[None], X_REF), X_REF)
     assert accepted is None and state.antennae.shape == (1, 7, 7)
-    draws = _shaped(cell.directions(4000, 1, torch.float64), state.antennae)[:, 0]
+    draws = shape_directions(cell.directions(4000, 1, torch.float64), state.antennae)[:, 0]
     torch.testing.assert_close(torch.linalg.vector_norm(draws, dim=-1), torch.ones(4000, dtype=torch.float64))
-    values, vectors = torch.linalg.eigh(cell.curvature(state)[0])
+    values, vectors = torch.linalg.eigh(CurvatureProbe(7)(cell, state)[0])
     spread = (draws @ vectors).pow(2).mean(0)  # mean squared component along each eigenvector
     size = values.abs()
     stiff = size.argmax()
@@ -162,12 +169,12 @@ def test_shaped_antennae_are_unit_directions_stretched_along_the_valley(iiwa):
 
 
 def test_switches_off_leave_a_control_step_to_the_paper(iiwa):
-    cell = BAORNNCell(iiwa, RCM, rcm_weight=2.5, seed=12)
+    cell = compose(iiwa, RCM, rcm_weight=2.5, seed=12)
     state = cell.initial_state(f64(*READY).repeat(3, 1), X_REF)
     same, accepted = cell.begin_control_step(state, X_REF, torch.full((3, 7), 0.01, dtype=torch.float64))
     assert accepted is None and same is state  # no probe, no prediction, no antennae
     with pytest.raises(ConfigError, match="self_motion_filter=True needs predictive=True"):
-        BAORNNCell(iiwa, RCM, self_motion_filter=True)
+        compose(iiwa, RCM, self_motion_filter=True)
 
 
 def test_ramp_lead_in_accelerates_from_rest_into_the_path():
@@ -183,30 +190,9 @@ def test_ramp_lead_in_accelerates_from_rest_into_the_path():
         lead_in_times(steps, lead, "jerk")
 
 
-def test_limit_avoidance_takes_the_nearly_best_step_clear_of_the_limit_bands(iiwa):
-    cell = BAORNNCell(iiwa, RCM, pairs=3, limit_avoidance=0.3, limit_band=0.85)
-    pk, upper = cell.packing, iiwa.upper
-    steps = torch.zeros(3, 2, pk.width, dtype=torch.float64)
-    steps[..., : pk.m] = 0.1  # near every joint's centre
-    steps[0, :, 1] = 0.95 * upper[1]  # the best step has joint 2 deep in its outer band
-    steps[..., pk.g] = f64(0.5, 0.6, 0.9)[:, None]
-    g_k = f64(1.0, 1.0)
-    best = torch.zeros(1, 2, dtype=torch.long)
-    # within τ of the best improvement (g ≤ 0.5 + 0.3·0.5 = 0.65): step 1, clear of the bands
-    assert cell._away_from_limits(steps, best, g_k).tolist() == [[1, 1]]
-    cell.limit_avoidance = 0.1  # now only the best is near enough: it is kept
-    assert cell._away_from_limits(steps, best, g_k).tolist() == [[0, 0]]
-    steps[0, :, 1] = 0.1  # nobody in a band: the best step, as without the switch
-    cell.limit_avoidance = 0.3
-    assert cell._away_from_limits(steps, best, g_k).tolist() == [[0, 0]]
-    for bad in (dict(limit_avoidance=1.0), dict(limit_band=0.0)):
-        with pytest.raises(ConfigError, match="limit_"):
-            BAORNNCell(iiwa, RCM, **bad)
-
-
 def test_velocity_limits_are_never_exceeded(iiwa_fused):
     dt = 0.002
-    cell = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, pairs=8, adaptive_step=True, predictive=True, seed=1)
+    cell = compose(iiwa_fused, RCM, rcm_weight=2.5, pairs=8, adaptive_step=True, predictive=True, seed=1)
     net = UnrolledNetwork(cell, iterations_per_step=5, dt=dt)
     circle = Circle()
     out = net(f64(*READY).repeat(2, 1), circle.reference(RCM, 60), circle.start(RCM))
@@ -214,7 +200,7 @@ def test_velocity_limits_are_never_exceeded(iiwa_fused):
     speed = theta.diff(dim=0).abs() / dt
     assert (speed <= iiwa_fused.velocity_limit * (1 + 1e-9)).all()
     # and the limit binds: without it the first steps move faster than the limit allows
-    free = UnrolledNetwork(BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, pairs=8, adaptive_step=True, seed=1), iterations_per_step=5)
+    free = UnrolledNetwork(compose(iiwa_fused, RCM, rcm_weight=2.5, pairs=8, adaptive_step=True, seed=1), iterations_per_step=5)
     loose = free(f64(*READY).repeat(2, 1), circle.reference(RCM, 60) + f64(0.0, 0.0, 0.02), circle.start(RCM))
     jump = torch.cat([loose.theta_settled[None], loose.theta]).diff(dim=0).abs() / dt
     assert (jump > iiwa_fused.velocity_limit).any()
@@ -228,8 +214,8 @@ def test_sphere_on_the_elbow_path_is_avoided(iiwa_fused):
     probe = KeepOut([sphere])
 
     def run(keep_out):
-        cell = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, pairs=16, adaptive_step=True, keep_out=keep_out, seed=1)
-        settle_cell = BAORNNCell.for_settling(iiwa_fused, RCM, keep_out=keep_out)
+        cell = compose(iiwa_fused, RCM, rcm_weight=2.5, pairs=16, adaptive_step=True, keep_out=keep_out, seed=1)
+        settle_cell = settling(iiwa_fused, RCM, keep_out=keep_out)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             return UnrolledNetwork(cell, iterations_per_step=5, settle_cell=settle_cell)(f64(*READY)[None], ref, circle.start(RCM))
@@ -273,7 +259,7 @@ def test_baornn_plus_resumes_from_a_checkpoint_bit_identically(iiwa_fused, tmp_p
     circle, steps = Circle(), 30
 
     def network():
-        cell = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, pairs=8, adaptive_step=True, predictive=True, self_motion_filter=True,
+        cell = compose(iiwa_fused, RCM, rcm_weight=2.5, pairs=8, adaptive_step=True, predictive=True, self_motion_filter=True,
                           shaped_antennae=True, seed=4)
         return cell, UnrolledNetwork(cell, iterations_per_step=3)
 

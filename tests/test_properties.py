@@ -4,8 +4,8 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from baornn_torch.cell import BAORNNCell
 from baornn_torch.kinematics import build_kinematics
+from baornn_torch.presets import compose
 
 from .conftest import RCM_POINT, READY
 
@@ -35,7 +35,7 @@ def setup(case, batch=6):
     theta = kin.clamp(theta)
     rcm = torch.tensor(RCM_POINT, dtype=case["dtype"])
     x_ref = rcm + torch.tensor(case["target"], dtype=case["dtype"])
-    cell = BAORNNCell(kin, rcm, rcm_weight=case["rcm_weight"], pairs=case["pairs"], step_gain=case["step_gain"],
+    cell = compose(kin, rcm, rcm_weight=case["rcm_weight"], pairs=case["pairs"], step_gain=case["step_gain"],
                       adaptive_step=case["adaptive"], shaped_antennae=case["shaped"], seed=case["seed"])
     return kin, cell, theta, x_ref
 

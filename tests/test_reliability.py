@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 import torch
 
-from baornn_torch import BAORNNCell, Circle, UnrolledNetwork
+from baornn_torch import Circle, UnrolledNetwork
 from baornn_torch.errors import RunInterrupted
 from baornn_torch.kinematics import PROJECT_ROOT
+from baornn_torch.presets import compose
 from baornn_torch.rollout import HELD, INCISION, Recorder, SafetyMonitor
 
 from .conftest import RCM_POINT, READY, f64
@@ -23,7 +24,7 @@ RCM = f64(*RCM_POINT)
 
 
 def monitored(iiwa_fused, policy, weight=0.0, steps=40):
-    cell = BAORNNCell(iiwa_fused, RCM, rcm_weight=weight, seed=0)
+    cell = compose(iiwa_fused, RCM, rcm_weight=weight, seed=0)
     net = UnrolledNetwork(cell, iterations_per_step=3, safety=SafetyMonitor(0.005, on_violation=policy))
     circle = Circle()
     recorder = Recorder()
@@ -57,7 +58,7 @@ def test_stop_raises_and_keeps_the_steps_done(iiwa_fused):
 def test_warn_flags_without_changing_the_motion(iiwa_fused):
     with pytest.warns(UserWarning, match="left the incision"):
         warned, _ = monitored(iiwa_fused, "warn")
-    plain = UnrolledNetwork(BAORNNCell(iiwa_fused, RCM, rcm_weight=0.0, seed=0), iterations_per_step=3)
+    plain = UnrolledNetwork(compose(iiwa_fused, RCM, rcm_weight=0.0, seed=0), iterations_per_step=3)
     out = plain(f64(*READY)[None], Circle().reference(RCM, 40), Circle().start(RCM))
     assert torch.equal(warned.rollout().theta, out.theta)
     assert (warned.rollout().safety_flags & INCISION).any()
@@ -104,7 +105,7 @@ def test_killed_run_leaves_partial_results_and_resumes_bit_identically(tmp_path)
 
 
 def test_python_memory_does_not_grow_with_steps(iiwa_fused):
-    cell = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, seed=0)
+    cell = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=0)
     net = UnrolledNetwork(cell, iterations_per_step=1)
     circle = Circle()
     state, reference = net.prepare(f64(*READY)[None], circle.reference(RCM, 400), circle.start(RCM), recorder=(rec := Recorder()))

@@ -5,9 +5,9 @@ import math
 import pytest
 import torch
 
-from baornn_torch.cell import BAORNNCell
 from baornn_torch.errors import ConfigError, SettleError
 from baornn_torch.objective import rcm_geometry
+from baornn_torch.presets import compose, settling
 from baornn_torch.rollout import SettleOptions, UnrolledNetwork, settle
 from baornn_torch.trajectories import Circle, Line
 
@@ -46,7 +46,7 @@ def test_settles_from_home_with_kappa_below_zero(iiwa_fused):
     home = torch.zeros(3, 7, dtype=torch.float64)
     kappa0 = rcm_geometry(iiwa_fused(home).flange, iiwa_fused(home).tip, RCM).kappa
     assert (kappa0 < 0).all()
-    cell = BAORNNCell.for_settling(iiwa_fused, RCM, seed=0)
+    cell = settling(iiwa_fused, RCM, seed=0)
     target = Circle().start(RCM)
     state, report = settle(cell, home, target, SettleOptions(max_iterations=20000))
     assert torch.equal(state.theta, iiwa_fused.clamp(state.theta))
@@ -57,13 +57,13 @@ def test_settles_from_home_with_kappa_below_zero(iiwa_fused):
 
 def test_unreachable_scene_fails_with_clear_error(iiwa_fused):
     far = f64(3.0, 0.0, 0.35)  # 3 m away: beyond the arm's reach
-    cell = BAORNNCell.for_settling(iiwa_fused, far)
+    cell = settling(iiwa_fused, far)
     with pytest.raises(SettleError, match="no valid start for any of 2 trial"):
         settle(cell, f64(*READY).repeat(2, 1), Circle().start(far), SettleOptions(max_iterations=400))
 
 
 def test_rollout_shapes_and_records(iiwa_fused):
-    cell = BAORNNCell(iiwa_fused, RCM, rcm_weight=2.5, seed=1)
+    cell = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=1)
     net = UnrolledNetwork(cell, iterations_per_step=3)
     ref = Circle().reference(RCM, 20)
     out = net(f64(*READY).repeat(2, 1), ref, start_reference=Circle().start(RCM))
@@ -87,7 +87,7 @@ def test_paper_qualitative_result_on_the_circle(iiwa_fused):
     home = f64(*READY).repeat(1, 1)
     d_perp_max = {}
     for weight in (0.0, 2.5):
-        cell = BAORNNCell(iiwa_fused, RCM, rcm_weight=weight, seed=0)
+        cell = compose(iiwa_fused, RCM, rcm_weight=weight, seed=0)
         out = UnrolledNetwork(cell, iterations_per_step=30)(home, ref, circle.start(RCM))
         assert out.settle.settled.all() and out.settle.d_perp.max() < 5e-5
         d_perp_max[weight] = out.d_perp.max().item()

@@ -1,9 +1,12 @@
 """Record the reference outputs that tests/test_reference.py compares with ``torch.equal``.
 
-Written before issue 12's move of BAORNN+ into parts (commit a87d051), run once with that code, and
-kept so the move can be checked bit for bit: the paper's cell, the BAORNN+ preset in the unrolled
-network (with and without joint velocity limits), a compiled counter-stream BAORNN+ tick, the
-Jacobian baselines, and a checkpoint in the format written before the move.
+Written before issue 12's move of BAORNN+ into parts (commit a87d051) and run once with that code, so
+the move can be checked bit for bit: the paper's cell, the BAORNN+ preset in the unrolled network
+(with and without joint velocity limits), a compiled counter-stream BAORNN+ tick, the Jacobian
+baselines, and a checkpoint in the format written before the move. The builders below have since
+been rewritten for the presets (the old code spelled the same cells as ``BAORNNCell(..., pairs=64,
+adaptive_step=True, ...)`` and passed the predictive robot's velocity by hand); the recorded file is
+the old code's.
 
     .venv/bin/python tests/data/record_reference.py   # rewrites tests/data/reference.pt
 """
@@ -21,14 +24,13 @@ sys.path.insert(0, str(ROOT))
 
 from baornn_torch import Circle, UnrolledNetwork, build_kinematics  # noqa: E402
 from baornn_torch.baselines import ExtendedJacobianRCM, JacobianPseudoInverse  # noqa: E402
-from baornn_torch.cell import BAORNNCell  # noqa: E402
 from baornn_torch.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402, F401
+from baornn_torch.presets import baornn_plus, compose, paper  # noqa: E402
 from baornn_torch.rollout import Recorder  # noqa: E402
 
 RCM = torch.tensor((0.55, 0.0, 0.35), dtype=torch.float64)
 READY = torch.tensor((0.0, 0.5, 0.0, -1.2, 0.0, 0.9, 0.0), dtype=torch.float64)
 X_REF = torch.tensor((0.58, 0.02, 0.24), dtype=torch.float64)
-PLUS = dict(pairs=64, adaptive_step=True, predictive=True, self_motion_filter=True, shaped_antennae=True, limit_avoidance=0.3)
 
 
 def start_poses(kin, batch, seed=2):
@@ -59,14 +61,12 @@ def unrolled(cell, kin, steps, k, batch, lead=0, dt=None):
 
 def compiled_tick(kin):
     torch._dynamo.reset()
-    cell = BAORNNCell(kin, RCM, rcm_weight=2.5, seed=6, rng="counter", **{**PLUS, "pairs": 8}).compile_tick(3)
-    state, previous = cell.initial_state(READY[None], X_REF), None
+    cell = baornn_plus(kin, RCM, 2.5, pairs=8, seed=6, rng="counter").compile_tick(3)
+    state = cell.initial_state(READY[None], X_REF)
     rows = {"theta": [], "g": [], "accepted": []}
     for step in range(6):
         target = X_REF + torch.tensor((0.0, 0.001, 0.0), dtype=torch.float64) * step
-        velocity = None if previous is None else state.theta - previous
-        previous = state.theta
-        state, accepted = cell.tick(state, target, 3, velocity=velocity)
+        state, accepted = cell.tick(state, target, 3)  # the predictive robot's motion is in the state
         rows["theta"].append(state.theta)
         rows["g"].append(state.g)
         rows["accepted"].append(accepted)
@@ -75,7 +75,7 @@ def compiled_tick(kin):
 
 def checkpoint_network(kin):
     """The BAORNN+ cell (P=8) and network of the checkpoint case."""
-    cell = BAORNNCell(kin, RCM, rcm_weight=2.5, seed=4, **{**PLUS, "pairs": 8})
+    cell = baornn_plus(kin, RCM, 2.5, pairs=8, seed=4)
     return cell, UnrolledNetwork(cell, iterations_per_step=3)
 
 
@@ -100,15 +100,12 @@ def checkpoint(kin, directory: Path):
 
 #: case name → a function of (pk kinematics, fused kinematics) giving the recorded tensors
 CASES = {
-    "paper": lambda pk, fused: iterations(BAORNNCell(pk, RCM, rcm_weight=2.5, seed=12), start_poses(pk, 3), 40),
-    "paper_general_step": lambda pk, fused: iterations(BAORNNCell(pk, RCM, rcm_weight=2.5, step_gain=0.5, pairs=4, seed=3),
-                                                       start_poses(pk, 3), 30),
-    "adaptive_pairs": lambda pk, fused: iterations(BAORNNCell(pk, RCM, rcm_weight=2.5, pairs=16, adaptive_step=True, seed=5),
-                                                   start_poses(pk, 3), 30),
-    "plus_unrolled": lambda pk, fused: unrolled(BAORNNCell(fused, RCM, rcm_weight=2.5, seed=0, **PLUS), fused, 30, 10, 2, lead=50),
-    "plus_velocity_box": lambda pk, fused: unrolled(BAORNNCell(fused, RCM, rcm_weight=2.5, seed=1, **{**PLUS, "pairs": 16}), fused,
-                                                    30, 5, 2, lead=10, dt=0.002),
-    "paper_unrolled": lambda pk, fused: unrolled(BAORNNCell(fused, RCM, rcm_weight=2.5, seed=0), fused, 30, 10, 2),
+    "paper": lambda pk, fused: iterations(paper(pk, RCM, 2.5, seed=12), start_poses(pk, 3), 40),
+    "paper_general_step": lambda pk, fused: iterations(paper(pk, RCM, 2.5, step_gain=0.5, pairs=4, seed=3), start_poses(pk, 3), 30),
+    "adaptive_pairs": lambda pk, fused: iterations(compose(pk, RCM, 2.5, pairs=16, adaptive_step=True, seed=5), start_poses(pk, 3), 30),
+    "plus_unrolled": lambda pk, fused: unrolled(baornn_plus(fused, RCM, 2.5, seed=0), fused, 30, 10, 2, lead=50),
+    "plus_velocity_box": lambda pk, fused: unrolled(baornn_plus(fused, RCM, 2.5, pairs=16, seed=1), fused, 30, 5, 2, lead=10, dt=0.002),
+    "paper_unrolled": lambda pk, fused: unrolled(paper(fused, RCM, 2.5, seed=0), fused, 30, 10, 2),
     "rcm_jacobian_box": lambda pk, fused: unrolled(ExtendedJacobianRCM(pk, RCM, damping=1e-6), pk, 40, 1, 1, dt=0.004),
     "jmpi": lambda pk, fused: unrolled(JacobianPseudoInverse(pk, RCM, damping=1e-6), pk, 20, 1, 1),
 }

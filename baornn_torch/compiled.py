@@ -1,0 +1,62 @@
+"""``torch.compile`` for the BAORNN cell: its iteration, its real-time tick, and the eager fallback.
+
+:meth:`BAORNNCell.compile <baornn_torch.cell.BAORNNCell.compile>` and
+:meth:`~baornn_torch.cell.BAORNNCell.compile_tick` put a :class:`CompiledCell` beside the cell; the
+cell asks it for the callables to run and runs its own eager code where none is compiled.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import torch
+
+from .errors import ConfigError
+
+
+class CompiledCell:
+    """The compiled pieces of one cell.
+
+    * ``iteration``: ``cell._iteration`` (one iteration, with the counter stream's draw inside its
+      graph); compiled at its first call, where a failure falls back to eager, loudly, once.
+    * ``ticks[K]``: ``cell._tick_body`` for K iterations as one graph; ``begin``: the per-step layer
+      (curvature probe, shaped antennae, prediction) as a second one, when the cell has one. One graph
+      for both takes Inductor many minutes to build; two take seconds.
+    """
+
+    def __init__(self) -> None:
+        self.iteration = None
+        self.iteration_ran = False  # the compiled iteration has run once (later failures are real errors)
+        self.ticks: dict[int, object] = {}
+        self.begin = None
+
+    def compile_iteration(self, cell, **options) -> None:
+        options.setdefault("fullgraph", True)
+        try:
+            self.iteration_ran = False
+            self.iteration = torch.compile(cell._iteration, **options)
+        except Exception as exc:  # pragma: no cover - depends on the platform
+            self.iteration = None
+            raise ConfigError(f"torch.compile is unavailable here ({type(exc).__name__}: {exc}); use the eager cell") from None
+
+    def run_iteration(self, cell, state, x_ref, directions, bounds):
+        """The compiled iteration, or the cell's eager one where compiling failed at the first call."""
+        if self.iteration_ran:
+            return self.iteration(state, x_ref, directions, bounds)
+        try:  # torch.compile compiles at the first call: a failure there falls back to eager, loudly
+            counter = cell.directions.get_state() if cell.directions.in_graph else None
+            result = self.iteration(state, x_ref, directions, bounds)
+        except Exception as exc:
+            warnings.warn(f"torch.compile of the BAORNN step failed ({type(exc).__name__}: {str(exc)[:200]}); running eager", stacklevel=3)
+            self.iteration = None
+            if counter is not None:  # the failed attempt may have advanced the stream
+                cell.directions.set_state(counter)
+            return cell._iteration(state, x_ref, directions, bounds)
+        self.iteration_ran = True
+        return result
+
+    def compile_tick(self, cell, iterations: int, **options) -> None:
+        options.setdefault("fullgraph", True)
+        self.ticks[int(iterations)] = torch.compile(cell._tick_body, **options)
+        if cell.per_step is not None and self.begin is None:
+            self.begin = torch.compile(cell._begin_control_step, **options)
