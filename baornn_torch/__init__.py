@@ -1,5 +1,11 @@
 """baornn_torch: the BAORNN controller of Khan, Li & Cao (2021) for RCM-constrained tracking, in PyTorch."""
 
+import os
+
+# MuJoCo picks its OpenGL backend when first imported, and pytorch-kinematics imports it: headless
+# offscreen rendering (EGL) for the physics plant's pictures, unless the environment chose a backend.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 from . import presets
 from .cell import BAORNNCell
 from .controller import Controller

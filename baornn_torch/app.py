@@ -24,11 +24,14 @@ from .errors import BAORNNError, ConfigError, RunInterrupted, finite_vector, req
 from .io import write_json, write_npz
 from .kinematics import PROJECT_ROOT, Kinematics, build_kinematics
 from .logging import ProgressObserver, TensorBoardObserver, to_numpy
-from .metrics import compute_metrics
+from .metrics import compute_metrics, plant_metrics
+from .plant import ServoCompensation, make_plant
 from .rollout import RCMWeightSchedule, Recorder, SafetyMonitor, SettleOptions, UnrolledNetwork
 from .trajectories import LEAD_IN_PROFILES, make_trajectory
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
+#: plant.feedback: how the measured joints close the loop around a physics plant
+FEEDBACK = ("compensate", "rebase", "none")
 
 
 class Experiment(NamedTuple):
@@ -128,12 +131,35 @@ def build_experiment(cfg: DictConfig) -> Experiment:
         require(cell.adapts_rcm_weight, ConfigError, "adaptive Λ (rcm_weight_schedule=adaptive) needs a BAORNN-family controller")
         cell.set_rcm_weight(torch.full((int(cfg.trials),), initial, dtype=dtype, device=device))
     safety = SafetyMonitor(scene.incision_radius, cfg.safety.on_violation, cfg.safety.limit_margin, cfg.safety.lost_tracking)
+    plant_cfg = cfg.plant
+    plant = make_plant(
+        plant_cfg.name, kinematics=kinematics, urdf=cfg.robot.urdf, end_frame=plant_cfg.end_frame or cfg.robot.end_link or kinematics.chain._serial_frames[-1].name,
+        rcm_point=rcm_point, incision_radius=scene.incision_radius, dt=cfg.dt, model=plant_cfg.model, timestep=plant_cfg.timestep,
+        tool_mass=plant_cfg.tool_mass, payload_error=plant_cfg.payload_error, kp=plant_cfg.kp, kd=plant_cfg.kd, ki=plant_cfg.ki,
+        torque_limit=plant_cfg.torque_limit, sensor_noise=plant_cfg.sensor_noise, latency_cycles=plant_cfg.latency_cycles,
+        seed=int(cfg.seed),
+    )
+    if plant is not None:
+        require(math.isfinite(plant_cfg.hold_s) and plant_cfg.hold_s >= 0, ConfigError, f"plant.hold_s must be >= 0 s, got {plant_cfg.hold_s!r}")
+        require(not cfg.checkpoint_every and not cfg.get("resume"), ConfigError,
+                "checkpoint_every / resume are not available with plant=mujoco: the simulator's state is not checkpointed")
+    require(plant_cfg.feedback in FEEDBACK, ConfigError, f"plant.feedback must be one of {list(FEEDBACK)}, got {plant_cfg.feedback!r}")
+    compensation = None
+    if plant is not None and plant_cfg.feedback != "none":
+        compensation = ServoCompensation.for_period(cfg.dt, plant_cfg.compensation_tau, plant_cfg.compensation_window_s, plant_cfg.latency_cycles)
     network = UnrolledNetwork(
         cell, controller.iterations_per_step, settle_cell=settle_cell, settle_options=options,
-        dt=cfg.dt, rcm_schedule=schedule, safety=safety,
+        dt=cfg.dt, rcm_schedule=schedule, safety=safety, plant=plant, rebase=plant_cfg.feedback == "rebase", compensation=compensation,
+        hold_steps=round(plant_cfg.hold_s / cfg.dt) if plant is not None else 0,
     )
     lead_steps = int(controller.lead_in_steps)
     require(lead_steps >= 0, ConfigError, f"controller.lead_in_steps must be >= 0, got {lead_steps}")
+    if plant is not None:
+        # a servo lags a command that starts at full speed from rest: every controller gets a lead-in of
+        # at least plant.lead_in_s on a physics plant
+        require(math.isfinite(plant_cfg.lead_in_s) and plant_cfg.lead_in_s >= 0, ConfigError,
+                f"plant.lead_in_s must be >= 0 s, got {plant_cfg.lead_in_s!r}")
+        lead_steps = max(lead_steps, round(plant_cfg.lead_in_s / cfg.dt))
     require(controller.lead_in_profile in LEAD_IN_PROFILES, ConfigError,
             f"controller.lead_in_profile must be one of {list(LEAD_IN_PROFILES)}, got {controller.lead_in_profile!r}")
     lead_in = None
@@ -261,6 +287,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     metrics = compute_metrics(
         rollout, cfg.scene.incision_radius, kinematics.lower, kinematics.upper, kinematics.velocity_limit, cfg.dt
     )
+    metrics.update(plant_metrics(rollout, network.plant, kinematics, cfg.dt, cfg.plant.feedback, network.loop_wall_s))
     metrics.update(
         iterations_per_step=int(cfg.controller.iterations_per_step),
         controller=cfg.controller.name,
@@ -279,6 +306,8 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     write_json(output_dir / "metrics.json", metrics)
     if cfg.logging.figures and rollout.steps_done > 0:
         _write_figures(rollout, kinematics, rcm_point, cfg, output_dir, tensorboard)
+    if network.plant is not None and rollout.steps_done > 0 and (cfg.logging.figures or cfg.logging.video):
+        _write_renders(rollout, network.plant, rcm_point, cfg, output_dir, tensorboard)
     if tensorboard is not None:
         tensorboard.add_hparams(_hparams(cfg), {k: metrics[k] for k in ("tracking_rms_mm", "tracking_max_mm", "rcm_rms_mm", "rcm_max_mm", "incision_violation_steps")})
         tensorboard.close()
@@ -296,6 +325,33 @@ def _write_figures(rollout, kinematics, rcm_point, cfg, output_dir: Path, tensor
     if tensorboard is not None:
         tensorboard.add_figures(figures)
     close_all(figures)
+
+
+def _write_renders(rollout, plant, rcm_point, cfg, output_dir: Path, tensorboard) -> None:
+    """MuJoCo pictures of the simulated arm at four instants (and a GIF with ``logging.video``)."""
+    from .plant.render import render_instants, write_gif
+
+    r = rollout.valid()
+    theta, reference, tip = (t[:, 0].detach().cpu().numpy() for t in (r.theta, r.reference, r.tip))
+    rcm = rcm_point.detach().cpu().numpy()
+    figures = output_dir / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    if cfg.logging.figures:
+        steps = [round(i * (r.steps_done - 1) / 3) for i in range(4)]
+        images = render_instants(plant.arm, theta, reference, tip, rcm, steps)
+        if images is None:
+            return
+        from PIL import Image
+
+        for k, image in zip(steps, images, strict=True):
+            Image.fromarray(image).save(figures / f"g_mujoco_step{k:05d}.png")
+            if tensorboard is not None:
+                tensorboard.writer.add_image(f"mujoco/step_{k:05d}", image, 0, dataformats="HWC")
+    if cfg.logging.video:
+        steps = list(range(0, r.steps_done, max(1, r.steps_done // 60)))
+        images = render_instants(plant.arm, theta, reference, tip, rcm, steps, height=300, width=400)
+        if images is not None:
+            write_gif(images, figures / "run.gif")
 
 
 def _hydra_output_dir() -> Path:

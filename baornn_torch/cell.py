@@ -144,9 +144,11 @@ class BAORNNCell(Controller):
 
     def rebase(self, state: CellState, theta: torch.Tensor, x_ref: torch.Tensor) -> CellState:
         """``state`` at the measured joints ``theta`` (one FK pass), keeping its step scale, antennae and
-        remembered motion."""
+        remembered motion: ``last_theta`` moves with the pose, so the predictive robot extrapolates the
+        controller's own last step, not the servo's response to it (which fed back and diverged)."""
         fresh = self.initial_state(theta, x_ref)
-        return fresh._replace(scale=state.scale, antennae=state.antennae, last_theta=state.last_theta)
+        last = None if state.last_theta is None else state.last_theta + (theta - state.theta)
+        return fresh._replace(scale=state.scale, antennae=state.antennae, last_theta=last)
 
     def forward(self, state: CellState, x_ref: torch.Tensor, directions: torch.Tensor | None = None,
                 bounds: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[CellState, StepInfo]:

@@ -115,12 +115,38 @@ class SafetyConfig:
 
 
 @dataclass
+class PlantConfig:
+    """``plant=kinematic`` (the arm is where it was commanded) or ``plant=mujoco`` (physics in the loop)."""
+
+    name: str = "kinematic"  # kinematic | mujoco
+    model: str | None = None  # MJCF or URDF of the plant; default: the robot's URDF (with its <inertial>s)
+    end_frame: str | None = None  # body or site of the plant model at the flange; default: robot.end_link
+    timestep: float = 0.001  # physics step [s]; dt must be a whole multiple of it
+    tool_mass: float = 0.2  # [kg], the tool as a rigid rod at the flange
+    payload_error: float = 0.0  # [kg] of tool mass the servo's model does not know (the simulated arm has it)
+    kp: list[float] = field(default_factory=lambda: [2000.0, 1500.0, 1500.0, 1500.0, 1500.0, 500.0, 500.0])  # [1/s²]
+    kd: list[float] | None = None  # [1/s]; default 2√kp (critically damped)
+    ki: list[float] | None = None  # [1/s³]; default 0
+    torque_limit: list[float] = field(default_factory=lambda: [320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0])  # [N m]
+    sensor_noise: float = 0.0  # σ of the encoders [rad]
+    latency_cycles: int = 0  # whole control periods between a measurement and its command taking effect
+    # how the measured joints close the loop: compensate (they drive the servo-error compensation),
+    # rebase (the controller's state is also re-based on them each step), none (open-loop replay)
+    feedback: str = "compensate"
+    compensation_window_s: float = 0.2  # the span over which the compensation's drift is measured [s] (0: none)
+    hold_s: float = 1.0  # the arm holds its start pose this long before the run (compensation settles)
+    lead_in_s: float = 1.0  # every controller's lead-in lasts at least this long (a servo lags a sudden start)
+    compensation_tau: float = 0.015  # time constant of the servo-error compensation [s] (0 = off); see plant.ServoCompensation
+
+
+@dataclass
 class LoggingConfig:
     tensorboard: bool = True
     figures: bool = True
     histogram_every: int = 50  # control steps between TensorBoard histograms
     scalar_every: int = 1  # control steps per TensorBoard scalar window (mean and max over the window)
     progress: bool | None = None  # None: a bar on an interactive console, none under --multirun
+    video: bool = False  # with plant=mujoco: a short rendered video of the run (figures/run.gif)
 
 
 @dataclass
@@ -133,6 +159,7 @@ class Config:
     settle: SettleConfig = field(default_factory=SettleConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    plant: PlantConfig = field(default_factory=PlantConfig)
     dt: float | None = None  # s per control step; set it to enforce joint velocity limits
     checkpoint_every: int = 0  # control steps between checkpoints (0: none)
     resume: str | None = None  # a run directory to resume from its checkpoint
@@ -153,3 +180,4 @@ def register_configs() -> None:
     cs.store(group="scene", name="scene_schema", node=SceneConfig)
     cs.store(group="trajectory", name="trajectory_schema", node=TrajectoryConfig)
     cs.store(group="controller", name="controller_schema", node=ControllerConfig)
+    cs.store(group="plant", name="plant_schema", node=PlantConfig)

@@ -52,6 +52,8 @@ class TensorBoardObserver(Observer):
     def on_step(self, record: StepRecord) -> None:
         step = record.step
         series = dict(zip(self.SERIES, (record.tracking_error * MM, record.d_perp * MM, record.kappa, record.g, record.acceptance), strict=True))
+        if record.plant is not None:  # a physics plant's readings: plant/torque_fraction, plant/servo_lag_rad, ...
+            series.update({f"plant/{name}": value for name, value in record.plant.items()})
         window = self._window if self._window is not None else {}
         for name, values in series.items():
             values = values.detach()
@@ -74,7 +76,7 @@ class TensorBoardObserver(Observer):
         window, step, w = self._window, self._last_step, self.writer
         if not window:
             return
-        for name in self.SERIES:
+        for name in [n for n in window if n != "safety"]:
             total, peak, count = window[name]
             w.add_scalar(f"{name}/mean", float(total) / count, step)
             w.add_scalar(f"{name}/max", float(peak), step)
@@ -144,4 +146,6 @@ def to_numpy(rollout: Rollout) -> dict:
     arrays["steps_done"] = torch.tensor(rollout.steps_done).numpy()
     arrays["settled"] = rollout.settle.settled.cpu().numpy()
     arrays["settle_iterations"] = rollout.settle.iterations.cpu().numpy()
+    for name, value in (rollout.plant or {}).items():  # a physics plant's commanded, measured, torque, servo_lag
+        arrays[name] = value.detach().cpu().numpy()
     return arrays

@@ -89,3 +89,28 @@ def compute_metrics(
             "rcm_max_mm": [_finite(v * MM) for v in r.d_perp.max(dim=0).values.tolist()],
         }
     return metrics
+
+
+def plant_metrics(rollout: Rollout, plant, kinematics, dt: float | None, feedback: str = "compensate", loop_wall_s: float = 0.0) -> dict:
+    """What the plant did: ``plant`` ("kinematic" | "mujoco") and, with a physics plant, the peak torque
+    as a fraction of its limit, physics steps with a saturated joint, the servo's peak lag |q_d − q|,
+    the gap between the command and the simulated arm's tip, and the loop's real-time factor."""
+    if plant is None or rollout.plant is None:
+        return {"plant": "kinematic"}
+    r = rollout.valid()
+    records = r.plant
+    metrics = {"plant": plant.name, "feedback": feedback, **plant.summary()}
+    if r.steps_done == 0:
+        return metrics
+    limit = torch.as_tensor(plant.torque_limit, dtype=records["torque"].dtype, device=records["torque"].device)
+    metrics["peak_torque_fraction"] = _finite(float((records["torque"] / limit).max()))
+    metrics["peak_torque_fraction_per_joint"] = [_finite(v) for v in (records["torque"] / limit).amax(dim=(0, 1)).tolist()]
+    metrics["servo_lag_max_rad"] = _finite(float(records["servo_lag"].max()))
+    steps, trials, m = records["commanded"].shape
+    commanded_tip = kinematics.tool_points(records["commanded"].reshape(-1, m))[1].reshape(steps, trials, 3)
+    gap = torch.linalg.vector_norm(commanded_tip - r.tip, dim=-1)
+    metrics["command_gap_rms_mm"] = _finite(float(_rms(gap)) * MM)
+    metrics["command_gap_max_mm"] = _finite(float(gap.max()) * MM)
+    # simulated seconds per wall second of the recorded loop (controller, compensation and physics)
+    metrics["real_time_factor"] = _finite(r.steps_done * dt / loop_wall_s) if loop_wall_s > 0 and dt else None
+    return metrics

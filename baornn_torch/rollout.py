@@ -10,6 +10,7 @@ imports a logger.
 from __future__ import annotations
 
 import math
+import time
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -50,6 +51,9 @@ class StepRecord(NamedTuple):
     g: torch.Tensor
     acceptance: torch.Tensor  # fraction of the K iterations the if-gate accepted
     flags: torch.Tensor | None = None  # safety bits (see SafetyMonitor), when a monitor runs
+    # with a physics plant, per-trial (B,) readings: torque_fraction (peak |τ|/τ_max), servo_lag_rad
+    # (peak |q_d − q|) and command_gap_mm (commanded tip against the simulated arm's)
+    plant: dict[str, torch.Tensor] | None = None
 
 
 class Rollout(NamedTuple):
@@ -73,11 +77,14 @@ class Rollout(NamedTuple):
     settle: SettleReport
     theta_settled: torch.Tensor  # (B, m) the pose the trajectory started from
     steps_done: int
+    # with a physics plant, its stacked records (T, B, m) by PLANT_FIELDS name; None on the kinematic plant
+    plant: dict[str, torch.Tensor] | None = None
 
     def valid(self) -> Rollout:
         """The rollout cut to the steps that were run."""
         n = self.steps_done
-        return self._replace(**{f: getattr(self, f)[:n] for f in STACKED_FIELDS})
+        plant = None if self.plant is None else {name: value[:n] for name, value in self.plant.items()}
+        return self._replace(plant=plant, **{f: getattr(self, f)[:n] for f in STACKED_FIELDS})
 
 
 #: The (T, B, ...) fields of a Rollout: the recorder's buffers and the arrays of rollout.npz.
@@ -85,6 +92,10 @@ STACKED_FIELDS = (
     "theta", "tip", "flange", "reference", "tracking_error", "d_perp", "kappa", "g", "acceptance",
     "rcm_weight", "safety_flags", "clearance",
 )
+#: The (T, B, m) records of a physics plant: the command sent (after servo compensation), the joints
+#: as measured (encoder noise included), the peak |τ| of the period [N m] and the servo's peak
+#: |q_d − q| over the period [rad]. θ, tip and flange are then the simulated arm's true pose.
+PLANT_FIELDS = ("commanded", "measured", "torque", "servo_lag")
 
 
 class Observer:
@@ -222,7 +233,8 @@ class Recorder:
         if self.buffers is None or self.settle is None:
             return None
         stacked = {name: self.buffers[name] for name in STACKED_FIELDS}
-        return Rollout(**stacked, settle=self.settle, theta_settled=self.theta_settled, steps_done=self.steps_done)
+        plant = {name: self.buffers[name] for name in PLANT_FIELDS if name in self.buffers} or None
+        return Rollout(**stacked, settle=self.settle, theta_settled=self.theta_settled, steps_done=self.steps_done, plant=plant)
 
 
 @dataclass
@@ -297,6 +309,14 @@ class UnrolledNetwork(nn.Module):
             |Δθ| ≤ θ̇_max·dt, enforced inside the projection (BAORNN family) or by clamping (baselines).
         rcm_schedule: adaptive Λ (:class:`RCMWeightSchedule`), or None for a constant Λ.
         safety: a :class:`SafetyMonitor`, or None.
+        plant: a physics :class:`~baornn_torch.plant.Plant` to close the loop around (None: the kinematic
+            plant, where the arm is where it was commanded).
+        rebase: with a plant, re-base the controller's state on the measured joints each control step.
+        compensation: with a plant, the :class:`~baornn_torch.plant.ServoCompensation` the measured joints
+            drive, added to each command, or None. Neither: the controller's own kinematic trajectory is
+            replayed into the plant (open loop).
+        hold_steps: with a compensated plant, control periods the arm holds its start pose before the
+            run (its static error is measured and compensated meanwhile).
     """
 
     def __init__(
@@ -308,6 +328,10 @@ class UnrolledNetwork(nn.Module):
         dt: float | None = None,
         rcm_schedule: RCMWeightSchedule | None = None,
         safety: SafetyMonitor | None = None,
+        plant=None,
+        rebase: bool = False,
+        compensation=None,
+        hold_steps: int = 0,
     ) -> None:
         super().__init__()
         require(
@@ -325,6 +349,12 @@ class UnrolledNetwork(nn.Module):
         self.dt = dt
         self.rcm_schedule = rcm_schedule
         self.safety = safety
+        # the kinematic plant (exact: the arm is where it was commanded) is the rollout's own ideal loop
+        self.plant = None if plant is None or plant.exact else plant
+        self.rebase = bool(rebase)
+        self.hold_steps = int(hold_steps)
+        self.loop_wall_s = 0.0  # wall time of the recorded steps of a plant loop (for its real-time factor)
+        self.compensation = compensation if self.plant is not None else None
         require(
             rcm_schedule is None or cell.adapts_rcm_weight,
             ConfigError,
@@ -348,6 +378,7 @@ class UnrolledNetwork(nn.Module):
             "rcm_weight": empty(steps, batch),
             "safety_flags": torch.zeros(steps, batch, dtype=torch.int32, device=like.device),
             "clearance": torch.full((steps, batch), float("inf"), dtype=like.dtype, device=like.device),
+            **({name: empty(steps, batch, m) for name in PLANT_FIELDS} if self.plant is not None else {}),
         }
 
     def _velocity_box(self, theta: torch.Tensor):
@@ -375,33 +406,104 @@ class UnrolledNetwork(nn.Module):
         monitor, buffers, observers). With ``record`` False (the lead-in) nothing is recorded: only the
         state and its motion advance.
         """
+        if self.plant is not None:
+            return self._run_plant_steps(state, recorder, start, stop, observers, record)
         for k in range(start, stop):
             x_ref = recorder.buffers["reference"][k] if record else recorder.lead_in[k]
             state, acceptance = self.step(state, x_ref)
             weight = self.cell.rcm_weight  # the Λ this step ran with
             geom = evaluate(state.flange, state.tip, x_ref, self.cell.rcm_point, weight)
             self._schedule_rcm_weight(weight, geom)
-            if record:
-                self._record(k, state, geom, weight, x_ref, acceptance, recorder, observers)
-            else:
+            if not record:
                 recorder.state = state
+                continue
+            executed, flags = self._monitor(state, geom, x_ref, recorder, k)
+            if flags is not None and bool((flags & HELD).any()):
+                geom = evaluate(executed[2], executed[1], x_ref, self.cell.rcm_point, weight)
+            self._record(k, executed, geom, weight, x_ref, acceptance, recorder, observers, state, flags)
         return state
+
+    def _run_plant_steps(self, state, recorder: Recorder, start: int, stop: int, observers: Sequence[Observer], record: bool):
+        """The loop closed around a physics plant: measure → controller → command → plant, per control step.
+
+        The controller aims ``plant.lookahead`` (the latency) steps along the path, since its command
+        takes effect that much later; the recorded errors are the simulated arm's, against x_r(k) at the
+        end of period k. The safety monitor judges the controller's solution before it is sent (under
+        ``hold`` the last safe command is sent instead) and flags an incision violation of the measured
+        arm too.
+        """
+        plant, kin, cell = self.plant, self.cell.kinematics, self.cell
+        for k in range(start, stop):
+            started = time.perf_counter()
+            x_ref, x_aim = self._references(recorder, k, record, plant.lookahead)
+            measured = plant.measure()
+            if self.rebase:
+                state = cell.rebase(state, measured, x_aim)
+            state, acceptance = self.step(state, x_aim)
+            weight = cell.rcm_weight
+            solution = evaluate(state.flange, state.tip, x_aim, cell.rcm_point, weight)
+            self._schedule_rcm_weight(weight, solution)
+            command = state.theta
+            flags = None
+            if record and self.safety is not None:
+                (command, _, _), flags = self._monitor(state, solution, x_aim, recorder, k)
+                flange_m, tip_m = kin.tool_points(measured)
+                measured_incision = evaluate(flange_m, tip_m, x_ref, cell.rcm_point, 0.0).d_perp_sq.sqrt() > self.safety.incision_radius
+                flags = flags | measured_incision.int() * INCISION
+            sent = command if self.compensation is None else self.compensation(command, measured)
+            plant.command(sent)
+            out = plant.advance()
+            if not record:
+                recorder.state = state
+                continue
+            self.loop_wall_s += time.perf_counter() - started
+            flange, tip = kin.tool_points(out["theta"])
+            geom = evaluate(flange, tip, x_ref, cell.rcm_point, weight)
+            for name, value in (("commanded", sent), ("measured", measured), ("torque", out["torque"]), ("servo_lag", out["servo_lag"])):
+                recorder.buffers[name][k] = value
+            readings = {
+                "torque_fraction": (out["torque"] / plant.torque_limit_tensor).amax(-1),
+                "servo_lag_rad": out["servo_lag"].amax(-1),
+                "command_gap_mm": torch.linalg.vector_norm(kin.tool_points(sent)[1] - tip, dim=-1) * 1e3,
+            }
+            self._record(k, (out["theta"], tip, flange), geom, weight, x_ref, acceptance, recorder, observers, state, flags, readings)
+        return state
+
+    def _hold_at_start(self, theta: torch.Tensor) -> None:
+        """Put the plant at rest at the start pose and hold it there for ``hold_steps`` control periods,
+        as a real arm waits at its start pose: the servo's static error (an unknown payload's sag) is
+        measured and compensated before the path begins."""
+        self.plant.reset(theta)
+        if self.compensation is None:
+            return
+        self.compensation.reset(theta)
+        for _ in range(self.hold_steps):
+            self.plant.command(self.compensation(theta, self.plant.measure()))
+            self.plant.advance()
+
+    def _references(self, recorder: Recorder, k: int, record: bool, lookahead: int):
+        """x_r(k) and the point ``lookahead`` steps further along (the lead-in runs into the path)."""
+        path = recorder.buffers["reference"]
+        if record:
+            return path[k], path[min(k + lookahead, path.shape[0] - 1)]
+        lead = recorder.lead_in
+        ahead = k + lookahead
+        return lead[k], lead[ahead] if ahead < lead.shape[0] else path[min(ahead - lead.shape[0], path.shape[0] - 1)]
 
     def _schedule_rcm_weight(self, weight: torch.Tensor, geom) -> None:
         """Adaptive Λ, after the step (never inside an iteration, so Theorem 1 holds)."""
         if self.rcm_schedule is not None:
             self.cell.set_rcm_weight(self.rcm_schedule.update(weight.expand_as(geom.g), geom.d_perp_sq.sqrt()))
 
-    def _record(self, k: int, state, geom, weight, x_ref, acceptance, recorder: Recorder, observers: Sequence[Observer]) -> None:
-        """Safety monitor, buffers and observers of recorded step k."""
+    def _record(self, k: int, pose, geom, weight, x_ref, acceptance, recorder: Recorder, observers: Sequence[Observer],
+                state, flags=None, plant_readings=None) -> None:
+        """Buffers and observers of recorded step k, for the executed ``pose`` (θ, tip, flange) with its
+        ``geom``; ``state`` is the controller's, which a checkpoint keeps."""
         buffers = recorder.buffers
-        executed, flags = self._monitor(state, geom, x_ref, recorder, k)
-        theta, tip, flange = executed
-        if flags is not None and bool((flags & HELD).any()):
-            geom = evaluate(flange, tip, x_ref, self.cell.rcm_point, weight)
+        theta, tip, flange = pose
         step_record = StepRecord(
             step=k, theta=theta, tip=tip, reference=x_ref, tracking_error=geom.tracking_sq.sqrt(),
-            d_perp=geom.d_perp_sq.sqrt(), kappa=geom.kappa, g=geom.g, acceptance=acceptance, flags=flags,
+            d_perp=geom.d_perp_sq.sqrt(), kappa=geom.kappa, g=geom.g, acceptance=acceptance, flags=flags, plant=plant_readings,
         )
         buffers["theta"][k], buffers["tip"][k], buffers["flange"][k] = theta, tip, flange
         for name in ("tracking_error", "d_perp", "kappa", "g", "acceptance"):
@@ -479,10 +581,12 @@ class UnrolledNetwork(nn.Module):
             observer.on_settled(report)
         recorder.settle = report
         state = self.cell.initial_state(state.theta, target)
+        recorder.buffers = self.allocate(reference, theta_home.shape[1])
+        if self.plant is not None:
+            self._hold_at_start(state.theta)
         if recorder.lead_in is not None:
             state = self.run_steps(state, recorder, 0, recorder.lead_in.shape[0], record=False)
         recorder.theta_settled = state.theta.clone()
-        recorder.buffers = self.allocate(reference, theta_home.shape[1])
         recorder.state = state
         return state, reference
 

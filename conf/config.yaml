@@ -5,6 +5,7 @@ defaults:
   - scene: default
   - trajectory: circle
   - controller: baornn
+  - plant: kinematic
   - experiment: null
   - _self_
 

@@ -19,6 +19,12 @@ the test suite). The JSON has four parts, a stable format read by people's own t
   tick (one arm, batch 1) on one thread; compiled ticks draw inside their graph. ``cell`` "baornn":
   K iterations of the paper's cell with P pairs; "baornn_plus": the whole BAORNN+ tick, its per-step
   layer (curvature probe, shaped antennae, filtered prediction) and K iterations.
+* ``plant``: rows {plant, controller, case, trajectory, dt, steps, feedback, payload_error, sensor_noise,
+  latency_cycles, pairs, iterations_per_step, overrides, time, tracking_rms_mm, tracking_max_mm, rcm_rms_mm,
+  rcm_max_mm, incision_violation_steps, peak_torque_fraction, torque_saturated_physics_steps,
+  servo_lag_max_rad, command_gap_max_mm, real_time_factor, wall_s}: each a run of the Hydra app itself
+  (``run(cfg)``) with the row's overrides, one trial, on the MuJoCo plant (``plant=mujoco``: errors are
+  the simulated arm's) or, for comparison, the kinematic one.
 * ``seed_study`` (full runs only; ``--skip seeds`` leaves it out): accuracy rows of BAORNN+ for cell
   seeds 0–7 (``cell_seed``; the settling cell seeded alike) of 8 trials each, on every scene and
   path, at P=64 K=10 and at the tick-sized P=16 K=5, since the accuracy table's maxima are tail
@@ -46,7 +52,7 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from baornn_torch import BAORNNCell, Circle, Line, UnrolledNetwork, build_kinematics  # noqa: E402
+from baornn_torch import Circle, Line, UnrolledNetwork, build_kinematics, presets  # noqa: E402
 from baornn_torch.baselines import ExtendedJacobianRCM, JacobianPseudoInverse  # noqa: E402
 from baornn_torch.errors import BAORNNError  # noqa: E402
 from baornn_torch.io import write_json  # noqa: E402
@@ -70,9 +76,9 @@ def machine() -> dict:
 
 
 def _cell(kin, pairs=1, seed=0, compiled=False, rng="generator", plus=False):
-    """The paper's cell with P pairs or (``plus``) BAORNN+ with the preset's switches."""
-    switches = {key: PLUS[key] for key in PLUS_CELL_SWITCHES} if plus else {}
-    cell = BAORNNCell(kin, torch.tensor(RCM, dtype=kin.lower.dtype), rcm_weight=2.5, pairs=pairs, seed=seed, rng=rng, **switches)
+    """The paper's cell with P pairs or (``plus``) BAORNN+ (the preset with P pairs)."""
+    preset = presets.baornn_plus if plus else presets.paper
+    cell = preset(kin, torch.tensor(RCM, dtype=kin.lower.dtype), 2.5, pairs=pairs, seed=seed, rng=rng)
     if compiled:
         # every cell compiles the same `_iteration` code: without a reset, Dynamo's per-code cache fills up
         # (recompile limit) across configurations and quietly runs the later ones eager
@@ -154,15 +160,12 @@ def _tick_rows(backends, pairs_list, ticks, iterations, compiled_options, plus=F
                         torch._dynamo.reset()
                         cell.compile_tick(iterations)  # the K iterations of a tick as one compiled graph
                     state, x_ref = _ready_state(cell, 1)
-                    previous = state.theta
                     for _ in range(5):
-                        state, _ = cell.tick(state, x_ref, iterations, velocity=state.theta - previous if plus else None)
+                        state, _ = cell.tick(state, x_ref, iterations)
                     lat = []
-                    for _ in range(ticks):
+                    for _ in range(ticks):  # BAORNN+'s prediction reads the last tick's motion from the state
                         t = time.perf_counter()
-                        velocity = state.theta - previous if plus else None  # the last tick's motion, for the prediction
-                        previous = state.theta
-                        state, _ = cell.tick(state, x_ref, iterations, velocity=velocity)
+                        state, _ = cell.tick(state, x_ref, iterations)
                         lat.append((time.perf_counter() - t) * 1e6)
                     lat.sort()
                     p50, p99 = lat[len(lat) // 2], lat[min(len(lat) - 1, int(0.99 * len(lat)))]
@@ -183,10 +186,9 @@ OTHER_SCENES = [
     # its 120° limit, and the extended-Jacobian controller diverges there too; it is not a feasible task)
     ("rcm(0.50,-0.10,0.30) tool 0.35 r 0.04", (0.50, -0.10, 0.30), 0.35, 0.04, 1.25),
 ]
-PLUS = dict(pairs=64, adaptive_step=True, predictive=True, self_motion_filter=True, shaped_antennae=True, lead_in=50, lead_in_profile="ramp",
-            iterations=10, limit_avoidance=0.3)
-#: the PLUS entries that are BAORNNCell switches (the rest are the budget and the lead-in)
-PLUS_CELL_SWITCHES = ("adaptive_step", "predictive", "self_motion_filter", "shaped_antennae", "limit_avoidance")
+#: BAORNN+ as a spec: the preset's switches (keywords of presets.compose) and its budget
+PLUS = dict(**presets.PLUS_SWITCHES, iterations=presets.PLUS_BUDGET["iterations_per_step"], lead_in=presets.PLUS_BUDGET["lead_in_steps"],
+            lead_in_profile=presets.PLUS_BUDGET["lead_in_profile"])
 #: the switches turned off one at a time on the default and on the hard scene
 PER_STEP_VARIANTS = (
     {"self_motion_filter": False, "variant": "self_motion_filter off"},
@@ -242,17 +244,15 @@ def _run_spec(spec: dict, steps: int, seeds: int) -> dict:
         c = spec.get("line_scale", 1.0)
         path = Line(start_offset=(-0.04 * c, -0.03 * c, -0.10), end_offset=(0.04 * c, 0.03 * c, -0.10))
     name = spec["controller"]
-    if name in ("baornn", "baornn_plus"):
-        cell = BAORNNCell(kin, rcm, rcm_weight=spec.get("rcm_weight", 0.0), pairs=spec.get("pairs", 1),
-                          adaptive_step=spec.get("adaptive_step", False), predictive=spec.get("predictive", False),
-                          self_motion_filter=spec.get("self_motion_filter", False), shaped_antennae=spec.get("shaped_antennae", False),
-                          limit_avoidance=spec.get("limit_avoidance", 0.0), seed=spec.get("seed", 0))
+    if name in ("baornn", "baornn_plus"):  # a spec's switches are presets.compose's keywords
+        switches = {key: spec[key] for key in presets.PAPER_SWITCHES if key in spec}
+        cell = presets.compose(kin, rcm, spec.get("rcm_weight", 0.0), **switches, seed=spec.get("seed", 0))
     elif name == "jmpi":
         cell = JacobianPseudoInverse(kin, rcm, damping=1e-6)
     else:
         cell = ExtendedJacobianRCM(kin, rcm, damping=1e-6)
     # a spec with a seed seeds the settling cell alike (else the settling cell keeps its own default seed)
-    settle_cell = BAORNNCell.for_settling(kin, rcm, seed=spec["seed"]) if "seed" in spec else None
+    settle_cell = presets.settling(kin, rcm, seed=spec["seed"]) if "seed" in spec else None
     net = UnrolledNetwork(cell, iterations_per_step=spec["iterations"], settle_cell=settle_cell)
     lead = spec.get("lead_in", 0)
     lead_in = path.lead_in(rcm, steps, lead, spec.get("lead_in_profile", "ramp")) if lead else None
@@ -339,6 +339,93 @@ def accuracy_table(steps, seeds, baornn_iterations, quick=False, tiny=False, plu
     return rows
 
 
+#: plant rows: (label, overrides). Every row runs `baornn` itself (the Hydra app's run(cfg), fused backend,
+#: one trial, seed 0, 1000 control steps unless the overrides say otherwise), errors measured on the
+#: simulated arm. "plant=kinematic" rows are the same controller on the ideal plant, for comparison.
+PLANT_CONTROLLERS = {
+    "baornn_plus": ["controller=baornn_plus"],
+    "baornn_plus P=16 K=5": ["controller=baornn_plus", "controller.pairs=16", "controller.iterations_per_step=5"],
+    "rcm_jacobian": ["controller=rcm_jacobian"],
+    "jmpi": ["controller=jmpi"],
+    "baornn (paper, Λ=2.5, K=30)": ["controller=baornn", "controller.rcm_weight=2.5", "controller.iterations_per_step=30"],
+}
+
+
+def _plant_specs(quick: bool, tiny: bool) -> list[tuple[str, str, list[str]]]:
+    """(controller label, case, overrides) of the plant rows."""
+    if tiny:
+        return [("rcm_jacobian", "closed loop", ["controller=rcm_jacobian", "plant=mujoco", "steps=20", "plant.hold_s=0.05", "plant.lead_in_s=0.05"])]
+    specs = []
+    paths = ("circle",) if quick else ("circle", "line")
+    names = ("baornn_plus", "rcm_jacobian") if quick else tuple(PLANT_CONTROLLERS)
+    for path in paths:
+        for name in names:
+            base = PLANT_CONTROLLERS[name] + [f"trajectory={path}"]
+            specs.append((name, "kinematic", base + ["plant=kinematic", "dt=0.01"]))
+            specs.append((name, "closed loop", base + ["plant=mujoco"]))
+            if name in ("baornn_plus", "rcm_jacobian"):
+                specs.append((name, "open-loop replay", base + ["plant=mujoco", "plant.feedback=none"]))
+                specs.append((name, "payload error 0.3 kg", base + ["plant=mujoco", "plant.payload_error=0.3"]))
+                specs.append((name, "payload error 0.3 kg, open loop", base + ["plant=mujoco", "plant.payload_error=0.3", "plant.feedback=none"]))
+    if quick:
+        return specs
+    for name in ("baornn_plus", "rcm_jacobian"):
+        base = PLANT_CONTROLLERS[name] + ["plant=mujoco"]
+        specs += [
+            (name, "dt=0.002 (94 mm/s)", base + ["dt=0.002"]),
+            (name, "dt=0.002 (94 mm/s), open loop", base + ["dt=0.002", "plant.feedback=none"]),
+            (name, "noise 1e-5 rad, latency 2", base + ["plant.sensor_noise=1e-5", "plant.latency_cycles=2"]),
+            (name, "feedback=rebase", base + ["plant.feedback=rebase"]),
+        ]
+    tick = PLANT_CONTROLLERS["baornn_plus P=16 K=5"] + ["plant=mujoco"]
+    specs += [
+        ("baornn_plus P=16 K=5", "feedback=rebase", tick + ["plant.feedback=rebase"]),
+        ("baornn_plus P=16 K=5", "1 kHz loop (dt=0.001, 10000 steps, 19 mm/s)", tick + ["dt=0.001", "steps=10000"]),
+        ("rcm_jacobian", "1 kHz loop (dt=0.001, 10000 steps, 19 mm/s)", PLANT_CONTROLLERS["rcm_jacobian"] + ["plant=mujoco", "dt=0.001", "steps=10000"]),
+    ]
+    return specs
+
+
+PLANT_KEYS = ("tracking_rms_mm", "tracking_max_mm", "rcm_rms_mm", "rcm_max_mm", "incision_violation_steps", "peak_torque_fraction",
+              "torque_saturated_physics_steps", "servo_lag_max_rad", "command_gap_max_mm", "real_time_factor", "wall_s")
+
+
+def plant_table(quick: bool = False, tiny: bool = False) -> list[dict]:
+    """The plant rows: each a `baornn` run through the app's run(cfg), on the plant its overrides name."""
+    import tempfile
+
+    from hydra import compose, initialize_config_dir
+
+    from baornn_torch.app import run
+    from baornn_torch.config import register_configs
+
+    register_configs()
+    rows = []
+    for name, case, overrides in _plant_specs(quick, tiny):
+        overrides = ["kinematics.backend=fused", "logging.tensorboard=false", "logging.figures=false", "logging.progress=false", *overrides]
+        with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
+            cfg = compose(config_name="config", overrides=overrides)
+        with tempfile.TemporaryDirectory() as out, warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                metrics = run(cfg, output_dir=out)
+            except BAORNNError as exc:
+                rows.append({"plant": cfg.plant.name, "controller": name, "case": case, "error": str(exc)})
+                print(f"plant {name} {case}: FAILED: {exc}", flush=True)
+                continue
+        row = {"plant": metrics["plant"], "controller": name, "case": case, "trajectory": cfg.trajectory.kind, "dt": cfg.dt,
+               "steps": int(cfg.steps), "feedback": metrics.get("feedback", ""), "payload_error": cfg.plant.payload_error,
+               "sensor_noise": cfg.plant.sensor_noise, "latency_cycles": cfg.plant.latency_cycles, "pairs": int(cfg.controller.pairs),
+               "iterations_per_step": int(cfg.controller.iterations_per_step), "overrides": overrides,
+               "time": dt.datetime.now().isoformat(timespec="seconds"), **{k: metrics.get(k) for k in PLANT_KEYS}}
+        rows.append(row)
+        rtf = row["real_time_factor"]
+        print(f"plant {name:28s} {case:44s} {row['trajectory']:6s}: track rms {row['tracking_rms_mm']:.4f} max {row['tracking_max_mm']:.4f} | "
+              f"rcm max {row['rcm_max_mm']:.4f} mm | torque {row['peak_torque_fraction'] or 0:.2f} | rtf {rtf if rtf is None else round(rtf, 2)}",
+              flush=True)
+    return rows
+
+
 def markdown(result: dict) -> str:
     m = result["machine"]
     out = [f"# baornn_torch benchmark, {result['date']}", "", f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, quick={result['quick']}", ""]
@@ -358,6 +445,18 @@ def markdown(result: dict) -> str:
         for r in result["seed_study"]:
             out.append(f"| {r['scene']} | {r['trajectory']} | {r['pairs']} | {r['iterations_per_step']} | {r['cell_seed']} | "
                        f"{r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_max_mm']:.4f} |")
+    if result.get("plant"):
+        out += ["", "## Physics in the loop (MuJoCo plant; errors of the simulated arm, mm)", "",
+                "| controller | case | path | dt | tracking RMS | tracking max | RCM RMS | RCM max | peak torque / limit | saturated steps | servo lag max rad | real-time factor |",
+                "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in result["plant"]:
+            if "error" in r:
+                out.append(f"| {r['controller']} | {r['case']} | failed: {r['error']} |")
+                continue
+            number = lambda v, f: "–" if v is None else format(v, f)  # noqa: E731
+            out.append(f"| {r['controller']} | {r['case']} | {r['trajectory']} | {r['dt']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | "
+                       f"{r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {number(r['peak_torque_fraction'], '.3f')} | "
+                       f"{number(r['torque_saturated_physics_steps'], 'd')} | {number(r['servo_lag_max_rad'], '.2e')} | {number(r['real_time_factor'], '.2f')} |")
     out += ["", "## Speed of one BAORNN iteration (paper mode)", "", "| backend | compiled | rng | dtype | batch | µs/iteration | trial-iterations/s | FK µs | FK compiled | overhead |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["speed"]:
         out.append(f"| {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['dtype']} | {r['batch']} | {r['us_per_iteration']:.1f} | {r['trial_iterations_per_s']:.3g} | {r['fk_us']:.1f} | {r.get('fk_compiled', False)} | {r['overhead_ratio']:.2f} |")
@@ -373,7 +472,7 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="smaller sizes: under 3 minutes")
     parser.add_argument("--tiny", action="store_true", help="minimal sizes, for the test suite")
     parser.add_argument("--out", type=Path, default=None, help="write every figure as JSON here")
-    parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick", "seeds"])
+    parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick", "seeds", "plant"])
     args = parser.parse_args(argv)
     os.chdir(ROOT)
     if args.tiny:
@@ -392,6 +491,8 @@ def main(argv=None) -> int:
     if "accuracy" not in args.skip:
         result["accuracy"] = accuracy_table(sizes["steps"], sizes["seeds"], sizes["ks"], quick=args.quick, tiny=args.tiny,
                                             plus_seeds=sizes.get("plus_seeds"))
+    if "plant" not in args.skip:
+        result["plant"] = plant_table(quick=args.quick, tiny=args.tiny)
     if not (args.quick or args.tiny) and "seeds" not in args.skip:
         result["seed_study"] = seed_study()
     result["wall_s"] = time.perf_counter() - started

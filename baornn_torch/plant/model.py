@@ -1,0 +1,175 @@
+"""The MuJoCo model of the arm, its tool and the incision, built from the robot's URDF (or a user's MJCF).
+
+MuJoCo imports the URDF; :class:`mujoco.MjSpec` then adds what the kinematic model keeps apart: the tool
+as a rigid body at the flange (a thin rod of ``tool_mass`` kg along the tool axis, with a site at its
+tip), a marker disc at the incision, and visual capsules along the links for rendering (no collisions:
+the task has no contact). The physics uses the file's own ``<inertial>`` elements; a link that moves
+without one is refused with the link's name, since MuJoCo would otherwise invent a mass from geometry.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ModelError, require
+from ..kinematics import resolve_path
+
+TOOL_BODY, TOOL_TIP, INCISION = "baornn_tool", "baornn_tool_tip", "baornn_incision"
+TOOL_RADIUS = 0.004  # m, the shaft's radius (inertia about its axis and the drawn capsule)
+
+
+@dataclass
+class ArmModel:
+    """A compiled MuJoCo model and where the project's joints and points live in it."""
+
+    model: object  # mujoco.MjModel
+    qpos: np.ndarray  # (m,) qpos address of each of the project's joints, in the kinematics' order
+    dofs: np.ndarray  # (m,) dof address of each
+    tip_site: int  # site id of the tool tip
+    flange_site: int  # site id of the flange (where the tool starts)
+    joint_names: list[str]  # the model's names of the mapped joints
+
+
+def _urdf_links_without_inertia(path: Path) -> list[str]:
+    """Links of a URDF that a movable joint moves but that carry no <inertial> (or no positive mass)."""
+    root = ET.parse(path).getroot()
+    links = {link.get("name"): link for link in root.iter("link")}
+    moved = {joint.find("child").get("link") for joint in root.iter("joint") if joint.get("type") in ("revolute", "continuous", "prismatic")}
+    missing = []
+    for name in moved:
+        inertial = links.get(name).find("inertial") if name in links else None
+        mass = inertial.find("mass") if inertial is not None else None
+        if mass is None or not float(mass.get("value", 0)) > 0:
+            missing.append(name)
+    return sorted(missing)
+
+
+def _load_spec(given):
+    import mujoco
+
+    path = resolve_path(given)
+    require(path.is_file(), ModelError, f"plant model not found: {str(given)!r} (looked at {path})")
+    is_urdf = path.suffix.lower() == ".urdf"
+    if is_urdf:
+        try:
+            missing = _urdf_links_without_inertia(path)
+        except ET.ParseError as exc:
+            raise ModelError(f"malformed plant model {str(path)!r}: {exc}") from None
+        require(not missing, ModelError,
+                f"plant model {path.name} has no <inertial> (mass and inertia) for moving link(s) {', '.join(missing)}: "
+                "physics needs them; add them to the URDF or give plant.model=<an MJCF or URDF with inertials>")
+    try:
+        spec = mujoco.MjSpec.from_file(str(path))
+    except Exception as exc:  # MuJoCo raises ValueError with its parser's message
+        raise ModelError(f"malformed plant model {str(path)!r}: {str(exc).strip().splitlines()[0]}") from None
+    if is_urdf:
+        spec.compiler.fusestatic = False  # keep the end link (a fixed joint's child) as a body to attach the tool to
+        spec.compiler.discardvisual = False
+    return spec
+
+
+def _map_joints(spec, names: list[str]) -> list[str]:
+    """The model's hinge joints for the kinematics' joints: by name where every name is found, else by order."""
+    import mujoco
+
+    hinges = [j.name for j in spec.joints if j.type == mujoco.mjtJoint.mjJNT_HINGE]
+    if all(name in hinges for name in names):
+        return list(names)
+    require(len(hinges) == len(names), ModelError,
+            f"plant model has {len(hinges)} hinge joint(s) ({', '.join(hinges)}), the robot has {len(names)} "
+            f"({', '.join(names)}); joints are mapped by name, or by order when the counts agree")
+    return hinges
+
+
+def _end_frame(spec, end_frame: str, joint_names: list[str]):
+    """The body the tool is attached to and the flange's pose in it (pos, quat), from a body or site name."""
+    for body in spec.bodies:
+        if body.name == end_frame:
+            return body, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
+    for site in spec.sites:
+        if site.name == end_frame:
+            return site.parent, np.array(site.pos, dtype=float), np.array(site.quat, dtype=float)
+    names = [b.name for b in spec.bodies if b.name] + [s.name for s in spec.sites if s.name]
+    raise ModelError(f"plant.end_frame {end_frame!r} is neither a body nor a site of the plant model; it has: {', '.join(names)}")
+
+
+def _quat_matrix(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def build_arm_model(path, joint_names: list[str], end_frame: str, tool_length: float, tool_axis, tool_mass: float,
+                    rcm_point, incision_radius: float, timestep: float, link_radius: float = 0.03) -> ArmModel:
+    """Compile the plant: the model at ``path`` plus the tool (``tool_mass`` kg) and the incision marker.
+
+    Args:
+        path: the robot's URDF (with inertials) or an MJCF file.
+        joint_names: the kinematics' joint names, in order (mapped by name, else by order).
+        end_frame: body or site of the model where the flange (the tool's start) is.
+        tool_length, tool_axis: the tool beyond the flange, as the kinematics have it (axis in the flange frame).
+        rcm_point, incision_radius: where to draw the incision disc (horizontal, radius r).
+        timestep: the physics step [s].
+    """
+    import mujoco
+
+    require(math.isfinite(tool_mass) and tool_mass > 0, ModelError, f"plant.tool_mass must be > 0 kg, got {tool_mass!r}")
+    spec = _load_spec(path)
+    mapped = _map_joints(spec, list(joint_names))
+    spec.option.timestep = float(timestep)
+    body, flange_pos, flange_quat = _end_frame(spec, end_frame, mapped)
+    rot = _quat_matrix(flange_quat)
+    axis = rot @ (np.asarray(tool_axis, dtype=float) / np.linalg.norm(tool_axis))
+    # the tool: a rod from the flange along its axis; inertia about its centre, m L²/12 across, m r²/2 along
+    centre = flange_pos + axis * tool_length / 2
+    across = tool_mass * tool_length**2 / 12
+    inertia = across * (np.eye(3) - np.outer(axis, axis)) + tool_mass * TOOL_RADIUS**2 / 2 * np.outer(axis, axis)
+    tool = body.add_body(name=TOOL_BODY, pos=centre.tolist())
+    tool.explicitinertial = True
+    tool.mass = tool_mass
+    tool.fullinertia = [inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]]
+    half = axis * tool_length / 2
+    tool.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[*(-half), *half], size=[TOOL_RADIUS, 0, 0],
+                  contype=0, conaffinity=0, rgba=[0.85, 0.85, 0.9, 1], mass=0)
+    tool.add_site(name=TOOL_TIP, pos=half.tolist(), size=[0.002, 0, 0])
+    body.add_site(name="baornn_flange", pos=flange_pos.tolist(), size=[0.002, 0, 0])
+    disc = spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, name=INCISION, pos=list(map(float, rcm_point)),
+                                   size=[incision_radius, 0.0005, 0], contype=0, conaffinity=0, rgba=[0.2, 0.4, 1.0, 0.6])
+    disc.mass = 0
+    # for the pictures only: a light and a ground plate (no collision, no mass)
+    spec.worldbody.add_light(pos=[0.3, -0.6, 2.5], dir=[0, 0.2, -1], diffuse=[0.8, 0.8, 0.8])
+    ground = spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1.5, 1.5, 0.01], contype=0, conaffinity=0,
+                                     rgba=[0.82, 0.84, 0.86, 1])
+    ground.mass = 0
+    _add_link_capsules(spec, link_radius)
+    try:
+        model = spec.compile()
+    except Exception as exc:
+        raise ModelError(f"plant model {Path(path).name} does not compile in MuJoCo: {str(exc).strip().splitlines()[0]}") from None
+    qpos = np.array([model.jnt_qposadr[model.joint(name).id] for name in mapped])
+    dofs = np.array([model.jnt_dofadr[model.joint(name).id] for name in mapped])
+    return ArmModel(model, qpos, dofs, model.site(TOOL_TIP).id, model.site("baornn_flange").id, mapped)
+
+
+def _add_link_capsules(spec, radius: float) -> None:
+    """Visual capsules from each body's origin to each child's (the arm as drawn; no collision, no mass)."""
+    import mujoco
+
+    for body in spec.bodies:
+        if body.name in ("world", TOOL_BODY) or body.parent is None:
+            continue
+        for child in body.bodies:
+            if child.name == TOOL_BODY:
+                continue
+            end = np.array(child.pos, dtype=float)
+            if np.linalg.norm(end) < 1e-6:
+                continue
+            geom = body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[0, 0, 0, *end], size=[radius, 0, 0],
+                                 contype=0, conaffinity=0, rgba=[1.0, 0.42, 0.04, 1.0])
+            geom.mass = 0

@@ -1,0 +1,163 @@
+"""A MuJoCo physics plant: the arm and tool under a joint position servo, torque limits, encoder noise
+and latency.
+
+The servo models KUKA's FRI joint position mode as the public Drake iiwa simulation does: inside the
+robot, inverse dynamics of the robot's own model plus PID, commanded once per control period ``dt`` and
+interpolated between commands; the physics steps at ``timestep``. Per physics step, with q_d and v_d the
+interpolated command (linear between the last two commands; v_d their difference over ``dt``, the
+velocity feed-forward) and a = kp (q_d − q) + kd (v_d − q̇) + ki ∫(q_d − q):
+
+    τ = clip(M̂(q) a + ĉ(q, q̇), ±τ_max)
+
+where M̂ and ĉ (Coriolis and gravity) come from the *servo's* model, which may differ from the simulated
+arm's (``payload_error`` kg of tool the servo does not know). Torques beyond τ_max saturate and are
+counted. Encoders add N(0, σ²) per joint (``sensor_noise``); a command takes effect ``latency_cycles``
+whole control periods after the measurement it was computed from.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+import torch
+
+from ..errors import ConfigError, require
+from . import Plant
+from .model import ArmModel
+
+#: the iiwa 14 R820's joint torque limits [N m] and the Drake iiwa simulation's position gains [1/s²]
+IIWA14_TORQUE_LIMITS = (320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0)
+IIWA14_POSITION_GAINS = (2000.0, 1500.0, 1500.0, 1500.0, 1500.0, 500.0, 500.0)
+
+
+def _gains(name: str, values, m: int) -> np.ndarray:
+    array = np.asarray(values, dtype=float)
+    require(array.shape == (m,) and bool(np.all(np.isfinite(array))) and bool(np.all(array >= 0)), ConfigError,
+            f"plant.{name} must be {m} finite numbers >= 0 (one per joint), got {list(np.atleast_1d(array))}")
+    return array
+
+
+class MuJoCoPlant(Plant):
+    """B simulated arms (one ``MjData`` each) under the servo described in the module docstring.
+
+    Args:
+        arm: the simulated arm (:func:`~baornn_torch.plant.model.build_arm_model`).
+        servo_arm: the servo's model of the arm (the same, or without the payload error).
+        dt: control period [s], a whole multiple of the model's timestep.
+        kp, kd, ki: per-joint servo gains (kd default 2√kp, ki default 0).
+        torque_limit: per-joint |τ| limit [N m].
+        sensor_noise: σ of the encoder noise [rad], ≥ 0.
+        latency_cycles: whole control periods between a measurement and its command taking effect, ≥ 0.
+        seed: seed of the encoder noise.
+    """
+
+    name = "mujoco"
+
+    def __init__(self, arm: ArmModel, servo_arm: ArmModel, dt: float, kp, kd=None, ki=None, torque_limit=IIWA14_TORQUE_LIMITS,
+                 sensor_noise: float = 0.0, latency_cycles: int = 0, seed: int = 0, dtype=torch.float64, device="cpu") -> None:
+        import mujoco
+
+        self._mj = mujoco
+        m = len(arm.qpos)
+        timestep = float(arm.model.opt.timestep)
+        require(dt is not None and math.isfinite(dt) and dt > 0, ConfigError, f"plant=mujoco needs a control period dt > 0 s, got {dt!r}")
+        substeps = dt / timestep
+        require(abs(substeps - round(substeps)) < 1e-9 * max(1.0, substeps) and round(substeps) >= 1, ConfigError,
+                f"dt={dt!r} s must be a whole multiple of plant.timestep={timestep!r} s")
+        require(math.isfinite(sensor_noise) and sensor_noise >= 0, ConfigError, f"plant.sensor_noise must be >= 0 rad, got {sensor_noise!r}")
+        require(int(latency_cycles) == latency_cycles and latency_cycles >= 0, ConfigError,
+                f"plant.latency_cycles must be a whole number >= 0, got {latency_cycles!r}")
+        self.arm, self.servo_arm = arm, servo_arm
+        self.dt, self.substeps = float(dt), int(round(substeps))
+        self.kp = _gains("kp", kp, m)
+        require(bool(np.all(self.kp > 0)), ConfigError, f"plant.kp must be > 0 per joint, got {list(self.kp)}")
+        self.kd = 2 * np.sqrt(self.kp) if kd is None else _gains("kd", kd, m)
+        self.ki = np.zeros(m) if ki is None else _gains("ki", ki, m)
+        self.torque_limit = _gains("torque_limit", torque_limit, m)
+        require(bool(np.all(self.torque_limit > 0)), ConfigError, f"plant.torque_limit must be > 0 N m, got {list(self.torque_limit)}")
+        self.sensor_noise, self.lookahead = float(sensor_noise), int(latency_cycles)
+        self._rng = np.random.default_rng(seed)
+        self._dtype, self._device = dtype, device
+        self.torque_limit_tensor = torch.as_tensor(self.torque_limit, dtype=dtype, device=device)
+        self._data: list = []
+        self._servo: list = []
+        self.torque_saturated_steps = 0  # physics steps (summed over trials) with any joint at its limit
+        self.simulated_s = 0.0
+        self.wall_s = 0.0
+
+    # -- the interface ---------------------------------------------------------------------------
+    def reset(self, theta: torch.Tensor) -> None:
+        mj = self._mj
+        q = theta.detach().cpu().numpy().astype(float)
+        self._data = [mj.MjData(self.arm.model) for _ in q]
+        self._servo = [mj.MjData(self.servo_arm.model) for _ in q]
+        for data, pose in zip(self._data, q, strict=True):
+            data.qpos[self.arm.qpos] = pose
+            mj.mj_forward(self.arm.model, data)
+        self._previous = q.copy()  # the command the interpolation starts from
+        self._queue = deque([q.copy() for _ in range(self.lookahead + 1)], maxlen=self.lookahead + 1)
+        self._integral = np.zeros_like(q)
+
+    def joints(self) -> np.ndarray:
+        """The arms' true joints (B, m) now."""
+        return np.stack([data.qpos[self.arm.qpos] for data in self._data])
+
+    def measure(self) -> torch.Tensor:
+        q = self.joints()
+        if self.sensor_noise > 0:
+            q = q + self._rng.normal(0.0, self.sensor_noise, size=q.shape)
+        return torch.as_tensor(q, dtype=self._dtype, device=self._device)
+
+    def command(self, theta: torch.Tensor) -> None:
+        self._queue.append(theta.detach().cpu().numpy().astype(float))
+
+    def advance(self) -> dict[str, torch.Tensor]:
+        import time
+
+        mj, arm, servo = self._mj, self.arm, self.servo_arm
+        started = time.perf_counter()
+        target = self._queue[0]  # the command sent `latency_cycles` periods ago takes effect now
+        start = self._previous
+        velocity = (target - start) / self.dt  # the servo's velocity feed-forward
+        peak = np.zeros_like(target)
+        lag = np.zeros_like(target)
+        h = float(arm.model.opt.timestep)
+        for b, (data, model_data) in enumerate(zip(self._data, self._servo, strict=True)):
+            for s in range(self.substeps):
+                q, v = data.qpos[arm.qpos], data.qvel[arm.dofs]
+                desired = start[b] + (target[b] - start[b]) * (s / self.substeps)  # the command at this instant
+                error = desired - q
+                self._integral[b] += error * h
+                acceleration = self.kp * error + self.kd * (velocity[b] - v) + self.ki * self._integral[b]
+                # inverse dynamics of the servo's own model of the arm: M̂(q) a + ĉ(q, q̇)
+                model_data.qpos[servo.qpos], model_data.qvel[servo.dofs] = q, v
+                model_data.qacc[:] = 0.0
+                model_data.qacc[servo.dofs] = acceleration
+                mj.mj_inverse(servo.model, model_data)
+                torque = model_data.qfrc_inverse[servo.dofs]
+                saturated = np.abs(torque) > self.torque_limit
+                if saturated.any():
+                    self.torque_saturated_steps += 1
+                    torque = np.clip(torque, -self.torque_limit, self.torque_limit)
+                data.qfrc_applied[:] = 0.0
+                data.qfrc_applied[arm.dofs] = torque
+                np.maximum(peak[b], np.abs(torque), out=peak[b])
+                np.maximum(lag[b], np.abs(error), out=lag[b])
+                mj.mj_step(arm.model, data)
+        self._previous = target
+        self.simulated_s += self.dt
+        self.wall_s += time.perf_counter() - started
+        as_tensor = lambda a: torch.as_tensor(a, dtype=self._dtype, device=self._device)  # noqa: E731
+        return {"theta": as_tensor(self.joints()), "torque": as_tensor(peak), "servo_lag": as_tensor(lag)}
+
+    def summary(self) -> dict:
+        return {"torque_saturated_physics_steps": int(self.torque_saturated_steps), "physics_timestep_s": float(self.arm.model.opt.timestep),
+                "substeps_per_control_step": self.substeps}
+
+    def tool_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """Flange and tip (B, 3) of the simulated arms, from MuJoCo's own kinematics."""
+        flange = np.stack([data.site_xpos[self.arm.flange_site] for data in self._data])
+        tip = np.stack([data.site_xpos[self.arm.tip_site] for data in self._data])
+        return flange, tip

@@ -1,0 +1,19 @@
+# @package _global_
+# Physics in the loop: MuJoCo model of the arm (the robot URDF's inertials) and a 0.2 kg tool, under a
+# joint position servo modelled on KUKA's FRI position mode (inverse dynamics + PID, as the public Drake
+# iiwa simulation does), 1 ms physics, commanded every dt and interpolated; iiwa 14 R820 torque limits.
+dt: 0.01
+plant:
+  name: mujoco
+  timestep: 0.001
+  tool_mass: 0.2
+  payload_error: 0.0
+  kp: [2000.0, 1500.0, 1500.0, 1500.0, 1500.0, 500.0, 500.0]
+  torque_limit: [320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0]
+  sensor_noise: 0.0
+  latency_cycles: 0
+  feedback: compensate
+  compensation_tau: 0.015
+  compensation_window_s: 0.2
+  hold_s: 1.0
+  lead_in_s: 1.0
