@@ -15,7 +15,9 @@ def test_bench_tiny_writes_every_table(tmp_path):
                           capture_output=True, text=True, timeout=600, env=env)
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())
-    assert {"machine", "date", "accuracy", "speed", "tick"} <= set(data)
+    assert {"machine", "date", "accuracy", "speed", "tick", "plant"} <= set(data)
+    plant_keys = {"plant", "controller", "case", "dt", "tracking_rms_mm", "rcm_max_mm", "peak_torque_fraction", "real_time_factor", "time"}
+    assert data["plant"] and all(plant_keys <= set(r) for r in data["plant"]) and data["plant"][0]["plant"] == "mujoco"
     assert {"cpu", "cores", "torch"} <= set(data["machine"])
     acc_keys = {"controller", "trajectory", "rcm_weight", "iterations_per_step", "seeds", "tracking_rms_mm",
                 "tracking_max_mm", "rcm_rms_mm", "rcm_max_mm", "us_per_step"}

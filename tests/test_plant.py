@@ -205,3 +205,21 @@ def test_cli_refuses_bad_plant_input_with_one_line(tmp_path):
     assert proc.returncode == 2
     lines = [line for line in proc.stderr.splitlines() if line.startswith("baornn: error:")]
     assert lines == ["baornn: error: plant.latency_cycles must be a whole number >= 0, got -2"]
+
+
+def test_a_seed_reproduces_a_noisy_closed_loop_run_exactly(iiwa_fused):
+    circle, rcm = Circle(), f64(*RCM_POINT)
+
+    def run(noise_seed):
+        plant = make_plant("mujoco", kinematics=iiwa_fused, urdf="urdf/iiwa14.urdf", end_frame="iiwa_link_ee", rcm_point=RCM_POINT,
+                           incision_radius=0.005, dt=0.01, sensor_noise=1e-5, latency_cycles=1, seed=noise_seed)
+        net = UnrolledNetwork(baornn_plus(iiwa_fused, rcm, pairs=8, seed=1), iterations_per_step=3, plant=plant,
+                              compensation=ServoCompensation.for_period(0.01, 0.015, 0.2, latency_cycles=1), hold_steps=20)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return net(f64(*READY)[None], circle.reference(rcm, 300), circle.start(rcm), lead_in=circle.lead_in(rcm, 300, 100))
+
+    a, b, c = run(5), run(5), run(6)
+    assert torch.equal(a.plant["measured"], b.plant["measured"]) and torch.equal(a.theta, b.theta)
+    assert not torch.equal(a.plant["measured"], c.plant["measured"])
+    assert a.d_perp.max() < 0.005  # the tool stays inside the 5 mm incision

@@ -44,8 +44,8 @@ def _camera(rcm_point):
     import mujoco
 
     camera = mujoco.MjvCamera()
-    camera.lookat[:] = [0.5 * float(rcm_point[0]), 0.5 * float(rcm_point[1]), 0.55]
-    camera.distance, camera.azimuth, camera.elevation = 1.9, 140.0, -18.0
+    camera.lookat[:] = [0.6 * float(rcm_point[0]), 0.6 * float(rcm_point[1]), 0.5]
+    camera.distance, camera.azimuth, camera.elevation = 1.45, 125.0, -15.0
     return camera
 
 
