@@ -133,7 +133,7 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     safety = SafetyMonitor(scene.incision_radius, cfg.safety.on_violation, cfg.safety.limit_margin, cfg.safety.lost_tracking)
     plant_cfg = cfg.plant
     plant = make_plant(
-        plant_cfg.name, kinematics=kinematics, urdf=cfg.robot.urdf, end_frame=plant_cfg.end_frame or cfg.robot.end_link or kinematics.chain._serial_frames[-1].name,
+        plant_cfg.name, kinematics=kinematics, urdf=cfg.robot.urdf, end_frame=plant_cfg.end_frame or kinematics.end_link,
         rcm_point=rcm_point, incision_radius=scene.incision_radius, dt=cfg.dt, model=plant_cfg.model, timestep=plant_cfg.timestep,
         tool_mass=plant_cfg.tool_mass, payload_error=plant_cfg.payload_error, kp=plant_cfg.kp, kd=plant_cfg.kd, ki=plant_cfg.ki,
         torque_limit=plant_cfg.torque_limit, sensor_noise=plant_cfg.sensor_noise, latency_cycles=plant_cfg.latency_cycles,

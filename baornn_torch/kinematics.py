@@ -58,6 +58,14 @@ def load_serial_chain(urdf: str | Path, end_link: str | None = None) -> pk.Seria
     require(path.is_file(), ModelError, f"URDF file not found: {str(urdf)!r} (looked at {path})")
     text = path.read_bytes()
     try:
+        import xml.etree.ElementTree as ET
+
+        joints = ET.fromstring(text).findall("joint")
+    except ET.ParseError as exc:
+        raise ModelError(f"malformed URDF {str(path)!r}: {exc}") from None
+    # pk cannot find a root link without joints (it fails with an internal UnboundLocalError)
+    require(joints, ModelError, f"URDF {path.name} has no <joint>: a serial chain needs at least one movable joint")
+    try:
         tree = pk.build_chain_from_urdf(text)
     except Exception as exc:  # pk raises assorted XML/parse errors; turn them into one clear line
         raise ModelError(f"malformed URDF {str(path)!r}: {type(exc).__name__}: {exc}") from None
@@ -220,6 +228,11 @@ class Kinematics(nn.Module):
         # flange and tip offsets from the last joint frame, as sparse (column, value) terms
         tip_offset = pending[:3, 3] + pending[:3, :3] @ (self.tool_offset.to(torch.float64))
         self._structured_end = (_sparse(pending[:3, 3]), _sparse(tip_offset))
+
+    @property
+    def end_link(self) -> str:
+        """The URDF link the chain ends at: the flange, where the tool starts."""
+        return self._chain._serial_frames[-1].name
 
     @property
     def n_joints(self) -> int:

@@ -462,7 +462,7 @@ class UnrolledNetwork(nn.Module):
             for name, value in (("commanded", sent), ("measured", measured), ("torque", out["torque"]), ("servo_lag", out["servo_lag"])):
                 recorder.buffers[name][k] = value
             readings = {
-                "torque_fraction": (out["torque"] / plant.torque_limit_tensor).amax(-1),
+                "torque_fraction": out["torque_fraction"],
                 "servo_lag_rad": out["servo_lag"].amax(-1),
                 "command_gap_mm": torch.linalg.vector_norm(kin.tool_points(sent)[1] - tip, dim=-1) * 1e3,
             }

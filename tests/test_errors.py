@@ -33,7 +33,15 @@ def bad_urdf(tmp):
     return path
 
 
+def jointless_urdf(tmp):
+    path = tmp / "jointless.urdf"
+    path.write_text("<robot name='x'><link name='a'/><link name='b'/></robot>")
+    return path
+
+
 CASES = [
+    ("URDF without joints", lambda t: build_kinematics(jointless_urdf(t)), ModelError,
+     "URDF jointless.urdf has no <joint>: a serial chain needs at least one movable joint"),
     ("missing URDF", lambda t: build_kinematics(t / "none.urdf"), ModelError, "URDF file not found: .*none.urdf"),
     ("malformed URDF", lambda t: build_kinematics(bad_urdf(t)), ModelError, "malformed URDF"),
     ("end link not in chain", lambda t: build_kinematics("urdf/iiwa14.urdf", end_link="tool0"), ModelError,

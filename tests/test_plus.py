@@ -247,9 +247,9 @@ def test_adaptive_rcm_weight_rule():
     d_perp = f64(0.004, 0.002, 0.0001)  # near the edge (> 2.5 mm), in between, well inside (< 1.25 mm)
     new = rule.update(weight, d_perp)
     torch.testing.assert_close(new, f64(1.25, 1.0, 0.97))
-    for _ in range(20):
+    for _ in range(30):  # 1.25^30 > 10 and 0.97^30 < 0.5: both clamps are reached
         new = rule.update(new, d_perp)
-    assert new[0] == 10.0 and new[2] >= 0.5  # bounded both ways
+    assert new[0] == 10.0 and new[1] == 1.0 and new[2] == 0.5  # bounded both ways; unchanged in between
 
 
 def test_baornn_plus_resumes_from_a_checkpoint_bit_identically(iiwa_fused, tmp_path):
@@ -282,3 +282,16 @@ def test_baornn_plus_resumes_from_a_checkpoint_bit_identically(iiwa_fused, tmp_p
     load_checkpoint(tmp_path / "checkpoint.pt", resumed, cell)
     second.run_steps(resumed.state, resumed, resumed.steps_done, steps)
     assert torch.equal(resumed.buffers["theta"], full.buffers["theta"])
+
+
+@pytest.mark.slow
+def test_baornn_plus_keeps_its_accuracy_on_a_short_circle(iiwa_fused):
+    """A regression bound, well inside BAORNN+'s targets (0.02 mm tracking max, 0.01 mm RCM max): a change
+    that keeps Theorem 1 but loses accuracy fails here. Measured at P=16 K=5, 1000 steps, 2 trials (seed 0):
+    0.0019 mm tracking max and 0.0010 mm RCM max."""
+    from baornn_torch.presets import baornn_plus
+
+    circle, steps = Circle(), 1000
+    net = UnrolledNetwork(baornn_plus(iiwa_fused, RCM, pairs=16, seed=0), iterations_per_step=5)
+    out = net(f64(*READY).repeat(2, 1), circle.reference(RCM, steps), circle.start(RCM), lead_in=circle.lead_in(RCM, steps, 50))
+    assert out.tracking_error.max() < 0.01e-3 and out.d_perp.max() < 0.005e-3

@@ -43,8 +43,9 @@ class Plant:
         raise NotImplementedError
 
     def advance(self) -> dict[str, torch.Tensor]:
-        """Run one control period → what it recorded: at least ``theta`` (B, m), the arm's true joints
-        at its end; a physics plant adds ``torque`` (B, m), the peak |τ| over the period."""
+        """Run one control period → what it recorded: ``theta`` (B, m), the arm's true joints at its end;
+        ``torque`` (B, m), the peak |τ| over the period [N m]; ``torque_fraction`` (B,), its largest
+        share of a joint's limit; ``servo_lag`` (B, m), the servo's peak |q_d − q| [rad]."""
         raise NotImplementedError
 
     def summary(self) -> dict:

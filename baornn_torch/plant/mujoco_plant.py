@@ -80,7 +80,6 @@ class MuJoCoPlant(Plant):
         self.sensor_noise, self.lookahead = float(sensor_noise), int(latency_cycles)
         self._rng = np.random.default_rng(seed)
         self._dtype, self._device = dtype, device
-        self.torque_limit_tensor = torch.as_tensor(self.torque_limit, dtype=dtype, device=device)
         self._data: list = []
         self._servo: list = []
         self.torque_saturated_steps = 0  # physics steps (summed over trials) with any joint at its limit
@@ -150,14 +149,10 @@ class MuJoCoPlant(Plant):
         self.simulated_s += self.dt
         self.wall_s += time.perf_counter() - started
         as_tensor = lambda a: torch.as_tensor(a, dtype=self._dtype, device=self._device)  # noqa: E731
-        return {"theta": as_tensor(self.joints()), "torque": as_tensor(peak), "servo_lag": as_tensor(lag)}
+        return {"theta": as_tensor(self.joints()), "torque": as_tensor(peak), "servo_lag": as_tensor(lag),
+                "torque_fraction": as_tensor((peak / self.torque_limit).max(-1))}
 
     def summary(self) -> dict:
         return {"torque_saturated_physics_steps": int(self.torque_saturated_steps), "physics_timestep_s": float(self.arm.model.opt.timestep),
                 "substeps_per_control_step": self.substeps}
 
-    def tool_points(self) -> tuple[np.ndarray, np.ndarray]:
-        """Flange and tip (B, 3) of the simulated arms, from MuJoCo's own kinematics."""
-        flange = np.stack([data.site_xpos[self.arm.flange_site] for data in self._data])
-        tip = np.stack([data.site_xpos[self.arm.tip_site] for data in self._data])
-        return flange, tip
