@@ -15,10 +15,14 @@ the test suite). The JSON has four parts, a stable format read by people's own t
   the same process, interleaved with the cell; for a compiled cell (whose random draws, rng
   "counter", are inside its graph) that FK pass is compiled too (fk_compiled), so the ratio compares
   like with like.
-* ``tick``: rows {cell, backend, compiled, iterations, pairs, p50_us, p99_us, ticks, rng}: one control
-  tick (one arm, batch 1) on one thread; compiled ticks draw inside their graph. ``cell`` "baornn":
-  K iterations of the paper's cell with P pairs; "baornn_plus": the whole BAORNN+ tick, its per-step
-  layer (curvature probe, shaped antennae, filtered prediction) and K iterations.
+* ``tick``: rows {cell, backend, compiled, iterations, pairs, p50_us, p99_us, p99_median_us, rounds, ticks,
+  rng, time}: one control tick (one arm, batch 1) on one thread; compiled ticks draw inside their graph.
+  The configurations run interleaved in rounds (A, B, C, A, B, C, ...): p50_us is the median of the
+  rounds' p50, p99_us the worst round's p99, ``rounds`` each round's figures and time. ``cell``
+  "baornn": K iterations of the paper's cell with P pairs; "baornn_plus": the whole BAORNN+ tick, its
+  per-step layer (curvature probe, shaped antennae, filtered prediction) and K iterations;
+  "pinocchio_rcm_jacobian": the speed peer, ``rcm_jacobian``'s extended-Jacobian tick written on
+  Pinocchio's FK and frame Jacobians (numpy, one thread), also an ``accuracy`` row per path.
 * ``plant``: rows {plant, controller, case, trajectory, dt, steps, feedback, payload_error, sensor_noise,
   latency_cycles, pairs, iterations_per_step, overrides, time, tracking_rms_mm, tracking_max_mm, rcm_rms_mm,
   rcm_max_mm, incision_violation_steps, peak_torque_fraction, torque_saturated_physics_steps,
@@ -134,49 +138,177 @@ def speed_table(backends, dtypes, batches, repeats, compiled_batches) -> list[di
     return rows
 
 
-def tick_table(backends, pairs_list, ticks, iterations=5, compiled_options=(False, True), extra=()) -> list[dict]:
-    """Tick latency rows; ``extra`` adds (pairs, iterations) budgets of the whole BAORNN+ tick (its
-    per-step layer, curvature probe and prediction, included), run compiled on the fused backend."""
-    rows = _tick_rows(backends, pairs_list, ticks, iterations, compiled_options)
-    for pairs, k in extra:
-        rows += _tick_rows(("fused",), (pairs,), ticks, k, (True,), plus=True)
-    return rows
-
-
-def _tick_rows(backends, pairs_list, ticks, iterations, compiled_options, plus=False) -> list[dict]:
-    rows = []
+def tick_table(backends, pairs_list, ticks, iterations=5, compiled_options=(False, True), extra=(), rounds=3) -> list[dict]:
+    """Tick latency rows, interleaved: every configuration is built (and compiled) first, then each round
+    runs ``ticks`` ticks of each in turn (A, B, C, A, B, C, ...), so the shared machine treats them alike.
+    A row reports the median over rounds of each round's p50 and the *worst* round's p99, with every
+    round's figures. ``extra`` adds (pairs, iterations) budgets of the whole BAORNN+ tick (its per-step
+    layer included), compiled on the fused backend. The Pinocchio peer (an extended-Jacobian RCM tick on
+    Pinocchio's FK and frame Jacobians) is one more configuration of the same rounds."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # one CPU core, as a real-time controller would get
+    # every cell shares the tick's code: let Dynamo keep each configuration's graph instead of resetting
+    torch._dynamo.config.recompile_limit = max(64, torch._dynamo.config.recompile_limit)
     try:
+        configs = []
         for backend in backends:
             kin = build_kinematics("urdf/iiwa14.urdf", backend=backend)
             for pairs in pairs_list:
                 for compiled in compiled_options:
-                    if compiled and backend != "fused":
-                        continue
-                    rng = "counter" if compiled else "generator"  # compiled: the draws join the tick's graph
-                    cell = _cell(kin, pairs=pairs, rng=rng, plus=plus)
-                    if compiled:
-                        torch._dynamo.reset()
-                        cell.compile_tick(iterations)  # the K iterations of a tick as one compiled graph
-                    state, x_ref = _ready_state(cell, 1)
-                    for _ in range(5):
-                        state, _ = cell.tick(state, x_ref, iterations)
-                    lat = []
-                    for _ in range(ticks):  # BAORNN+'s prediction reads the last tick's motion from the state
-                        t = time.perf_counter()
-                        state, _ = cell.tick(state, x_ref, iterations)
-                        lat.append((time.perf_counter() - t) * 1e6)
-                    lat.sort()
-                    p50, p99 = lat[len(lat) // 2], lat[min(len(lat) - 1, int(0.99 * len(lat)))]
-                    name = "baornn_plus" if plus else "baornn"
-                    rows.append({"cell": name, "backend": backend, "compiled": compiled, "iterations": iterations, "pairs": pairs,
-                                 "p50_us": p50, "p99_us": p99, "ticks": ticks, "rng": rng})
-                    print(f"tick  {name:11s} {backend:5s} compiled={compiled!s:5s} P={pairs:3d} K={iterations}: p50 {p50:8.1f} us, p99 {p99:8.1f} us",
-                          flush=True)
+                    if not compiled or backend == "fused":
+                        configs.append(_tick_config(kin, backend, pairs, iterations, compiled, plus=False))
+        fused = build_kinematics("urdf/iiwa14.urdf", backend="fused")
+        configs += [_tick_config(fused, "fused", pairs, k, True, plus=True) for pairs, k in extra]
+        peer = _pinocchio_tick()
+        if peer is not None:
+            configs.append(peer)
+        per_round = [[] for _ in configs]
+        for _ in range(rounds):
+            for config, out in zip(configs, per_round, strict=True):
+                lat = config["run"](ticks)
+                lat.sort()
+                out.append((lat[len(lat) // 2], lat[min(len(lat) - 1, int(0.99 * len(lat)))], dt.datetime.now().isoformat(timespec="seconds")))
+        rows = []
+        for config, out in zip(configs, per_round, strict=True):
+            p50s, p99s = [r[0] for r in out], [r[1] for r in out]
+            row = {**config["row"], "p50_us": statistics.median(p50s), "p99_us": max(p99s), "p99_median_us": statistics.median(p99s),
+                   "rounds": [{"p50_us": a, "p99_us": b, "time": t} for a, b, t in out], "ticks": ticks, "time": out[-1][2]}
+            rows.append(row)
+            print(f"tick  {row['cell']:22s} {row['backend']:9s} compiled={row['compiled']!s:5s} P={row['pairs']:3d} K={row['iterations']}: "
+                  f"p50 {row['p50_us']:8.1f} us, p99 worst {row['p99_us']:8.1f} (median {row['p99_median_us']:.1f}) us", flush=True)
+        return rows
     finally:
         torch.set_num_threads(threads)
-    return rows
+
+
+def _tick_config(kin, backend, pairs, iterations, compiled, plus) -> dict:
+    """One tick configuration, warmed up: its row fields and a ``run(n)`` → n latencies [µs]."""
+    rng = "counter" if compiled else "generator"  # compiled: the draws join the tick's graph
+    cell = _cell(kin, pairs=pairs, rng=rng, plus=plus)
+    if compiled:
+        cell.compile_tick(iterations)  # the K iterations as one compiled graph (and BAORNN+'s per-step layer as another)
+    box = list(_ready_state(cell, 1))
+    for _ in range(5):
+        box[0], _ = cell.tick(box[0], box[1], iterations)
+
+    def run(n):
+        lat = []
+        for _ in range(n):  # BAORNN+'s prediction reads the last tick's motion from the state
+            t = time.perf_counter()
+            box[0], _ = cell.tick(box[0], box[1], iterations)
+            lat.append((time.perf_counter() - t) * 1e6)
+        return lat
+
+    name = "baornn_plus" if plus else "baornn"
+    return {"row": {"cell": name, "backend": backend, "compiled": compiled, "iterations": iterations, "pairs": pairs, "rng": rng}, "run": run}
+
+
+class PinocchioRCMJacobian:
+    """The speed peer: ``rcm_jacobian``'s formulation (unknowns θ and the RCM parameter λ, the 6-row task of
+    tip and RCM errors, damped least squares, joints clamped) written on Pinocchio's FK and frame Jacobians,
+    one arm, numpy."""
+
+    def __init__(self, urdf="urdf/iiwa14.urdf", flange="iiwa_link_ee", tool_length=0.30, rcm=RCM, gain=1.0, damping=1e-6):
+        import numpy as np
+        import pinocchio as pin
+
+        self.np, self.pin = np, pin
+        self.model = pin.buildModelFromUrdf(str(ROOT / urdf))
+        self.data = self.model.createData()
+        self.frame = self.model.getFrameId(flange)
+        self.tool = np.array([0.0, 0.0, tool_length])
+        self.rcm, self.gain, self.damping = np.asarray(rcm, dtype=float), gain, damping
+        self.lower, self.upper = self.model.lowerPositionLimit.copy(), self.model.upperPositionLimit.copy()
+
+    def points(self, q):
+        """Flange and tip of θ (FK only)."""
+        self.pin.framesForwardKinematics(self.model, self.data, q)
+        placement = self.data.oMf[self.frame]
+        return placement.translation.copy(), placement.translation + placement.rotation @ self.tool
+
+    def tick(self, q, lam, x_ref):
+        np, pin = self.np, self.pin
+        pin.computeJointJacobians(self.model, self.data, q)  # FK and every joint's Jacobian
+        pin.updateFramePlacements(self.model, self.data)
+        placement = self.data.oMf[self.frame]
+        flange = placement.translation
+        arm = placement.rotation @ self.tool
+        tip = flange + arm
+        jac = pin.getFrameJacobian(self.model, self.data, self.frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)  # (6, m): v, ω
+        skew = np.array([[0.0, -arm[2], arm[1]], [arm[2], 0.0, -arm[0]], [-arm[1], arm[0], 0.0]])
+        j_flange = jac[:3]
+        j_tip = j_flange - skew @ jac[3:]  # v_tip = v_flange + ω × arm
+        tool = tip - flange
+        extended = np.zeros((6, q.shape[0] + 1))
+        extended[:3, :-1] = j_tip
+        extended[3:, :-1] = j_flange + lam * (j_tip - j_flange)
+        extended[3:, -1] = tool
+        error = self.gain * np.concatenate([x_ref - tip, self.rcm - (flange + lam * tool)])
+        step = extended.T @ np.linalg.solve(extended @ extended.T + self.damping * np.eye(6), error)
+        return np.clip(q + step[:-1], self.lower, self.upper), float(np.clip(lam + step[-1], 0.0, 1.0))
+
+
+def _pinocchio_tick() -> dict | None:
+    """The Pinocchio peer as a tick configuration (None, with a line, where ``pin`` is not installed)."""
+    try:
+        peer = PinocchioRCMJacobian()
+    except ImportError:
+        print("tick  pinocchio_rcm_jacobian: skipped (pip install pin)", flush=True)
+        return None
+    np = peer.np
+    q = np.array(HOME)
+    x_ref = np.array((0.58, 0.01, 0.25))
+    box = [q, 0.5]
+
+    def run(n):
+        lat = []
+        for _ in range(n):
+            t = time.perf_counter()
+            box[0], box[1] = peer.tick(box[0], box[1], x_ref)
+            lat.append((time.perf_counter() - t) * 1e6)
+        return lat
+
+    run(20)
+    return {"row": {"cell": "pinocchio_rcm_jacobian", "backend": "pinocchio", "compiled": False, "iterations": 1, "pairs": 0, "rng": ""},
+            "run": run}
+
+
+def pinocchio_accuracy(steps: int, trajectory: str = "circle") -> dict:
+    """The Pinocchio peer on the default path, one tick per control step, from the pose the project's
+    settling finds (as every accuracy row starts), errors by the project's own objective functions."""
+    import numpy as np
+
+    from baornn_torch.objective import evaluate
+    from baornn_torch.presets import settling
+    from baornn_torch.rollout import settle
+
+    peer = PinocchioRCMJacobian()
+    rcm = torch.tensor(RCM, dtype=torch.float64)
+    path = Circle() if trajectory == "circle" else Line()
+    kin = build_kinematics("urdf/iiwa14.urdf", backend="fused")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        state, _ = settle(settling(kin, rcm), torch.tensor(HOME, dtype=torch.float64)[None], path.start(rcm))
+    reference = path.reference(rcm, steps).numpy()
+    q = state.theta[0].numpy().copy()
+    flange, tip = peer.points(q)
+    lam = float(np.clip((peer.rcm - flange) @ (tip - flange) / ((tip - flange) @ (tip - flange)), 0, 1))
+    track, dperp = [], []
+    t = time.perf_counter()
+    for x_ref in reference:
+        q, lam = peer.tick(q, lam, x_ref)
+        flange, tip = peer.points(q)
+        ev = evaluate(torch.as_tensor(flange), torch.as_tensor(tip), torch.as_tensor(x_ref), rcm, 0.0)
+        track.append(float(ev.tracking_sq.sqrt()))
+        dperp.append(float(ev.d_perp_sq.sqrt()))
+    wall = time.perf_counter() - t
+    track, dperp = np.array(track), np.array(dperp)
+    return {"controller": "pinocchio_rcm_jacobian", "variant": "", "scene": "default", "trajectory": trajectory, "rcm_weight": 0.0,
+            "iterations_per_step": 1, "pairs": 0, "seeds": 1, "steps": steps, "cell_seed": 0, "limit_avoidance": 0.0,
+            "tracking_rms_mm": float(np.sqrt((track**2).mean())) * 1e3, "tracking_max_mm": float(track.max()) * 1e3,
+            "rcm_rms_mm": float(np.sqrt((dperp**2).mean())) * 1e3, "rcm_max_mm": float(dperp.max()) * 1e3,
+            "incision_violation_steps": int((dperp > 0.005).sum()), "us_per_step": wall / steps * 1e6, "settled_trials": 1,
+            "time": dt.datetime.now().isoformat(timespec="seconds")}
 
 
 #: Scenes besides the default: (name, P_rcm, tool length, circle radius, line half-extent scale).
@@ -321,6 +453,14 @@ def seed_summary(rows: list[dict]) -> list[dict]:
 
 def accuracy_table(steps, seeds, baornn_iterations, quick=False, tiny=False, plus_seeds=None) -> list[dict]:
     rows = []
+    try:
+        for trajectory in ("circle", "line"):
+            rows.append(pinocchio_accuracy(steps if tiny else 1000, trajectory))
+            r = rows[-1]
+            print(f"acc   pinocchio_rcm_jacobian {trajectory:6s}: track rms {r['tracking_rms_mm']:.4f} max {r['tracking_max_mm']:.4f} | "
+                  f"rcm max {r['rcm_max_mm']:.4f} mm | {r['us_per_step']:.0f} us/step", flush=True)
+    except ImportError:
+        print("acc   pinocchio_rcm_jacobian: skipped (pip install pin)", flush=True)
     for spec in _specs(quick, tiny, baornn_iterations):
         n = plus_seeds if (plus_seeds and spec["controller"] == "baornn_plus") else seeds
         plus_steps = steps if tiny else 1000  # BAORNN+'s targets are stated at 1000 steps per path
@@ -331,6 +471,7 @@ def accuracy_table(steps, seeds, baornn_iterations, quick=False, tiny=False, plu
             rows.append({"controller": spec["controller"], "variant": spec.get("variant", ""), "scene": spec.get("scene", "default"),
                          "trajectory": spec["trajectory"], "error": str(exc)})
             continue
+        row["time"] = dt.datetime.now().isoformat(timespec="seconds")
         rows.append(row)
         label = f"{row['controller']}{'[' + row['variant'] + ']' if row['variant'] else ''}"
         print(f"acc   {label:32s} {row['scene'][:14]:14s} {row['trajectory']:6s} L={row['rcm_weight']:3.1f} K={row['iterations_per_step']:2d}: "
@@ -460,10 +601,11 @@ def markdown(result: dict) -> str:
     out += ["", "## Speed of one BAORNN iteration (paper mode)", "", "| backend | compiled | rng | dtype | batch | µs/iteration | trial-iterations/s | FK µs | FK compiled | overhead |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["speed"]:
         out.append(f"| {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['dtype']} | {r['batch']} | {r['us_per_iteration']:.1f} | {r['trial_iterations_per_s']:.3g} | {r['fk_us']:.1f} | {r.get('fk_compiled', False)} | {r['overhead_ratio']:.2f} |")
-    out += ["", "## Control tick latency (one arm, batch 1, one thread)", "", "| cell | backend | compiled | rng | K | pairs | p50 µs | p99 µs |", "|---|---|---|---|---|---|---|---|"]
+    out += ["", "## Control tick latency (one arm, batch 1, one thread; rounds interleaved: median p50, worst round's p99)", "",
+            "| cell | backend | compiled | rng | K | pairs | p50 µs | p99 µs (worst round) | p99 µs (median round) |", "|---|---|---|---|---|---|---|---|---|"]
     for r in result["tick"]:
         out.append(f"| {r.get('cell', 'baornn')} | {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['iterations']} | {r['pairs']} | "
-                   f"{r['p50_us']:.0f} | {r['p99_us']:.0f} |")
+                   f"{r['p50_us']:.0f} | {r['p99_us']:.0f} | {r.get('p99_median_us', r['p99_us']):.0f} |")
     return "\n".join(out) + "\n"
 
 
