@@ -76,17 +76,23 @@ class KinematicPlant(Plant):
 
 
 class ServoCompensation:
-    """What the closed loop adds to the controller's pose: the servo's own error, measured.
+    """What the closed loop adds to the controller's pose: the servo's own error, measured and led.
 
     A position servo misses its command by an error e that drifts slowly along the path: its lag behind
     an accelerating command (it is given the command's velocity, not its acceleration) and, under a
-    payload its gravity model does not know, a static offset. Each control step the loop measures the
+    payload its gravity model does not know, a static sag. Each control step the loop measures the
     error of the command that should have been reached by now, e_k = u_{k−1−n} − q_k (n the latency),
-    keeps a level L_k = γ e_k + (1 − γ) L_{k−1} of it, and commands u_k = p_k + L_k: the controller's
-    pose p_k led by the error the servo is making. ``gain`` γ ∈ [0, 1] (0: off; 1: the last error).
-    Measured alternatives: a linear trend on top (L + (n + 1)·S) feeds the servo's acceleration lag
-    back on itself and diverged at trend gains 0.3 and 1 (0.1: 0.30 mm tracking max against 0.016 mm
-    without it) on the default circle at dt = 0.01 s.
+    keeps a level L_k = γ e_k + (1 − γ) L_{k−1} of it (γ = ``gain``; 0: off), measures the level's drift
+    S_k = (L_k − L_{k−W}) / W over ``window`` = W steps, and commands
+
+        u_k = p_k + L_k + (1/γ + n) S_k,
+
+    the controller's pose p_k led by the error the servo is making, the level's own lag (1/γ steps for
+    a drifting error) and the latency. Measured while building it (one-off runs, default circle,
+    dt = 0.01 s, BAORNN+ preset, 0.3 kg payload): the level alone at γ = 0.5 gave 0.054 mm RMS, with the
+    drift over 20 steps 0.021 mm, and with the 1 s hold and lead-in (see the rollout) 0.0039 mm, the
+    benchmark's row. A trend from consecutive errors instead of a window (Holt's filter) feeds the
+    servo's fast response back on itself and diverged at trend gains 0.3 and 1.
     """
 
     def __init__(self, gain: float = 1.0, latency_cycles: int = 0, window: int = 0) -> None:
