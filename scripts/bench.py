@@ -3,7 +3,7 @@
 
     python scripts/bench.py [--quick] [--out FILE.json] [--tiny]
 
-``--quick`` finishes in under 3 minutes on a 2-core machine; ``--tiny`` shrinks every size further (for
+``--quick`` took 9 min 58 s from a cold compile cache on this project's 2-core machine (2026-12-15); ``--tiny`` shrinks every size further (for
 the test suite). The JSON has four parts, a stable format read by people's own tooling:
 
 * ``accuracy``: rows {controller, trajectory, rcm_weight, iterations_per_step, seeds, steps,
@@ -611,7 +611,7 @@ def markdown(result: dict) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description="baornn_torch benchmark")
-    parser.add_argument("--quick", action="store_true", help="smaller sizes: under 3 minutes")
+    parser.add_argument("--quick", action="store_true", help="smaller sizes (about 10 minutes from a cold compile cache on 2 cores)")
     parser.add_argument("--tiny", action="store_true", help="minimal sizes, for the test suite")
     parser.add_argument("--out", type=Path, default=None, help="write every figure as JSON here")
     parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick", "seeds", "plant"])

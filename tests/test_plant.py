@@ -123,7 +123,7 @@ def test_kinematic_plant_is_the_rollout_without_a_plant(iiwa_fused):
 
 
 def test_closing_the_loop_removes_an_unknown_payloads_error(iiwa_fused):
-    """0.3 kg of tool the servo does not know sags the wrist by ~20 mrad; measured feedback removes it."""
+    """0.3 kg of tool the servo does not know sags the arm by millimetres at the tip; measured feedback removes it."""
     circle, steps = Circle(), 400
 
     def run(feedback):
