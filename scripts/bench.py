@@ -3,7 +3,8 @@
 
     python scripts/bench.py [--quick] [--out FILE.json] [--tiny]
 
-``--quick`` took 9 min 58 s from a cold compile cache on this project's 2-core machine (2026-12-15); ``--tiny`` shrinks every size further (for
+``--quick`` took 4 min 31 s from a cold compile cache and 69 s warm on this project's 2-core machine
+(2026-12-15: two compiled ticks, the peer, three plant rows); ``--tiny`` shrinks every size further (for
 the test suite). The JSON has four parts, a stable format read by people's own tooling:
 
 * ``accuracy``: rows {controller, trajectory, rcm_weight, iterations_per_step, seeds, steps,
@@ -496,9 +497,13 @@ def _plant_specs(quick: bool, tiny: bool) -> list[tuple[str, str, list[str]]]:
     """(controller label, case, overrides) of the plant rows."""
     if tiny:
         return [("rcm_jacobian", "closed loop", ["controller=rcm_jacobian", "plant=mujoco", "steps=20", "plant.hold_s=0.05", "plant.lead_in_s=0.05"])]
+    if quick:
+        tick = PLANT_CONTROLLERS["baornn_plus P=16 K=5"] + ["plant=mujoco"]
+        return [("baornn_plus P=16 K=5", "closed loop", tick), ("baornn_plus P=16 K=5", "open-loop replay", tick + ["plant.feedback=none"]),
+                ("rcm_jacobian", "closed loop", PLANT_CONTROLLERS["rcm_jacobian"] + ["plant=mujoco"])]
     specs = []
-    paths = ("circle",) if quick else ("circle", "line")
-    names = ("baornn_plus", "rcm_jacobian") if quick else tuple(PLANT_CONTROLLERS)
+    paths = ("circle", "line")
+    names = tuple(PLANT_CONTROLLERS)
     for path in paths:
         for name in names:
             base = PLANT_CONTROLLERS[name] + [f"trajectory={path}"]
@@ -508,8 +513,6 @@ def _plant_specs(quick: bool, tiny: bool) -> list[tuple[str, str, list[str]]]:
                 specs.append((name, "open-loop replay", base + ["plant=mujoco", "plant.feedback=none"]))
                 specs.append((name, "payload error 0.3 kg", base + ["plant=mujoco", "plant.payload_error=0.3"]))
                 specs.append((name, "payload error 0.3 kg, open loop", base + ["plant=mujoco", "plant.payload_error=0.3", "plant.feedback=none"]))
-    if quick:
-        return specs
     for name in ("baornn_plus", "rcm_jacobian"):
         base = PLANT_CONTROLLERS[name] + ["plant=mujoco"]
         specs += [
@@ -611,7 +614,7 @@ def markdown(result: dict) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description="baornn_torch benchmark")
-    parser.add_argument("--quick", action="store_true", help="smaller sizes (about 10 minutes from a cold compile cache on 2 cores)")
+    parser.add_argument("--quick", action="store_true", help="smaller sizes (4.5 minutes from a cold compile cache on 2 cores, about 1 warm)")
     parser.add_argument("--tiny", action="store_true", help="minimal sizes, for the test suite")
     parser.add_argument("--out", type=Path, default=None, help="write every figure as JSON here")
     parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick", "seeds", "plant"])
@@ -620,7 +623,8 @@ def main(argv=None) -> int:
     if args.tiny:
         sizes = dict(batches=(1, 4), repeats=2, dtypes=("float64",), compiled_batches=(), ticks=20, pairs=(1, 8), tick_compiled=(False,), steps=8, seeds=2, ks=(2,))
     elif args.quick:
-        sizes = dict(batches=(1, 64, 1024, 4096), repeats=3, dtypes=("float32", "float64"), compiled_batches=(), ticks=300, pairs=(1, 8, 64), tick_compiled=(False, True), steps=200, seeds=2, ks=(5,), tick_extra=((8, 5),))
+        # two compiled ticks (paper P=1 K=5, BAORNN+ P=16 K=5) beside the peer, fewer speed batches, three plant rows
+        sizes = dict(batches=(1, 1024), repeats=3, dtypes=("float64",), compiled_batches=(), ticks=300, pairs=(1,), tick_compiled=(False, True), steps=200, seeds=2, ks=(5,), tick_extra=((16, 5),))
     else:
         sizes = dict(batches=(1, 64, 1024, 4096), repeats=5, dtypes=("float32", "float64"), compiled_batches=(1, 1024, 4096), ticks=2000, pairs=(1, 8, 64), tick_compiled=(False, True), steps=1000, seeds=4, ks=(5, 20, 30), plus_seeds=8, tick_extra=((64, 10), (16, 5), (8, 5)))
     started = time.perf_counter()
