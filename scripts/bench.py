@@ -5,7 +5,7 @@
 
 ``--quick`` took 4 min 31 s from a cold compile cache and 69 s warm on this project's 2-core machine
 (2026-12-15: two compiled ticks, the peer, three plant rows); ``--tiny`` shrinks every size further (for
-the test suite). The JSON has four parts, a stable format read by people's own tooling:
+the test suite). The JSON's parts, a stable format read by people's own tooling:
 
 * ``accuracy``: rows {controller, trajectory, rcm_weight, iterations_per_step, seeds, steps,
   tracking_rms_mm, tracking_max_mm, rcm_rms_mm, rcm_max_mm, incision_violation_steps, us_per_step}.

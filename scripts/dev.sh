@@ -1,7 +1,11 @@
 #!/usr/bin/env bash
 # Set up (idempotently) and run: `bash scripts/dev.sh run [hydra overrides]` or `bash scripts/dev.sh test [pytest args]`.
-# Setup: a venv in .venv, torch==2.13.0 first (the CPU wheel; an open torch requirement would pull a
-# multi-GB CUDA build), then this project with its dev extras. Re-run whenever pyproject.toml changes.
+# Setup: a venv in .venv, torch==2.13.0 first, then this project with its dev extras. Re-run whenever
+# pyproject.toml changes. On this project's machines pip finds a local CPU wheel of torch 2.13.0; an
+# open torch requirement would pull a multi-GB CUDA build. Elsewhere `pip install torch==2.13.0` also
+# resolves to a CUDA build (it works on the CPU too, only larger): for the CPU build alone, install it
+# first from PyTorch's CPU wheel index (pip's --index-url, as PyTorch's install selector gives it),
+# then run this script, which keeps the torch it finds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python3}
