@@ -86,7 +86,7 @@ def _map_joints(spec, names: list[str]) -> list[str]:
     return hinges
 
 
-def _end_frame(spec, end_frame: str, joint_names: list[str]):
+def _end_frame(spec, end_frame: str):
     """The body the tool is attached to and the flange's pose in it (pos, quat), from a body or site name."""
     for body in spec.bodies:
         if body.name == end_frame:
@@ -123,7 +123,7 @@ def build_arm_model(path, joint_names: list[str], end_frame: str, tool_length: f
     spec = _load_spec(path)
     mapped = _map_joints(spec, list(joint_names))
     spec.option.timestep = float(timestep)
-    body, flange_pos, flange_quat = _end_frame(spec, end_frame, mapped)
+    body, flange_pos, flange_quat = _end_frame(spec, end_frame)
     rot = _quat_matrix(flange_quat)
     axis = rot @ (np.asarray(tool_axis, dtype=float) / np.linalg.norm(tool_axis))
     # the tool: a rod from the flange along its axis; inertia about its centre, m L²/12 across, m r²/2 along

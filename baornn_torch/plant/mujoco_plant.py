@@ -83,8 +83,6 @@ class MuJoCoPlant(Plant):
         self._data: list = []
         self._servo: list = []
         self.torque_saturated_steps = 0  # physics steps (summed over trials) with any joint at its limit
-        self.simulated_s = 0.0
-        self.wall_s = 0.0
 
     # -- the interface ---------------------------------------------------------------------------
     def reset(self, theta: torch.Tensor) -> None:
@@ -113,10 +111,7 @@ class MuJoCoPlant(Plant):
         self._queue.append(theta.detach().cpu().numpy().astype(float))
 
     def advance(self) -> dict[str, torch.Tensor]:
-        import time
-
         mj, arm, servo = self._mj, self.arm, self.servo_arm
-        started = time.perf_counter()
         target = self._queue[0]  # the command sent `latency_cycles` periods ago takes effect now
         start = self._previous
         velocity = (target - start) / self.dt  # the servo's velocity feed-forward
@@ -146,8 +141,6 @@ class MuJoCoPlant(Plant):
                 np.maximum(lag[b], np.abs(error), out=lag[b])
                 mj.mj_step(arm.model, data)
         self._previous = target
-        self.simulated_s += self.dt
-        self.wall_s += time.perf_counter() - started
         as_tensor = lambda a: torch.as_tensor(a, dtype=self._dtype, device=self._device)  # noqa: E731
         return {"theta": as_tensor(self.joints()), "torque": as_tensor(peak), "servo_lag": as_tensor(lag),
                 "torque_fraction": as_tensor((peak / self.torque_limit).max(-1))}
