@@ -386,7 +386,8 @@ def main() -> None:
             sys.exit(130)
         print(
             f"tracking rms {metrics['tracking_rms_mm']:.4f} mm, max {metrics['tracking_max_mm']:.4f} mm | "
-            f"rcm rms {metrics['rcm_rms_mm']:.4f} mm, max {metrics['rcm_max_mm']:.4f} mm | "
+            f"rcm rms {metrics['rcm_rms_mm']:.4f} mm, max {metrics['rcm_max_mm']:.4f} mm "
+            f"(incision radius {cfg.scene.incision_radius * 1e3:g} mm) | "
             f"incision violations {metrics['incision_violation_steps']} | {metrics['wall_s']:.1f} s"
         )
         return metrics["tracking_rms_mm"]

@@ -1,4 +1,4 @@
-# baornn_torch: the default experiment (the paper's circle, Λ = 0, on the project's default scene).
+# baornn_torch: the default experiment (the paper's circle with Λ = 2.5, Figure 8, on the project's default scene).
 defaults:
   - config_schema
   - robot: iiwa14

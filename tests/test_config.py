@@ -26,7 +26,9 @@ def test_default_config_values():
     cfg = make()
     assert cfg.robot.name == "iiwa14" and cfg.trajectory.kind == "circle" and cfg.controller.name == "baornn"
     assert list(cfg.scene.rcm_point) == [0.55, 0.0, 0.35] and cfg.scene.tip_length == 0.30
-    assert cfg.scene.incision_radius == 0.005 and cfg.controller.rcm_weight == 0.0
+    # the default experiment is the paper's Figure 8 (circle, Λ = 2.5, here at K = 30); Λ = 0 is one override away
+    assert cfg.scene.incision_radius == 0.005 and cfg.controller.rcm_weight == 2.5 and cfg.controller.iterations_per_step == 30
+    assert make(["experiment=paper_circle_lambda0"]).controller.rcm_weight == 0.0
 
 
 @pytest.mark.parametrize(
