@@ -12,7 +12,11 @@ joints, :meth:`Plant.command` s the result and :meth:`Plant.advance` s the plant
 
 from __future__ import annotations
 
+import math
+
 import torch
+
+from ..errors import ConfigError, ModelError, require
 
 
 class Plant:
@@ -96,9 +100,7 @@ class ServoCompensation:
     """
 
     def __init__(self, gain: float = 1.0, latency_cycles: int = 0, window: int = 0) -> None:
-        from ..errors import ConfigError, require
-
-        require(0.0 <= gain <= 1.0, ConfigError, f"plant.compensation must be in [0, 1], got {gain!r}")
+        require(0.0 <= gain <= 1.0, ConfigError, f"the servo compensation's gain γ must be in [0, 1], got {gain!r}")
         self.gain, self.latency, self.window = float(gain), int(latency_cycles), int(window)
         self._sent: list[torch.Tensor] = []
         self._level: torch.Tensor | None = None
@@ -108,10 +110,6 @@ class ServoCompensation:
     def for_period(cls, dt: float, tau: float, window_s: float, latency_cycles: int = 0) -> ServoCompensation:
         """The compensation for control period ``dt`` with its level's time constant ``tau`` [s] (0: off;
         γ = 1 − exp(−dt/τ)) and its drift measured over ``window_s`` [s] (0: none)."""
-        import math
-
-        from ..errors import ConfigError, require
-
         require(math.isfinite(tau) and tau >= 0 and math.isfinite(window_s) and window_s >= 0, ConfigError,
                 f"plant.compensation_tau and plant.compensation_window_s must be >= 0 s, got {tau!r}, {window_s!r}")
         gain = 1 - math.exp(-dt / tau) if tau > 0 else 0.0
@@ -150,10 +148,6 @@ def make_plant(name: str, *, kinematics, urdf, end_frame: str, rcm_point, incisi
 
     The simulated arm carries ``tool_mass + payload_error`` kg of tool; the servo's own model of it,
     ``tool_mass``."""
-    import math
-
-    from ..errors import ConfigError, require
-
     require(name in PLANTS, ConfigError, f"plant.name must be one of {list(PLANTS)}, got {name!r}")
     if name == "kinematic":
         return None
@@ -183,8 +177,6 @@ def _check_matches(arm, kinematics, path, tolerance: float = 1e-4) -> None:
     another arm, a flange elsewhere): MuJoCo's FK against the project's at 16 seeded poses."""
     import mujoco
     import numpy as np
-
-    from ..errors import ModelError
 
     data = mujoco.MjData(arm.model)
     gen = torch.Generator().manual_seed(0)
