@@ -19,12 +19,15 @@ from omegaconf import DictConfig, OmegaConf
 
 from . import presets
 from .checkpoint import CHECKPOINT, CheckpointObserver, load_checkpoint
+from .cli import hydra_entry
 from .controllers import build_controller
-from .errors import BAORNNError, ConfigError, RunInterrupted, finite_vector, require
-from .io import write_json, write_npz
-from .kinematics import PROJECT_ROOT, Kinematics, build_kinematics
+from .errors import ConfigError, InfeasiblePath, RunInterrupted, finite_vector, require
+from .io import hydra_output_dir, write_json, write_npz
+from .kinematics import Kinematics, build_kinematics
 from .logging import ProgressObserver, TensorBoardObserver, to_numpy
 from .metrics import compute_metrics, plant_metrics
+from .planning import ReachOptions
+from .planning.feasibility import check_path
 from .plant import ServoCompensation, make_plant
 from .rollout import RCMWeightSchedule, Recorder, SafetyMonitor, SettleOptions, UnrolledNetwork
 from .trajectories import LEAD_IN_PROFILES, make_trajectory
@@ -32,6 +35,8 @@ from .trajectories import LEAD_IN_PROFILES, make_trajectory
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 #: plant.feedback: how the measured joints close the loop around a physics plant
 FEEDBACK = ("compensate", "rebase", "none")
+#: feasibility.check: what an unreachable path does to a run
+FEASIBILITY_CHECKS = ("refuse", "warn", "off")
 
 
 class Experiment(NamedTuple):
@@ -44,6 +49,19 @@ class Experiment(NamedTuple):
     start: torch.Tensor  # (3,) x_r(0)
     rcm_point: torch.Tensor  # (3,)
     lead_in: torch.Tensor | None  # (L, B, 3)
+
+
+def experiment_kinematics(cfg: DictConfig, backend: str | None = None) -> Kinematics:
+    """The arm and tool of ``cfg`` (robot, scene.tip_length, dtype, device), on ``backend`` (default: cfg.kinematics.backend)."""
+    return build_kinematics(
+        cfg.robot.urdf,
+        end_link=cfg.robot.end_link,
+        tool_length=cfg.scene.tip_length,
+        tool_axis=tuple(finite_vector("robot.tool_axis", cfg.robot.tool_axis)),
+        backend=backend or cfg.kinematics.backend,
+        dtype=DTYPES[cfg.dtype],
+        device=torch.device(cfg.device),
+    )
 
 
 def build_experiment(cfg: DictConfig) -> Experiment:
@@ -71,15 +89,7 @@ def build_experiment(cfg: DictConfig) -> Experiment:
         f"controller.rcm_weight (Λ) must be finite and >= 0, got {cfg.controller.rcm_weight}",
     )
     dtype, device = DTYPES[cfg.dtype], torch.device(cfg.device)
-    kinematics = build_kinematics(
-        cfg.robot.urdf,
-        end_link=cfg.robot.end_link,
-        tool_length=scene.tip_length,
-        tool_axis=tuple(finite_vector("robot.tool_axis", cfg.robot.tool_axis)),
-        backend=cfg.kinematics.backend,
-        dtype=dtype,
-        device=device,
-    )
+    kinematics = experiment_kinematics(cfg)
     rcm_point = torch.tensor(finite_vector("scene.rcm_point", scene.rcm_point), dtype=dtype, device=device)
     home_values = finite_vector("home pose", scene.home if scene.home is not None else cfg.robot.home, size=None)
     require(
@@ -169,6 +179,34 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     return Experiment(kinematics, network, home.expand(int(cfg.trials), -1).clone(), reference, start, rcm_point, lead_in)
 
 
+def preflight(cfg: DictConfig, experiment: Experiment) -> dict | None:
+    """The pre-flight feasibility check (``feasibility.check``) → its record for metrics.json, None when off.
+
+    Every point the run commands is checked: the lead-in's, the start x_r(0) and the recorded steps' (one
+    trial's: the reference is the same for all). With ``warn``, an infeasible path is reported on stderr and run.
+    """
+    check = cfg.feasibility.check
+    require(check in FEASIBILITY_CHECKS, ConfigError, f"feasibility.check must be one of {list(FEASIBILITY_CHECKS)}, got {check!r}")
+    if check == "off":
+        return None
+    # in the order the arm is sent there: the lead-in (settling goes to its first point), x_r(0), the steps
+    path = torch.cat([experiment.start[None], experiment.reference[:, 0]])
+    lead_steps = 0
+    if experiment.lead_in is not None:
+        path, lead_steps = torch.cat([experiment.lead_in[:, 0], path]), experiment.lead_in.shape[0]
+    # the fused product of the same chain: the search's many FK batches at several times pk's speed
+    kinematics = experiment.kinematics if cfg.kinematics.backend == "fused" else experiment_kinematics(cfg, backend="fused")
+    verdict = check_path(kinematics, experiment.rcm_point, path, experiment.home[0], lead_steps=lead_steps,
+                         spacing=cfg.feasibility.spacing, refine_margin=cfg.feasibility.refine_margin,
+                         options=ReachOptions.from_config(cfg.feasibility.search))
+    record = verdict.record(check)
+    if not verdict.feasible:
+        record["reason"] = verdict.reason()
+        if check == "warn":
+            print(f"baornn: warning: {record['reason']} (feasibility.check=warn: running it anyway)", file=sys.stderr)
+    return record
+
+
 def _keep_out(scene):
     if not scene.keep_out:
         return None
@@ -250,12 +288,19 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
         require(saved.is_file(), ConfigError, f"resume={resume_dir}: no config.yaml there (not a baornn run directory)")
         cfg = OmegaConf.load(saved)
         output_dir = Path(resume_dir)
-    output_dir = Path(output_dir) if output_dir is not None else _hydra_output_dir()
+    output_dir = Path(output_dir) if output_dir is not None else hydra_output_dir()
     output_dir.mkdir(parents=True, exist_ok=True)
-    if not resume_dir:
-        OmegaConf.save(cfg, output_dir / "config.yaml", resolve=True)
     started = time.perf_counter()
-    kinematics, network, home, reference, start, rcm_point, lead_in = build_experiment(cfg)
+    experiment = build_experiment(cfg)
+    kinematics, network, home, reference, start, rcm_point, lead_in = experiment
+    feasibility = None
+    if not resume_dir:  # a resumed run was checked when it first started
+        feasibility = preflight(cfg, experiment)
+        if feasibility is not None and not feasibility["feasible"] and cfg.feasibility.check == "refuse":
+            # the refusal record is all a refused run writes
+            write_json(output_dir / "metrics.json", {"refused": True, "feasibility": feasibility, "wall_s": time.perf_counter() - started})
+            raise InfeasiblePath(f"{feasibility['reason']} (feasibility.check=warn runs it anyway)")
+        OmegaConf.save(cfg, output_dir / "config.yaml", resolve=True)
     observers = []
     tensorboard = TensorBoardObserver(output_dir / "tb", cfg.logging.histogram_every, cfg.logging.scalar_every) if cfg.logging.tensorboard else None
     if tensorboard is not None:
@@ -300,6 +345,8 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
         wall_s=time.perf_counter() - started,
         peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     )
+    if feasibility is not None:
+        metrics["feasibility"] = feasibility
     if error is not None:
         metrics["error"] = f"{type(error).__name__}: {error}"
     write_npz(output_dir / "rollout.npz", to_numpy(rollout))
@@ -354,43 +401,17 @@ def _write_renders(rollout, plant, rcm_point, cfg, output_dir: Path, tensorboard
             write_gif(images, figures / "run.gif")
 
 
-def _hydra_output_dir() -> Path:
-    try:
-        from hydra.core.hydra_config import HydraConfig
-
-        if HydraConfig.initialized():
-            return Path(HydraConfig.get().runtime.output_dir)
-    except Exception:
-        pass
-    return Path.cwd()
-
-
 def main() -> None:
     """The ``baornn`` console script: a Hydra app over conf/ (see the README for the overrides)."""
-    import hydra
+    hydra_entry("baornn", "config", _run_and_report)
 
-    from .config import register_configs
 
-    register_configs()
-
-    @hydra.main(version_base="1.3", config_path=str(PROJECT_ROOT / "conf"), config_name="config")
-    def _main(cfg: DictConfig) -> float | None:
-        try:
-            metrics = run(cfg)
-        except BAORNNError as exc:
-            # one clear line on the console, a non-zero exit
-            print(f"baornn: error: {exc}", file=sys.stderr)
-            sys.exit(2)
-        except KeyboardInterrupt:
-            print(f"baornn: interrupted; partial results are in {_hydra_output_dir()}", file=sys.stderr)
-            sys.exit(130)
-        print(
-            f"tracking rms {metrics['tracking_rms_mm']:.4f} mm, max {metrics['tracking_max_mm']:.4f} mm | "
-            f"rcm rms {metrics['rcm_rms_mm']:.4f} mm, max {metrics['rcm_max_mm']:.4f} mm "
-            f"(incision radius {cfg.scene.incision_radius * 1e3:g} mm) | "
-            f"incision violations {metrics['incision_violation_steps']} | {metrics['wall_s']:.1f} s"
-        )
-        return metrics["tracking_rms_mm"]
-
-    _main()
-
+def _run_and_report(cfg: DictConfig) -> float:
+    metrics = run(cfg)
+    print(
+        f"tracking rms {metrics['tracking_rms_mm']:.4f} mm, max {metrics['tracking_max_mm']:.4f} mm | "
+        f"rcm rms {metrics['rcm_rms_mm']:.4f} mm, max {metrics['rcm_max_mm']:.4f} mm "
+        f"(incision radius {cfg.scene.incision_radius * 1e3:g} mm) | "
+        f"incision violations {metrics['incision_violation_steps']} | {metrics['wall_s']:.1f} s"
+    )
+    return metrics["tracking_rms_mm"]

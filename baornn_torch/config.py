@@ -140,6 +140,27 @@ class PlantConfig:
 
 
 @dataclass
+class ReachSearchConfig:
+    """The derivative-free reachability search (``planning.ReachOptions``) shared by the pre-flight check and ``baornn-plan``."""
+
+    starts: int = 16  # starting poses per target (the home pose first): a "no" failed from all of them
+    iterations: int = 600  # the most search iterations per start
+    pairs: int = 8  # antenna pairs of the search cell
+    batch: int = 8192  # the most trials in one FK batch
+    seed: int = 0
+
+
+@dataclass
+class FeasibilityConfig:
+    """The pre-flight check: is every point of the path reachable through the incision within the joint limits?"""
+
+    check: str = "refuse"  # refuse (exit ≠ 0 naming the first unreachable point) | warn (run on, record it) | off
+    spacing: float = 0.002  # [m] of path between checked points
+    refine_margin: float = 0.05  # [rad]: next to a sample this close to a joint limit (or unreachable), every step is checked
+    search: ReachSearchConfig = field(default_factory=ReachSearchConfig)
+
+
+@dataclass
 class LoggingConfig:
     tensorboard: bool = True
     figures: bool = True
@@ -160,6 +181,7 @@ class Config:
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
+    feasibility: FeasibilityConfig = field(default_factory=FeasibilityConfig)
     dt: float | None = None  # s per control step; set it to enforce joint velocity limits
     checkpoint_every: int = 0  # control steps between checkpoints (0: none)
     resume: str | None = None  # a run directory to resume from its checkpoint
@@ -172,6 +194,50 @@ class Config:
     extras: Any = None  # free-form notes carried into metrics.json
 
 
+@dataclass
+class GridConfig:
+    """A box of targets: n[i] points over size[i] along each axis, centred on ``center``."""
+
+    center: list[float] | None = None  # [m]; default: 10 cm below the port (scene.rcm_point)
+    size: list[float] = field(default_factory=lambda: [0.12, 0.12, 0.08])  # full extent per axis [m]
+    n: list[int] = field(default_factory=lambda: [5, 5, 3])  # points per axis (75 targets)
+
+
+@dataclass
+class SurfaceConfig:
+    """Candidate ports on a disc of the body surface, spread evenly (a sunflower spiral)."""
+
+    center: list[float] | None = None  # [m]; default: the scene's port
+    normal: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])  # the surface's outward normal
+    radius: float = 0.05  # [m]
+    n: int = 64  # candidate ports
+
+
+@dataclass
+class PlanTaskConfig:
+    """``plan=reach`` (one port, many targets) or ``plan=port`` (many ports, the same targets)."""
+
+    mode: str = "reach"  # reach | port
+    targets: list[list[float]] | None = None  # explicit targets [m]; default: the grid
+    grid: GridConfig = field(default_factory=GridConfig)
+    ports: list[list[float]] | None = None  # explicit candidate ports [m] (plan=port); default: the surface disc
+    surface: SurfaceConfig = field(default_factory=SurfaceConfig)
+    search: ReachSearchConfig = field(default_factory=ReachSearchConfig)
+
+
+@dataclass
+class PlanConfig:
+    """``baornn-plan``: the planning app over the same robot, scene, kinematics and device groups."""
+
+    robot: RobotConfig = MISSING
+    scene: SceneConfig = MISSING
+    plan: PlanTaskConfig = MISSING
+    kinematics: KinematicsConfig = field(default_factory=lambda: KinematicsConfig(backend="fused"))
+    figures: bool = True
+    dtype: str = "float64"  # float32 | float64
+    device: str = "cpu"  # cpu | cuda
+
+
 def register_configs() -> None:
     """Register the schemas, so the YAML files in conf/ are validated against them."""
     cs = ConfigStore.instance()
@@ -181,3 +247,5 @@ def register_configs() -> None:
     cs.store(group="trajectory", name="trajectory_schema", node=TrajectoryConfig)
     cs.store(group="controller", name="controller_schema", node=ControllerConfig)
     cs.store(group="plant", name="plant_schema", node=PlantConfig)
+    cs.store(name="plan_schema", node=PlanConfig)
+    cs.store(group="plan", name="plan_task_schema", node=PlanTaskConfig)

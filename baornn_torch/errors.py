@@ -34,6 +34,10 @@ class SettleError(BAORNNError, RuntimeError):
     """The insertion (settling) phase found no valid start within its iteration cap."""
 
 
+class InfeasiblePath(BAORNNError, RuntimeError):
+    """The pre-flight check found a point of the reference path that no pose reaches through the incision."""
+
+
 class RunInterrupted(BAORNNError, RuntimeError):
     """A run was stopped (signal or safety stop); partial results were written before this was raised."""
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-logging.getLogger("matplotlib").setLevel(logging.WARNING)  # mathtext font notes would flood app.log
+logging.getLogger("matplotlib").setLevel(logging.WARNING)  # mathtext font notes would flood the run's log
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402

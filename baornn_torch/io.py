@@ -1,4 +1,4 @@
-"""Atomic result files: write to a temporary file in the same directory, then rename over the target."""
+"""Where results go, and atomic result files: write to a temporary file in the same directory, then rename over the target."""
 
 from __future__ import annotations
 
@@ -33,3 +33,15 @@ def write_json(path: Path, data: dict) -> Path:
 
 def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> Path:
     return _atomic(path, lambda handle: np.savez_compressed(handle, **arrays))
+
+
+def hydra_output_dir() -> Path:
+    """Hydra's run directory inside a Hydra app, else the current directory."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        if HydraConfig.initialized():
+            return Path(HydraConfig.get().runtime.output_dir)
+    except Exception:
+        pass
+    return Path.cwd()

@@ -22,4 +22,5 @@ hydra:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${hydra.job.num}
   job:
+    name: baornn  # the log file's name: baornn.log
     chdir: false

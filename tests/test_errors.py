@@ -117,7 +117,7 @@ def test_cli_no_valid_start_exits_nonzero_with_one_line(tmp_path):
 
     proc = subprocess.run(
         [sys.executable, str(PROJECT_ROOT / "scripts" / "run.py"), "scene.rcm_point=[3.0,0.0,0.35]", "settle.max_iterations=200",
-         "steps=5", f"hydra.run.dir={tmp_path}"],
+         "steps=5", "feasibility.check=off", f"hydra.run.dir={tmp_path}"],
         capture_output=True, text=True, timeout=300, env=dict(os.environ, PYTHONPATH=str(PROJECT_ROOT)),
     )
     assert proc.returncode == 2

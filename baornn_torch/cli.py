@@ -1,0 +1,37 @@
+"""The one shape of this project's Hydra entry points (``baornn``, ``baornn-plan``): compose a config from
+``conf/``, call a plain function of it, turn a :class:`~baornn_torch.errors.BAORNNError` into one line on
+stderr and exit code 2, and Ctrl-C into exit code 130."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+
+from omegaconf import DictConfig
+
+from .errors import BAORNNError
+from .io import hydra_output_dir
+from .kinematics import PROJECT_ROOT
+
+
+def hydra_entry(program: str, config_name: str, body: Callable[[DictConfig], float | None]) -> None:
+    """Run ``body(cfg)`` as the Hydra app ``program`` over ``conf/<config_name>.yaml``; its return value is
+    what a Hydra sweeper optimises."""
+    import hydra
+
+    from .config import register_configs
+
+    register_configs()
+
+    @hydra.main(version_base="1.3", config_path=str(PROJECT_ROOT / "conf"), config_name=config_name)
+    def _main(cfg: DictConfig) -> float | None:
+        try:
+            return body(cfg)
+        except BAORNNError as exc:
+            print(f"{program}: error: {exc}", file=sys.stderr)  # one clear line, a non-zero exit
+            sys.exit(2)
+        except KeyboardInterrupt:
+            print(f"{program}: interrupted; partial results are in {hydra_output_dir()}", file=sys.stderr)
+            sys.exit(130)
+
+    _main()

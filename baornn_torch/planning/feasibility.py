@@ -1,0 +1,117 @@
+"""The pre-flight check of a run: can the arm follow this path through this incision at all?
+
+Every point the run will command (the lead-in's and the T recorded steps') must be reachable: some
+pose within the joint limits puts the tip on it with the tool through the incision
+(:func:`~baornn_torch.planning.search.search_reach`). The path is sampled every ``spacing`` metres of
+arc length, and checked at every step wherever a sample is unreachable or close to a joint limit
+(``refine_margin``) or where reachability changes between two samples, so the first unreachable step is
+found exactly (the inside of an unreachable stretch is only sampled). A path can still fail in ways a
+pointwise check does not see (reachable points whose poses are not connected without a jump); this
+check rules out the plainly impossible, which otherwise runs to its end and looks like a controller's
+fault.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import torch
+
+from ..errors import ConfigError, require
+from ..kinematics import Kinematics
+from .search import ReachOptions, search_reach
+
+
+@dataclass
+class FeasibilityVerdict:
+    """What the check found; ``record()`` is what metrics.json stores under ``feasibility``."""
+
+    feasible: bool
+    points: int  # path points in the run (lead-in, start and recorded)
+    checked: int  # of them, how many were checked
+    unreachable: int  # of the checked, how many no start reached
+    starts: int
+    wall_s: float
+    first: dict | None  # the first unreachable point: step, point, tip/d⊥ [mm], what binds
+
+    def record(self, check: str) -> dict:
+        return {"check": check, "feasible": self.feasible, "points": self.points, "checked": self.checked,
+                "unreachable": self.unreachable, "starts": self.starts, "wall_s": self.wall_s, "first_unreachable": self.first}
+
+    def reason(self) -> str:
+        """One line naming the first unreachable point, how close the best pose got and what binds."""
+        f = self.first
+        x = ", ".join(f"{v:.4f}" for v in f["point"])
+        closest = ("" if f["tip_error_mm"] is None or f["d_perp_mm"] is None else
+                   f"the best of {self.starts} starts left the tip {f['tip_error_mm']:.3f} mm and d⊥ {f['d_perp_mm']:.3f} mm off, ")
+        return (f"the path is not reachable through the incision: {f['step_label']}, x_r = ({x}) m: {closest}"
+                f"{f['binding']}; {self.unreachable} of {self.checked} checked points are unreachable")
+
+
+def sample_path(points: torch.Tensor, spacing: float) -> torch.Tensor:
+    """Indices of ``points`` (N, 3) at least ``spacing`` apart along the path, its first and last included."""
+    require(math.isfinite(spacing) and spacing > 0, ConfigError, f"feasibility.spacing must be a finite length > 0 m, got {spacing!r}")
+    steps = (points[1:] - points[:-1]).norm(dim=-1)
+    arc = torch.cat([steps.new_zeros(1), steps.cumsum(0)])
+    chosen, last = [0], 0.0
+    for i, s in enumerate(arc.tolist()):
+        if s - last >= spacing:
+            chosen.append(i)
+            last = s
+    if chosen[-1] != points.shape[0] - 1:
+        chosen.append(points.shape[0] - 1)
+    return torch.tensor(chosen, dtype=torch.long, device=points.device)
+
+
+def check_path(kinematics: Kinematics, rcm_point: torch.Tensor, path: torch.Tensor, home: torch.Tensor | None = None,
+               lead_steps: int = 0, spacing: float = 0.002, refine_margin: float = 0.05,
+               options: ReachOptions = ReachOptions()) -> FeasibilityVerdict:
+    """Check every point of ``path`` (N, 3): its first ``lead_steps`` are the lead-in's, the next the start x_r(0),
+    the rest the run's recorded steps (``first["step"]`` counts those from 0; the lead-in's and the start's are < 0)."""
+    require(math.isfinite(refine_margin) and refine_margin >= 0, ConfigError,
+            f"feasibility.refine_margin must be >= 0 rad, got {refine_margin!r}")
+    started = time.perf_counter()
+    n = path.shape[0]
+    reachable = torch.ones(n, dtype=torch.bool)
+    checked = torch.zeros(n, dtype=torch.bool)
+    found = {}
+    samples = sample_path(path, spacing)
+    result = search_reach(kinematics, rcm_point, path[samples], home, options)
+    _collect(kinematics, result, samples, reachable, checked, found)
+    # every step between two samples where reachability changes, or where both are reachable but one is
+    # close to a joint limit (an unreachable stretch can hide between them); not inside an unreachable stretch
+    ok = result.reachable[0].cpu()
+    near = ok & (result.joint_margin[0].cpu().nan_to_num(0.0) < refine_margin)
+    refine = (ok[:-1] != ok[1:]) | (ok[:-1] & ok[1:] & (near[:-1] | near[1:]))
+    between = [torch.arange(a + 1, b) for a, b, flag in zip(samples[:-1].tolist(), samples[1:].tolist(), refine.tolist(), strict=True) if flag]
+    between = torch.cat(between) if between else torch.zeros(0, dtype=torch.long)
+    if between.numel():
+        refined = search_reach(kinematics, rcm_point, path[between.to(path.device)], home, options)
+        _collect(kinematics, refined, between, reachable, checked, found)
+    bad = (~reachable).nonzero().squeeze(-1)
+    first = None
+    if bad.numel():
+        k = int(bad[0])
+        recorded = n - lead_steps - 1
+        label = (f"lead-in step {k + 1} of {lead_steps}" if k < lead_steps else "the start x_r(0)" if k == lead_steps
+                 else f"step {k - lead_steps - 1} of {recorded}")
+        first = found[k] | {"step": k - lead_steps - 1, "point": path[k].tolist(), "step_label": label}
+    return FeasibilityVerdict(feasible=first is None, points=n, checked=int(checked.sum()), unreachable=int(bad.numel()),
+                              starts=options.starts, wall_s=time.perf_counter() - started, first=first)
+
+
+def _collect(kinematics, result, indices: torch.Tensor, reachable, checked, found) -> None:
+    """Copy one search's verdicts on path points ``indices`` into the per-point records."""
+    verdicts = result.reachable[0].cpu()
+    for j, k in enumerate(indices.tolist()):
+        checked[k], reachable[k] = True, bool(verdicts[j])
+        if not reachable[k]:
+            found[k] = {"tip_error_mm": _mm(result.tip_error[0, j]), "d_perp_mm": _mm(result.d_perp[0, j]),
+                        "binding": result.binding(0, j, kinematics)}
+
+
+def _mm(metres: torch.Tensor) -> float | None:
+    value = float(metres) * 1e3
+    return value if math.isfinite(value) else None
