@@ -18,4 +18,5 @@ hydra:
     dir: multirun/plan/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${hydra.job.num}
   job:
+    name: baornn-plan  # the log file's name: baornn-plan.log
     chdir: false

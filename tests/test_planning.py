@@ -57,6 +57,16 @@ def test_a_target_deeper_than_the_tool_is_unreachable(iiwa_fused):
     assert "insertion depth exceeds the tool length by 10.0 mm" in result.binding(0, 0, iiwa_fused)
 
 
+def test_a_port_beyond_the_arm_reach_is_answered_without_a_search(iiwa_fused):
+    port = f64(3.0, 0.0, 0.3)
+    result = search_reach(iiwa_fused, port, (port + f64(0.0, 0.0, -0.1))[None], f64(*READY), FAST)
+    assert bool(result.beyond_reach[0, 0]) and not bool(result.reachable[0, 0])
+    # the flange must be 0.2 m above the port, at (3.0, 0, 0.5): 3.0005 m from the first joint at (0, 0, 0.1575)
+    assert float(result.flange_distance[0, 0]) == pytest.approx(math.hypot(3.0, 0.5 - 0.1575), abs=1e-9)
+    assert "beyond the arm's reach" in result.binding(0, 0, iiwa_fused) and math.isnan(float(result.tip_error[0, 0]))
+    assert result.starts_used[0, 0] == 0  # no start was spent on it
+
+
 def test_a_target_on_a_valid_pose_tool_line_is_reachable_from_random_starts(iiwa_fused):
     pose, port, tip, _ = valid_line(iiwa_fused)
     result = search_reach(iiwa_fused, port, tip[None], home=None, options=FAST)  # no hint of the pose
@@ -155,7 +165,7 @@ def test_an_unreachable_path_is_refused_with_the_reason(tmp_path):
     assert len(errors) == 1 and "Traceback" not in proc.stderr
     assert "not reachable through the incision" in errors[0] and "joint 6 at its" in errors[0] and "step " in errors[0]
     # nothing written but the refusal record (and Hydra's own log)
-    assert {p.name for p in tmp_path.iterdir()} <= {"metrics.json", ".hydra", "app.log"}
+    assert {p.name for p in tmp_path.iterdir()} <= {"metrics.json", ".hydra", "baornn.log"}
     record = json.loads((tmp_path / "metrics.json").read_text())
     assert record["refused"] is True and record["feasibility"]["feasible"] is False
     first = record["feasibility"]["first_unreachable"]
