@@ -570,6 +570,121 @@ def plant_table(quick: bool = False, tiny: bool = False) -> list[dict]:
     return rows
 
 
+#: plan rows: the reach map's targets (75 around the default port) and the port map's (64)
+REACH_GRID = dict(center=(0.55, 0.0, 0.25), size=(0.12, 0.12, 0.08), n=(5, 5, 3))
+PORT_TARGETS = dict(center=(0.55, 0.0, 0.25), size=(0.09, 0.09, 0.06), n=(4, 4, 4))
+#: the issue's infeasible scene: joint 6 would need more than its 120° on part of the circle
+INFEASIBLE = ["scene.rcm_point=[0.60,-0.10,0.40]", "scene.tip_length=0.35", "trajectory.radius=0.04"]
+
+
+def _scene_overrides(rcm, tool, radius, line_scale) -> dict:
+    line = [f"trajectory.start_offset=[{-0.04 * line_scale},{-0.03 * line_scale},-0.10]",
+            f"trajectory.end_offset=[{0.04 * line_scale},{0.03 * line_scale},-0.10]"]
+    base = [f"scene.rcm_point=[{rcm[0]},{rcm[1]},{rcm[2]}]", f"scene.tip_length={tool}"]
+    return {"circle": base + [f"trajectory.radius={radius}"], "line": base + ["trajectory=line", *line]}
+
+
+def plan_table(quick: bool = False, tiny: bool = False, device: str = "cpu") -> list[dict]:
+    """The plan rows (issue 14): reach map and port map wall times, agreement with the extended-Jacobian
+    peer, how often a default "no" is overturned by a 4× larger search, and the pre-flight check of every
+    bench scene and of the infeasible one."""
+    import subprocess
+
+    from baornn_torch.planning import ReachOptions, search_reach
+    from baornn_torch.planning.peer import jacobian_reach
+    from baornn_torch.planning.sets import port_disc, target_grid
+
+    dtype = torch.float64
+    kin = build_kinematics("urdf/iiwa14.urdf", backend="fused", tool_length=0.30, dtype=dtype, device=device)
+    home = torch.tensor(HOME, dtype=dtype, device=device)
+    rcm = torch.tensor(RCM, dtype=dtype, device=device)
+    options = ReachOptions()
+    rows = []
+    grid = dict(REACH_GRID, n=(2, 2, 2)) if tiny else REACH_GRID
+    targets = target_grid(**grid).to(device)
+    t = time.perf_counter()
+    reach = search_reach(kin, rcm, targets, home, options)
+    rows.append({"kind": "reach_map", "device": device, "ports": 1, "targets": len(targets), "starts": options.starts,
+                 "reachable": int(reach.reachable.sum()), "wall_s": time.perf_counter() - t, "target_s": 60})
+    print(f"plan reach map: {rows[-1]['reachable']}/{len(targets)} reachable in {rows[-1]['wall_s']:.1f} s", flush=True)
+
+    n_ports = 4 if tiny else 16 if quick else 1024
+    port_targets = target_grid(**(dict(PORT_TARGETS, n=(2, 2, 2)) if tiny else PORT_TARGETS)).to(device)
+    ports, _ = port_disc(RCM, (0.0, 0.0, 1.0), 0.05, n_ports, dtype=dtype, device=device)
+    t = time.perf_counter()
+    port_map = search_reach(kin, ports, port_targets, home, options)
+    fraction = port_map.reachable.to(dtype).mean(1)
+    rows.append({"kind": "port_map", "device": device, "ports": n_ports, "targets": len(port_targets), "starts": options.starts,
+                 "best_fraction": float(fraction.max()), "worst_fraction": float(fraction.min()), "wall_s": time.perf_counter() - t,
+                 "target_s": 600 if n_ports == 1024 else None})
+    print(f"plan port map: {n_ports} ports × {len(port_targets)} targets in {rows[-1]['wall_s']:.1f} s", flush=True)
+
+    # the same pairs decided by the peer and by a 4× larger search of our own
+    n_check = 1 if tiny or quick else 8
+    check_ports, _ = port_disc(RCM, (0.0, 0.0, 1.0), 0.05, n_check, dtype=dtype, device=device)
+    check_ports = torch.cat([rcm[None], check_ports[: n_check - 1]])
+    ours = search_reach(kin, check_ports, targets, home, options)
+    # --quick leaves the larger search out (it alone would take a fifth of --quick's budget)
+    larger = None if quick else search_reach(kin, check_ports, targets, home, ReachOptions(starts=64, iterations=2400, seed=1))
+    peer_starts = 8 if tiny else 32 if quick else 64
+    pk_kin = build_kinematics("urdf/iiwa14.urdf", backend="pk", tool_length=0.30, dtype=dtype, device=device)
+    disagreements, agree, overturned = [], 0, []
+    t = time.perf_counter()
+    for i, port in enumerate(check_ports):
+        peer = jacobian_reach(pk_kin, port, targets, starts=peer_starts, iterations=200, home=home)
+        for j in range(len(targets)):
+            a, b = bool(ours.reachable[i, j]), bool(peer.reachable[j])
+            agree += a == b
+            if a != b:
+                disagreements.append({"port": port.tolist(), "target": targets[j].tolist(), "baornn": a, "jacobian": b,
+                                      "baornn_tip_mm": float(ours.tip_error[i, j]) * 1e3, "baornn_d_perp_mm": float(ours.d_perp[i, j]) * 1e3,
+                                      "jacobian_tip_mm": float(peer.tip_error[j]) * 1e3, "jacobian_d_perp_mm": float(peer.d_perp[j]) * 1e3})
+            if larger is not None and not a and bool(larger.reachable[i, j]):
+                overturned.append({"port": port.tolist(), "target": targets[j].tolist(), "tip_mm": float(ours.tip_error[i, j]) * 1e3})
+    pairs = len(check_ports) * len(targets)
+    rows.append({"kind": "agreement", "peer": "rcm_jacobian (extended Jacobian, DLS, gain 0.5, 200 iterations)", "peer_starts": peer_starts,
+                 "starts": options.starts, "pairs": pairs, "agree": agree, "agreement": agree / pairs, "disagreements": disagreements,
+                 "peer_wall_s": time.perf_counter() - t})
+    no = int((~ours.reachable).sum())
+    if larger is not None:
+        rows.append({"kind": "no_check", "pairs": pairs, "no": no, "larger_starts": 64, "larger_iterations": 2400, "overturned": len(overturned),
+                     "overturned_pairs": overturned})
+    print(f"plan agreement with the Jacobian peer: {agree}/{pairs}; 'no's overturned by a 4x search: "
+          f"{'not run' if larger is None else f'{len(overturned)}/{no}'}", flush=True)
+
+    # the pre-flight check of each bench scene, as a run does it, and the CLI's refusal of the infeasible scene
+    from hydra import compose, initialize_config_dir
+
+    from baornn_torch.app import build_experiment, preflight
+    from baornn_torch.config import register_configs
+
+    register_configs()
+    scenes = {"default": _scene_overrides(RCM, 0.30, 0.03, 1.0)}
+    scenes.update({name: _scene_overrides(rcm_, tool, radius, scale) for name, rcm_, tool, radius, scale in OTHER_SCENES})
+    cases = [(name, path, overrides) for name, paths in scenes.items() for path, overrides in paths.items()]
+    cases.append(("rcm(0.60,-0.10,0.40) tool 0.35 r 0.04 (infeasible)", "circle", INFEASIBLE))
+    if tiny or quick:
+        cases = cases[:1] + ([] if tiny else cases[-1:])
+    for name, path, overrides in cases:
+        with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
+            cfg = compose(config_name="config", overrides=[*overrides, "steps=100" if tiny else "steps=1000"])
+        t = time.perf_counter()
+        record = preflight(cfg, build_experiment(cfg))
+        rows.append({"kind": "feasibility", "scene": name, "trajectory": path, "feasible": record["feasible"], "checked": record["checked"],
+                     "points": record["points"], "wall_s": time.perf_counter() - t, "reason": record.get("reason", "")})
+        print(f"plan feasibility {name} {path}: {'feasible' if record['feasible'] else 'refused'} in {rows[-1]['wall_s']:.1f} s", flush=True)
+    if not (tiny or quick):
+        env = dict(os.environ, PYTHONPATH=str(ROOT))
+        t = time.perf_counter()
+        proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "run.py"), *INFEASIBLE, "hydra.run.dir=outputs/bench/refused"],
+                              capture_output=True, text=True, env=env, cwd=ROOT)
+        line = next((x for x in proc.stderr.splitlines() if x.startswith("baornn: error:")), proc.stderr.strip()[-300:])
+        rows.append({"kind": "refusal_cli", "scene": cases[-1][0], "exit_code": proc.returncode, "line": line,
+                     "wall_s": time.perf_counter() - t, "target_s": 10})
+        print(f"plan refusal through the CLI: exit {proc.returncode} in {rows[-1]['wall_s']:.1f} s", flush=True)
+    return rows
+
+
 def markdown(result: dict) -> str:
     m = result["machine"]
     out = [f"# baornn_torch benchmark, {result['date']}", "", f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, quick={result['quick']}", ""]
@@ -601,6 +716,31 @@ def markdown(result: dict) -> str:
             out.append(f"| {r['controller']} | {r['case']} | {r['trajectory']} | {r['dt']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | "
                        f"{r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {number(r['peak_torque_fraction'], '.3f')} | "
                        f"{number(r['torque_saturated_physics_steps'], 'd')} | {number(r['servo_lag_max_rad'], '.2e')} | {number(r['real_time_factor'], '.2f')} |")
+    if result.get("plan"):
+        out += ["", "## Planning (reachability through the incision; 16 starts per pair unless stated)", ""]
+        for r in result["plan"]:
+            kind = r["kind"]
+            if kind in ("reach_map", "port_map"):
+                extra = f"{r['reachable']} reachable" if kind == "reach_map" else f"best port {r['best_fraction'] * 100:.1f}%, worst {r['worst_fraction'] * 100:.1f}%"
+                target = f" (target ≤ {r['target_s']} s)" if r.get("target_s") else ""
+                out.append(f"- {kind.replace('_', ' ')}: {r['ports']} port(s) × {r['targets']} targets on {r['device']}: "
+                           f"{r['wall_s']:.1f} s{target}; {extra}")
+            elif kind == "agreement":
+                out.append(f"- agreement with {r['peer']} from {r['peer_starts']} starts: {r['agree']} of {r['pairs']} pairs "
+                           f"({r['agreement'] * 100:.1f}%)")
+                for d in r["disagreements"]:
+                    out.append(f"  - port {d['port']}, target {d['target']}: baornn {d['baornn']} (tip {d['baornn_tip_mm']:.4f} mm, "
+                               f"d⊥ {d['baornn_d_perp_mm']:.4f} mm), jacobian {d['jacobian']} (tip {d['jacobian_tip_mm']:.4f} mm, "
+                               f"d⊥ {d['jacobian_d_perp_mm']:.4f} mm)")
+            elif kind == "no_check":
+                out.append(f"- 'no' verdicts overturned by a search with {r['larger_starts']} starts × {r['larger_iterations']} iterations: "
+                           f"{r['overturned']} of {r['no']}")
+            elif kind == "feasibility":
+                verdict = "feasible" if r["feasible"] else f"refused: {r['reason']}"
+                out.append(f"- pre-flight check, {r['scene']} {r['trajectory']}: {verdict} ({r['checked']} of {r['points']} points checked, {r['wall_s']:.1f} s)")
+            elif kind == "refusal_cli":
+                out.append(f"- the CLI on the infeasible scene: exit {r['exit_code']} in {r['wall_s']:.1f} s (target ≤ {r['target_s']} s, "
+                           f"process start included)")
     out += ["", "## Speed of one BAORNN iteration (paper mode)", "", "| backend | compiled | rng | dtype | batch | µs/iteration | trial-iterations/s | FK µs | FK compiled | overhead |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["speed"]:
         out.append(f"| {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['dtype']} | {r['batch']} | {r['us_per_iteration']:.1f} | {r['trial_iterations_per_s']:.3g} | {r['fk_us']:.1f} | {r.get('fk_compiled', False)} | {r['overhead_ratio']:.2f} |")
@@ -617,7 +757,8 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="smaller sizes (4.5 minutes from a cold compile cache on 2 cores, about 1 warm)")
     parser.add_argument("--tiny", action="store_true", help="minimal sizes, for the test suite")
     parser.add_argument("--out", type=Path, default=None, help="write every figure as JSON here")
-    parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick", "seeds", "plant"])
+    parser.add_argument("--device", default="cpu", help="where the plan rows' batches run (cpu or cuda)")
+    parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick", "seeds", "plant", "plan"])
     args = parser.parse_args(argv)
     os.chdir(ROOT)
     if args.tiny:
@@ -639,6 +780,8 @@ def main(argv=None) -> int:
                                             plus_seeds=sizes.get("plus_seeds"))
     if "plant" not in args.skip:
         result["plant"] = plant_table(quick=args.quick, tiny=args.tiny)
+    if "plan" not in args.skip:
+        result["plan"] = plan_table(quick=args.quick, tiny=args.tiny, device=args.device)
     if not (args.quick or args.tiny) and "seeds" not in args.skip:
         result["seed_study"] = seed_study()
     result["wall_s"] = time.perf_counter() - started

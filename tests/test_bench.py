@@ -15,7 +15,11 @@ def test_bench_tiny_writes_every_table(tmp_path):
                           capture_output=True, text=True, timeout=600, env=env)
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())
-    assert {"machine", "date", "accuracy", "speed", "tick", "plant"} <= set(data)
+    assert {"machine", "date", "accuracy", "speed", "tick", "plant", "plan"} <= set(data)
+    kinds = {r["kind"]: r for r in data["plan"]}
+    assert set(kinds) == {"reach_map", "port_map", "agreement", "no_check", "feasibility"}
+    assert kinds["agreement"]["agree"] + len(kinds["agreement"]["disagreements"]) == kinds["agreement"]["pairs"]
+    assert kinds["feasibility"]["feasible"] is True  # the default scene passes its own check
     plant_keys = {"plant", "controller", "case", "dt", "tracking_rms_mm", "rcm_max_mm", "peak_torque_fraction", "real_time_factor", "time"}
     assert data["plant"] and all(plant_keys <= set(r) for r in data["plant"]) and data["plant"][0]["plant"] == "mujoco"
     assert {"cpu", "cores", "torch"} <= set(data["machine"])

@@ -220,6 +220,10 @@ def test_port_disc_spreads_ports_on_the_surface():
     assert float(radial.max()) <= 0.05 + 1e-12
     # equal areas: half of the ports lie inside the radius that holds half the disc's area
     assert int((radial < 0.05 / math.sqrt(2)).sum()) == 25
+    # on a horizontal surface the disc's coordinates are the base frame's x and y about the centre
+    assert torch.allclose(coords, ports[:, :2] - torch.tensor([0.5, 0.0], dtype=torch.float64), atol=1e-15)
+    with pytest.raises(ConfigError, match="plan.surface.radius"):
+        port_disc([0.5, 0.0, 0.3], [0.0, 0.0, 1.0], -0.01, 5)
 
 
 @pytest.mark.parametrize("overrides, message", [

@@ -16,8 +16,8 @@ between consecutive joint origins), the arm's reach. Such pairs are answered wit
 The search runs jobs (one port–target pair from one starting pose) in a pool of at most ``batch``
 trials. Every pair first tries its first start (the home pose when given); the pairs that did not reach
 their target then try the other starts, and a pair's remaining jobs end as soon as one of them gets there. A job ends when it reaches the target, when
-it stalls (g fell by less than ``stall_ratio`` over ``check_every`` iterations: a local minimum, in
-practice a joint limit) or after ``iterations``; the pool refills from the queue. The search cell is
+it stalls (g fell by less than ``stall_ratio`` over ``check_every`` iterations while still more than 100
+tolerances away: a local minimum, in practice a joint limit) or after ``iterations``; the pool refills from the queue. The search cell is
 BAORNN with ``pairs`` antenna pairs, an adaptive step, κ as a penalty (so a start outside the port
 enters it) and antennae shaped by g's probed curvature every ``check_every`` iterations (the
 :class:`~baornn_torch.plus.per_step.ShapedAntennae` part), which turns the search's slow tail into a few
@@ -254,7 +254,10 @@ class _Search:
             for _ in range(options.check_every):
                 state, _ = self.cell(state, x)
             age = age + options.check_every
-            done = self._record(state, pairs) | (state.g > options.stall_ratio * g_before) | (age >= options.iterations)
+            reached, residual = self._record(state, pairs)
+            # a job on its final approach (within 100 tolerances) is slow, not stalled: it runs to its cap
+            stalled = (state.g > options.stall_ratio * g_before) & (residual > 100 * options.tolerance)
+            done = reached | stalled | (age >= options.iterations)
             done = done | self.reached[pairs]  # another start of the pair got there
             keep = ~done
             pairs, age, state = pairs[keep], age[keep], state.index(keep)
@@ -269,8 +272,8 @@ class _Search:
         state = self.cell.initial_state(theta, self.targets[pairs])
         return state._replace(antennae=torch.eye(theta.shape[1], dtype=theta.dtype, device=theta.device).expand(theta.shape[0], -1, -1).clone())
 
-    def _record(self, state: CellState, pairs: torch.Tensor) -> torch.Tensor:
-        """Keep each pair's best pose so far; mark and return the jobs that reached their target."""
+    def _record(self, state: CellState, pairs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Keep each pair's best pose so far; mark the jobs that reached their target → (reached, residual)."""
         geometry = evaluate(state.flange, state.tip, self.targets[pairs], self.rcm_points[pairs], 0.0)
         tip_error, d_perp = geometry.tracking_sq.sqrt(), geometry.d_perp_sq.sqrt()
         residual = torch.maximum(tip_error, d_perp) + self.kinematics.tool_length * kappa_violation(geometry.kappa)
@@ -287,4 +290,4 @@ class _Search:
                                  ("residual", residual)):
                 getattr(self.best, field)[better] = value[chosen]
         self.reached |= torch.zeros_like(self.reached).index_fill(0, pairs[reached], True)
-        return reached
+        return reached, residual

@@ -27,14 +27,16 @@ def target_grid(center, size, n, dtype=torch.float64, device="cpu") -> torch.Ten
 
 
 def surface_frame(normal) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(u, v, n): an orthonormal frame with n along ``normal`` and u, v spanning the surface."""
+    """(u, v, n): an orthonormal frame with n along ``normal`` and u, v spanning the surface; u is the base
+    frame's x projected onto the surface (its y where x is nearly normal to it), so a horizontal surface
+    has u = x, v = y."""
     values = finite_vector("plan.surface.normal", normal)
     n = torch.tensor(values, dtype=torch.float64)
     norm = float(n.norm())
     require(norm > 1e-9, ConfigError, f"plan.surface.normal must have a length > 0, got {values}")
     n = n / norm
-    helper = torch.tensor([1.0, 0.0, 0.0] if abs(float(n[0])) < 0.9 else [0.0, 1.0, 0.0], dtype=torch.float64)
-    u = torch.linalg.cross(n, helper)
+    axis = torch.tensor([1.0, 0.0, 0.0] if abs(float(n[0])) < 0.9 else [0.0, 1.0, 0.0], dtype=torch.float64)
+    u = axis - (axis @ n) * n
     u = u / u.norm()
     return u, torch.linalg.cross(n, u), n
 
