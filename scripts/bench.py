@@ -3,8 +3,9 @@
 
     python scripts/bench.py [--quick] [--out FILE.json] [--tiny]
 
-``--quick`` took 4 min 31 s from a cold compile cache and 69 s warm on this project's 2-core machine
-(2026-12-15: two compiled ticks, the peer, three plant rows); ``--tiny`` shrinks every size further (for
+``--quick`` took 4 min 55 s from a cold compile cache (5 min 0 s with the interpreter's start) and 82 s
+warm on this project's 2-core machine (2026-12-15: two compiled ticks, the peer, three plant rows, the
+plan rows at small sizes); ``--tiny`` shrinks every size further (for
 the test suite). The JSON's parts, a stable format read by people's own tooling:
 
 * ``accuracy``: rows {controller, trajectory, rcm_weight, iterations_per_step, seeds, steps,
@@ -30,6 +31,14 @@ the test suite). The JSON's parts, a stable format read by people's own tooling:
   servo_lag_max_rad, command_gap_max_mm, real_time_factor, wall_s}: each a run of the Hydra app itself
   (``run(cfg)``) with the row's overrides, one trial, on the MuJoCo plant (``plant=mujoco``: errors are
   the simulated arm's) or, for comparison, the kinematic one.
+* ``plan``: rows by ``kind``: ``reach_map`` and ``port_map`` {device, ports, targets, starts, wall_s,
+  target_s, reachable | best_fraction, worst_fraction}; ``agreement`` {peer, peer_starts, starts, pairs,
+  agree, agreement, disagreements (each pair with both methods' best tip error and d⊥)}; ``no_check``
+  (full runs) {pairs, no, larger_starts, larger_iterations, overturned, overturned_pairs};
+  ``feasibility`` {scene, trajectory, feasible, checked, points, wall_s, reason}: the pre-flight check
+  of each bench scene and of an infeasible one; ``refusal_cli`` (full runs) {exit_code, line, wall_s}.
+  Sizes: 1024 ports × 64 targets and 8 ports × 75 targets for the agreement in a full run; 16 ports
+  and 1 port with ``--quick``. ``--device cuda`` runs their batches on a GPU.
 * ``seed_study`` (full runs only; ``--skip seeds`` leaves it out): accuracy rows of BAORNN+ for cell
   seeds 0–7 (``cell_seed``; the settling cell seeded alike) of 8 trials each, on every scene and
   path, at P=64 K=10 and at the tick-sized P=16 K=5, since the accuracy table's maxima are tail
@@ -754,7 +763,7 @@ def markdown(result: dict) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description="baornn_torch benchmark")
-    parser.add_argument("--quick", action="store_true", help="smaller sizes (4.5 minutes from a cold compile cache on 2 cores, about 1 warm)")
+    parser.add_argument("--quick", action="store_true", help="smaller sizes (5 minutes from a cold compile cache on 2 cores, 1.5 warm)")
     parser.add_argument("--tiny", action="store_true", help="minimal sizes, for the test suite")
     parser.add_argument("--out", type=Path, default=None, help="write every figure as JSON here")
     parser.add_argument("--device", default="cpu", help="where the plan rows' batches run (cpu or cuda)")
