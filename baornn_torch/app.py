@@ -355,6 +355,11 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
         _write_figures(rollout, kinematics, rcm_point, cfg, output_dir, tensorboard)
     if network.plant is not None and rollout.steps_done > 0 and (cfg.logging.figures or cfg.logging.video):
         _write_renders(rollout, network.plant, rcm_point, cfg, output_dir, tensorboard)
+    if cfg.logging.viewer and rollout.steps_done > 0:
+        from .viewer.app import select_arms
+        from .viewer.scene import write_html
+
+        write_html(select_arms(output_dir, int(cfg.logging.viewer_frames)), output_dir / "replay.html")
     if tensorboard is not None:
         tensorboard.add_hparams(_hparams(cfg), {k: metrics[k] for k in ("tracking_rms_mm", "tracking_max_mm", "rcm_rms_mm", "rcm_max_mm", "incision_violation_steps")})
         tensorboard.close()

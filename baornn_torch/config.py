@@ -168,6 +168,8 @@ class LoggingConfig:
     scalar_every: int = 1  # control steps per TensorBoard scalar window (mean and max over the window)
     progress: bool | None = None  # None: a bar on an interactive console, none under --multirun
     video: bool = False  # with plant=mujoco: a short rendered video of the run (figures/run.gif)
+    viewer: bool = False  # write replay.html: the run as a standalone 3D replay (baornn-view RUN --html)
+    viewer_frames: int = 250  # frames of that page, spread over the run
 
 
 @dataclass
