@@ -177,3 +177,38 @@ def test_the_standalone_page_shows_the_arm_where_the_fk_puts_it(tmp_path, iiwa_r
     assert hits >= len(pixels) - 1, f"arm colour found at {hits} of {len(pixels)} projected joints"
     # and not everywhere: the corners are background
     assert not arm_like[:40, -40:].any() and not arm_like[-80:-40, :40].any()
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="needs a system Chromium (.ci/run installs Debian's chromium)")
+def test_the_live_server_serves_the_scene_and_its_controls(iiwa_run):
+    import socket
+    import time
+
+    from playwright.sync_api import sync_playwright
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
+    server = subprocess.Popen([sys.executable, "-m", "baornn_torch.viewer.app", str(iiwa_run), "--port", str(port), "--frames", "10"],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    try:
+        deadline = time.time() + 120
+        for line in server.stdout:
+            if f"baornn-view: serving on http://localhost:{port}" in line or time.time() > deadline:
+                break
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=["--headless=new", "--no-sandbox", "--use-angle=swiftshader",
+                                                                        "--enable-unsafe-swiftshader"])
+            page = browser.new_page()
+            page.goto(f"http://localhost:{port}")
+            page.wait_for_selector("canvas", timeout=120_000)
+            page.wait_for_timeout(4000)
+            content = page.content()
+            browser.close()
+        # the controls and the readout: frame slider, play, speed, arm selector, the run's safety events
+        for text in ("frame", "play", "speed", "arm", "safety events", "run trial 0 · step 0: tracking"):
+            assert text in content, text
+    finally:
+        server.terminate()
+        server.wait(timeout=30)

@@ -217,7 +217,7 @@ def write_html(arms: list[Arm], out: str | Path) -> Path:
     return out
 
 
-def serve(arms: list[Arm], port: int = 8080) -> None:  # pragma: no cover - interactive
+def serve(arms: list[Arm], port: int = 8080) -> None:
     """Serve the replay live until Ctrl-C: a step slider, play/pause and speed, an arm selector, per-frame
     readouts and the safety events of the run, each a button that jumps there."""
     import viser
