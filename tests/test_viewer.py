@@ -212,3 +212,32 @@ def test_the_live_server_serves_the_scene_and_its_controls(iiwa_run):
     finally:
         server.terminate()
         server.wait(timeout=30)
+
+
+def test_mesh_visuals_are_found_beside_the_urdf_or_by_package(tmp_path):
+    import trimesh
+
+    from baornn_torch.viewer.scene import _add_visual
+
+    (tmp_path / "arm_description" / "meshes").mkdir(parents=True)
+    trimesh.creation.box(extents=(0.1, 0.2, 0.3)).export(tmp_path / "arm_description" / "meshes" / "link.stl")
+    urdf = tmp_path / "arm_description" / "robot.urdf"
+    urdf.write_text("""<robot name="r">
+      <link name="a"><visual><origin xyz="0 0 0.5"/><geometry><mesh filename="package://arm_description/meshes/link.stl" scale="2 2 2"/></geometry></visual></link>
+      <link name="b"><visual><geometry><mesh filename="meshes/link.stl"/></geometry></visual></link>
+      <link name="c"><visual><geometry><mesh filename="package://elsewhere/missing.stl"/></geometry></visual></link>
+      <joint name="j" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+      <joint name="k" type="revolute"><parent link="b"/><child link="c"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+    </robot>""")
+    visuals = urdf_visuals(urdf)
+    assert visuals["a"][0].kind == "mesh" and visuals["a"][0].mesh.name == "link.stl" and visuals["a"][0].size == (2.0, 2.0, 2.0)
+    assert visuals["b"][0].mesh == tmp_path / "arm_description" / "meshes" / "link.stl"
+    assert visuals["c"] == []  # not found: the link is drawn as a stick instead
+
+    class Recorder:
+        def add_mesh_simple(self, name, vertices, faces, **kwargs):
+            self.extent = vertices.max(0) - vertices.min(0)
+
+    recorder = Recorder()
+    _add_visual(recorder, "/a", visuals["a"][0], (0, 0, 0), None)
+    assert np.allclose(recorder.extent, [0.2, 0.4, 0.6])  # the mesh at its scale

@@ -23,11 +23,12 @@ class ViewerError(BAORNNError, ValueError):
 
 
 class Visual(NamedTuple):
-    """One URDF <visual> primitive of a link, in the link's frame."""
+    """One URDF <visual> of a link, in the link's frame."""
 
-    kind: str  # cylinder | box | sphere
-    size: tuple[float, ...]  # cylinder (radius, length) along local z; box (x, y, z); sphere (radius,)
+    kind: str  # cylinder | box | sphere | mesh
+    size: tuple[float, ...]  # cylinder (radius, length) along local z; box (x, y, z); sphere (radius,); mesh scale (x, y, z)
     origin: np.ndarray  # (4, 4) in the link frame
+    mesh: Path | None = None  # the mesh file (mesh visuals)
 
 
 class Run(NamedTuple):
@@ -97,9 +98,23 @@ def _rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
                      [-sp, cp * sr, cp * cr]])
 
 
+def mesh_file(filename: str, urdf: Path) -> Path | None:
+    """The file a URDF mesh names: a path relative to the URDF (or absolute), or ``package://PKG/rest`` looked
+    up as ``rest`` beside the URDF, in a ``PKG`` folder next to it or above it; None where it is not found."""
+    if filename.startswith("file://"):
+        filename = filename[len("file://"):]
+    if filename.startswith("package://"):
+        package, _, rest = filename[len("package://"):].partition("/")
+        places = [urdf.parent / rest] + [folder / package / rest for folder in [urdf.parent, *urdf.parent.parents]]
+    else:
+        places = [Path(filename) if Path(filename).is_absolute() else urdf.parent / filename]
+    return next((place for place in places if place.is_file()), None)
+
+
 def urdf_visuals(urdf: str | Path) -> dict:
-    """link name → [Visual] for the URDF's cylinder, box and sphere visuals (meshes are not read)."""
-    root = ET.fromstring(resolve_path(urdf).read_bytes())
+    """link name → [Visual] for the URDF's cylinder, box, sphere and (found) mesh visuals."""
+    urdf = resolve_path(urdf)
+    root = ET.fromstring(urdf.read_bytes())
     visuals = {}
     for link in root.findall("link"):
         found = []
@@ -119,6 +134,11 @@ def urdf_visuals(urdf: str | Path) -> dict:
                 found.append(Visual("box", tuple(float(v) for v in shape.get("size").split()), origin))
             elif shape.tag == "sphere":
                 found.append(Visual("sphere", (float(shape.get("radius")),), origin))
+            elif shape.tag == "mesh":
+                path = mesh_file(shape.get("filename", ""), urdf)
+                if path is not None:  # a mesh that cannot be found leaves the link to its stick
+                    scale = tuple(float(v) for v in shape.get("scale", "1 1 1").split())
+                    found.append(Visual("mesh", scale, origin, path))
         visuals[link.get("name")] = found
     return visuals
 

@@ -85,6 +85,12 @@ def _add_visual(scene, name: str, visual, color, opacity) -> None:
         scene.add_box(name, color=color, dimensions=visual.size, opacity=opacity, **pose)
     elif visual.kind == "sphere":
         scene.add_icosphere(name, radius=visual.size[0], color=color, opacity=opacity, **pose)
+    elif visual.kind == "mesh":
+        import trimesh  # viser's own dependency
+
+        mesh = trimesh.load(visual.mesh, force="mesh")
+        scene.add_mesh_simple(name, np.asarray(mesh.vertices, dtype=np.float32) * np.asarray(visual.size, dtype=np.float32),
+                              np.asarray(mesh.faces, dtype=np.uint32), color=color, opacity=opacity, **pose)
 
 
 class ReplayScene:
