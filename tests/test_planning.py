@@ -125,6 +125,19 @@ def test_the_pool_gives_the_same_verdicts_in_small_batches(iiwa_fused):
     assert torch.equal(whole, pooled)
 
 
+def test_a_float32_model_is_searched_in_float64_with_the_same_verdicts(iiwa_fused, tmp_path):
+    port = f64(*RCM_POINT)
+    targets = target_grid([0.55, 0.0, 0.27], [0.12, 0.12, 0.04], [3, 3, 2])
+    wide = search_reach(iiwa_fused, port, targets, f64(*READY), FAST)
+    single = copy.deepcopy(iiwa_fused).float()
+    narrow = search_reach(single, port.float(), targets.float(), f64(*READY).float(), FAST)
+    assert torch.equal(narrow.reachable, wide.reachable) and narrow.tip_error.dtype == torch.float64
+    assert single.lower.dtype == torch.float32  # the caller's model is left as it was
+    metrics = run(make(overrides=["dtype=float32", "steps=30", "controller.iterations_per_step=2", "logging.tensorboard=false",
+                                  "logging.figures=false"]), tmp_path)
+    assert metrics["feasibility"]["feasible"] is True  # a float32 run of the default scene is not refused
+
+
 def test_path_sampling_keeps_the_ends_and_the_spacing():
     path = torch.stack([torch.linspace(0, 0.01, 101, dtype=torch.float64), torch.zeros(101, dtype=torch.float64),
                         torch.zeros(101, dtype=torch.float64)], -1)  # 10 mm in 0.1 mm steps

@@ -26,6 +26,7 @@ hundred iterations.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -129,8 +130,15 @@ def search_reach(
     """Decide reachability of every target (N_t, 3) from every port (N_p, 3) → :class:`ReachResult`.
 
     ``home`` (m,) is every pair's first start when given (a run's home pose), else all starts are drawn.
+    The search runs in float64 whatever the model's dtype: a float32 search cannot resolve the 0.01 mm
+    tolerance (its curvature probe steps ε^(1/4) = 0.018 rad), and would call reachable targets
+    unreachable. Results are float64.
     """
+    if kinematics.lower.dtype != torch.float64:
+        kinematics = copy.deepcopy(kinematics).double()
     like = kinematics.lower
+    if home is not None:
+        home = torch.as_tensor(home).to(like)
     ports, targets = _points("ports", ports, like), _points("targets", targets, like)
     n_ports, n_targets = ports.shape[0], targets.shape[0]
     pair_port = torch.arange(n_ports, device=like.device).repeat_interleave(n_targets)
