@@ -98,6 +98,9 @@ def test_bad_input_is_one_line(tmp_path, capsys):
     assert "is not a directory" in capsys.readouterr().err
     assert view_main([str(tmp_path)]) == 2
     assert "is not a baornn run directory" in capsys.readouterr().err
+    (tmp_path / "metrics.json").write_text('{"refused": true}')
+    assert view_main([str(tmp_path)]) == 2
+    assert "the pre-flight check refused" in capsys.readouterr().err
     (tmp_path / "config.yaml").write_text("steps: 1\n")
     assert view_main([str(tmp_path)]) == 2
     assert "has no rollout.npz" in capsys.readouterr().err

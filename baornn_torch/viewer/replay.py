@@ -72,6 +72,9 @@ def run_dirs(path: str | Path) -> list[Path]:
     require(path.is_dir(), ViewerError, f"{str(path)!r} is not a directory (give a baornn run or multirun directory)")
     if (path / "config.yaml").is_file():
         return [path]
+    metrics = path / "metrics.json"
+    if metrics.is_file() and json.loads(metrics.read_text()).get("refused"):
+        raise ViewerError(f"{str(path)!r} is a run the pre-flight check refused (its metrics.json says why): nothing ran, nothing to replay")
     jobs = sorted((p for p in path.iterdir() if p.is_dir() and p.name.isdigit() and (p / "config.yaml").is_file()), key=lambda p: int(p.name))
     require(bool(jobs), ViewerError, f"{str(path)!r} is not a baornn run directory: no config.yaml there (nor numbered multirun jobs)")
     return jobs
