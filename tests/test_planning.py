@@ -266,3 +266,15 @@ def test_plan_cli_exits_with_one_line_on_bad_input(tmp_path):
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert [line for line in proc.stderr.splitlines() if line.startswith("baornn-plan: error:")] == [
         "baornn-plan: error: plan.grid.n must be three integers >= 1 (points per axis), got [0, 1, 1]"]
+
+
+def test_a_multirun_over_port_sets_writes_one_record_per_job(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
+    proc = subprocess.run([sys.executable, str(PROJECT_ROOT / "scripts" / "plan.py"), "-m", "plan=port", "plan.surface.n=3", "plan.grid.n=[2,1,1]",
+                           "figures=false", "plan.surface.center=[0.55,0,0.35],[0.50,0.05,0.35]", f"hydra.sweep.dir={tmp_path}"],
+                          capture_output=True, text=True, timeout=300, env=env, cwd=PROJECT_ROOT)
+    assert proc.returncode == 0, proc.stderr
+    # each job searched the disc its override names
+    for job, centre in (("0", [0.55, 0.0, 0.35]), ("1", [0.50, 0.05, 0.35])):
+        ports = json.loads((tmp_path / job / "ports.json").read_text())["ports"]
+        assert torch.allclose(torch.tensor(ports, dtype=torch.float64), port_disc(centre, [0.0, 0.0, 1.0], 0.05, 3)[0], atol=1e-12)
