@@ -210,7 +210,7 @@ def test_the_live_server_serves_the_scene_and_its_controls(iiwa_run):
             content = page.content()
             browser.close()
         # the controls and the readout: frame slider, play, speed, arm selector, the run's safety events
-        for text in ("frame", "play", "speed", "arm", "safety events", "run trial 0 · step 0: tracking"):
+        for text in ("frame", "play", "speed", "arm", "safety events", "run trial 0 · step 0: tracking", "timeline: d⊥ over the run"):
             assert text in content, text
     finally:
         server.terminate()

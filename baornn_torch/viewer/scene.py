@@ -223,9 +223,29 @@ def write_html(arms: list[Arm], out: str | Path) -> Path:
     return out
 
 
+def _timeline(gui, arms: list[Arm]) -> None:
+    """The run's timeline: each arm's d⊥ over its control steps against the incision radius, and a
+    0/1 trace of the frames with a safety event (on its own scale)."""
+    steps = arms[0].replay.steps.astype(float)
+    data, series = [steps], [{"label": "control step"}]
+    palette = ("#1f77b4", "#2ca02c", "#9467bd", "#8c564b", "#17becf")
+    for a, arm in enumerate(arms):
+        data.append(arm.replay.d_perp_mm[:, arm.column].astype(float))
+        series.append({"label": f"{arm.label} d⊥ mm", "stroke": palette[a % len(palette)], "width": 1.5, "scale": "mm"})
+    data.append(np.full_like(steps, arms[0].replay.incision_radius * 1e3))
+    series.append({"label": "incision radius", "stroke": "#d62728", "dash": [6, 4], "width": 1, "scale": "mm"})
+    events = np.stack([arm.replay.events[:, arm.column] for arm in arms]).any(0)
+    data.append(events.astype(float))
+    series.append({"label": "safety event", "stroke": "#ff7f0e", "fill": "rgba(255,127,14,0.25)", "width": 1, "scale": "event"})
+    gui.add_uplot(tuple(data), tuple(series), title="timeline: d⊥ over the run", aspect=1.6,
+                  scales={"x": {"time": False}, "mm": {"auto": True}, "event": {"range": [0.0, 4.0]}},
+                  axes=({"label": "control step"}, {"scale": "mm", "label": "mm"}))
+
+
 def serve(arms: list[Arm], port: int = 8080) -> None:
     """Serve the replay live until Ctrl-C: a step slider, play/pause and speed, an arm selector, per-frame
-    readouts and the safety events of the run, each a button that jumps there."""
+    readouts, the safety events of the run (each a button that jumps there) and a timeline of d⊥ against
+    the incision radius with those events marked."""
     import viser
 
     server = viser.ViserServer(port=port)
@@ -262,6 +282,8 @@ def serve(arms: list[Arm], port: int = 8080) -> None:
                 def _(_event, k=int(k)) -> None:
                     playing.value = False
                     slider.value = k
+
+    _timeline(gui, arms)
 
     @slider.on_update
     def _(_event) -> None:
