@@ -146,16 +146,21 @@ def urdf_visuals(urdf: str | Path) -> dict:
     return visuals
 
 
-def stick_visual(start: np.ndarray, end: np.ndarray, radius: float) -> Visual:
-    """A cylinder from ``start`` to ``end`` (link-frame points)."""
-    axis = end - start
-    length = float(np.linalg.norm(axis))
-    z = axis / length
+def frame_along(direction) -> np.ndarray:
+    """A rotation (3, 3) whose z column is ``direction`` (normalised); x and y complete it."""
+    z = np.asarray(direction, dtype=float)
+    z = z / np.linalg.norm(z)
     helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     x = np.cross(helper, z)
     x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+def stick_visual(start: np.ndarray, end: np.ndarray, radius: float) -> Visual:
+    """A cylinder from ``start`` to ``end`` (link-frame points)."""
+    length = float(np.linalg.norm(end - start))
     origin = np.eye(4)
-    origin[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+    origin[:3, :3] = frame_along(end - start)
     origin[:3, 3] = (start + end) / 2
     return Visual("cylinder", (radius, length), origin)
 

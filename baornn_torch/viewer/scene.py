@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .replay import Replay, stick_visual
+from .replay import Replay, frame_along, stick_visual
 
 ARM_COLOR = (235, 110, 20)  # one colour for every arm, so a picture of the replay can be checked for it
 GHOST_COLOR = (90, 140, 255)
@@ -51,14 +51,10 @@ def arms_side_by_side(replays: list[tuple[Replay, str]]) -> list[Arm]:
 
 
 def _wxyz(rotation: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of a rotation matrix."""
-    m = rotation
-    w = math.sqrt(max(0.0, 1.0 + m[0, 0] + m[1, 1] + m[2, 2])) / 2
-    x = math.copysign(math.sqrt(max(0.0, 1.0 + m[0, 0] - m[1, 1] - m[2, 2])) / 2, m[2, 1] - m[1, 2])
-    y = math.copysign(math.sqrt(max(0.0, 1.0 - m[0, 0] + m[1, 1] - m[2, 2])) / 2, m[0, 2] - m[2, 0])
-    z = math.copysign(math.sqrt(max(0.0, 1.0 - m[0, 0] - m[1, 1] + m[2, 2])) / 2, m[1, 0] - m[0, 1])
-    q = np.array([w, x, y, z])
-    return q / np.linalg.norm(q)
+    """Unit quaternion (w, x, y, z) of a rotation matrix (viser's own conversion)."""
+    import viser.transforms
+
+    return viser.transforms.SO3.from_matrix(rotation).wxyz
 
 
 def cylinder_mesh(radius: float, length: float, segments: int = 24) -> tuple[np.ndarray, np.ndarray]:
@@ -115,13 +111,8 @@ class ReplayScene:
         replay, offset = arm.replay, arm.offset
         # the incision: a thin disc of the incision radius, normal to the body surface
         vertices, faces = cylinder_mesh(replay.incision_radius, 0.002, 48)
-        normal = replay.surface_normal
-        helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        x = np.cross(helper, normal)
-        x /= np.linalg.norm(x)
-        rotation = np.stack([x, np.cross(normal, x), normal], axis=1)
         scene.add_mesh_simple(f"{root}/incision", vertices, faces, color=INCISION_COLOR, opacity=0.8,
-                              wxyz=_wxyz(rotation), position=replay.rcm_point + offset)
+                              wxyz=_wxyz(frame_along(replay.surface_normal)), position=replay.rcm_point + offset)
         path = replay.reference_path + offset
         scene.add_line_segments(f"{root}/reference", np.stack([path[:-1], path[1:]], axis=1), PATH_COLOR, thickness=0.002)
         for z, zone in enumerate(replay.keep_out):
@@ -129,12 +120,8 @@ class ReplayScene:
                 scene.add_icosphere(f"{root}/keep_out_{z}", radius=zone["radius"], color=(200, 0, 0), opacity=0.25,
                                     position=np.asarray(zone["center"]) + offset)
             elif zone.get("kind") == "halfspace":
-                n = np.asarray(zone["normal"], dtype=float) / np.linalg.norm(zone["normal"])
-                helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-                u = np.cross(helper, n)
-                u /= np.linalg.norm(u)
                 scene.add_box(f"{root}/keep_out_{z}", dimensions=(0.6, 0.6, 0.001), color=(200, 0, 0), opacity=0.15,
-                              wxyz=_wxyz(np.stack([u, np.cross(n, u), n], axis=1)), position=np.asarray(zone["point"]) + offset)
+                              wxyz=_wxyz(frame_along(zone["normal"])), position=np.asarray(zone["point"]) + offset)
 
     def _arm(self, scene, root: str, replay: Replay, color, opacity) -> list:
         handles = []
