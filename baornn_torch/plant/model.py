@@ -98,13 +98,6 @@ def _end_frame(spec, end_frame: str):
     raise ModelError(f"plant.end_frame {end_frame!r} is neither a body nor a site of the plant model; it has: {', '.join(names)}")
 
 
-def _quat_matrix(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
 def build_arm_model(path, joint_names: list[str], end_frame: str, tool_length: float, tool_axis, tool_mass: float,
                     rcm_point, incision_radius: float, timestep: float, link_radius: float = 0.03) -> ArmModel:
     """Compile the plant: the model at ``path`` plus the tool (``tool_mass`` kg) and the incision marker.
@@ -124,7 +117,9 @@ def build_arm_model(path, joint_names: list[str], end_frame: str, tool_length: f
     mapped = _map_joints(spec, list(joint_names))
     spec.option.timestep = float(timestep)
     body, flange_pos, flange_quat = _end_frame(spec, end_frame)
-    rot = _quat_matrix(flange_quat)
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, flange_quat / np.linalg.norm(flange_quat))
+    rot = rot.reshape(3, 3)
     axis = rot @ (np.asarray(tool_axis, dtype=float) / np.linalg.norm(tool_axis))
     # the tool: a rod from the flange along its axis; inertia about its centre, m L²/12 across, m r²/2 along
     centre = flange_pos + axis * tool_length / 2
