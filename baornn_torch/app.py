@@ -64,12 +64,17 @@ def experiment_kinematics(cfg: DictConfig, backend: str | None = None) -> Kinema
     )
 
 
-def build_experiment(cfg: DictConfig) -> Experiment:
-    """Validate ``cfg`` and build the :class:`Experiment`."""
+def check_numerics(cfg: DictConfig) -> None:
+    """``cfg.dtype`` and ``cfg.device`` are ones this machine can run (both apps' configs have them)."""
     require(cfg.dtype in DTYPES, ConfigError, f"dtype must be one of {sorted(DTYPES)}, got {cfg.dtype!r}")
     require(cfg.device == "cpu" or cfg.device.startswith("cuda"), ConfigError, f"device must be cpu or cuda[:N], got {cfg.device!r}")
     if cfg.device.startswith("cuda"):
         require(torch.cuda.is_available(), ConfigError, f"device={cfg.device} was asked for, but no CUDA device is available")
+
+
+def build_experiment(cfg: DictConfig) -> Experiment:
+    """Validate ``cfg`` and build the :class:`Experiment`."""
+    check_numerics(cfg)
     require(int(cfg.steps) >= 1, ConfigError, f"steps must be >= 1, got {cfg.steps}")
     require(int(cfg.trials) >= 1, ConfigError, f"trials must be >= 1, got {cfg.trials}")
     scene = cfg.scene

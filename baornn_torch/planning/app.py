@@ -16,14 +16,13 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig
 
+from ..app import check_numerics, experiment_kinematics
 from ..cli import hydra_entry
 from ..errors import ConfigError, finite_vector, require
 from ..io import hydra_output_dir, write_json
-from ..kinematics import build_kinematics
 from .search import ReachOptions, ReachResult, search_reach
 from .sets import point_list, port_disc, target_grid
 
-DTYPES = {"float32": torch.float32, "float64": torch.float64}
 MODES = ("reach", "port")
 #: the default grid's centre, relative to the port: 10 cm inside the body, where the paper's paths lie
 GRID_DEPTH = (0.0, 0.0, -0.10)
@@ -56,19 +55,14 @@ def _ports(cfg: DictConfig, port: list[float]):
 def plan(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     """Run ``cfg.plan.mode`` and write reach.json or ports.json (and figures/) into ``output_dir``."""
     require(cfg.plan.mode in MODES, ConfigError, f"plan.mode must be one of {list(MODES)}, got {cfg.plan.mode!r}")
-    require(cfg.dtype in DTYPES, ConfigError, f"dtype must be one of {sorted(DTYPES)}, got {cfg.dtype!r}")
-    require(cfg.device == "cpu" or cfg.device.startswith("cuda"), ConfigError, f"device must be cpu or cuda[:N], got {cfg.device!r}")
-    if cfg.device.startswith("cuda"):
-        require(torch.cuda.is_available(), ConfigError, f"device={cfg.device} was asked for, but no CUDA device is available")
+    check_numerics(cfg)
     require(math.isfinite(cfg.scene.tip_length) and cfg.scene.tip_length > 0, ConfigError,
             f"scene.tip_length must be a finite length > 0 m, got {cfg.scene.tip_length}")
     output_dir = Path(output_dir) if output_dir is not None else hydra_output_dir()
     port = finite_vector("scene.rcm_point", cfg.scene.rcm_point)
     targets, grid_n = _targets(cfg, port)
     ports, coords = (_ports(cfg, port) if cfg.plan.mode == "port" else ([port], None))
-    kinematics = build_kinematics(cfg.robot.urdf, end_link=cfg.robot.end_link, tool_length=cfg.scene.tip_length,
-                                  tool_axis=tuple(finite_vector("robot.tool_axis", cfg.robot.tool_axis)),
-                                  backend=cfg.kinematics.backend, dtype=DTYPES[cfg.dtype], device=torch.device(cfg.device))
+    kinematics = experiment_kinematics(cfg)
     home = cfg.scene.home if cfg.scene.home is not None else cfg.robot.home
     home = torch.tensor(finite_vector("home pose", home, size=kinematics.n_joints), dtype=kinematics.lower.dtype, device=kinematics.lower.device)
     options = ReachOptions.from_config(cfg.plan.search)
