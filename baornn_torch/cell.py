@@ -210,18 +210,20 @@ class BAORNNCell(Controller):
         batch, directions = state.theta.shape[0], None
         if not self.directions.in_graph:
             directions = self.directions(iterations * self.pairs, batch, state.theta.dtype).reshape(iterations, self.pairs, batch, -1)
-        begin = self.compiled.begin or self._begin_control_step
-        state, _ = begin(state, x_ref, velocity, bounds)
-        return self.compiled.ticks.get(iterations, self._tick_body)(state, x_ref, directions, bounds, iterations)
+        return self.compiled.ticks.get(iterations, self._whole_tick)(state, x_ref, directions, bounds, velocity, iterations)
 
-    def _tick_body(self, state, x_ref, directions, bounds, iterations: int):
+    def _whole_tick(self, state, x_ref, directions, bounds, velocity, iterations: int):
+        """The per-step layer and K iterations: what :meth:`compile_tick` compiles, as one graph."""
+        state, _ = self._begin_control_step(state, x_ref, velocity, bounds)
         accepted = torch.zeros(state.theta.shape[0], dtype=torch.long, device=state.theta.device)
         for k in range(iterations):
             # drawn before the tick, shaped by the antennae the per-step layer has just set
             drawn = None if directions is None else shape_directions(directions[k], state.antennae)
             state, info = self._iteration(state, x_ref, drawn, bounds)
             accepted = accepted + info.accepted.long()
-        return state, accepted
+        # contiguous fields (not views of the packed row): the next tick's inputs then have the layout
+        # of this one's, so a compiled tick is built once per kind of state instead of once more for strides
+        return CellState(*(None if t is None else t.clone(memory_format=torch.contiguous_format) for t in state)), accepted
 
     def compile(self, **options) -> BAORNNCell:
         """Run the iteration through ``torch.compile(fullgraph=True)`` from now on.
@@ -238,8 +240,9 @@ class BAORNNCell(Controller):
         return self
 
     def compile_tick(self, iterations: int, **options) -> BAORNNCell:
-        """Compile :meth:`tick` for ``iterations``: the K iterations as one graph and the per-step layer,
-        if any, as another (see :class:`~baornn_torch.compiled.CompiledCell`)."""
+        """Compile :meth:`tick` for ``iterations``: the per-step layer, if any, and the K iterations as one
+        graph, built for one arm (see :class:`~baornn_torch.compiled.CompiledCell`; ``options`` go to
+        ``torch.compile``)."""
         self.compiled.compile_tick(self, iterations, **options)
         return self
 

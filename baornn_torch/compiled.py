@@ -13,22 +13,33 @@ import torch
 
 from .errors import ConfigError
 
+#: Inductor's options for a real-time tick, one arm (batch 1), where each of a tick's tensors holds a
+#: few dozen numbers and the cost is in the generated wrapper, not in arithmetic:
+#:
+#: * a concatenation is computed where it is read (``force_pointwise_cat``) instead of into a buffer of
+#:   its own, which takes one aliasing view per input, each a Python call in the wrapper Inductor
+#:   generates: 111 of them in the paper's K=5 tick (the packed rows), 2 with this option;
+#: * scalar C++ loops (``cpp.simdlen`` 0): vectors of 4 or 8 lanes buy nothing on rows of 7, and the
+#:   scalar kernels compile faster.
+#:
+#: Pass ``options=`` (or ``mode=``) to :meth:`~baornn_torch.cell.BAORNNCell.compile_tick` for others,
+#: say Inductor's defaults for a large batch.
+TICK_INDUCTOR_OPTIONS = {"force_pointwise_cat": True, "max_pointwise_cat_inputs": 64, "cpp.simdlen": 0}
+
 
 class CompiledCell:
     """The compiled pieces of one cell.
 
     * ``iteration``: ``cell._iteration`` (one iteration, with the counter stream's draw inside its
       graph); compiled at its first call, where a failure falls back to eager, loudly, once.
-    * ``ticks[K]``: ``cell._tick_body`` for K iterations as one graph; ``begin``: the per-step layer
-      (curvature probe, shaped antennae, prediction) as a second one, when the cell has one. One graph
-      for both takes Inductor many minutes to build; two take seconds.
+    * ``ticks[K]``: ``cell._whole_tick`` for K iterations, the per-step layer (curvature probe, shaped
+      antennae, prediction) included, as one graph, built with :data:`TICK_INDUCTOR_OPTIONS`.
     """
 
     def __init__(self) -> None:
         self.iteration = None
         self.iteration_ran = False  # the compiled iteration has run once (later failures are real errors)
         self.ticks: dict[int, object] = {}
-        self.begin = None
 
     def compile_iteration(self, cell, **options) -> None:
         options.setdefault("fullgraph", True)
@@ -57,6 +68,6 @@ class CompiledCell:
 
     def compile_tick(self, cell, iterations: int, **options) -> None:
         options.setdefault("fullgraph", True)
-        self.ticks[int(iterations)] = torch.compile(cell._tick_body, **options)
-        if cell.per_step is not None and self.begin is None:
-            self.begin = torch.compile(cell._begin_control_step, **options)
+        if "mode" not in options:
+            options.setdefault("options", dict(TICK_INDUCTOR_OPTIONS))
+        self.ticks[int(iterations)] = torch.compile(cell._whole_tick, **options)

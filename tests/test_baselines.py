@@ -109,6 +109,23 @@ def test_compiled_baornn_plus_tick_equals_eager_tick(iiwa_fused):
         state = a  # (fullgraph=True: a graph break in the per-step layer would raise, not run eager)
 
 
+@pytest.mark.slow
+def test_compiled_tick_is_built_once_for_its_own_state(iiwa_fused):
+    """A tick returns its state's fields contiguous, not as views of its packed row, so a state fed back
+    has the layout the graph was built for: the paper's tick builds one graph, not one more for strides."""
+    from torch._dynamo.utils import counters
+
+    torch._dynamo.reset()
+    counters.clear()
+    x_ref = f64(0.58, 0.02, 0.24)
+    cell = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=6, rng="counter").compile_tick(3)
+    state = cell.initial_state(f64(*READY)[None], x_ref)
+    for _ in range(4):
+        state, _ = cell.tick(state, x_ref, 3)
+    assert all(t.stride() == (t.shape[-1], 1)[-t.dim():] for t in state if t is not None and t.dim())
+    assert counters["stats"]["unique_graphs"] == 1
+
+
 def test_baseline_under_velocity_limits(iiwa):
     circle = Circle()
     ref = circle.reference(RCM, 200)

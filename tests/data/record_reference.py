@@ -61,7 +61,10 @@ def unrolled(cell, kin, steps, k, batch, lead=0, dt=None):
 
 def compiled_tick(kin):
     torch._dynamo.reset()
-    cell = baornn_plus(kin, RCM, 2.5, pairs=8, seed=6, rng="counter").compile_tick(3)
+    # Inductor's default code generation, as recorded: the one-arm options a tick is built with now
+    # (compiled.TICK_INDUCTOR_OPTIONS: scalar loops, no concatenation buffers) round differently, θ by
+    # up to 7e-7 rad after these 6 ticks; test_baselines compares that tick with the eager one
+    cell = baornn_plus(kin, RCM, 2.5, pairs=8, seed=6, rng="counter").compile_tick(3, options={})
     state = cell.initial_state(READY[None], X_REF)
     rows = {"theta": [], "g": [], "accepted": []}
     for step in range(6):
