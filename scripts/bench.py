@@ -3,9 +3,9 @@
 
     python scripts/bench.py [--quick] [--out FILE.json] [--tiny]
 
-``--quick`` took 4 min 55 s from a cold compile cache (5 min 0 s with the interpreter's start) and 82 s
-warm on this project's 2-core machine (2026-12-15: two compiled ticks, the peer, three plant rows, the
-plan rows at small sizes); ``--tiny`` shrinks every size further (for
+``--quick`` took 2 min 54 s from a cold compile cache and 82 s warm, the interpreter's start included,
+on this project's 2-core machine (2026-12-15, after the one-graph tick: two compiled ticks, the peer,
+three plant rows, the plan rows at small sizes); ``--tiny`` shrinks every size further (for
 the test suite). The JSON's parts, a stable format read by people's own tooling:
 
 * ``accuracy``: rows {controller, trajectory, rcm_weight, iterations_per_step, seeds, steps,
@@ -18,7 +18,9 @@ the test suite). The JSON's parts, a stable format read by people's own tooling:
   "counter", are inside its graph) that FK pass is compiled too (fk_compiled), so the ratio compares
   like with like.
 * ``tick``: rows {cell, backend, compiled, iterations, pairs, p50_us, p99_us, p99_median_us, rounds, ticks,
-  rng, time}: one control tick (one arm, batch 1) on one thread; compiled ticks draw inside their graph.
+  rng, time, warmup_s}: one control tick (one arm, batch 1) on one thread; compiled ticks draw inside their
+  graph. ``warmup_s``: the first 5 ticks, which build a compiled tick's graphs (a cold or a warm compile
+  cache, as the run found it).
   The configurations run interleaved in rounds (A, B, C, A, B, C, ...): p50_us is the median of the
   rounds' p50, p99_us the worst round's p99, ``rounds`` each round's figures and time. ``cell``
   "baornn": K iterations of the paper's cell with P pairs; "baornn_plus": the whole BAORNN+ tick, its
@@ -196,10 +198,12 @@ def _tick_config(kin, backend, pairs, iterations, compiled, plus) -> dict:
     rng = "counter" if compiled else "generator"  # compiled: the draws join the tick's graph
     cell = _cell(kin, pairs=pairs, rng=rng, plus=plus)
     if compiled:
-        cell.compile_tick(iterations)  # the K iterations as one compiled graph (and BAORNN+'s per-step layer as another)
+        cell.compile_tick(iterations)  # BAORNN+'s per-step layer and the K iterations as one compiled graph
     box = list(_ready_state(cell, 1))
-    for _ in range(5):
+    start = time.perf_counter()
+    for _ in range(5):  # warm-up: a compiled tick builds its graph at the first call and once more at the second
         box[0], _ = cell.tick(box[0], box[1], iterations)
+    build_s = time.perf_counter() - start
 
     def run(n):
         lat = []
@@ -210,7 +214,8 @@ def _tick_config(kin, backend, pairs, iterations, compiled, plus) -> dict:
         return lat
 
     name = "baornn_plus" if plus else "baornn"
-    return {"row": {"cell": name, "backend": backend, "compiled": compiled, "iterations": iterations, "pairs": pairs, "rng": rng}, "run": run}
+    return {"row": {"cell": name, "backend": backend, "compiled": compiled, "iterations": iterations, "pairs": pairs, "rng": rng,
+                    "warmup_s": round(build_s, 2)}, "run": run}
 
 
 class PinocchioRCMJacobian:
@@ -754,16 +759,18 @@ def markdown(result: dict) -> str:
     for r in result["speed"]:
         out.append(f"| {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['dtype']} | {r['batch']} | {r['us_per_iteration']:.1f} | {r['trial_iterations_per_s']:.3g} | {r['fk_us']:.1f} | {r.get('fk_compiled', False)} | {r['overhead_ratio']:.2f} |")
     out += ["", "## Control tick latency (one arm, batch 1, one thread; rounds interleaved: median p50, worst round's p99)", "",
-            "| cell | backend | compiled | rng | K | pairs | p50 µs | p99 µs (worst round) | p99 µs (median round) |", "|---|---|---|---|---|---|---|---|---|"]
+            "| cell | backend | compiled | rng | K | pairs | p50 µs | p99 µs (worst round) | p99 µs (median round) | warm-up s |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["tick"]:
+        warmup = "" if r.get("warmup_s") is None else f"{r['warmup_s']:.1f}"
         out.append(f"| {r.get('cell', 'baornn')} | {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['iterations']} | {r['pairs']} | "
-                   f"{r['p50_us']:.0f} | {r['p99_us']:.0f} | {r.get('p99_median_us', r['p99_us']):.0f} |")
+                   f"{r['p50_us']:.0f} | {r['p99_us']:.0f} | {r.get('p99_median_us', r['p99_us']):.0f} | {warmup} |")
     return "\n".join(out) + "\n"
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description="baornn_torch benchmark")
-    parser.add_argument("--quick", action="store_true", help="smaller sizes (5 minutes from a cold compile cache on 2 cores, 1.5 warm)")
+    parser.add_argument("--quick", action="store_true", help="smaller sizes (3 minutes from a cold compile cache on 2 cores, 1.5 warm)")
     parser.add_argument("--tiny", action="store_true", help="minimal sizes, for the test suite")
     parser.add_argument("--out", type=Path, default=None, help="write every figure as JSON here")
     parser.add_argument("--device", default="cpu", help="where the plan rows' batches run (cpu or cuda)")
