@@ -201,9 +201,9 @@ def _tick_config(kin, backend, pairs, iterations, compiled, plus) -> dict:
         cell.compile_tick(iterations)  # BAORNN+'s per-step layer and the K iterations as one compiled graph
     box = list(_ready_state(cell, 1))
     start = time.perf_counter()
-    for _ in range(5):  # warm-up: a compiled tick builds its graph at the first call and once more at the second
+    for _ in range(5):  # warm-up: a compiled tick builds its graph at the first call (BAORNN+'s once more at the second)
         box[0], _ = cell.tick(box[0], box[1], iterations)
-    build_s = time.perf_counter() - start
+    warmup_s = time.perf_counter() - start
 
     def run(n):
         lat = []
@@ -215,7 +215,7 @@ def _tick_config(kin, backend, pairs, iterations, compiled, plus) -> dict:
 
     name = "baornn_plus" if plus else "baornn"
     return {"row": {"cell": name, "backend": backend, "compiled": compiled, "iterations": iterations, "pairs": pairs, "rng": rng,
-                    "warmup_s": round(build_s, 2)}, "run": run}
+                    "warmup_s": round(warmup_s, 2)}, "run": run}
 
 
 class PinocchioRCMJacobian:
