@@ -1,0 +1,282 @@
+"""The recurrent network in time: a controller unrolled over T control steps × K iterations.
+
+Before the trajectory starts, a settling (insertion) phase brings the tip from a home pose to x_r(0)
+with the tool through the incision. Then each of T control steps runs K iterations of the cell
+against that step's reference. Everything is stacked into (T, B, ...) tensors, preallocated once, so
+memory does not grow with Python objects per step. Observers receive each step; this module never
+imports a logger. The loop closed around a physics plant lives in :mod:`.closed_loop`.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from .. import presets
+from ..controller import Controller
+from ..errors import ConfigError, NonFiniteError, RunInterrupted, ShapeError, require
+from ..objective import evaluate
+from .closed_loop import ClosedLoop
+from .records import PLANT_FIELDS, Observer, Recorder, Rollout, StepRecord, _trial_list
+from .safety import HELD, INCISION, LIMIT_PROXIMITY, LOST_TRACKING, SafetyMonitor
+from .schedule import RCMWeightSchedule
+from .settle import SettleOptions, settle
+
+
+class UnrolledNetwork(nn.Module):
+    """The controller cell unrolled over T control steps × K iterations per step.
+
+    Args:
+        cell: the :class:`~baornn_torch.controller.Controller` run along the trajectory (a
+            :class:`~baornn_torch.cell.BAORNNCell` or a Jacobian baseline).
+        iterations_per_step: K, cell iterations per control step.
+        settle_cell: the cell used for insertion (default: :func:`~baornn_torch.presets.settling`).
+        settle_options: tolerances and cap of the insertion phase.
+        dt: seconds per control step. When set, joint velocity limits hold: each control step keeps
+            |Δθ| ≤ θ̇_max·dt, enforced inside the projection (BAORNN family) or by clamping (baselines).
+        rcm_schedule: adaptive Λ (:class:`RCMWeightSchedule`), or None for a constant Λ.
+        safety: a :class:`SafetyMonitor`, or None.
+        plant: a physics :class:`~baornn_torch.plant.Plant` to close the loop around (None: the kinematic
+            plant, where the arm is where it was commanded).
+        rebase: with a plant, re-base the controller's state on the measured joints each control step.
+        compensation: with a plant, the :class:`~baornn_torch.plant.ServoCompensation` the measured joints
+            drive, added to each command, or None. Neither: the controller's own kinematic trajectory is
+            replayed into the plant (open loop).
+        hold_steps: with a compensated plant, control periods the arm holds its start pose before the
+            run (its static error is measured and compensated meanwhile).
+    """
+
+    def __init__(
+        self,
+        cell: Controller,
+        iterations_per_step: int = 1,
+        settle_cell: nn.Module | None = None,
+        settle_options: SettleOptions = SettleOptions(),
+        dt: float | None = None,
+        rcm_schedule: RCMWeightSchedule | None = None,
+        safety: SafetyMonitor | None = None,
+        plant=None,
+        rebase: bool = False,
+        compensation=None,
+        hold_steps: int = 0,
+    ) -> None:
+        super().__init__()
+        require(
+            int(iterations_per_step) == iterations_per_step and iterations_per_step >= 1,
+            ConfigError,
+            f"iterations_per_step must be an integer >= 1, got {iterations_per_step!r}",
+        )
+        require(dt is None or (math.isfinite(dt) and dt > 0), ConfigError, f"dt must be > 0 s, got {dt!r}")
+        self.cell = cell
+        if settle_cell is None:
+            settle_cell = presets.settling(cell.kinematics, cell.rcm_point)
+        self.settle_cell = settle_cell
+        self.iterations_per_step = int(iterations_per_step)
+        self.settle_options = settle_options
+        self.dt = dt
+        self.rcm_schedule = rcm_schedule
+        self.safety = safety
+        # the kinematic plant (exact: the arm is where it was commanded) is the rollout's own ideal loop
+        self.plant = None if plant is None or plant.exact else plant
+        self.closed_loop = None if self.plant is None else ClosedLoop(self.plant, rebase, compensation, hold_steps)
+        require(
+            rcm_schedule is None or cell.adapts_rcm_weight,
+            ConfigError,
+            "adaptive Λ (rcm_weight_schedule=adaptive) needs a BAORNN-family controller",
+        )
+
+    @property
+    def loop_wall_s(self) -> float:
+        """Wall time of the recorded steps of a plant loop (for its real-time factor); 0 without a plant."""
+        return 0.0 if self.closed_loop is None else self.closed_loop.wall_s
+
+    def allocate(self, reference: torch.Tensor, m: int) -> dict[str, torch.Tensor]:
+        steps, batch = reference.shape[:2]
+        like = reference
+        empty = lambda *shape: torch.full(shape, float("nan"), dtype=like.dtype, device=like.device)  # noqa: E731
+        return {
+            "theta": empty(steps, batch, m),
+            "tip": empty(steps, batch, 3),
+            "flange": empty(steps, batch, 3),
+            "reference": reference.clone(),
+            "tracking_error": empty(steps, batch),
+            "d_perp": empty(steps, batch),
+            "kappa": empty(steps, batch),
+            "g": empty(steps, batch),
+            "acceptance": empty(steps, batch),
+            "rcm_weight": empty(steps, batch),
+            "safety_flags": torch.zeros(steps, batch, dtype=torch.int32, device=like.device),
+            "clearance": torch.full((steps, batch), float("inf"), dtype=like.dtype, device=like.device),
+            **({name: empty(steps, batch, m) for name in PLANT_FIELDS} if self.plant is not None else {}),
+        }
+
+    def _velocity_box(self, theta: torch.Tensor):
+        if self.dt is None:
+            return None
+        kin = self.cell.kinematics
+        reach = kin.velocity_limit * self.dt
+        return torch.maximum(theta - reach, kin.lower), torch.minimum(theta + reach, kin.upper)
+
+    def step(self, state, x_ref: torch.Tensor):
+        """One control step of the controller: its per-step layer (BAORNN+'s curvature probe and
+        prediction; nothing for the others), then K iterations against ``x_ref`` → state, acceptance rate."""
+        bounds = self._velocity_box(state.theta)
+        state, _ = self.cell.begin_control_step(state, x_ref, bounds=bounds)
+        accepted = torch.zeros(state.theta.shape[0], dtype=state.theta.dtype, device=state.theta.device)
+        for _ in range(self.iterations_per_step):
+            state, info = self.cell(state, x_ref, bounds=bounds)
+            accepted = accepted + info.accepted
+        return state, accepted / self.iterations_per_step
+
+    def run_steps(self, state, recorder: Recorder, start: int, stop: int, observers: Sequence[Observer] = (), record: bool = True):
+        """Run control steps ``start``..``stop-1`` from ``state``, writing into the recorder's buffers.
+
+        Each step is three phases: the controller's step, the Λ schedule, then the record (safety
+        monitor, buffers, observers). With ``record`` False (the lead-in) nothing is recorded: only the
+        state and its motion advance.
+        """
+        if self.closed_loop is not None:
+            return self.closed_loop.run_steps(self, state, recorder, start, stop, observers, record)
+        for k in range(start, stop):
+            x_ref = recorder.buffers["reference"][k] if record else recorder.lead_in[k]
+            state, acceptance = self.step(state, x_ref)
+            weight = self.cell.rcm_weight  # the Λ this step ran with
+            geom = evaluate(state.flange, state.tip, x_ref, self.cell.rcm_point, weight)
+            self.schedule_rcm_weight(weight, geom)
+            if not record:
+                recorder.state = state
+                continue
+            executed, flags = self.judge(state, geom, x_ref, recorder, k)
+            if flags is not None and bool((flags & HELD).any()):
+                geom = evaluate(executed[2], executed[1], x_ref, self.cell.rcm_point, weight)
+            self.record_step(k, executed, geom, weight, x_ref, acceptance, recorder, observers, state, flags)
+        return state
+
+    def schedule_rcm_weight(self, weight: torch.Tensor, geom) -> None:
+        """Adaptive Λ, after the step (never inside an iteration, so Theorem 1 holds)."""
+        if self.rcm_schedule is not None:
+            self.cell.set_rcm_weight(self.rcm_schedule.update(weight.expand_as(geom.g), geom.d_perp_sq.sqrt()))
+
+    def record_step(self, k: int, pose, geom, weight, x_ref, acceptance, recorder: Recorder, observers: Sequence[Observer],
+                state, flags=None, plant_readings=None) -> None:
+        """Buffers and observers of recorded step k, for the executed ``pose`` (θ, tip, flange) with its
+        ``geom``; ``state`` is the controller's, which a checkpoint keeps."""
+        buffers = recorder.buffers
+        theta, tip, flange = pose
+        step_record = StepRecord(
+            step=k, theta=theta, tip=tip, reference=x_ref, tracking_error=geom.tracking_sq.sqrt(),
+            d_perp=geom.d_perp_sq.sqrt(), kappa=geom.kappa, g=geom.g, acceptance=acceptance, flags=flags, plant=plant_readings,
+        )
+        buffers["theta"][k], buffers["tip"][k], buffers["flange"][k] = theta, tip, flange
+        for name in ("tracking_error", "d_perp", "kappa", "g", "acceptance"):
+            buffers[name][k] = getattr(step_record, name)
+        buffers["rcm_weight"][k] = weight.expand_as(geom.g)
+        if flags is not None:
+            buffers["safety_flags"][k] = flags
+        if self.cell.keep_out is not None:  # clearance of the executed pose from the keep-out zones
+            buffers["clearance"][k] = self.cell.keep_out(self.cell.kinematics.link_points(theta))[1]
+        recorder.steps_done, recorder.state = k + 1, state
+        for observer in observers:
+            observer.on_step(step_record)
+        if flags is not None and self.safety.on_violation == "stop" and bool((flags & INCISION).any()):
+            raise RunInterrupted(
+                f"safety stop at control step {k}: d_perp above the incision radius "
+                f"{self.safety.incision_radius * 1e3:g} mm for {_trial_list((flags & INCISION) > 0)}"
+            )
+
+    def judge(self, state, geom, x_ref, recorder: Recorder, k: int):
+        """Safety flags of step k and the pose the arm executes (the held one under ``hold``)."""
+        if self.safety is None:
+            return (state.theta, state.tip, state.flange), None
+        safety, kin = self.safety, self.cell.kinematics
+        d_perp = geom.d_perp_sq.sqrt()
+        incision = d_perp > safety.incision_radius
+        near_limit = ((state.theta - kin.lower < safety.limit_margin) | (kin.upper - state.theta < safety.limit_margin)).any(-1)
+        lost = geom.tracking_sq.sqrt() > safety.lost_tracking
+        flags = incision.int() * INCISION + near_limit.int() * LIMIT_PROXIMITY + lost.int() * LOST_TRACKING
+        executed = (state.theta, state.tip, state.flange)
+        if safety.on_violation == "hold":
+            if recorder.safe is None:
+                recorder.safe = (recorder.theta_settled.clone(), *self._pose(recorder.theta_settled))
+            hold = incision
+            executed = tuple(torch.where(hold.unsqueeze(-1), old, new) for old, new in zip(recorder.safe, executed, strict=True))
+            recorder.safe = executed
+            flags = flags + hold.int() * HELD
+        elif safety.on_violation == "warn":
+            entering = incision & ~recorder.violating if recorder.violating is not None else incision
+            if bool(entering.any()):
+                warnings.warn(f"step {k}: {_trial_list(entering)} left the incision "
+                              f"(d_perp > {safety.incision_radius * 1e3:g} mm)", stacklevel=3)
+        recorder.violating = incision
+        return executed, flags
+
+    def _pose(self, theta):
+        flange, tip = self.cell.kinematics.tool_points(theta)
+        return tip, flange
+
+    def prepare(self, theta_home, reference, start_reference=None, observers=(), recorder=None, lead_in=None):
+        """Validate, settle and lead in: → (the state to start the recorded steps from, reference (T, B, 3)).
+
+        Fills ``recorder`` (settle report, settled pose, motion so far, allocated buffers).
+        """
+        recorder = recorder if recorder is not None else Recorder()
+        require(
+            isinstance(reference, torch.Tensor) and reference.dim() in (2, 3) and reference.shape[-1] == 3,
+            ShapeError,
+            f"reference must have shape (T, 3) or (T, B, 3), got {tuple(getattr(reference, 'shape', ()))}",
+        )
+        batch = theta_home.shape[0]
+        if reference.dim() == 2:
+            reference = reference.unsqueeze(1).expand(-1, batch, 3)
+        require(reference.shape[1] == batch, ShapeError, f"reference has {reference.shape[1]} trials, theta_home has {batch}")
+        require(bool(torch.isfinite(reference).all()), NonFiniteError,
+                f"reference contains NaN or infinite values at {torch.nonzero(~torch.isfinite(reference))[:3].tolist()} (step, trial, axis); it must be finite")
+        start = reference[0] if start_reference is None else start_reference
+        if lead_in is not None:
+            lead_in = lead_in.unsqueeze(1).expand(-1, batch, 3) if lead_in.dim() == 2 else lead_in
+            recorder.lead_in = torch.cat([lead_in[1:], start.expand(batch, 3).unsqueeze(0)])
+            target = lead_in[0]
+        else:
+            target = start
+        state, report = settle(self.settle_cell, theta_home, target, self.settle_options)
+        for observer in observers:
+            observer.on_settled(report)
+        recorder.settle = report
+        state = self.cell.initial_state(state.theta, target)
+        recorder.buffers = self.allocate(reference, theta_home.shape[1])
+        if self.closed_loop is not None:
+            self.closed_loop.hold_at_start(state.theta)
+        if recorder.lead_in is not None:
+            state = self.run_steps(state, recorder, 0, recorder.lead_in.shape[0], record=False)
+        recorder.theta_settled = state.theta.clone()
+        recorder.state = state
+        return state, reference
+
+    def forward(
+        self,
+        theta_home: torch.Tensor,
+        reference: torch.Tensor,
+        start_reference: torch.Tensor | None = None,
+        observers: Sequence[Observer] = (),
+        recorder: Recorder | None = None,
+        lead_in: torch.Tensor | None = None,
+    ) -> Rollout:
+        """Settle from ``theta_home`` (B, m), then track ``reference`` (T, B, 3) or (T, 3).
+
+        ``start_reference`` is x_r(0), the settling target (default: the first reference point).
+        ``lead_in`` (L, B, 3) or (L, 3), the path's points just before its start: settling then aims
+        at lead_in[0] and the controller runs, unrecorded, through lead_in[1:] and x_r(0), so the
+        arm starts the recorded steps already in motion (the predictive robot needs a velocity).
+        Pass a :class:`Recorder` to keep the steps done so far if the run is stopped part-way.
+        """
+        recorder = recorder if recorder is not None else Recorder()
+        state, reference = self.prepare(theta_home, reference, start_reference, observers, recorder, lead_in)
+        self.run_steps(state, recorder, 0, reference.shape[0], observers)
+        rollout = recorder.rollout()
+        for observer in observers:
+            observer.on_end(rollout)
+        return rollout

@@ -1,0 +1,108 @@
+"""The insertion (settling) phase: from a home pose to x_r(0) with the tool through the incision."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import torch
+
+from ..controller import Controller
+from ..errors import ConfigError, SettleError, require
+from ..layers import kappa_admissible
+from ..objective import evaluate
+from ..state import CellState
+from .records import SettleReport, _rows, _trial_list
+
+
+@dataclass
+class SettleOptions:
+    """Tolerances and cap of the insertion phase."""
+
+    tracking_tolerance: float = 5e-5  # m
+    rcm_tolerance: float = 5e-5  # m
+    max_iterations: int = 30000
+    check_every: int = 200  # iterations between (host-syncing) convergence checks
+    restart_stalled: bool = True  # restart a trial whose g stopped falling from a perturbed home pose
+    stall_ratio: float = 0.99  # stalled: g fell by less than 1 % over one check window
+    restart_spread: float = 0.5  # std of the home-pose perturbation of a first restart [rad]; it grows with each
+    # further restart of the same trial (× 1, 2, 3, ...), so a trial searches ever wider basins
+    seed: int = 0  # seed of the restart perturbations
+
+    def __post_init__(self) -> None:
+        for name in ("tracking_tolerance", "rcm_tolerance"):
+            value = getattr(self, name)
+            require(math.isfinite(value) and value > 0, ConfigError, f"settle.{name} must be > 0 m, got {value!r}")
+        for name in ("max_iterations", "check_every"):
+            value = getattr(self, name)
+            require(int(value) == value and value >= 1, ConfigError, f"settle.{name} must be an integer >= 1, got {value!r}")
+
+
+def settle(
+    cell: Controller,
+    theta_home: torch.Tensor,
+    target: torch.Tensor,
+    options: SettleOptions = SettleOptions(),
+) -> tuple[CellState, SettleReport]:
+    """Run ``cell`` on a fixed target until every trial meets the tolerances, or the cap.
+
+    Args:
+        cell: the settling cell (its Λ keeps the tool at the incision; its insertion penalty brings
+            the tool in when κ ∉ [0, 1] at home).
+        theta_home: (B, m) home poses.
+        target: x_r(0), (3,) or (B, 3).
+    Raises:
+        SettleError: no trial settled within ``options.max_iterations``.
+    """
+    state = cell.initial_state(theta_home, target)
+    batch = theta_home.shape[0]
+    iterations = torch.full((batch,), options.max_iterations, dtype=torch.long, device=theta_home.device)
+    restarts = torch.zeros(batch, dtype=torch.long, device=theta_home.device)
+    generator = torch.Generator(device=theta_home.device).manual_seed(options.seed)
+    g_before = torch.full_like(state.g, float("inf"))
+    done_at = 0
+    while True:
+        geom = evaluate(state.flange, state.tip, target, cell.rcm_point, 0.0)
+        ok = (
+            (geom.tracking_sq.sqrt() <= options.tracking_tolerance)
+            & (geom.d_perp_sq.sqrt() <= options.rcm_tolerance)
+            & kappa_admissible(geom.kappa)
+        )
+        iterations = torch.where(ok & (iterations == options.max_iterations), done_at, iterations)
+        if bool(ok.all()) or done_at >= options.max_iterations:
+            break
+        # Stalled far from the target (not a slow final approach, which a restart would throw away).
+        near = state.g <= 100 * max(options.tracking_tolerance, options.rcm_tolerance) ** 2
+        stalled = ~ok & ~near & (state.g > options.stall_ratio * g_before)
+        if options.restart_stalled and bool(stalled.any()):
+            # a local minimum of g (joint limits, the κ boundary): start that trial again elsewhere
+            noise = torch.randn(theta_home.shape, generator=generator, dtype=theta_home.dtype, device=theta_home.device)
+            spread = options.restart_spread * (1 + restarts).to(theta_home.dtype).unsqueeze(-1)
+            fresh = cell.initial_state(cell.kinematics.clamp(theta_home + spread * noise), target)
+            state = type(state)(*(a if a is None else torch.where(_rows(stalled, a), b, a) for a, b in zip(state, fresh, strict=True)))
+            restarts = restarts + stalled.long()
+        g_before = state.g
+        for _ in range(min(options.check_every, options.max_iterations - done_at)):
+            state, _ = cell(state, target)
+        done_at = min(done_at + options.check_every, options.max_iterations)
+    report = SettleReport(
+        settled=ok,
+        iterations=iterations,
+        restarts=restarts,
+        tracking_error=geom.tracking_sq.sqrt(),
+        d_perp=geom.d_perp_sq.sqrt(),
+        kappa=geom.kappa,
+    )
+    if not bool(ok.any()):
+        raise SettleError(
+            f"settling found no valid start for any of {batch} trial(s) within {options.max_iterations} iterations "
+            f"(best tracking error {float(report.tracking_error.min()) * 1e3:.3f} mm, "
+            f"best d_perp {float(report.d_perp.min()) * 1e3:.3f} mm; tolerances "
+            f"{options.tracking_tolerance * 1e3:g} mm / {options.rcm_tolerance * 1e3:g} mm): "
+            "check that x_r(0) is reachable with the tool through the RCM point, or raise settle.max_iterations"
+        )
+    if not bool(ok.all()):
+        warnings.warn(f"{_trial_list(~ok)} did not settle within {options.max_iterations} iterations; they run on unsettled", stacklevel=2)
+    return state, report
+
