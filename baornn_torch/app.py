@@ -145,14 +145,15 @@ def build_experiment(cfg: DictConfig) -> Experiment:
         schedule = RCMWeightSchedule(scene.incision_radius, initial=initial, minimum=controller.rcm_weight_min, maximum=controller.rcm_weight_max)
         require(cell.adapts_rcm_weight, ConfigError, "adaptive Λ (rcm_weight_schedule=adaptive) needs a BAORNN-family controller")
         cell.set_rcm_weight(torch.full((int(cfg.trials),), initial, dtype=dtype, device=device))
-    safety = SafetyMonitor(scene.incision_radius, cfg.safety.on_violation, cfg.safety.limit_margin, cfg.safety.lost_tracking)
+    safety = SafetyMonitor(scene.incision_radius, cfg.safety.on_violation, cfg.safety.limit_margin, cfg.safety.lost_tracking,
+                           cfg.safety.divergence_rad, cfg.safety.divergence_periods)
     plant_cfg = cfg.plant
     plant = make_plant(
         plant_cfg.name, kinematics=kinematics, urdf=cfg.robot.urdf, end_frame=plant_cfg.end_frame or kinematics.end_link,
         rcm_point=rcm_point, incision_radius=scene.incision_radius, dt=cfg.dt, model=plant_cfg.model, timestep=plant_cfg.timestep,
         tool_mass=plant_cfg.tool_mass, payload_error=plant_cfg.payload_error, kp=plant_cfg.kp, kd=plant_cfg.kd, ki=plant_cfg.ki,
         torque_limit=plant_cfg.torque_limit, sensor_noise=plant_cfg.sensor_noise, latency_cycles=plant_cfg.latency_cycles,
-        seed=int(cfg.seed),
+        seed=int(cfg.seed), contacts=bool(plant_cfg.contacts),
     )
     if plant is not None:
         require(math.isfinite(plant_cfg.hold_s) and plant_cfg.hold_s >= 0, ConfigError, f"plant.hold_s must be >= 0 s, got {plant_cfg.hold_s!r}")
@@ -161,11 +162,12 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     require(plant_cfg.feedback in FEEDBACK, ConfigError, f"plant.feedback must be one of {list(FEEDBACK)}, got {plant_cfg.feedback!r}")
     compensation = None
     if plant is not None and plant_cfg.feedback != "none":
-        compensation = ServoCompensation.for_period(cfg.dt, plant_cfg.compensation_tau, plant_cfg.compensation_window_s, plant_cfg.latency_cycles)
+        compensation = ServoCompensation.for_period(cfg.dt, plant_cfg.compensation_tau, plant_cfg.compensation_window_s, plant_cfg.latency_cycles,
+                                                    plant_cfg.compensation_max_offset)
     network = UnrolledNetwork(
         cell, controller.iterations_per_step, settle_cell=settle_cell, settle_options=options,
         dt=cfg.dt, rcm_schedule=schedule, safety=safety, plant=plant, rebase=plant_cfg.feedback == "rebase", compensation=compensation,
-        hold_steps=round(plant_cfg.hold_s / cfg.dt) if plant is not None else 0,
+        hold_steps=round(plant_cfg.hold_s / cfg.dt) if plant is not None else 0, command_margin=plant_cfg.command_margin,
     )
     lead_steps = int(controller.lead_in_steps)
     require(lead_steps >= 0, ConfigError, f"controller.lead_in_steps must be >= 0, got {lead_steps}")
@@ -337,7 +339,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     metrics = compute_metrics(
         rollout, cfg.scene.incision_radius, kinematics.lower, kinematics.upper, kinematics.velocity_limit, cfg.dt
     )
-    metrics.update(plant_metrics(rollout, network.plant, kinematics, cfg.dt, cfg.plant.feedback, network.loop_wall_s))
+    metrics.update(plant_metrics(rollout, network.plant, kinematics, cfg.dt, cfg.plant.feedback, network.loop_wall_s, network.closed_loop))
     metrics.update(
         iterations_per_step=int(cfg.controller.iterations_per_step),
         controller=cfg.controller.name,

@@ -112,6 +112,10 @@ class SafetyConfig:
     on_violation: str = "warn"  # hold | warn | stop, on d⊥ above the incision radius
     limit_margin: float = 0.035  # rad from a joint limit that counts as limit proximity
     lost_tracking: float = 0.005  # m of tracking error that counts as lost tracking
+    # with a plant: a joint this far [rad] from the command it should have reached, for this many control
+    # periods in a row, is a divergence (the arm does not follow), handled like an incision violation
+    divergence_rad: float = 0.1
+    divergence_periods: int = 5
 
 
 @dataclass
@@ -137,6 +141,9 @@ class PlantConfig:
     hold_s: float = 1.0  # the arm holds its start pose this long before the run (compensation settles)
     lead_in_s: float = 1.0  # every controller's lead-in lasts at least this long (a servo lags a sudden start)
     compensation_tau: float = 0.015  # time constant of the servo-error compensation [s] (0 = off); see plant.ServoCompensation
+    compensation_max_offset: float = 0.1  # [rad] per joint: the compensation's level and offset never exceed it
+    command_margin: float = 0.01  # [rad]: every command sent stays this far inside the joint limits
+    contacts: bool = False  # keep MuJoCo's contacts of the model's collision geometry (the task has none)
 
 
 @dataclass

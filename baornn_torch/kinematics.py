@@ -47,6 +47,19 @@ def resolve_path(path: str | Path) -> Path:
     return PROJECT_ROOT / path
 
 
+def mesh_file(filename: str, urdf: Path) -> Path | None:
+    """The file a URDF mesh names: a path relative to the URDF (or absolute), or ``package://PKG/rest`` looked
+    up as ``rest`` beside the URDF, in a ``PKG`` folder next to it or above it; None where it is not found."""
+    if filename.startswith("file://"):
+        filename = filename[len("file://"):]
+    if filename.startswith("package://"):
+        package, _, rest = filename[len("package://"):].partition("/")
+        places = [urdf.parent / rest] + [folder / package / rest for folder in [urdf.parent, *urdf.parent.parents]]
+    else:
+        places = [Path(filename) if Path(filename).is_absolute() else urdf.parent / filename]
+    return next((place for place in places if place.is_file()), None)
+
+
 def load_serial_chain(urdf: str | Path, end_link: str | None = None) -> pk.SerialChain:
     """Parse ``urdf`` into a pk serial chain ending at ``end_link`` (default: the URDF's last link).
 

@@ -68,6 +68,10 @@ def compute_metrics(
         "limit_proximity_flags": int((flags & 2 > 0).sum()),
         "lost_tracking_flags": int((flags & 4 > 0).sum()),
         "held_steps": int((flags & 8 > 0).sum()),
+        # with a plant, the command actually sent: it would leave the incision; it was clamped; the arm did not follow it
+        "command_incision_flags": int((flags & 16 > 0).sum()),
+        "command_clamped_flags": int((flags & 32 > 0).sum()),
+        "divergence_flags": int((flags & 64 > 0).sum()),
     }
     if steps and bool(torch.isfinite(r.clearance).any()):
         metrics["min_clearance_mm"] = _finite(float(r.clearance.min()) * MM)
@@ -91,15 +95,20 @@ def compute_metrics(
     return metrics
 
 
-def plant_metrics(rollout: Rollout, plant, kinematics, dt: float | None, feedback: str = "compensate", loop_wall_s: float = 0.0) -> dict:
+def plant_metrics(rollout: Rollout, plant, kinematics, dt: float | None, feedback: str = "compensate", loop_wall_s: float = 0.0,
+                  closed_loop=None) -> dict:
     """What the plant did: ``plant`` ("kinematic" | "mujoco") and, with a physics plant, the peak torque
     as a fraction of its limit, physics steps with a saturated joint, the servo's peak lag |q_d − q|,
-    the gap between the command and the simulated arm's tip, and the loop's real-time factor."""
+    the gap between the command and the simulated arm's tip, the loop's real-time factor, and the
+    command path's figures (``closed_loop``): steps × trials with a clamped command, the compensation's
+    largest offset, and the commands sent outside the joint limits (counted from the records: 0)."""
     if plant is None or rollout.plant is None:
         return {"plant": "kinematic"}
     r = rollout.valid()
     records = r.plant
-    metrics = {"plant": plant.name, "feedback": feedback, **plant.summary()}
+    metrics = {"plant": plant.name, "feedback": feedback, **plant.summary(), **({} if closed_loop is None else closed_loop.summary())}
+    sent = records["commanded"]
+    metrics["command_limit_violations"] = int(((sent < kinematics.lower) | (sent > kinematics.upper)).any(-1).sum())
     if r.steps_done == 0:
         return metrics
     limit = torch.as_tensor(plant.torque_limit, dtype=records["torque"].dtype, device=records["torque"].device)

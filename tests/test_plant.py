@@ -101,7 +101,8 @@ def test_ideal_servo_follows_the_commanded_joints_to_micrometres(iiwa_fused):
 
     def run(plant):
         cell = baornn_plus(iiwa_fused, RCM, pairs=8, seed=2)
-        net = UnrolledNetwork(cell, iterations_per_step=3, plant=plant)  # open loop
+        # open loop; the controller keeps the velocity limits of the 10 ms period, so no command is clamped
+        net = UnrolledNetwork(cell, iterations_per_step=3, dt=0.01, plant=plant)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             return net(HOME, circle.reference(RCM, steps), circle.start(RCM), lead_in=circle.lead_in(RCM, steps, 40))
@@ -191,8 +192,10 @@ def test_mujoco_run_writes_the_plants_figures_and_arrays(tmp_path):
 
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["plant"] == "mujoco" and metrics["feedback"] == "compensate"
-    for key in ("peak_torque_fraction", "servo_lag_max_rad", "real_time_factor", "command_gap_max_mm", "torque_saturated_physics_steps"):
+    for key in ("peak_torque_fraction", "servo_lag_max_rad", "real_time_factor", "command_gap_max_mm", "torque_saturated_physics_steps",
+                "command_clamped_steps", "compensation_max_offset_rad"):
         assert key in metrics
+    assert metrics["command_limit_violations"] == 0
     assert 0 < metrics["peak_torque_fraction"] <= 1 and (metrics["peak_torque_fraction"] < 1) == (metrics["torque_saturated_physics_steps"] == 0)
     arrays = np.load(out / "rollout.npz")
     assert {"commanded", "measured", "torque", "servo_lag"} <= set(arrays) and arrays["torque"].shape == (40, 1, 7)

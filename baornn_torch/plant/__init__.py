@@ -17,6 +17,7 @@ import math
 import torch
 
 from ..errors import ConfigError, ModelError, require
+from .command import CommandLimits, CommandPath, ServoCompensation
 
 
 class Plant:
@@ -49,7 +50,8 @@ class Plant:
     def advance(self) -> dict[str, torch.Tensor]:
         """Run one control period → what it recorded: ``theta`` (B, m), the arm's true joints at its end;
         ``torque`` (B, m), the peak |τ| over the period [N m]; ``torque_fraction`` (B,), its largest
-        share of a joint's limit; ``servo_lag`` (B, m), the servo's peak |q_d − q| [rad]."""
+        share of a joint's limit; ``servo_lag`` (B, m), the servo's peak |q_d − q| [rad]; and, where the
+        servo can saturate, ``saturated`` (B, m) bool, the joints whose torque hit its limit in the period."""
         raise NotImplementedError
 
     def summary(self) -> dict:
@@ -79,75 +81,20 @@ class KinematicPlant(Plant):
         return {"theta": self._theta}
 
 
-class ServoCompensation:
-    """What the closed loop adds to the controller's pose: the servo's own error, measured and led.
-
-    A position servo misses its command by an error e that drifts slowly along the path: its lag behind
-    an accelerating command (it is given the command's velocity, not its acceleration) and, under a
-    payload its gravity model does not know, a static sag. Each control step the loop measures the
-    error of the command that should have been reached by now, e_k = u_{k−1−n} − q_k (n the latency),
-    keeps a level L_k = γ e_k + (1 − γ) L_{k−1} of it (γ = ``gain``; 0: off), measures the level's drift
-    S_k = (L_k − L_{k−W}) / W over ``window`` = W steps, and commands
-
-        u_k = p_k + L_k + (1/γ + n) S_k,
-
-    the controller's pose p_k led by the error the servo is making, the level's own lag (1/γ steps for
-    a drifting error) and the latency. Measured while building it (one-off runs, default circle,
-    dt = 0.01 s, BAORNN+ preset, 0.3 kg payload): the level alone at γ = 0.5 gave 0.054 mm RMS, with the
-    drift over 20 steps 0.021 mm, and with the 1 s hold and lead-in (see the rollout) 0.0039 mm, the
-    benchmark's row. A trend from consecutive errors instead of a window (Holt's filter) feeds the
-    servo's fast response back on itself and diverged at trend gains 0.3 and 1.
-    """
-
-    def __init__(self, gain: float = 1.0, latency_cycles: int = 0, window: int = 0) -> None:
-        require(0.0 <= gain <= 1.0, ConfigError, f"the servo compensation's gain γ must be in [0, 1], got {gain!r}")
-        self.gain, self.latency, self.window = float(gain), int(latency_cycles), int(window)
-        self._sent: list[torch.Tensor] = []
-        self._level: torch.Tensor | None = None
-        self._levels: list[torch.Tensor] = []
-
-    @classmethod
-    def for_period(cls, dt: float, tau: float, window_s: float, latency_cycles: int = 0) -> ServoCompensation:
-        """The compensation for control period ``dt`` with its level's time constant ``tau`` [s] (0: off;
-        γ = 1 − exp(−dt/τ)) and its drift measured over ``window_s`` [s] (0: none)."""
-        require(math.isfinite(tau) and tau >= 0 and math.isfinite(window_s) and window_s >= 0, ConfigError,
-                f"plant.compensation_tau and plant.compensation_window_s must be >= 0 s, got {tau!r}, {window_s!r}")
-        gain = 1 - math.exp(-dt / tau) if tau > 0 else 0.0
-        return cls(gain, latency_cycles, round(window_s / dt) if gain > 0 else 0)
-
-    def reset(self, theta: torch.Tensor) -> None:
-        self._sent = [theta] * (self.latency + 1)
-        self._level = torch.zeros_like(theta)
-        self._levels = []
-
-    def __call__(self, pose: torch.Tensor, measured: torch.Tensor) -> torch.Tensor:
-        """The command u_k (B, m) for the controller's pose p_k, given this step's measurement q_k."""
-        if self.gain > 0:
-            error = self._sent[0] - measured  # u_{k-1-n}: the command the arm should have reached by now
-            self._level = self.gain * error + (1 - self.gain) * self._level
-            command = pose + self._level
-            if self.window:
-                self._levels = (self._levels + [self._level])[-(self.window + 1):]
-                if len(self._levels) > self.window:
-                    slope = (self._levels[-1] - self._levels[0]) / self.window
-                    command = command + slope * (1 / self.gain + self.latency)
-        else:
-            command = pose
-        self._sent = (self._sent + [command])[-(self.latency + 1):]
-        return command
-
-
 PLANTS = ("kinematic", "mujoco")
+
+__all__ = ["PLANTS", "CommandLimits", "CommandPath", "KinematicPlant", "Plant", "ServoCompensation", "make_plant"]
 
 
 def make_plant(name: str, *, kinematics, urdf, end_frame: str, rcm_point, incision_radius: float, dt, model=None, timestep=0.001,
                tool_mass=0.2, payload_error=0.0, kp=None, kd=None, ki=None, torque_limit=None, sensor_noise=0.0, latency_cycles=0,
-               seed=0) -> Plant | None:
+               seed=0, contacts=False) -> Plant | None:
     """The plant ``name`` for ``kinematics``: None for ``kinematic`` (the rollout's own ideal plant), or a
     :class:`~baornn_torch.plant.mujoco_plant.MuJoCoPlant` built from ``model`` (default: ``urdf``).
 
     The simulated arm carries ``tool_mass + payload_error`` kg of tool; the servo's own model of it,
-    ``tool_mass``."""
+    ``tool_mass``. ``contacts``: keep MuJoCo's contacts between the model's collision geometry (off: the
+    task has no contact, see :func:`~baornn_torch.plant.model.build_arm_model`)."""
     require(name in PLANTS, ConfigError, f"plant.name must be one of {list(PLANTS)}, got {name!r}")
     if name == "kinematic":
         return None
@@ -162,7 +109,7 @@ def make_plant(name: str, *, kinematics, urdf, end_frame: str, rcm_point, incisi
         require(m == 7, ConfigError, f"plant.kp and plant.torque_limit default to the iiwa 14's 7 joints; give {m} values for this arm")
     build = lambda mass: build_arm_model(  # noqa: E731
         model or urdf, kinematics.joint_names, end_frame, kinematics.tool_length, kinematics.tool_offset.tolist(), mass,
-        [float(v) for v in rcm_point], incision_radius, timestep)
+        [float(v) for v in rcm_point], incision_radius, timestep, contacts=contacts)
     arm = build(tool_mass + payload_error)
     _check_matches(arm, kinematics, model or urdf)
     servo = build(tool_mass) if payload_error != 0 else arm

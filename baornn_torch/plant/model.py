@@ -3,13 +3,17 @@
 MuJoCo imports the URDF; :class:`mujoco.MjSpec` then adds what the kinematic model keeps apart: the tool
 as a rigid body at the flange (a thin rod of ``tool_mass`` kg along the tool axis, with a site at its
 tip), a marker disc at the incision, and visual capsules along the links for rendering (no collisions:
-the task has no contact). The physics uses the file's own ``<inertial>`` elements; a link that moves
-without one is refused with the link's name, since MuJoCo would otherwise invent a mass from geometry.
+the task has no contact, so contacts are off unless asked for). The physics uses the file's own
+``<inertial>`` elements; a link that moves without mass (its own or that of links welded to it) is
+refused with the link's name, since MuJoCo would otherwise invent a mass from geometry. A URDF's meshes
+are found as the viewer finds them (beside the file, or ``package://PKG/…`` in a ``PKG`` folder beside or
+above it); joints the robot does not have (a gripper's fingers) are welded.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ModelError, require
-from ..kinematics import resolve_path
+from ..kinematics import mesh_file, resolve_path
 
 TOOL_BODY, TOOL_TIP, INCISION = "baornn_tool", "baornn_tool_tip", "baornn_incision"
 TOOL_RADIUS = 0.004  # m, the shaft's radius (inertia about its axis and the drawn capsule)
@@ -35,18 +39,48 @@ class ArmModel:
     joint_names: list[str]  # the model's names of the mapped joints
 
 
-def _urdf_links_without_inertia(path: Path) -> list[str]:
-    """Links of a URDF that a movable joint moves but that carry no <inertial> (or no positive mass)."""
-    root = ET.parse(path).getroot()
+def _urdf_links_without_inertia(root) -> list[str]:
+    """Links of a URDF that a movable joint moves but whose rigid body carries no mass: neither the link
+    nor any link welded to it by fixed joints has an <inertial> with a positive mass."""
     links = {link.get("name"): link for link in root.iter("link")}
-    moved = {joint.find("child").get("link") for joint in root.iter("joint") if joint.get("type") in ("revolute", "continuous", "prismatic")}
+    joints = list(root.iter("joint"))
+    welded: dict[str, list[str]] = {}
+    for joint in joints:
+        if joint.get("type") == "fixed" and joint.find("parent") is not None and joint.find("child") is not None:
+            welded.setdefault(joint.find("parent").get("link"), []).append(joint.find("child").get("link"))
+
+    def mass(name: str) -> float:
+        inertial = links[name].find("inertial") if name in links else None
+        element = inertial.find("mass") if inertial is not None else None
+        own = float(element.get("value", 0)) if element is not None else 0.0
+        return own + sum(mass(child) for child in welded.get(name, []))
+
+    moved = {joint.find("child").get("link") for joint in joints if joint.get("type") in ("revolute", "continuous", "prismatic")}
+    return sorted(name for name in moved if not mass(name) > 0)
+
+
+def _urdf_with_meshes_found(path: Path, root) -> str:
+    """The URDF's text with every mesh at the absolute path it names (relative to the URDF, or
+    ``package://PKG/…`` looked up beside or above it, as :func:`~baornn_torch.kinematics.mesh_file` does);
+    a visual or collision whose mesh is not found is dropped, with one warning line (the link's mass and
+    inertia come from its <inertial>, not its geometry, and the plant draws every link as a capsule)."""
     missing = []
-    for name in moved:
-        inertial = links.get(name).find("inertial") if name in links else None
-        mass = inertial.find("mass") if inertial is not None else None
-        if mass is None or not float(mass.get("value", 0)) > 0:
-            missing.append(name)
-    return sorted(missing)
+    for link in root.iter("link"):
+        for kind in ("visual", "collision"):
+            for element in link.findall(kind):
+                mesh = element.find("geometry/mesh")
+                if mesh is None:
+                    continue
+                found = mesh_file(mesh.get("filename", ""), path)
+                if found is None:
+                    missing.append(mesh.get("filename", ""))
+                    link.remove(element)
+                else:
+                    mesh.set("filename", str(found.resolve()))
+    if missing:
+        warnings.warn(f"plant model {path.name}: {len(missing)} mesh(es) not found ({', '.join(sorted(set(missing))[:3])}"
+                      f"{', ...' if len(set(missing)) > 3 else ''}); those links are drawn as capsules", stacklevel=3)
+    return ET.tostring(root, encoding="unicode")
 
 
 def _load_spec(given):
@@ -55,16 +89,19 @@ def _load_spec(given):
     path = resolve_path(given)
     require(path.is_file(), ModelError, f"plant model not found: {str(given)!r} (looked at {path})")
     is_urdf = path.suffix.lower() == ".urdf"
+    text = None
     if is_urdf:
         try:
-            missing = _urdf_links_without_inertia(path)
+            root = ET.parse(path).getroot()
         except ET.ParseError as exc:
             raise ModelError(f"malformed plant model {str(path)!r}: {exc}") from None
+        missing = _urdf_links_without_inertia(root)
         require(not missing, ModelError,
                 f"plant model {path.name} has no <inertial> (mass and inertia) for moving link(s) {', '.join(missing)}: "
                 "physics needs them; add them to the URDF or give plant.model=<an MJCF or URDF with inertials>")
+        text = _urdf_with_meshes_found(path, root)
     try:
-        spec = mujoco.MjSpec.from_file(str(path))
+        spec = mujoco.MjSpec.from_string(text) if is_urdf else mujoco.MjSpec.from_file(str(path))
     except Exception as exc:  # MuJoCo raises ValueError with its parser's message
         raise ModelError(f"malformed plant model {str(path)!r}: {str(exc).strip().splitlines()[0]}") from None
     if is_urdf:
@@ -99,7 +136,7 @@ def _end_frame(spec, end_frame: str):
 
 
 def build_arm_model(path, joint_names: list[str], end_frame: str, tool_length: float, tool_axis, tool_mass: float,
-                    rcm_point, incision_radius: float, timestep: float, link_radius: float = 0.03) -> ArmModel:
+                    rcm_point, incision_radius: float, timestep: float, link_radius: float = 0.03, contacts: bool = False) -> ArmModel:
     """Compile the plant: the model at ``path`` plus the tool (``tool_mass`` kg) and the incision marker.
 
     Args:
@@ -109,12 +146,26 @@ def build_arm_model(path, joint_names: list[str], end_frame: str, tool_length: f
         tool_length, tool_axis: the tool beyond the flange, as the kinematics have it (axis in the flange frame).
         rcm_point, incision_radius: where to draw the incision disc (horizontal, radius r).
         timestep: the physics step [s].
+        contacts: keep MuJoCo's contacts between the model's collision geometry. Off by default: the task
+            has no contact, and a URDF's collision meshes are coarse stand-ins (convex hulls) that touch
+            where the arm does not: pybullet_data's iiwa hulls of links 5 and 7 meet at joint 6 ≈ 1.97 rad,
+            inside its ±2.09 rad limit, and its base hull overlaps link 1's at every pose.
     """
     import mujoco
 
     require(math.isfinite(tool_mass) and tool_mass > 0, ModelError, f"plant.tool_mass must be > 0 kg, got {tool_mass!r}")
     spec = _load_spec(path)
     mapped = _map_joints(spec, list(joint_names))
+    # a joint the robot does not have (a gripper's finger) is welded where it is, with what couples it (a mimic)
+    welded = {joint.name for joint in spec.joints if joint.name not in mapped}
+    for equality in list(spec.equalities):
+        if {equality.name1, equality.name2} & welded:
+            spec.delete(equality)
+    for joint in list(spec.joints):
+        if joint.name in welded:
+            spec.delete(joint)
+    if not contacts:
+        spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
     spec.option.timestep = float(timestep)
     body, flange_pos, flange_quat = _end_frame(spec, end_frame)
     rot = np.zeros(9)

@@ -117,6 +117,7 @@ class MuJoCoPlant(Plant):
         velocity = (target - start) / self.dt  # the servo's velocity feed-forward
         peak = np.zeros_like(target)
         lag = np.zeros_like(target)
+        clipped = np.zeros(target.shape, dtype=bool)
         h = float(arm.model.opt.timestep)
         for b, (data, model_data) in enumerate(zip(self._data, self._servo, strict=True)):
             for s in range(self.substeps):
@@ -134,6 +135,7 @@ class MuJoCoPlant(Plant):
                 saturated = np.abs(torque) > self.torque_limit
                 if saturated.any():
                     self.torque_saturated_steps += 1
+                    clipped[b] |= saturated
                     torque = np.clip(torque, -self.torque_limit, self.torque_limit)
                 data.qfrc_applied[:] = 0.0
                 data.qfrc_applied[arm.dofs] = torque
@@ -143,7 +145,8 @@ class MuJoCoPlant(Plant):
         self._previous = target
         as_tensor = lambda a: torch.as_tensor(a, dtype=self._dtype, device=self._device)  # noqa: E731
         return {"theta": as_tensor(self.joints()), "torque": as_tensor(peak), "servo_lag": as_tensor(lag),
-                "torque_fraction": as_tensor((peak / self.torque_limit).max(-1))}
+                "torque_fraction": as_tensor((peak / self.torque_limit).max(-1)),
+                "saturated": torch.as_tensor(clipped, device=self._device)}
 
     def summary(self) -> dict:
         return {"torque_saturated_physics_steps": int(self.torque_saturated_steps), "physics_timestep_s": float(self.arm.model.opt.timestep),

@@ -1,15 +1,22 @@
-"""The loop closed around a physics plant: measure → controller → command → plant, per control period."""
+"""The loop closed around a physics plant: measure → controller → command → plant, per control period.
+
+Every command leaves through one :class:`~baornn_torch.plant.command.CommandPath` (compensation, then
+the joint and velocity clamp, with anti-windup), whatever the feedback mode; the safety monitor judges
+the command actually sent as well as the controller's solution.
+"""
 
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Sequence
 
 import torch
 
 from ..objective import evaluate
+from ..plant.command import Command, CommandLimits, CommandPath
 from .records import Observer, Recorder
-from .safety import INCISION
+from .safety import CLAMPED, COMMAND_INCISION, DIVERGED, HELD, INCISION, DivergenceGuard
 
 
 class ClosedLoop:
@@ -17,29 +24,41 @@ class ClosedLoop:
 
     Args:
         plant: the :class:`~baornn_torch.plant.Plant` (not the exact kinematic one).
+        limits: the :class:`~baornn_torch.plant.command.CommandLimits` every command is clamped to.
         rebase: re-base the controller's state on the measured joints each control step.
         compensation: the :class:`~baornn_torch.plant.ServoCompensation` the measured joints drive, added
             to each command, or None. Neither: the controller's own kinematic trajectory is replayed into
-            the plant (open loop).
+            the plant (open loop), clamped all the same.
         hold_steps: with a compensation, control periods the arm holds its start pose before the run (its
             static error is measured and compensated meanwhile).
     """
 
-    def __init__(self, plant, rebase: bool = False, compensation=None, hold_steps: int = 0) -> None:
+    def __init__(self, plant, limits: CommandLimits, rebase: bool = False, compensation=None, hold_steps: int = 0) -> None:
         self.plant = plant
         self.rebase = bool(rebase)
-        self.compensation = compensation
+        self.commands = CommandPath(limits, compensation, plant.lookahead)
         self.hold_steps = int(hold_steps)
         self.wall_s = 0.0  # wall time of the recorded steps (for the real-time factor)
+        self._saturated: torch.Tensor | None = None  # (B, m) joints whose torque saturated in the last period
+        self._guard: DivergenceGuard | None = None
+        self._events: dict[int, torch.Tensor] = {}  # per command-side bit, the trials in it last step (warn on entering)
+
+    @property
+    def compensation(self):
+        return self.commands.compensation
+
+    def summary(self) -> dict:
+        """metrics.json's figures of the command path."""
+        return {"command_clamped_steps": self.commands.clamped_steps, "compensation_max_offset_rad": self.commands.largest_offset}
 
     def run_steps(self, network, state, recorder: Recorder, start: int, stop: int, observers: Sequence[Observer], record: bool):
-        """The loop closed around a physics plant: measure → controller → command → plant, per control step.
+        """Control steps ``start``..``stop-1``, each: measure, the controller's step, the command, the plant.
 
         The controller aims ``plant.lookahead`` (the latency) steps along the path, since its command
         takes effect that much later; the recorded errors are the simulated arm's, against x_r(k) at the
         end of period k. The safety monitor judges the controller's solution before it is sent (under
-        ``hold`` the last safe command is sent instead) and flags an incision violation of the measured
-        arm too.
+        ``hold`` the last safe pose is sent instead), then the command itself (:meth:`judge_command`), and
+        flags an incision violation of the measured arm too.
         """
         plant, cell, safety = self.plant, network.cell, network.safety
         kin = cell.kinematics
@@ -53,43 +72,80 @@ class ClosedLoop:
             weight = cell.rcm_weight
             solution = evaluate(state.flange, state.tip, x_aim, cell.rcm_point, weight)
             network.schedule_rcm_weight(weight, solution)
-            command = state.theta
+            pose = state.theta
             flags = None
             if record and safety is not None:
-                (command, _, _), flags = network.judge(state, solution, x_aim, recorder, k)
+                (pose, _, _), flags = network.judge(state, solution, x_aim, recorder, k)
                 flange_m, tip_m = kin.tool_points(measured)
                 measured_incision = evaluate(flange_m, tip_m, x_ref, cell.rcm_point, 0.0).d_perp_sq.sqrt() > safety.incision_radius
                 flags = flags | measured_incision.int() * INCISION
-            sent = command if self.compensation is None else self.compensation(command, measured)
-            plant.command(sent)
+            command = self.commands(pose, measured, self._saturated, count=record)
+            if record and safety is not None:
+                command, flags = self.judge_command(command, pose, flags, x_aim, network, k)
+            plant.command(command.sent)
             out = plant.advance()
+            self._saturated = out.get("saturated")
             if not record:
                 recorder.state = state
                 continue
             self.wall_s += time.perf_counter() - started
             flange, tip = kin.tool_points(out["theta"])
             geom = evaluate(flange, tip, x_ref, cell.rcm_point, weight)
-            for name, value in (("commanded", sent), ("measured", measured), ("torque", out["torque"]), ("servo_lag", out["servo_lag"])):
+            for name, value in (("commanded", command.sent), ("measured", measured), ("torque", out["torque"]), ("servo_lag", out["servo_lag"])):
                 recorder.buffers[name][k] = value
             readings = {
                 "torque_fraction": out["torque_fraction"],
                 "servo_lag_rad": out["servo_lag"].amax(-1),
-                "command_gap_mm": torch.linalg.vector_norm(kin.tool_points(sent)[1] - tip, dim=-1) * 1e3,
+                "command_gap_mm": torch.linalg.vector_norm(kin.tool_points(command.sent)[1] - tip, dim=-1) * 1e3,
+                "compensation_offset_rad": command.offset.abs().amax(-1),
             }
             network.record_step(k, (out["theta"], tip, flange), geom, weight, x_ref, acceptance, recorder, observers, state, flags, readings)
         return state
+
+    def judge_command(self, command: Command, pose: torch.Tensor, flags: torch.Tensor, x_aim: torch.Tensor, network, k: int
+                      ) -> tuple[Command, torch.Tensor]:
+        """The safety monitor on the command actually sent for the (judged) controller ``pose`` → (the
+        command: under ``hold``, where it violates, the pose itself without the compensation's offset; the
+        flags with the command's bits).
+
+        Bits: CLAMPED (a joint was clamped), COMMAND_INCISION (the pose the command brings the arm to, the
+        command less the servo error its offset counters, would put the tool's line outside the incision:
+        what the clamp or a wound-up offset does to the solution), DIVERGED (the arm has not followed its
+        command for the monitor's ``divergence_periods``)."""
+        safety, cell = network.safety, network.cell
+        if self._guard is None:
+            self._guard = DivergenceGuard(safety)
+        flange, tip = cell.kinematics.tool_points(command.sent - command.offset)
+        outside = evaluate(flange, tip, x_aim, cell.rcm_point, 0.0).d_perp_sq.sqrt() > safety.incision_radius
+        diverged = self._guard.update(command.servo_error)
+        flags = flags | command.clamped.any(-1).int() * CLAMPED | outside.int() * COMMAND_INCISION | diverged.int() * DIVERGED
+        violating = outside | diverged
+        hold = safety.on_violation == "hold"
+        if hold and bool(violating.any()):
+            command = self.commands.withdraw(command, pose, violating)
+            flags = flags | violating.int() * HELD
+        if safety.on_violation != "stop":  # stop raises once the step is recorded
+            for bit, now in ((COMMAND_INCISION, outside), (DIVERGED, diverged)):
+                before = self._events.get(bit)
+                entering = now if before is None else now & ~before
+                if bool(entering.any()):
+                    action = " (safety.on_violation=hold: the controller's pose is sent without the compensation)" if hold else ""
+                    warnings.warn(f"step {k}: {safety.describe(entering.int() * bit, bit)}{action}", stacklevel=3)
+                self._events[bit] = now
+        return command, flags
 
     def hold_at_start(self, theta: torch.Tensor) -> None:
         """Put the plant at rest at the start pose and hold it there for ``hold_steps`` control periods,
         as a real arm waits at its start pose: the servo's static error (an unknown payload's sag) is
         measured and compensated before the path begins."""
         self.plant.reset(theta)
+        self.commands.reset(theta)
+        self._saturated, self._guard, self._events = None, None, {}
         if self.compensation is None:
             return
-        self.compensation.reset(theta)
         for _ in range(self.hold_steps):
-            self.plant.command(self.compensation(theta, self.plant.measure()))
-            self.plant.advance()
+            self.plant.command(self.commands(theta, self.plant.measure(), self._saturated, count=False).sent)
+            self._saturated = self.plant.advance().get("saturated")
 
     def references(self, recorder: Recorder, k: int, record: bool, lookahead: int):
         """x_r(k) and the point ``lookahead`` steps further along (the lead-in runs into the path)."""
@@ -99,4 +155,3 @@ class ClosedLoop:
         lead = recorder.lead_in
         ahead = k + lookahead
         return lead[k], lead[ahead] if ahead < lead.shape[0] else path[min(ahead - lead.shape[0], path.shape[0] - 1)]
-

@@ -20,9 +20,10 @@ from .. import presets
 from ..controller import Controller
 from ..errors import ConfigError, NonFiniteError, RunInterrupted, ShapeError, require
 from ..objective import evaluate
+from ..plant.command import CommandLimits
 from .closed_loop import ClosedLoop
 from .records import PLANT_FIELDS, Observer, Recorder, Rollout, StepRecord, _trial_list
-from .safety import HELD, INCISION, LIMIT_PROXIMITY, LOST_TRACKING, SafetyMonitor
+from .safety import HELD, INCISION, LIMIT_PROXIMITY, LOST_TRACKING, VIOLATIONS, SafetyMonitor
 from .schedule import RCMWeightSchedule
 from .settle import SettleOptions, settle
 
@@ -48,6 +49,8 @@ class UnrolledNetwork(nn.Module):
             replayed into the plant (open loop).
         hold_steps: with a compensated plant, control periods the arm holds its start pose before the
             run (its static error is measured and compensated meanwhile).
+        command_margin: with a plant, every command sent stays this far [rad] inside the joint limits
+            (and within θ̇_max per period of the last), whatever the controller and the compensation ask.
     """
 
     def __init__(
@@ -63,6 +66,7 @@ class UnrolledNetwork(nn.Module):
         rebase: bool = False,
         compensation=None,
         hold_steps: int = 0,
+        command_margin: float = 0.01,
     ) -> None:
         super().__init__()
         require(
@@ -82,7 +86,11 @@ class UnrolledNetwork(nn.Module):
         self.safety = safety
         # the kinematic plant (exact: the arm is where it was commanded) is the rollout's own ideal loop
         self.plant = None if plant is None or plant.exact else plant
-        self.closed_loop = None if self.plant is None else ClosedLoop(self.plant, rebase, compensation, hold_steps)
+        self.closed_loop = None
+        if self.plant is not None:
+            # the servo is commanded once per plant period: the velocity clamp's reach is θ̇_max times that
+            limits = CommandLimits.of(cell.kinematics, getattr(self.plant, "dt", dt), command_margin)
+            self.closed_loop = ClosedLoop(self.plant, limits, rebase, compensation, hold_steps)
         require(
             rcm_schedule is None or cell.adapts_rcm_weight,
             ConfigError,
@@ -182,11 +190,8 @@ class UnrolledNetwork(nn.Module):
         recorder.steps_done, recorder.state = k + 1, state
         for observer in observers:
             observer.on_step(step_record)
-        if flags is not None and self.safety.on_violation == "stop" and bool((flags & INCISION).any()):
-            raise RunInterrupted(
-                f"safety stop at control step {k}: d_perp above the incision radius "
-                f"{self.safety.incision_radius * 1e3:g} mm for {_trial_list((flags & INCISION) > 0)}"
-            )
+        if flags is not None and self.safety.on_violation == "stop" and bool((flags & VIOLATIONS).any()):
+            raise RunInterrupted(f"safety stop at control step {k}: {self.safety.describe(flags)}")
 
     def judge(self, state, geom, x_ref, recorder: Recorder, k: int):
         """Safety flags of step k and the pose the arm executes (the held one under ``hold``)."""

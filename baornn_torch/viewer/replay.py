@@ -15,7 +15,7 @@ import torch
 from omegaconf import OmegaConf
 
 from ..errors import BAORNNError, require
-from ..kinematics import build_kinematics, resolve_path
+from ..kinematics import build_kinematics, mesh_file, resolve_path
 
 
 class ViewerError(BAORNNError, ValueError):
@@ -99,19 +99,6 @@ def _rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
                      [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
                      [-sp, cp * sr, cp * cr]])
-
-
-def mesh_file(filename: str, urdf: Path) -> Path | None:
-    """The file a URDF mesh names: a path relative to the URDF (or absolute), or ``package://PKG/rest`` looked
-    up as ``rest`` beside the URDF, in a ``PKG`` folder next to it or above it; None where it is not found."""
-    if filename.startswith("file://"):
-        filename = filename[len("file://"):]
-    if filename.startswith("package://"):
-        package, _, rest = filename[len("package://"):].partition("/")
-        places = [urdf.parent / rest] + [folder / package / rest for folder in [urdf.parent, *urdf.parent.parents]]
-    else:
-        places = [Path(filename) if Path(filename).is_absolute() else urdf.parent / filename]
-    return next((place for place in places if place.is_file()), None)
 
 
 def urdf_visuals(urdf: str | Path) -> dict:

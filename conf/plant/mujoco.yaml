@@ -17,3 +17,6 @@ plant:
   compensation_window_s: 0.2
   hold_s: 1.0
   lead_in_s: 1.0
+  compensation_max_offset: 0.1
+  command_margin: 0.01
+  contacts: false

@@ -1,0 +1,192 @@
+"""The one place where a command leaves for the servo: servo-error compensation, then the joint and
+velocity clamp, with anti-windup between them.
+
+A position command outside the joint limits must never leave the controller, whatever the feedback
+mode and whatever the plant does. :class:`CommandPath` is what the closed loop calls each control
+period: it adds the compensation's offset to the controller's pose, clamps the result to the joint
+limits (less ``margin``) and to |u_k − u_{k−1}| ≤ θ̇_max·dt, and tells the compensation which joints
+were clamped or saturated, so its level and drift stop growing there (conditional integration).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+
+from ..errors import ConfigError, require
+
+
+class ServoCompensation:
+    """What the closed loop adds to the controller's pose: the servo's own error, measured and led.
+
+    A position servo misses its command by an error e that drifts slowly along the path: its lag behind
+    an accelerating command (it is given the command's velocity, not its acceleration) and, under a
+    payload its gravity model does not know, a static sag. Each control step the loop measures the
+    error of the command that should have been reached by now, e_k = u_{k−1−n} − q_k (n the latency),
+    keeps a level L_k = γ e_k + (1 − γ) L_{k−1} of it (γ = ``gain``; 0: off), measures the level's drift
+    S_k = (L_k − L_{k−W}) / W over ``window`` = W steps, and commands
+
+        u_k = p_k + L_k + (1/γ + n) S_k,
+
+    the controller's pose p_k led by the error the servo is making, the level's own lag (1/γ steps for
+    a drifting error) and the latency. Measured while building it (one-off runs, default circle,
+    dt = 0.01 s, BAORNN+ preset, 0.3 kg payload): the level alone at γ = 0.5 gave 0.054 mm RMS, with the
+    drift over 20 steps 0.021 mm, and with the 1 s hold and lead-in (see the rollout) 0.0039 mm, the
+    benchmark's row. A trend from consecutive errors instead of a window (Holt's filter) feeds the
+    servo's fast response back on itself and diverged at trend gains 0.3 and 1.
+
+    Anti-windup: where a joint's last command was clamped or its servo saturated (``frozen``), the arm
+    could not follow, so its error says nothing about the servo's lag: that joint's level keeps its
+    value and its drift lead is dropped. Level and whole offset are bounded by ``max_offset`` [rad]
+    per joint. Without these, a joint held back by something the controller cannot see (a contact, a
+    hard stop, a torque limit) winds the offset up until the command leaves the joint limits (issue 20:
+    joint 6 commanded at 5.15 rad against a ±2.09 rad limit).
+    """
+
+    def __init__(self, gain: float = 1.0, latency_cycles: int = 0, window: int = 0, max_offset: float = 0.1, anti_windup: bool = True) -> None:
+        require(0.0 <= gain <= 1.0, ConfigError, f"the servo compensation's gain γ must be in [0, 1], got {gain!r}")
+        require(math.isfinite(max_offset) and max_offset > 0, ConfigError,
+                f"plant.compensation_max_offset must be > 0 rad, got {max_offset!r}")
+        self.gain, self.latency, self.window = float(gain), int(latency_cycles), int(window)
+        # anti_windup=False: neither frozen nor bounded, as before issue 20 (an ablation, for tests and studies)
+        self.anti_windup = bool(anti_windup)
+        self.max_offset = float(max_offset) if anti_windup else math.inf
+        self._level: torch.Tensor | None = None
+        self._levels: list[torch.Tensor] = []
+        self.largest_offset = 0.0  # [rad] the largest |offset| it has commanded (metrics.json)
+
+    @classmethod
+    def for_period(cls, dt: float, tau: float, window_s: float, latency_cycles: int = 0, max_offset: float = 0.1,
+                   anti_windup: bool = True) -> ServoCompensation:
+        """The compensation for control period ``dt`` with its level's time constant ``tau`` [s] (0: off;
+        γ = 1 − exp(−dt/τ)) and its drift measured over ``window_s`` [s] (0: none)."""
+        require(math.isfinite(tau) and tau >= 0 and math.isfinite(window_s) and window_s >= 0, ConfigError,
+                f"plant.compensation_tau and plant.compensation_window_s must be >= 0 s, got {tau!r}, {window_s!r}")
+        gain = 1 - math.exp(-dt / tau) if tau > 0 else 0.0
+        return cls(gain, latency_cycles, round(window_s / dt) if gain > 0 else 0, max_offset, anti_windup)
+
+    def reset(self, theta: torch.Tensor) -> None:
+        self._level = torch.zeros_like(theta)
+        self._levels = []
+        self.largest_offset = 0.0
+
+    def restart(self, rows: torch.Tensor) -> None:
+        """Level and drift back to zero for the trials ``rows`` (B,)."""
+        if self._level is not None:
+            keep = ~rows.unsqueeze(-1)
+            self._level = self._level * keep
+            self._levels = [level * keep for level in self._levels]
+
+    def offset(self, servo_error: torch.Tensor, frozen: torch.Tensor | None = None) -> torch.Tensor:
+        """The offset (B, m) to add to the controller's pose, from this step's servo error e_k (B, m);
+        ``frozen`` (B, m) bool marks the joints whose level and drift must not grow."""
+        if self.gain == 0:
+            return torch.zeros_like(servo_error)
+        level = self.gain * servo_error + (1 - self.gain) * self._level
+        frozen = frozen if self.anti_windup else None
+        if frozen is not None:
+            level = torch.where(frozen, self._level, level)
+        self._level = level.clamp(-self.max_offset, self.max_offset)
+        offset = self._level
+        if self.window:
+            self._levels = (self._levels + [self._level])[-(self.window + 1):]
+            if len(self._levels) > self.window:
+                lead = (self._levels[-1] - self._levels[0]) / self.window * (1 / self.gain + self.latency)
+                offset = offset + (lead if frozen is None else torch.where(frozen, 0.0, lead))
+        offset = offset.clamp(-self.max_offset, self.max_offset)
+        self.largest_offset = max(self.largest_offset, float(offset.abs().max()))
+        return offset
+
+
+class CommandLimits(NamedTuple):
+    """The box every command sent to the servo stays in: the joint limits less ``margin`` [rad], and at
+    most θ̇_max·dt from the last command per control period (``reach`` None: no velocity clamp)."""
+
+    lower: torch.Tensor  # (m,)
+    upper: torch.Tensor  # (m,)
+    reach: torch.Tensor | None  # (m,) θ̇_max·dt
+
+    @classmethod
+    def of(cls, kinematics, dt: float | None, margin: float = 0.01) -> CommandLimits:
+        half_range = float((kinematics.upper - kinematics.lower).min()) / 2
+        require(math.isfinite(margin) and 0 <= margin < half_range, ConfigError,
+                f"plant.command_margin must be >= 0 rad and below half the narrowest joint range ({half_range:.4g} rad), got {margin!r}")
+        reach = None if dt is None else kinematics.velocity_limit.to(kinematics.lower) * dt
+        return cls(kinematics.lower + margin, kinematics.upper - margin, reach)
+
+    def clamp(self, command: torch.Tensor, previous: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``command`` (B, m) inside the box → (the command sent, (B, m) bool: which joints were clamped)."""
+        lower, upper = self.lower, self.upper
+        if self.reach is not None:
+            # the velocity box, inside the joint box: the joint limits win where a previous command lay
+            # outside them (a start pose within the margin)
+            lower, upper = (previous - self.reach).clamp(lower, upper), (previous + self.reach).clamp(lower, upper)
+        sent = torch.minimum(torch.maximum(command, lower), upper)
+        return sent, sent != command
+
+
+class Command(NamedTuple):
+    """One control period's command, each (B, m): what was sent, which joints were clamped, the servo
+    error it was computed from (e_k = u_{k−1−n} − q_k) and the compensation's offset."""
+
+    sent: torch.Tensor
+    clamped: torch.Tensor
+    servo_error: torch.Tensor
+    offset: torch.Tensor
+
+
+class CommandPath:
+    """Controller pose → command sent: compensation (optional), then :class:`CommandLimits`, with anti-windup.
+
+    Args:
+        limits: the box the command stays in.
+        compensation: a :class:`ServoCompensation`, or None (open loop and ``rebase``: the pose is sent,
+            clamped).
+        latency_cycles: control periods between a command and the measurement that shows it (n).
+    """
+
+    def __init__(self, limits: CommandLimits, compensation: ServoCompensation | None = None, latency_cycles: int = 0) -> None:
+        self.limits, self.compensation, self.latency = limits, compensation, int(latency_cycles)
+        self._sent: list[torch.Tensor] = []
+        self._previous: torch.Tensor | None = None
+        self._frozen: torch.Tensor | None = None
+        self.clamped_steps = 0  # control periods × trials with a clamped joint (metrics.json: command_clamped_steps)
+
+    def reset(self, theta: torch.Tensor) -> None:
+        """At rest at ``theta`` (B, m): the commands so far are all ``theta``."""
+        self._sent = [theta] * (self.latency + 1)
+        self._frozen = torch.zeros_like(theta, dtype=torch.bool)
+        if self.compensation is not None:
+            self.compensation.reset(theta)
+
+    def __call__(self, pose: torch.Tensor, measured: torch.Tensor, saturated: torch.Tensor | None = None, count: bool = True) -> Command:
+        """The command for the controller's ``pose`` given this period's ``measured`` joints; ``saturated``
+        (B, m) bool marks the joints whose torque saturated over the last period."""
+        error = self._sent[0] - measured  # u_{k-1-n}: the command the arm should have reached by now
+        frozen = self._frozen if saturated is None else self._frozen | saturated
+        offset = torch.zeros_like(pose) if self.compensation is None else self.compensation.offset(error, frozen)
+        self._previous = self._sent[-1]
+        sent, clamped = self.limits.clamp(pose + offset, self._previous)
+        self._frozen = clamped
+        if count:
+            self.clamped_steps += int(clamped.any(-1).sum())
+        self._sent = (self._sent + [sent])[-(self.latency + 1):]
+        return Command(sent, clamped, error, offset)
+
+    def withdraw(self, command: Command, pose: torch.Tensor, rows: torch.Tensor) -> Command:
+        """``command`` with the trials ``rows`` (B,) sent the controller's ``pose`` without the compensation's
+        offset (clamped all the same); their compensation starts again from nothing, so an offset that led
+        the command astray is not resumed."""
+        bare, clamped = self.limits.clamp(pose, self._previous)
+        rows2 = rows.unsqueeze(-1)
+        sent, clamped = torch.where(rows2, bare, command.sent), torch.where(rows2, clamped, command.clamped)
+        self._sent[-1], self._frozen = sent, clamped
+        if self.compensation is not None:
+            self.compensation.restart(rows)
+        return command._replace(sent=sent, clamped=clamped, offset=torch.where(rows2, 0.0, command.offset))
+
+    @property
+    def largest_offset(self) -> float:
+        return 0.0 if self.compensation is None else self.compensation.largest_offset
