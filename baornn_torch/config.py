@@ -227,9 +227,10 @@ class PlanTaskConfig:
     """``plan=reach`` (one port, many targets) or ``plan=port`` (many ports, the same targets)."""
 
     mode: str = "reach"  # reach | port
-    targets: list[list[float]] | None = None  # explicit targets [m]; default: the grid
+    # lists of [x, y, z] points take any numbers (a person types 0, not 0.0): checked by planning.sets.point_list
+    targets: list[Any] | None = None  # explicit targets [m]; default: the grid
     grid: GridConfig = field(default_factory=GridConfig)
-    ports: list[list[float]] | None = None  # explicit candidate ports [m] (plan=port); default: the surface disc
+    ports: list[Any] | None = None  # explicit candidate ports [m] (plan=port); default: the surface disc
     surface: SurfaceConfig = field(default_factory=SurfaceConfig)
     search: ReachSearchConfig = field(default_factory=ReachSearchConfig)
 

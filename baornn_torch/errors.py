@@ -8,6 +8,7 @@ exception a Python user would expect (``ValueError`` for bad values), so generic
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 
 
 class BAORNNError(Exception):
@@ -56,5 +57,6 @@ def finite_vector(name: str, value, size: int | None = 3) -> list[float]:
     except (TypeError, ValueError):
         values = None
     if values is None or (size is not None and len(values) != size) or not all(math.isfinite(v) for v in values):
-        raise ConfigError(f"{name} must be {size or 'a list of'} finite numbers, got {list(value) if values is None else values}")
+        shown = values if values is not None else list(value) if isinstance(value, Iterable) else value
+        raise ConfigError(f"{name} must be {size or 'a list of'} finite numbers, got {shown}")
     return values

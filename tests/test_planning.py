@@ -239,8 +239,19 @@ def test_port_disc_spreads_ports_on_the_surface():
         port_disc([0.5, 0.0, 0.3], [0.0, 0.0, 1.0], -0.01, 5)
 
 
+def test_whole_numbers_in_a_list_of_points_are_numbers(tmp_path):
+    """A person types 0, not 0.0 (issue 20): plan.targets and plan.ports take integers."""
+    record = plan(make("plan", ["plan.targets=[[0.55,0,0.25]]", "plan.search.starts=4"]), tmp_path / "reach")
+    assert record["targets"] == [[0.55, 0.0, 0.25]] and record["reachable"] == [True]
+    record = plan(make("plan", ["plan=port", "plan.ports=[[0.55,0,0.35]]", "plan.targets=[[0.55,0,0.25]]", "plan.search.starts=4"]),
+                  tmp_path / "port")
+    assert record["ports"] == [[0.55, 0.0, 0.35]] and record["reachable_fraction"] == [1.0]
+
+
 @pytest.mark.parametrize("overrides, message", [
     (["plan.targets=[]"], "plan.targets is empty"),
+    (["plan.targets=[[0.5,abc,0.2]]"], "plan.targets[0] must be 3 finite numbers, got [0.5, 'abc', 0.2]"),
+    (["plan.targets=[0.5,0.0,0.2]"], "plan.targets[0] must be 3 finite numbers"),
     (["plan.grid.n=[3,0,2]"], "plan.grid.n must be three integers >= 1"),
     (["plan=port", "plan.surface.normal=[0,0,0]"], "plan.surface.normal must have a length > 0"),
     (["plan=port", "plan.ports=[[0.5,0.0,nan]]"], "plan.ports[0] must be 3 finite numbers"),
