@@ -30,7 +30,8 @@ from .planning import ReachOptions
 from .planning.feasibility import check_path
 from .plant import ServoCompensation, make_plant
 from .rollout import RCMWeightSchedule, Recorder, SafetyMonitor, SettleOptions, UnrolledNetwork
-from .trajectories import LEAD_IN_PROFILES, make_trajectory
+from .scene import PATH_FRAMES, PortMotion, PortPath, port_path
+from .trajectories import LEAD_IN_PROFILES, Spiral, make_trajectory
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 #: plant.feedback: how the measured joints close the loop around a physics plant
@@ -49,6 +50,7 @@ class Experiment(NamedTuple):
     start: torch.Tensor  # (3,) x_r(0)
     rcm_point: torch.Tensor  # (3,)
     lead_in: torch.Tensor | None  # (L, B, 3)
+    port: PortPath | None = None  # P_rcm(t) at the steps and the lead-in points, when the port moves
 
 
 def experiment_kinematics(cfg: DictConfig, backend: str | None = None) -> Kinematics:
@@ -112,11 +114,22 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     params = {
         "circle": dict(center_offset=tuple(traj_cfg.center_offset), radius=traj_cfg.radius, axis_a=tuple(traj_cfg.axis_a), axis_b=tuple(traj_cfg.axis_b)),
         "line": dict(start_offset=tuple(traj_cfg.start_offset), end_offset=tuple(traj_cfg.end_offset)),
+        "spiral": dict(radius=traj_cfg.radius, turns=traj_cfg.turns, depth_start=traj_cfg.depth_start, depth_end=traj_cfg.depth_end,
+                       axis_a=tuple(traj_cfg.axis_a), axis_b=tuple(traj_cfg.axis_b)),
         "hold": dict(offset=tuple(traj_cfg.offset)),
     }.get(traj_cfg.kind, {})
     trajectory = make_trajectory(traj_cfg.kind, **params)
+    if isinstance(trajectory, Spiral):
+        require(trajectory.farthest() < scene.tip_length, ConfigError,
+                f"trajectory: the spiral reaches {trajectory.farthest():.4g} m from the port (depth up to "
+                f"{max(trajectory.depth_start, trajectory.depth_end):g} m, radius {trajectory.radius:g} m), beyond the tool "
+                f"(scene.tip_length {scene.tip_length:g} m): the tip could not get there through the incision")
     reference = trajectory.reference(rcm_point, int(cfg.steps)).unsqueeze(1).expand(-1, int(cfg.trials), 3).contiguous()
     start = trajectory.start(rcm_point)
+    motion = _port_motion(scene)
+    require(not motion.moves or cfg.dt is not None, ConfigError,
+            f"scene.port_motion.kind={motion.kind} moves the port in seconds: set dt (seconds per control step), e.g. dt=0.01")
+    require(scene.path_frame in PATH_FRAMES, ConfigError, f"scene.path_frame must be one of {list(PATH_FRAMES)}, got {scene.path_frame!r}")
 
     keep_out = _keep_out(scene)
     cell = build_controller(cfg.controller, kinematics, rcm_point, seed=int(cfg.seed), keep_out=keep_out)
@@ -183,7 +196,20 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     if lead_steps:
         lead_in = trajectory.lead_in(rcm_point, int(cfg.steps), lead_steps, controller.lead_in_profile)
         lead_in = lead_in.unsqueeze(1).expand(-1, int(cfg.trials), 3).contiguous()
-    return Experiment(kinematics, network, home.expand(int(cfg.trials), -1).clone(), reference, start, rcm_point, lead_in)
+    port = None
+    if motion.moves:
+        port = port_path(rcm_point, motion, int(cfg.steps), cfg.dt, int(cfg.trials), lead_steps)
+        if scene.path_frame == "body":  # the tissue under the port moves with it, and the path with the tissue
+            reference = reference + (port.steps - rcm_point)
+            lead_in = None if lead_in is None else lead_in + (port.lead_in - rcm_point)
+    return Experiment(kinematics, network, home.expand(int(cfg.trials), -1).clone(), reference, start, rcm_point, lead_in, port)
+
+
+def _port_motion(scene) -> PortMotion:
+    motion = scene.get("port_motion") or {}
+    direction = motion.get("direction")
+    return PortMotion(motion.get("kind", "none"), motion.get("amplitude", 0.005), motion.get("frequency", 0.25),
+                      None if direction is None else tuple(direction))
 
 
 def preflight(cfg: DictConfig, experiment: Experiment) -> dict | None:
@@ -201,9 +227,14 @@ def preflight(cfg: DictConfig, experiment: Experiment) -> dict | None:
     lead_steps = 0
     if experiment.lead_in is not None:
         path, lead_steps = torch.cat([experiment.lead_in[:, 0], path]), experiment.lead_in.shape[0]
+    ports = experiment.rcm_point
+    if experiment.port is not None:  # one port per point, where the port is when the arm is sent there
+        ports = torch.cat([experiment.rcm_point[None], experiment.port.steps[:, 0]])
+        if experiment.port.lead_in is not None:
+            ports = torch.cat([experiment.port.lead_in[:, 0], ports])
     # the fused product of the same chain: the search's many FK batches at several times pk's speed
     kinematics = experiment.kinematics if cfg.kinematics.backend == "fused" else experiment_kinematics(cfg, backend="fused")
-    verdict = check_path(kinematics, experiment.rcm_point, path, experiment.home[0], lead_steps=lead_steps,
+    verdict = check_path(kinematics, ports, path, experiment.home[0], lead_steps=lead_steps,
                          spacing=cfg.feasibility.spacing, refine_margin=cfg.feasibility.refine_margin,
                          options=ReachOptions.from_config(cfg.feasibility.search))
     record = verdict.record(check)
@@ -299,7 +330,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     output_dir.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     experiment = build_experiment(cfg)
-    kinematics, network, home, reference, start, rcm_point, lead_in = experiment
+    kinematics, network, home, reference, start, rcm_point, lead_in, port = experiment
     feasibility = None
     if not resume_dir:  # a resumed run was checked when it first started
         feasibility = preflight(cfg, experiment)
@@ -325,7 +356,8 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
                 load_checkpoint(output_dir / CHECKPOINT, recorder, network.cell)
                 network.run_steps(recorder.state, recorder, recorder.steps_done, reference.shape[0], observers)
             else:
-                network(home, reference, start_reference=start, observers=observers, recorder=recorder, lead_in=lead_in)
+                network(home, reference, start_reference=start, observers=observers, recorder=recorder, lead_in=lead_in,
+                        port=None if port is None else port.steps, lead_in_port=None if port is None else port.lead_in)
     except (KeyboardInterrupt, Exception) as exc:  # any failure mid-run: keep what was done, then re-raise
         error = exc
     finally:

@@ -115,6 +115,9 @@ class BAORNNCell(Controller):
     def set_rcm_weight(self, weight: torch.Tensor) -> None:
         self.objective.rcm_weight = weight
 
+    def _store_rcm_point(self, point: torch.Tensor) -> None:
+        self.objective.rcm_point = point
+
     @property
     def keep_out(self) -> nn.Module | None:
         return self.virtual_robots.keep_out

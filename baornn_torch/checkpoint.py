@@ -31,6 +31,7 @@ def save_checkpoint(path: Path, recorder: Recorder, cell) -> Path:
         "settle": tuple(recorder.settle),
         "safe": recorder.safe,
         "violating": recorder.violating,
+        "moving_port": recorder.moving_port,
         "controller": cell.checkpoint_state(),
     }
     path = Path(path)
@@ -58,6 +59,10 @@ def load_checkpoint(path: Path, recorder: Recorder, cell) -> None:
     recorder.theta_settled = data["theta_settled"]
     recorder.settle = SettleReport(*data["settle"])
     recorder.safe, recorder.violating = data["safe"], data["violating"]
+    recorder.moving_port = bool(data.get("moving_port", False))
+    if "rcm_point" not in recorder.buffers:  # written before the port could move: it stood where the cell has it
+        reference = recorder.buffers["reference"]
+        recorder.buffers["rcm_point"] = cell.rcm_point.to(reference).expand(reference.shape).clone()
     if "controller" in data:
         cell.load_checkpoint_state(data["controller"])
         return

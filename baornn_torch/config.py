@@ -35,6 +35,16 @@ class KeepOutConfig:
 
 
 @dataclass
+class PortMotionConfig:
+    """``scene.port_motion``: how P_rcm moves over the run (see :mod:`baornn_torch.scene`)."""
+
+    kind: str = "none"  # none | breathing
+    amplitude: float = 0.005  # [m] each side of the rest point
+    frequency: float = 0.25  # [Hz] (15 breaths per minute)
+    direction: list[float] | None = None  # default: the body surface's normal (vertical)
+
+
+@dataclass
 class SceneConfig:
     name: str = "default"
     rcm_point: list[float] = field(default_factory=lambda: [0.55, 0.0, 0.35])  # P_rcm in the base frame [m]
@@ -43,11 +53,13 @@ class SceneConfig:
     home: list[float] | None = None  # home pose override [rad]; default: the robot's home
     keep_out: list[KeepOutConfig] = field(default_factory=list)  # zones the arm's links must avoid
     keep_out_weight: float = 100.0  # weight of the squared penetration in g
+    port_motion: PortMotionConfig = field(default_factory=PortMotionConfig)
+    path_frame: str = "body"  # body: the path moves with the tissue under the port | base: fixed in the base frame
 
 
 @dataclass
 class TrajectoryConfig:
-    kind: str = "circle"  # circle | line | hold
+    kind: str = "circle"  # circle | line | spiral | hold
     # circle (eq. 27): centre relative to P_rcm, radius, plane axes
     center_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, -0.10])
     radius: float = 0.03
@@ -56,6 +68,11 @@ class TrajectoryConfig:
     # line (section 4.1): end points relative to P_rcm
     start_offset: list[float] = field(default_factory=lambda: [-0.04, -0.03, -0.10])
     end_offset: list[float] = field(default_factory=lambda: [0.04, 0.03, -0.10])
+    # spiral: a helix of ``radius`` about the port's axis (n = axis_a × axis_b, out of the body), ``turns``
+    # turns, from depth_start to depth_end below the port
+    turns: float = 3.0
+    depth_start: float = 0.06
+    depth_end: float = 0.12
     # hold: a static target relative to P_rcm
     offset: list[float] = field(default_factory=lambda: [0.0, 0.0, -0.10])
 

@@ -59,6 +59,22 @@ class Controller(nn.Module):
         """Set Λ (a scalar or (B,)): what an adaptive-Λ schedule calls after each control step."""
         self.rcm_weight = weight
 
+    def set_rcm_point(self, point: torch.Tensor) -> None:
+        """Move the port P_rcm to ``point``, (3,) or (B, 3): what the loop calls each control step when the
+        port moves (``scene.port_motion``). The first call gives the controller its own copy (the point it
+        was built with may be shared); later ones write into it in place, so a compiled step keeps its
+        graph."""
+        current = self.rcm_point
+        if getattr(self, "_owns_rcm_point", False) and current.shape == point.shape:
+            current.copy_(point)
+        else:
+            self._store_rcm_point(point.to(current).clone())
+            self._owns_rcm_point = True
+
+    def _store_rcm_point(self, point: torch.Tensor) -> None:
+        """Where the controller keeps P_rcm: its ``rcm_point`` buffer unless a subclass says otherwise."""
+        self.rcm_point = point
+
     def checkpoint_state(self) -> dict:
         """What a checkpoint must hold to resume this controller bit-identically (beyond the state)."""
         return {"rcm_weight": self.rcm_weight}

@@ -20,6 +20,16 @@ def _vector(name: str, value) -> torch.Tensor:
     return torch.tensor(finite_vector(name, value), dtype=torch.float64)
 
 
+def _plane(name: str, axis_a, axis_b) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two orthonormal directions A, B from ``axis_a`` and ``axis_b`` (B made orthogonal to A)."""
+    a = _vector(f"{name} axis_a", axis_a)
+    b = _vector(f"{name} axis_b", axis_b)
+    require(float(a.norm()) > 0, ConfigError, f"{name} axes must be two independent directions, got {axis_a} and {axis_b}")
+    b = b - (b @ a) / (a @ a) * a
+    require(float(b.norm()) > 1e-9, ConfigError, f"{name} axes must be two independent directions, got {axis_a} and {axis_b}")
+    return a / a.norm(), b / b.norm()
+
+
 class Trajectory:
     """Base class: subclasses give ``offsets(s)``, the path relative to P_rcm, (S,) → (S, 3)."""
 
@@ -71,15 +81,7 @@ class Circle(Trajectory):
             f"circle radius must be finite and > 0 m, got {self.radius!r}",
         )
         self._center = _vector("circle center_offset", self.center_offset)
-        a = _vector("circle axis_a", self.axis_a)
-        b = _vector("circle axis_b", self.axis_b)
-        b = b - (b @ a) / (a @ a) * a
-        require(
-            float(a.norm()) > 0 and float(b.norm()) > 1e-9,
-            ConfigError,
-            f"circle axes must be two independent directions, got {self.axis_a} and {self.axis_b}",
-        )
-        self._a, self._b = a / a.norm(), b / b.norm()
+        self._a, self._b = _plane("circle", self.axis_a, self.axis_b)
 
     def offsets(self, s: torch.Tensor) -> torch.Tensor:
         phase = 2 * math.pi * s[:, None]
@@ -104,6 +106,43 @@ class Line(Trajectory):
 
     def offsets(self, s: torch.Tensor) -> torch.Tensor:
         return self._start + s[:, None] * (self._end - self._start)
+
+
+@dataclass
+class Spiral(Trajectory):
+    """A helix about the port's axis with the insertion depth changing along it:
+
+        x_r(s) = P_rcm − d(s) n + r cos(2π N s) A + r sin(2π N s) B,   d(s) = d_0 + (d_1 − d_0) s,
+
+    N = ``turns``, d_0, d_1 = ``depth_start``, ``depth_end`` below the port, A and B orthonormalised from
+    ``axis_a``, ``axis_b`` and n = A × B (the port's axis points out of the body: the default A, B are
+    the horizontal plane and n is up). κ, the port's place along the tool, changes along it.
+    """
+
+    radius: float = 0.02
+    turns: float = 3.0
+    depth_start: float = 0.06
+    depth_end: float = 0.12
+    axis_a: tuple = (1.0, 0.0, 0.0)
+    axis_b: tuple = (0.0, 1.0, 0.0)
+
+    def __post_init__(self) -> None:
+        require(math.isfinite(self.radius) and self.radius > 0, ConfigError, f"spiral radius must be finite and > 0 m, got {self.radius!r}")
+        require(math.isfinite(self.turns) and self.turns > 0, ConfigError, f"spiral turns must be finite and > 0, got {self.turns!r}")
+        for name in ("depth_start", "depth_end"):
+            value = getattr(self, name)
+            require(math.isfinite(value) and value > 0, ConfigError, f"spiral {name} must be a depth > 0 m below the port, got {value!r}")
+        self._a, self._b = _plane("spiral", self.axis_a, self.axis_b)
+        self._n = torch.linalg.cross(self._a, self._b)
+
+    def farthest(self) -> float:
+        """The largest distance [m] of a point of the path (s ∈ [0, 1]) from the port."""
+        return math.hypot(max(self.depth_start, self.depth_end), self.radius)
+
+    def offsets(self, s: torch.Tensor) -> torch.Tensor:
+        phase = 2 * math.pi * self.turns * s[:, None]
+        depth = self.depth_start + (self.depth_end - self.depth_start) * s[:, None]
+        return -depth * self._n + self.radius * (torch.cos(phase) * self._a + torch.sin(phase) * self._b)
 
 
 @dataclass
@@ -143,10 +182,10 @@ def lead_in_times(steps: int, lead_steps: int, profile: str = "ramp") -> torch.T
     return -torch.flip(torch.cumsum(torch.flip(advance, [0]), 0), [0]) / steps  # s_{j-1} = s_j − u_j/T
 
 
-TRAJECTORIES = {"circle": Circle, "line": Line, "hold": Hold}
+TRAJECTORIES = {"circle": Circle, "line": Line, "spiral": Spiral, "hold": Hold}
 
 
 def make_trajectory(kind: str, **params) -> Trajectory:
-    """Build a trajectory by name (``circle``, ``line``, ``hold``)."""
+    """Build a trajectory by name (``circle``, ``line``, ``spiral``, ``hold``)."""
     require(kind in TRAJECTORIES, ConfigError, f"trajectory must be one of {sorted(TRAJECTORIES)}, got {kind!r}")
     return TRAJECTORIES[kind](**params)

@@ -47,7 +47,7 @@ def test_default_config_values():
 )
 def test_groups_compose_and_build(overrides):
     cfg = make(overrides)
-    kin, net, home, reference, start, rcm, _ = build_experiment(cfg)
+    kin, net, home, reference, start, rcm, _, _ = build_experiment(cfg)
     assert home.shape == (cfg.trials, kin.n_joints)
     assert reference.shape == (cfg.steps, cfg.trials, 3)
     assert reference.dtype == (torch.float32 if cfg.dtype == "float32" else torch.float64)
@@ -70,7 +70,7 @@ def test_controller_configs_hold_their_presets_switches(name, switches):
 
 def test_baornn_plus_preset_turns_every_part_on():
     cfg = make(["controller=baornn_plus"])
-    kin, net, home, reference, start, rcm, lead_in = build_experiment(cfg)
+    kin, net, home, reference, start, rcm, lead_in, _ = build_experiment(cfg)
     cell = net.cell
     assert cell.pairs == 64 and isinstance(cell.step_size, AdaptiveStepSize) and isinstance(cell.selector, LimitAwareStep)
     assert [type(p) for p in cell.per_step.parts] == [ShapedAntennae, SelfMotionFilter, PredictiveRobot]
@@ -99,7 +99,7 @@ def test_unknown_key_and_wrong_type_are_refused_by_the_schema():
         (["scene.incision_radius=-0.001"], ConfigError, "scene.incision_radius must be a finite radius > 0 m"),
         (["scene.rcm_point=[0.5,nan,0.3]"], ConfigError, "scene.rcm_point must be 3 finite numbers"),
         (["dtype=float16"], ConfigError, "dtype must be one of"),
-        (["trajectory.kind=spiral"], ConfigError, "trajectory must be one of"),
+        (["trajectory.kind=figure8"], ConfigError, "trajectory must be one of"),
         (["controller.name=magic"], ConfigError, "controller.name must be one of"),
         (["robot.urdf=urdf/missing.urdf"], ModelError, "URDF file not found"),
         (["robot.end_link=nowhere"], ModelError, "valid links"),

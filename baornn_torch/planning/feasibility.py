@@ -69,7 +69,8 @@ def check_path(kinematics: Kinematics, rcm_point: torch.Tensor, path: torch.Tens
                lead_steps: int = 0, spacing: float = 0.002, refine_margin: float = 0.05,
                options: ReachOptions = ReachOptions()) -> FeasibilityVerdict:
     """Check every point of ``path`` (N, 3): its first ``lead_steps`` are the lead-in's, the next the start x_r(0),
-    the rest the run's recorded steps (``first["step"]`` counts those from 0; the lead-in's and the start's are < 0)."""
+    the rest the run's recorded steps (``first["step"]`` counts those from 0; the lead-in's and the start's are < 0).
+    ``rcm_point`` is the port, (3,), or one port per path point, (N, 3), for a port that moves."""
     require(math.isfinite(refine_margin) and refine_margin >= 0, ConfigError,
             f"feasibility.refine_margin must be >= 0 rad, got {refine_margin!r}")
     started = time.perf_counter()
@@ -78,7 +79,15 @@ def check_path(kinematics: Kinematics, rcm_point: torch.Tensor, path: torch.Tens
     checked = torch.zeros(n, dtype=torch.bool)
     found = {}
     samples = sample_path(path, spacing)
-    result = search_reach(kinematics, rcm_point, path[samples], home, options)
+    moving = rcm_point.dim() == 2
+    if moving:
+        require(rcm_point.shape[0] == n, ConfigError, f"a moving port needs one point per path point: {rcm_point.shape[0]} for {n}")
+
+    def search(indices: torch.Tensor):
+        ports = rcm_point[indices] if moving else rcm_point
+        return search_reach(kinematics, ports, path[indices], home, options, paired=moving)
+
+    result = search(samples)
     _collect(kinematics, result, samples, reachable, checked, found)
     # every step between two samples where reachability changes, or where both are reachable but one is
     # close to a joint limit (an unreachable stretch can hide between them); not inside an unreachable stretch
@@ -88,7 +97,7 @@ def check_path(kinematics: Kinematics, rcm_point: torch.Tensor, path: torch.Tens
     between = [torch.arange(a + 1, b) for a, b, flag in zip(samples[:-1].tolist(), samples[1:].tolist(), refine.tolist(), strict=True) if flag]
     between = torch.cat(between) if between else torch.zeros(0, dtype=torch.long)
     if between.numel():
-        refined = search_reach(kinematics, rcm_point, path[between.to(path.device)], home, options)
+        refined = search(between.to(path.device))
         _collect(kinematics, refined, between, reachable, checked, found)
     bad = (~reachable).nonzero().squeeze(-1)
     first = None

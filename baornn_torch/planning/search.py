@@ -126,8 +126,12 @@ def search_reach(
     targets,
     home: torch.Tensor | None = None,
     options: ReachOptions = ReachOptions(),
+    paired: bool = False,
 ) -> ReachResult:
     """Decide reachability of every target (N_t, 3) from every port (N_p, 3) → :class:`ReachResult`.
+
+    ``paired``: target i through port i only (N_p = N_t = N; a port that moves along a path); the
+    result's grids are then (1, N).
 
     ``home`` (m,) is every pair's first start when given (a run's home pose), else all starts are drawn.
     The search runs in float64 whatever the model's dtype: a float32 search cannot resolve the 0.01 mm
@@ -141,8 +145,12 @@ def search_reach(
         home = torch.as_tensor(home).to(like)
     ports, targets = _points("ports", ports, like), _points("targets", targets, like)
     n_ports, n_targets = ports.shape[0], targets.shape[0]
-    pair_port = torch.arange(n_ports, device=like.device).repeat_interleave(n_targets)
-    pair_target = torch.arange(n_targets, device=like.device).repeat(n_ports)
+    if paired:
+        require(n_ports == n_targets, ShapeError, f"paired ports and targets must be as many, got {n_ports} ports and {n_targets} targets")
+        pair_port = pair_target = torch.arange(n_targets, device=like.device)
+    else:
+        pair_port = torch.arange(n_ports, device=like.device).repeat_interleave(n_targets)
+        pair_target = torch.arange(n_targets, device=like.device).repeat(n_ports)
     depth = (targets[pair_target] - ports[pair_port]).norm(dim=-1)
     too_deep = depth > kinematics.tool_length
     shoulder, arm_reach = arm_reach_sphere(kinematics)
@@ -164,7 +172,7 @@ def search_reach(
     joint_margin, tightest = margins.min(dim=-1)
     at_upper = margin_high.gather(-1, tightest[:, None])[:, 0] < margin_low.gather(-1, tightest[:, None])[:, 0]
     nan = torch.full_like(depth, float("nan"))
-    shape = (n_ports, n_targets)
+    shape = (1, n_targets) if paired else (n_ports, n_targets)
 
     def grid(t):
         return t.reshape(shape + t.shape[1:])

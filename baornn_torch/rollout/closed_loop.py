@@ -65,6 +65,8 @@ class ClosedLoop:
         for k in range(start, stop):
             started = time.perf_counter()
             x_ref, x_aim = self.references(recorder, k, record, plant.lookahead)
+            port = network.port_at(recorder, k, record) if recorder.moving_port else cell.rcm_point  # P_rcm at x_r(k)
+            network.move_port(recorder, k, record, plant.lookahead)  # the controller aims at the port it will meet
             measured = plant.measure()
             if self.rebase:
                 state = cell.rebase(state, measured, x_aim)
@@ -77,7 +79,7 @@ class ClosedLoop:
             if record and safety is not None:
                 (pose, _, _), flags = network.judge(state, solution, x_aim, recorder, k)
                 flange_m, tip_m = kin.tool_points(measured)
-                measured_incision = evaluate(flange_m, tip_m, x_ref, cell.rcm_point, 0.0).d_perp_sq.sqrt() > safety.incision_radius
+                measured_incision = evaluate(flange_m, tip_m, x_ref, port, 0.0).d_perp_sq.sqrt() > safety.incision_radius
                 flags = flags | measured_incision.int() * INCISION
             command = self.commands(pose, measured, self._saturated, count=record)
             if record and safety is not None:
@@ -90,7 +92,7 @@ class ClosedLoop:
                 continue
             self.wall_s += time.perf_counter() - started
             flange, tip = kin.tool_points(out["theta"])
-            geom = evaluate(flange, tip, x_ref, cell.rcm_point, weight)
+            geom = evaluate(flange, tip, x_ref, port, weight)
             for name, value in (("commanded", command.sent), ("measured", measured), ("torque", out["torque"]), ("servo_lag", out["servo_lag"])):
                 recorder.buffers[name][k] = value
             readings = {

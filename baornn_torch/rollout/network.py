@@ -76,6 +76,7 @@ class UnrolledNetwork(nn.Module):
         )
         require(dt is None or (math.isfinite(dt) and dt > 0), ConfigError, f"dt must be > 0 s, got {dt!r}")
         self.cell = cell
+        self.rest_port = cell.rcm_point.detach().clone()  # P_rcm(0): a moving port starts each run from here
         if settle_cell is None:
             settle_cell = presets.settling(cell.kinematics, cell.rcm_point)
         self.settle_cell = settle_cell
@@ -102,7 +103,7 @@ class UnrolledNetwork(nn.Module):
         """Wall time of the recorded steps of a plant loop (for its real-time factor); 0 without a plant."""
         return 0.0 if self.closed_loop is None else self.closed_loop.wall_s
 
-    def allocate(self, reference: torch.Tensor, m: int) -> dict[str, torch.Tensor]:
+    def allocate(self, reference: torch.Tensor, m: int, port: torch.Tensor) -> dict[str, torch.Tensor]:
         steps, batch = reference.shape[:2]
         like = reference
         empty = lambda *shape: torch.full(shape, float("nan"), dtype=like.dtype, device=like.device)  # noqa: E731
@@ -111,6 +112,7 @@ class UnrolledNetwork(nn.Module):
             "tip": empty(steps, batch, 3),
             "flange": empty(steps, batch, 3),
             "reference": reference.clone(),
+            "rcm_point": port.expand(steps, batch, 3).clone(),
             "tracking_error": empty(steps, batch),
             "d_perp": empty(steps, batch),
             "kappa": empty(steps, batch),
@@ -151,6 +153,7 @@ class UnrolledNetwork(nn.Module):
             return self.closed_loop.run_steps(self, state, recorder, start, stop, observers, record)
         for k in range(start, stop):
             x_ref = recorder.buffers["reference"][k] if record else recorder.lead_in[k]
+            self.move_port(recorder, k, record)
             state, acceptance = self.step(state, x_ref)
             weight = self.cell.rcm_weight  # the Λ this step ran with
             geom = evaluate(state.flange, state.tip, x_ref, self.cell.rcm_point, weight)
@@ -163,6 +166,20 @@ class UnrolledNetwork(nn.Module):
                 geom = evaluate(executed[2], executed[1], x_ref, self.cell.rcm_point, weight)
             self.record_step(k, executed, geom, weight, x_ref, acceptance, recorder, observers, state, flags)
         return state
+
+    def port_at(self, recorder: Recorder, k: int, record: bool) -> torch.Tensor:
+        """P_rcm (B, 3) at recorded step ``k``, or at the ``k``-th lead-in step (``record`` False; past the
+        lead-in, the recorded steps go on), the last step's beyond the end."""
+        steps = recorder.buffers["rcm_point"]
+        if record:
+            return steps[min(k, steps.shape[0] - 1)]
+        lead = recorder.lead_in_port
+        return lead[k] if k < lead.shape[0] else steps[min(k - lead.shape[0], steps.shape[0] - 1)]
+
+    def move_port(self, recorder: Recorder, k: int, record: bool, lookahead: int = 0) -> None:
+        """Give the controller the port of step ``k`` + ``lookahead`` when it moves; a fixed port is never touched."""
+        if recorder.moving_port:
+            self.cell.set_rcm_point(self.port_at(recorder, k + lookahead, record))
 
     def schedule_rcm_weight(self, weight: torch.Tensor, geom) -> None:
         """Adaptive Λ, after the step (never inside an iteration, so Theorem 1 holds)."""
@@ -223,7 +240,8 @@ class UnrolledNetwork(nn.Module):
         flange, tip = self.cell.kinematics.tool_points(theta)
         return tip, flange
 
-    def prepare(self, theta_home, reference, start_reference=None, observers=(), recorder=None, lead_in=None):
+    def prepare(self, theta_home, reference, start_reference=None, observers=(), recorder=None, lead_in=None, port=None,
+                lead_in_port=None):
         """Validate, settle and lead in: → (the state to start the recorded steps from, reference (T, B, 3)).
 
         Fills ``recorder`` (settle report, settled pose, motion so far, allocated buffers).
@@ -241,18 +259,30 @@ class UnrolledNetwork(nn.Module):
         require(bool(torch.isfinite(reference).all()), NonFiniteError,
                 f"reference contains NaN or infinite values at {torch.nonzero(~torch.isfinite(reference))[:3].tolist()} (step, trial, axis); it must be finite")
         start = reference[0] if start_reference is None else start_reference
+        rest = self.rest_port.expand(batch, 3)  # P_rcm(0): the port the controller was built at
+        port = _per_trial("port", port, reference.shape[0], batch)
+        recorder.moving_port, recorder.lead_in_port = port is not None, None
+        settle_port = rest
         if lead_in is not None:
             lead_in = lead_in.unsqueeze(1).expand(-1, batch, 3) if lead_in.dim() == 2 else lead_in
             recorder.lead_in = torch.cat([lead_in[1:], start.expand(batch, 3).unsqueeze(0)])
             target = lead_in[0]
+            if port is not None:
+                lead_in_port = _per_trial("lead_in_port", lead_in_port, lead_in.shape[0], batch)
+                require(lead_in_port is not None, ShapeError, "a moving port with a lead-in needs lead_in_port, the port at each lead-in point")
+                recorder.lead_in_port = torch.cat([lead_in_port[1:], rest.unsqueeze(0)])
+                settle_port = lead_in_port[0]
         else:
             target = start
+        if port is not None:  # settling and the controller's first state meet the port where settling ends
+            self.settle_cell.set_rcm_point(settle_port)
+            self.cell.set_rcm_point(settle_port)
         state, report = settle(self.settle_cell, theta_home, target, self.settle_options)
         for observer in observers:
             observer.on_settled(report)
         recorder.settle = report
         state = self.cell.initial_state(state.theta, target)
-        recorder.buffers = self.allocate(reference, theta_home.shape[1])
+        recorder.buffers = self.allocate(reference, theta_home.shape[1], rest if port is None else port)
         if self.closed_loop is not None:
             self.closed_loop.hold_at_start(state.theta)
         if recorder.lead_in is not None:
@@ -269,6 +299,8 @@ class UnrolledNetwork(nn.Module):
         observers: Sequence[Observer] = (),
         recorder: Recorder | None = None,
         lead_in: torch.Tensor | None = None,
+        port: torch.Tensor | None = None,
+        lead_in_port: torch.Tensor | None = None,
     ) -> Rollout:
         """Settle from ``theta_home`` (B, m), then track ``reference`` (T, B, 3) or (T, 3).
 
@@ -276,12 +308,27 @@ class UnrolledNetwork(nn.Module):
         ``lead_in`` (L, B, 3) or (L, 3), the path's points just before its start: settling then aims
         at lead_in[0] and the controller runs, unrecorded, through lead_in[1:] and x_r(0), so the
         arm starts the recorded steps already in motion (the predictive robot needs a velocity).
+        ``port`` (T, B, 3) or (T, 3): P_rcm at each recorded step, for a port that moves (the controller's
+        own is P_rcm at x_r(0)); with a lead-in, ``lead_in_port`` likewise at each lead-in point. The
+        controller is given each step's port through ``set_rcm_point``; None: the port stays where it is.
         Pass a :class:`Recorder` to keep the steps done so far if the run is stopped part-way.
         """
         recorder = recorder if recorder is not None else Recorder()
-        state, reference = self.prepare(theta_home, reference, start_reference, observers, recorder, lead_in)
+        state, reference = self.prepare(theta_home, reference, start_reference, observers, recorder, lead_in, port, lead_in_port)
         self.run_steps(state, recorder, 0, reference.shape[0], observers)
         rollout = recorder.rollout()
         for observer in observers:
             observer.on_end(rollout)
         return rollout
+
+
+def _per_trial(name: str, points, steps: int, batch: int):
+    """``points`` (N, 3) or (N, B, 3) as (N, B, 3), checked; None stays None."""
+    if points is None:
+        return None
+    require(isinstance(points, torch.Tensor) and points.dim() in (2, 3) and points.shape[0] == steps and points.shape[-1] == 3,
+            ShapeError, f"{name} must have shape ({steps}, 3) or ({steps}, {batch}, 3), got {tuple(getattr(points, 'shape', ()))}")
+    points = points.unsqueeze(1).expand(-1, batch, 3) if points.dim() == 2 else points
+    require(points.shape[1] == batch, ShapeError, f"{name} has {points.shape[1]} trials, theta_home has {batch}")
+    require(bool(torch.isfinite(points).all()), NonFiniteError, f"{name} contains NaN or infinite values; it must be finite")
+    return points

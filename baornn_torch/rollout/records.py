@@ -57,6 +57,7 @@ class Rollout(NamedTuple):
     rcm_weight: torch.Tensor  # (T, B) Λ in force at each step (changes only under adaptive Λ)
     safety_flags: torch.Tensor  # (T, B) int bits: 1 incision, 2 limit proximity, 4 lost tracking, 8 held
     clearance: torch.Tensor  # (T, B) min clearance from the keep-out zones [m] (inf without zones)
+    rcm_point: torch.Tensor  # (T, B, 3) P_rcm at each step (the same every step unless the port moves)
     settle: SettleReport
     theta_settled: torch.Tensor  # (B, m) the pose the trajectory started from
     steps_done: int
@@ -73,7 +74,7 @@ class Rollout(NamedTuple):
 #: The (T, B, ...) fields of a Rollout: the recorder's buffers and the arrays of rollout.npz.
 STACKED_FIELDS = (
     "theta", "tip", "flange", "reference", "tracking_error", "d_perp", "kappa", "g", "acceptance",
-    "rcm_weight", "safety_flags", "clearance",
+    "rcm_weight", "safety_flags", "clearance", "rcm_point",
 )
 #: The (T, B, m) records of a physics plant: the command sent (after servo compensation), the joints
 #: as measured (encoder noise included), the peak |τ| of the period [N m] and the servo's peak
@@ -118,6 +119,8 @@ class Recorder:
         self.theta_settled: torch.Tensor | None = None
         self.state: CellState | None = None  # the controller's state after the last completed step
         self.lead_in: torch.Tensor | None = None  # (L, B, 3) unrecorded steps before the start
+        self.moving_port = False  # the port moves: each step's P_rcm is in buffers["rcm_point"] (and lead_in_port)
+        self.lead_in_port: torch.Tensor | None = None  # (L, B, 3) P_rcm at the lead-in steps
         self.safe = None  # the last executed (safe) pose under safety.on_violation=hold
         self.violating: torch.Tensor | None = None
 
