@@ -535,6 +535,7 @@ def _plant_specs(quick: bool, tiny: bool) -> list[tuple[str, str, list[str]]]:
             (name, "noise 1e-5 rad, latency 2", base + ["plant.sensor_noise=1e-5", "plant.latency_cycles=2"]),
             (name, "feedback=rebase", base + ["plant.feedback=rebase"]),
         ]
+    specs += _third_party_specs()
     tick = PLANT_CONTROLLERS["baornn_plus P=16 K=5"] + ["plant=mujoco"]
     specs += [
         ("baornn_plus P=16 K=5", "feedback=rebase", tick + ["plant.feedback=rebase"]),
@@ -544,8 +545,28 @@ def _plant_specs(quick: bool, tiny: bool) -> list[tuple[str, str, list[str]]]:
     return specs
 
 
+def _third_party_specs() -> list[tuple[str, str, list[str]]]:
+    """Issue 20's run on an iiwa model nobody here wrote (pybullet_data's, from the dev dependency pybullet): the
+    line, two trials, seed 6, closed loop with contacts off (the default) and on, and the open-loop replay."""
+    try:
+        import pybullet_data
+    except ImportError:
+        print("plant: pybullet_data is not installed (pip install pybullet): the third-party arm rows are left out", flush=True)
+        return []
+    arm = [f"robot.urdf={pybullet_data.getDataPath()}/kuka_iiwa/model.urdf", "robot.end_link=lbr_iiwa_link_7", "scene.tip_length=0.345",
+           "trajectory=line", "steps=500", "trials=2", "seed=6", "plant=mujoco"]
+    specs = []
+    for name in ("rcm_jacobian", "baornn_plus"):
+        base = PLANT_CONTROLLERS[name] + arm
+        specs += [(name, "pybullet_data iiwa, 2 trials, seed 6", base),
+                  (name, "pybullet_data iiwa, 2 trials, seed 6, contacts on", base + ["plant.contacts=true"]),
+                  (name, "pybullet_data iiwa, 2 trials, seed 6, open loop", base + ["plant.feedback=none"])]
+    return specs
+
+
 PLANT_KEYS = ("tracking_rms_mm", "tracking_max_mm", "rcm_rms_mm", "rcm_max_mm", "incision_violation_steps", "peak_torque_fraction",
-              "torque_saturated_physics_steps", "servo_lag_max_rad", "command_gap_max_mm", "real_time_factor", "wall_s")
+              "torque_saturated_physics_steps", "servo_lag_max_rad", "command_gap_max_mm", "real_time_factor", "command_clamped_steps",
+              "compensation_max_offset_rad", "command_limit_violations", "wall_s")
 
 
 def plant_table(quick: bool = False, tiny: bool = False) -> list[dict]:
@@ -572,7 +593,7 @@ def plant_table(quick: bool = False, tiny: bool = False) -> list[dict]:
                 print(f"plant {name} {case}: FAILED: {exc}", flush=True)
                 continue
         row = {"plant": metrics["plant"], "controller": name, "case": case, "trajectory": cfg.trajectory.kind, "dt": cfg.dt,
-               "steps": int(cfg.steps), "feedback": metrics.get("feedback", ""), "payload_error": cfg.plant.payload_error,
+               "steps": int(cfg.steps), "trials": int(cfg.trials), "feedback": metrics.get("feedback", ""), "payload_error": cfg.plant.payload_error,
                "sensor_noise": cfg.plant.sensor_noise, "latency_cycles": cfg.plant.latency_cycles, "pairs": int(cfg.controller.pairs),
                "iterations_per_step": int(cfg.controller.iterations_per_step), "overrides": overrides,
                "time": dt.datetime.now().isoformat(timespec="seconds"), **{k: metrics.get(k) for k in PLANT_KEYS}}
@@ -720,8 +741,9 @@ def markdown(result: dict) -> str:
                        f"{r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_max_mm']:.4f} |")
     if result.get("plant"):
         out += ["", "## Physics in the loop (MuJoCo plant; errors of the simulated arm, mm)", "",
-                "| controller | case | path | dt | tracking RMS | tracking max | RCM RMS | RCM max | peak torque / limit | saturated steps | servo lag max rad | real-time factor |",
-                "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                "| controller | case | path | dt | tracking RMS | tracking max | RCM RMS | RCM max | peak torque / limit | saturated steps | servo lag max rad | "
+                "clamped commands | largest offset rad | commands past the limits | real-time factor |",
+                "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in result["plant"]:
             if "error" in r:
                 out.append(f"| {r['controller']} | {r['case']} | failed: {r['error']} |")
@@ -729,7 +751,9 @@ def markdown(result: dict) -> str:
             number = lambda v, f: "–" if v is None else format(v, f)  # noqa: E731
             out.append(f"| {r['controller']} | {r['case']} | {r['trajectory']} | {r['dt']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | "
                        f"{r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {number(r['peak_torque_fraction'], '.3f')} | "
-                       f"{number(r['torque_saturated_physics_steps'], 'd')} | {number(r['servo_lag_max_rad'], '.2e')} | {number(r['real_time_factor'], '.2f')} |")
+                       f"{number(r['torque_saturated_physics_steps'], 'd')} | {number(r['servo_lag_max_rad'], '.2e')} | "
+                       f"{number(r.get('command_clamped_steps'), 'd')} | {number(r.get('compensation_max_offset_rad'), '.2e')} | "
+                       f"{number(r.get('command_limit_violations'), 'd')} | {number(r['real_time_factor'], '.2f')} |")
     if result.get("plan"):
         out += ["", "## Planning (reachability through the incision; 16 starts per pair unless stated)", ""]
         for r in result["plan"]:
