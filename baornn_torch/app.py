@@ -25,7 +25,7 @@ from .errors import ConfigError, InfeasiblePath, RunInterrupted, finite_vector, 
 from .io import hydra_output_dir, write_json, write_npz
 from .kinematics import Kinematics, build_kinematics
 from .logging import ProgressObserver, TensorBoardObserver, to_numpy
-from .metrics import compute_metrics, plant_metrics
+from .metrics import compute_metrics, plant_metrics, zone_metrics
 from .planning import ReachOptions
 from .planning.feasibility import check_path
 from .plant import ServoCompensation, make_plant
@@ -38,6 +38,8 @@ DTYPES = {"float32": torch.float32, "float64": torch.float64}
 FEEDBACK = ("compensate", "rebase", "none")
 #: feasibility.check: what an unreachable path does to a run
 FEASIBILITY_CHECKS = ("refuse", "warn", "off")
+#: scene.keep_out_mode: the zones enter the controller's g and settling (avoid), or are only measured (measure)
+KEEP_OUT_MODES = ("avoid", "measure")
 
 
 class Experiment(NamedTuple):
@@ -131,13 +133,16 @@ def build_experiment(cfg: DictConfig) -> Experiment:
             f"scene.port_motion.kind={motion.kind} moves the port in seconds: set dt (seconds per control step), e.g. dt=0.01")
     require(scene.path_frame in PATH_FRAMES, ConfigError, f"scene.path_frame must be one of {list(PATH_FRAMES)}, got {scene.path_frame!r}")
 
-    keep_out = _keep_out(scene)
-    cell = build_controller(cfg.controller, kinematics, rcm_point, seed=int(cfg.seed), keep_out=keep_out)
+    keep_out = _keep_out(cfg, kinematics)
+    mode = scene.get("keep_out_mode", "avoid")
+    require(mode in KEEP_OUT_MODES, ConfigError, f"scene.keep_out_mode must be one of {list(KEEP_OUT_MODES)}, got {mode!r}")
+    avoided = keep_out if mode == "avoid" else None  # measure: the zones are only measured (an ablation)
+    cell = build_controller(cfg.controller, kinematics, rcm_point, seed=int(cfg.seed), keep_out=avoided)
     if cfg.kinematics.compile:
         cell.compile()
     settle_cell = presets.settling(
         kinematics, rcm_point, rcm_weight=cfg.settle.rcm_weight, pairs=cfg.settle.pairs, seed=int(cfg.seed) + 10_000,
-        keep_out=keep_out,
+        keep_out=avoided,
     )
     options = SettleOptions(
         tracking_tolerance=cfg.settle.tracking_tolerance,
@@ -181,6 +186,7 @@ def build_experiment(cfg: DictConfig) -> Experiment:
         cell, controller.iterations_per_step, settle_cell=settle_cell, settle_options=options,
         dt=cfg.dt, rcm_schedule=schedule, safety=safety, plant=plant, rebase=plant_cfg.feedback == "rebase", compensation=compensation,
         hold_steps=round(plant_cfg.hold_s / cfg.dt) if plant is not None else 0, command_margin=plant_cfg.command_margin,
+        keep_out=keep_out,
     )
     lead_steps = int(controller.lead_in_steps)
     require(lead_steps >= 0, ConfigError, f"controller.lead_in_steps must be >= 0, got {lead_steps}")
@@ -234,10 +240,12 @@ def preflight(cfg: DictConfig, experiment: Experiment) -> dict | None:
             ports = torch.cat([experiment.port.lead_in[:, 0], ports])
     # the fused product of the same chain: the search's many FK batches at several times pk's speed
     kinematics = experiment.kinematics if cfg.kinematics.backend == "fused" else experiment_kinematics(cfg, backend="fused")
-    verdict = check_path(kinematics, ports, path, experiment.home[0], lead_steps=lead_steps,
+    verdict = check_path(kinematics, ports, path, experiment.home[0], lead_steps=lead_steps, keep_out=experiment.network.keep_out,
                          spacing=cfg.feasibility.spacing, refine_margin=cfg.feasibility.refine_margin,
                          options=ReachOptions.from_config(cfg.feasibility.search))
     record = verdict.record(check)
+    if verdict.fixture is not None:
+        print(f"baornn: warning: {verdict.fixture_reason()} (a virtual fixture: the tool keeps out, the tracking gives way)", file=sys.stderr)
     if not verdict.feasible:
         record["reason"] = verdict.reason()
         if check == "warn":
@@ -245,13 +253,16 @@ def preflight(cfg: DictConfig, experiment: Experiment) -> dict | None:
     return record
 
 
-def _keep_out(scene):
+def _keep_out(cfg, kinematics):
+    """The scene's keep-out zones (None without any), the links thick as ``robot.link_radii`` say and the
+    tool as ``scene.tool_radius``."""
+    scene = cfg.scene
     if not scene.keep_out:
         return None
     from .keepout import KeepOut, make_zone
 
-    zones = []
-    for zone in scene.keep_out:
+    zones, names, fixtures = [], [], []
+    for i, zone in enumerate(scene.keep_out):
         params = {"margin": zone.margin}
         if zone.include_tool is not None:
             params["include_tool"] = zone.include_tool
@@ -261,8 +272,21 @@ def _keep_out(scene):
         elif zone.kind == "halfspace":
             require(zone.point is not None and zone.normal is not None, ConfigError, "a halfspace keep-out zone needs point and normal")
             params.update(point=tuple(zone.point), normal=tuple(zone.normal))
+        elif zone.kind == "capsule":
+            require(zone.start is not None and zone.end is not None and zone.radius is not None, ConfigError,
+                    "a capsule keep-out zone needs start, end and radius")
+            params.update(start=tuple(zone.start), end=tuple(zone.end), radius=zone.radius)
         zones.append(make_zone(zone.kind, **params))
-    return KeepOut(zones, weight=scene.keep_out_weight)
+        names.append(zone.get("name") or f"{zone.kind} #{i}")
+        fixtures.append(bool(zone.get("fixture", False)))
+    links = cfg.robot.get("link_radii")
+    m = kinematics.n_joints
+    if links is not None:
+        links = finite_vector("robot.link_radii", links, size=None)
+        require(len(links) == m, ConfigError, f"robot.link_radii has {len(links)} radii, {cfg.robot.name} has {m} links (one per joint): give {m}")
+    tool = float(scene.get("tool_radius", 0.0))
+    require(math.isfinite(tool) and tool >= 0, ConfigError, f"scene.tool_radius must be >= 0 m, got {tool!r}")
+    return KeepOut(zones, weight=scene.keep_out_weight, radii=[*(links or [0.0] * m), tool], names=names, fixtures=fixtures)
 
 
 def _in_multirun() -> bool:
@@ -372,6 +396,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
         rollout, cfg.scene.incision_radius, kinematics.lower, kinematics.upper, kinematics.velocity_limit, cfg.dt
     )
     metrics.update(plant_metrics(rollout, network.plant, kinematics, cfg.dt, cfg.plant.feedback, network.loop_wall_s, network.closed_loop))
+    metrics.update(zone_metrics(rollout, network.keep_out, kinematics))
     metrics.update(
         iterations_per_step=int(cfg.controller.iterations_per_step),
         controller=cfg.controller.name,

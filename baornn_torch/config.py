@@ -21,17 +21,23 @@ class RobotConfig:
     end_link: str | None = None  # default: the URDF's last link
     tool_axis: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])  # tool direction, flange frame
     home: list[float] = MISSING  # the robot's home pose [rad]
+    # each link as a capsule about its segment joint-to-joint (P_1→P_2, …, P_m→flange) [m]: m radii; None: lines
+    link_radii: list[float] | None = None
 
 
 @dataclass
 class KeepOutConfig:
-    kind: str = "sphere"  # sphere | halfspace
+    kind: str = "sphere"  # sphere | halfspace | capsule
+    name: str | None = None  # what it is (an instrument, a vessel): named in messages
     center: list[float] | None = None  # sphere centre [m]
-    radius: float | None = None  # sphere radius [m]
+    radius: float | None = None  # sphere or capsule radius [m]
+    start: list[float] | None = None  # capsule: its segment's two ends [m]
+    end: list[float] | None = None
     point: list[float] | None = None  # a point on the half-space's boundary plane [m]
     normal: list[float] | None = None  # normal towards the allowed side
     margin: float = 0.01  # [m]: the (soft) penalty starts this far out, so links stay clear of the zone itself
-    include_tool: bool | None = None  # default: spheres yes, half-spaces no (only the tool may cross a body surface)
+    include_tool: bool | None = None  # default: spheres and capsules yes, half-spaces no (only the tool may cross a body surface)
+    fixture: bool = False  # a virtual fixture: the path may cross it (the pre-flight check warns), the tool must not
 
 
 @dataclass
@@ -50,9 +56,11 @@ class SceneConfig:
     rcm_point: list[float] = field(default_factory=lambda: [0.55, 0.0, 0.35])  # P_rcm in the base frame [m]
     tip_length: float = 0.30  # tool length L beyond the flange [m]
     incision_radius: float = 0.005  # [m]
+    tool_radius: float = 0.004  # [m]: the instrument's shaft (8 mm) as a capsule against the keep-out zones
     home: list[float] | None = None  # home pose override [rad]; default: the robot's home
     keep_out: list[KeepOutConfig] = field(default_factory=list)  # zones the arm's links must avoid
     keep_out_weight: float = 100.0  # weight of the squared penetration in g
+    keep_out_mode: str = "avoid"  # avoid: the zones enter g (BAORNN family) and settling | measure: only measured
     port_motion: PortMotionConfig = field(default_factory=PortMotionConfig)
     path_frame: str = "body"  # body: the path moves with the tissue under the port | base: fixed in the base frame
 

@@ -11,18 +11,16 @@ BAORNN_FAMILY = ("baornn", "baornn_plus")
 
 
 def build_controller(cfg, kinematics: Kinematics, rcm_point, seed: int, keep_out=None):
-    """A cell for ``cfg.name``: ``baornn`` (the paper), ``baornn_plus``, ``jmpi`` or ``rcm_jacobian``."""
+    """A cell for ``cfg.name``: ``baornn`` (the paper), ``baornn_plus``, ``jmpi`` or ``rcm_jacobian``; ``keep_out``
+    zones go to the BAORNN family, the only one that honours them."""
     name = cfg.name
     require(
         name in CONTROLLERS,
         ConfigError,
         f"controller.name must be one of {sorted(CONTROLLERS)}, got {name!r}",
     )
-    require(
-        keep_out is None or name in BAORNN_FAMILY,
-        ConfigError,
-        f"keep-out zones need a BAORNN-family controller (they enter g), not {name!r}",
-    )
+    # keep-out zones enter the BAORNN family's g; a Jacobian controller cannot see them (the run measures
+    # its clearance all the same, so a table can say that it enters them)
     if name in BAORNN_FAMILY:
         return _baornn(cfg, kinematics, rcm_point, seed, keep_out)
     return CONTROLLERS[name](cfg, kinematics, rcm_point, seed)

@@ -1,9 +1,11 @@
-"""Keep-out zones (the paper's future work): spheres and half-spaces the arm's links must stay clear of.
+"""Keep-out zones (the paper's future work): spheres, half-spaces and capsules the arm must stay clear of.
 
-The arm is the polyline P_1 → … → P_m → flange → tip. Its last segment is the tool. A zone's
-clearance is the smallest signed distance from any checked segment to the zone (negative: inside).
-Its penalty, (max(0, margin − clearance))², enters g (weighted), so the if-gate refuses to move a
-link further in.
+The arm is the polyline P_1 → … → P_m → flange → tip. Its last segment is the tool. Each segment has
+a thickness (``radii``: a link as a capsule, its segment joint-to-joint plus a radius; the tool its own
+radius), zero unless given. A zone's clearance is the smallest signed distance from any checked
+segment's surface to the zone (negative: inside). Its penalty, (max(0, margin − clearance))², enters g
+(weighted), so the if-gate refuses to move a link further in. A zone marked ``fixture`` is a virtual
+fixture: the same zone, which the pre-flight check lets a path cross (the controller keeps the tool out).
 """
 
 from __future__ import annotations
@@ -61,7 +63,52 @@ class HalfSpace:
         return torch.minimum(((start - p) * n).sum(-1), ((end - p) * n).sum(-1))
 
 
-ZONES = {"sphere": Sphere, "halfspace": HalfSpace}
+def segment_distance(p1: torch.Tensor, q1: torch.Tensor, p2: torch.Tensor, q2: torch.Tensor, eps: float = 1e-18) -> torch.Tensor:
+    """Distance between segments p1q1 and p2q2, (..., 3) each, broadcast → (...,): the clamped closest
+    points of the two lines (Ericson, Real-Time Collision Detection, 5.1.9), a point-like segment included."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e = d1.square().sum(-1), d2.square().sum(-1)
+    b, c, f = (d1 * d2).sum(-1), (d1 * r).sum(-1), (d2 * r).sum(-1)
+    a_safe, e_safe = a.clamp_min(eps), e.clamp_min(eps)
+    denom = a * e - b * b
+    # closest point on line 1 to line 2, clamped to the segment (any s where the lines are parallel)
+    s = torch.where(denom > eps * a_safe * e_safe, ((b * f - c * e) / denom.clamp_min(eps)).clamp(0.0, 1.0), torch.zeros_like(a))
+    s = torch.where(a <= eps, torch.zeros_like(a), s)
+    t = (b * s + f) / e_safe
+    # t outside [0, 1]: clamp it and recompute s for that end
+    t_low, t_high = t < 0, t > 1
+    t = t.clamp(0.0, 1.0)
+    s = torch.where(t_low, (-c / a_safe).clamp(0.0, 1.0), torch.where(t_high, ((b - c) / a_safe).clamp(0.0, 1.0), s))
+    s = torch.where(a <= eps, torch.zeros_like(a), s)
+    t = torch.where(e <= eps, torch.zeros_like(t), t)
+    return ((p1 + s.unsqueeze(-1) * d1) - (p2 + t.unsqueeze(-1) * d2)).norm(dim=-1)
+
+
+@dataclass
+class Capsule:
+    """A segment from ``start`` to ``end`` with a ``radius``: a second instrument's shaft, a vessel, an arm."""
+
+    start: tuple
+    end: tuple
+    radius: float
+    margin: float = 0.0
+    include_tool: bool = True
+
+    def __post_init__(self) -> None:
+        self.start = tuple(finite_vector("capsule start", self.start))
+        self.end = tuple(finite_vector("capsule end", self.end))
+        length = math.dist(self.start, self.end)
+        require(length > 0, ConfigError, f"capsule start and end must differ (a length > 0 m), both are {list(self.start)}")
+        require(math.isfinite(self.radius) and self.radius > 0, ConfigError, f"capsule radius must be > 0 m, got {self.radius!r}")
+        require(self.margin >= 0, ConfigError, f"keep-out margin must be >= 0 m, got {self.margin!r}")
+
+    def clearance(self, start: torch.Tensor, end: torch.Tensor) -> torch.Tensor:
+        a = torch.tensor(self.start, dtype=start.dtype, device=start.device)
+        b = torch.tensor(self.end, dtype=start.dtype, device=start.device)
+        return segment_distance(start, end, a.expand_as(start), b.expand_as(start)) - self.radius
+
+
+ZONES = {"sphere": Sphere, "halfspace": HalfSpace, "capsule": Capsule}
 
 
 def make_zone(kind: str, **params):
@@ -73,20 +120,65 @@ class KeepOut(nn.Module):
     """Penalty and clearance of arm polylines against a set of zones.
 
     Args:
-        zones: :class:`Sphere` / :class:`HalfSpace` objects.
+        zones: :class:`Sphere` / :class:`HalfSpace` / :class:`Capsule` objects.
         weight: weight of the summed squared penetration in g [per m²].
+        radii: the thickness [m] of each segment of the polyline (the links', then the tool's), or None
+            (lines of no thickness).
+        names: a name per zone, for messages (default ``kind #i``).
+        fixtures: per zone, whether it is a virtual fixture (a path may cross it; see the module docstring).
     """
 
-    def __init__(self, zones, weight: float = 100.0) -> None:
+    def __init__(self, zones, weight: float = 100.0, radii=None, names=None, fixtures=None) -> None:
         super().__init__()
         require(len(zones) > 0, ConfigError, "KeepOut needs at least one zone")
         require(math.isfinite(weight) and weight > 0, ConfigError, f"keep-out weight must be > 0, got {weight!r}")
         self.zones = list(zones)
         self.weight = float(weight)
+        self.names = list(names) if names is not None else [f"{type(z).__name__.lower()} #{i}" for i, z in enumerate(self.zones)]
+        if radii is not None:
+            radii = finite_vector("link radii", radii, size=None)
+            require(all(r >= 0 for r in radii), ConfigError, f"link radii must be >= 0 m, got {radii}")
+        self.radii = radii
+        self.fixtures = [bool(f) for f in fixtures] if fixtures is not None else [False] * len(self.zones)
+
+    def clearances(self, points: torch.Tensor) -> torch.Tensor:
+        """points (..., n, 3) → each zone's clearance (Z, ..., S) of each segment's surface [m] (+inf where
+        a zone exempts the tool)."""
+        start, end = points[..., :-1, :], points[..., 1:, :]
+        segments = start.shape[-2]
+        if self.radii is not None:
+            require(len(self.radii) == segments, ConfigError,
+                    f"link radii: {len(self.radii)} given, the arm has {segments} segments ({segments - 1} links and the tool)")
+        thickness = 0.0 if self.radii is None else torch.tensor(self.radii, dtype=points.dtype, device=points.device)
+        found = []
+        for zone in self.zones:
+            c = zone.clearance(start, end) - thickness  # (..., S)
+            if not zone.include_tool:
+                c = torch.cat([c[..., :-1], torch.full_like(c[..., -1:], float("inf"))], dim=-1)
+            found.append(c)
+        return torch.stack(found)
+
+    def tool_clearances(self, flange: torch.Tensor, tip: torch.Tensor) -> torch.Tensor:
+        """The tool alone, from ``flange`` to ``tip`` (..., 3) → each zone's clearance (Z, ...) of its surface
+        (+inf for a zone that exempts the tool)."""
+        thickness = 0.0 if self.radii is None else self.radii[-1]
+        found = [zone.clearance(flange.unsqueeze(-2), tip.unsqueeze(-2))[..., 0] - thickness if zone.include_tool
+                 else torch.full(flange.shape[:-1], float("inf"), dtype=flange.dtype, device=flange.device) for zone in self.zones]
+        return torch.stack(found)
+
+    def following_clearances(self, target: torch.Tensor, port: torch.Tensor, tool_length: float) -> torch.Tensor:
+        """Each zone's clearance (Z, ...) of the tool where following ``target`` (..., 3) exactly puts it: the
+        tip at the target, the shaft through ``port`` (broadcast), ``tool_length`` long. Inside the body the
+        tool's line is fixed by the port and the tip, so no pose does better."""
+        along = port - target
+        flange = target + tool_length * along / torch.linalg.vector_norm(along, dim=-1, keepdim=True).clamp_min(1e-12)
+        return self.tool_clearances(flange, target)
 
     def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """points (..., n, 3) (joint origins, flange, tip) → penalty (...,), min clearance (...,) [m]."""
         start, end = points[..., :-1, :], points[..., 1:, :]
+        if self.radii is not None:
+            return self._thick(points)
         penalty = torch.zeros(points.shape[:-2], dtype=points.dtype, device=points.device)
         clearance = torch.full_like(penalty, float("inf"))
         for zone in self.zones:
@@ -96,3 +188,10 @@ class KeepOut(nn.Module):
             penalty = penalty + torch.relu(zone.margin - c).square().sum(-1)
             clearance = torch.minimum(clearance, c.min(-1).values)
         return self.weight * penalty, clearance
+
+    def _thick(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        c = self.clearances(points)  # (Z, ..., S)
+        margins = torch.tensor([z.margin for z in self.zones], dtype=points.dtype, device=points.device)
+        margins = margins.reshape((-1,) + (1,) * (c.dim() - 1))
+        penalty = torch.relu(margins - c).square().sum(-1).sum(0)
+        return self.weight * penalty, c.amin(dim=(0, -1))

@@ -123,3 +123,29 @@ def plant_metrics(rollout: Rollout, plant, kinematics, dt: float | None, feedbac
     # simulated seconds per wall second of the recorded loop (controller, compensation and physics)
     metrics["real_time_factor"] = _finite(r.steps_done * dt / loop_wall_s) if loop_wall_s > 0 and dt else None
     return metrics
+
+
+def zone_metrics(rollout: Rollout, keep_out, kinematics) -> dict:
+    """Each keep-out zone's figures, and the virtual fixture's: with no zones, nothing.
+
+    ``zones``: per zone (by name) the executed arm's least clearance [mm] and its steps × trials inside.
+    ``fixture_steps``: steps × trials where following the path exactly (the tool's line from x_r(k) through
+    P_rcm(k)) would put the tool into a zone; ``tracking_*_outside_fixture_mm``: the tracking error over
+    the other steps (what a virtual fixture should leave as it was).
+    """
+    r = rollout.valid()
+    steps, trials = r.tracking_error.shape
+    if keep_out is None or steps == 0:
+        return {}
+    points = kinematics.link_points(r.theta.reshape(steps * trials, -1)).reshape(steps, trials, -1, 3)
+    per_zone = keep_out.clearances(points).amin(dim=-1)  # (Z, T, B)
+    zones = {name: {"min_clearance_mm": _finite(float(c.min()) * MM), "violation_steps": int((c < 0).sum())}
+             for name, c in zip(keep_out.names, per_zone, strict=True)}
+    fixture = (keep_out.following_clearances(r.reference, r.rcm_point, kinematics.tool_length) < 0).any(0)  # (T, B)
+    free = r.tracking_error[~fixture]
+    return {
+        "zones": zones,
+        "fixture_steps": int(fixture.sum()),
+        "tracking_rms_outside_fixture_mm": _finite(float(_rms(free)) * MM) if free.numel() else None,
+        "tracking_max_outside_fixture_mm": _finite(float(free.max()) * MM) if free.numel() else None,
+    }

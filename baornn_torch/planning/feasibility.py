@@ -35,14 +35,26 @@ class FeasibilityVerdict:
     starts: int
     wall_s: float
     first: dict | None  # the first unreachable point: step, point, tip/d⊥ [mm], what binds
+    fixture: dict | None = None  # the first point whose exact following crosses a virtual fixture (a warning)
+    fixture_points: int = 0  # path points whose exact following crosses a virtual fixture
 
     def record(self, check: str) -> dict:
         return {"check": check, "feasible": self.feasible, "points": self.points, "checked": self.checked,
-                "unreachable": self.unreachable, "starts": self.starts, "wall_s": self.wall_s, "first_unreachable": self.first}
+                "unreachable": self.unreachable, "starts": self.starts, "wall_s": self.wall_s, "first_unreachable": self.first,
+                "fixture_points": self.fixture_points, "first_fixture_point": self.fixture}
+
+    def fixture_reason(self) -> str:
+        f = self.fixture
+        return (f"the path crosses virtual fixture {f['zone']!r}: {f['step_label']}, following it exactly puts the tool "
+                f"{-f['clearance_mm']:.3f} mm inside; {self.fixture_points} path points do")
 
     def reason(self) -> str:
         """One line naming the first unreachable point, how close the best pose got and what binds."""
         f = self.first
+        if "zone" in f:
+            return (f"the path is not reachable outside the keep-out zones: {f['step_label']}, x_r = "
+                    f"({', '.join(f'{v:.4f}' for v in f['point'])}) m: following it exactly puts the tool {-f['clearance_mm']:.3f} mm "
+                    f"inside zone {f['zone']!r}; {self.unreachable} of {self.checked} checked points are unreachable")
         x = ", ".join(f"{v:.4f}" for v in f["point"])
         closest = ("" if f["tip_error_mm"] is None or f["d_perp_mm"] is None else
                    f"the best of {self.starts} starts left the tip {f['tip_error_mm']:.3f} mm and d⊥ {f['d_perp_mm']:.3f} mm off, ")
@@ -67,10 +79,15 @@ def sample_path(points: torch.Tensor, spacing: float) -> torch.Tensor:
 
 def check_path(kinematics: Kinematics, rcm_point: torch.Tensor, path: torch.Tensor, home: torch.Tensor | None = None,
                lead_steps: int = 0, spacing: float = 0.002, refine_margin: float = 0.05,
-               options: ReachOptions = ReachOptions()) -> FeasibilityVerdict:
+               options: ReachOptions = ReachOptions(), keep_out=None) -> FeasibilityVerdict:
     """Check every point of ``path`` (N, 3): its first ``lead_steps`` are the lead-in's, the next the start x_r(0),
     the rest the run's recorded steps (``first["step"]`` counts those from 0; the lead-in's and the start's are < 0).
-    ``rcm_point`` is the port, (3,), or one port per path point, (N, 3), for a port that moves."""
+    ``rcm_point`` is the port, (3,), or one port per path point, (N, 3), for a port that moves.
+
+    With ``keep_out`` zones, every point is also checked where the tool must be to follow it exactly: its
+    line is fixed by the port and the tip, so a point that puts the tool into a zone cannot be followed
+    (a virtual fixture's zone is reported as ``fixture`` instead, and does not make the path infeasible).
+    The links are not checked against the zones: outside the body the self-motion may clear them."""
     require(math.isfinite(refine_margin) and refine_margin >= 0, ConfigError,
             f"feasibility.refine_margin must be >= 0 rad, got {refine_margin!r}")
     started = time.perf_counter()
@@ -99,16 +116,38 @@ def check_path(kinematics: Kinematics, rcm_point: torch.Tensor, path: torch.Tens
     if between.numel():
         refined = search(between.to(path.device))
         _collect(kinematics, refined, between, reachable, checked, found)
+    recorded = n - lead_steps - 1
+
+    def label(k: int) -> str:
+        return (f"lead-in step {k + 1} of {lead_steps}" if k < lead_steps else "the start x_r(0)" if k == lead_steps
+                else f"step {k - lead_steps - 1} of {recorded}")
+
+    fixture, fixture_points = None, 0
+    if keep_out is not None:
+        crossing = keep_out.following_clearances(path, rcm_point.to(path), kinematics.tool_length).cpu()  # (Z, N) [m]
+        fixtures = torch.tensor(keep_out.fixtures, dtype=torch.bool)
+        hard = torch.where(fixtures[:, None], float("inf"), crossing)
+        soft = torch.where(fixtures[:, None], crossing, float("inf"))
+        for k in (hard.min(0).values < 0).nonzero().squeeze(-1).tolist():
+            z = int(hard[:, k].argmin())
+            checked[k], reachable[k] = True, False
+            found[k] = {"zone": keep_out.names[z], "clearance_mm": float(hard[z, k]) * 1e3, "tip_error_mm": None, "d_perp_mm": None,
+                        "binding": f"keep-out zone {keep_out.names[z]!r}"}
+        inside = soft.min(0).values < 0
+        fixture_points = int(inside.sum())
+        if fixture_points:
+            k = int(inside.nonzero()[0])
+            z = int(soft[:, k].argmin())
+            fixture = {"zone": keep_out.names[z], "clearance_mm": float(soft[z, k]) * 1e3, "step": k - lead_steps - 1,
+                       "point": path[k].tolist(), "step_label": label(k)}
     bad = (~reachable).nonzero().squeeze(-1)
     first = None
     if bad.numel():
         k = int(bad[0])
-        recorded = n - lead_steps - 1
-        label = (f"lead-in step {k + 1} of {lead_steps}" if k < lead_steps else "the start x_r(0)" if k == lead_steps
-                 else f"step {k - lead_steps - 1} of {recorded}")
-        first = found[k] | {"step": k - lead_steps - 1, "point": path[k].tolist(), "step_label": label}
+        first = found[k] | {"step": k - lead_steps - 1, "point": path[k].tolist(), "step_label": label(k)}
     return FeasibilityVerdict(feasible=first is None, points=n, checked=int(checked.sum()), unreachable=int(bad.numel()),
-                              starts=options.starts, wall_s=time.perf_counter() - started, first=first)
+                              starts=options.starts, wall_s=time.perf_counter() - started, first=first, fixture=fixture,
+                              fixture_points=fixture_points)
 
 
 def _collect(kinematics, result, indices: torch.Tensor, reachable, checked, found) -> None:

@@ -51,6 +51,8 @@ class UnrolledNetwork(nn.Module):
             run (its static error is measured and compensated meanwhile).
         command_margin: with a plant, every command sent stays this far [rad] inside the joint limits
             (and within θ̇_max per period of the last), whatever the controller and the compensation ask.
+        keep_out: the zones whose clearance is recorded (default: the controller's own; give them for a
+            controller that does not honour zones, to measure what it does).
     """
 
     def __init__(
@@ -67,6 +69,7 @@ class UnrolledNetwork(nn.Module):
         compensation=None,
         hold_steps: int = 0,
         command_margin: float = 0.01,
+        keep_out: nn.Module | None = None,
     ) -> None:
         super().__init__()
         require(
@@ -77,6 +80,7 @@ class UnrolledNetwork(nn.Module):
         require(dt is None or (math.isfinite(dt) and dt > 0), ConfigError, f"dt must be > 0 s, got {dt!r}")
         self.cell = cell
         self.rest_port = cell.rcm_point.detach().clone()  # P_rcm(0): a moving port starts each run from here
+        self.keep_out = keep_out if keep_out is not None else cell.keep_out
         if settle_cell is None:
             settle_cell = presets.settling(cell.kinematics, cell.rcm_point)
         self.settle_cell = settle_cell
@@ -202,8 +206,8 @@ class UnrolledNetwork(nn.Module):
         buffers["rcm_weight"][k] = weight.expand_as(geom.g)
         if flags is not None:
             buffers["safety_flags"][k] = flags
-        if self.cell.keep_out is not None:  # clearance of the executed pose from the keep-out zones
-            buffers["clearance"][k] = self.cell.keep_out(self.cell.kinematics.link_points(theta))[1]
+        if self.keep_out is not None:  # clearance of the executed pose from the keep-out zones
+            buffers["clearance"][k] = self.keep_out(self.cell.kinematics.link_points(theta))[1]
         recorder.steps_done, recorder.state = k + 1, state
         for observer in observers:
             observer.on_step(step_record)

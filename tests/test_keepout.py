@@ -1,0 +1,123 @@
+"""Keep-out zones with thickness (issue 21): the segment distance, capsule zones, links as capsules, the
+clearance every controller is measured by, the virtual fixture's steps, and the anatomy scene."""
+
+import math
+import warnings
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from baornn_torch.app import build_experiment, run
+from baornn_torch.config import register_configs
+from baornn_torch.errors import ConfigError, InfeasiblePath
+from baornn_torch.keepout import Capsule, KeepOut, Sphere, segment_distance
+from baornn_torch.kinematics import PROJECT_ROOT
+
+from .conftest import f64
+
+register_configs()
+
+
+def make(overrides=()):
+    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+def brute_force(p1, q1, p2, q2, n=801):
+    """The least distance over n × n points of the two segments: an independent estimate."""
+    s = torch.linspace(0, 1, n, dtype=torch.float64)
+    a = p1 + s[:, None] * (q1 - p1)
+    b = p2 + s[:, None] * (q2 - p2)
+    return float(torch.cdist(a, b).min())
+
+
+def test_the_segment_distance_agrees_with_sampling_the_segments():
+    gen = torch.Generator().manual_seed(7)
+    for _ in range(20):
+        p1, q1, p2, q2 = (torch.rand(3, generator=gen, dtype=torch.float64) for _ in range(4))
+        assert float(segment_distance(p1, q1, p2, q2)) == pytest.approx(brute_force(p1, q1, p2, q2), abs=2e-3)
+    # parallel segments side by side, 0.3 apart, overlapping along their length
+    assert float(segment_distance(f64(0, 0, 0), f64(1, 0, 0), f64(0.5, 0.3, 0), f64(2, 0.3, 0))) == pytest.approx(0.3, abs=1e-12)
+    # collinear, apart along their line by 0.5
+    assert float(segment_distance(f64(0, 0, 0), f64(1, 0, 0), f64(1.5, 0, 0), f64(3, 0, 0))) == pytest.approx(0.5, abs=1e-12)
+    # crossing at right angles 0.2 apart; a point-like segment against a segment
+    assert float(segment_distance(f64(-1, 0, 0), f64(1, 0, 0), f64(0, -1, 0.2), f64(0, 1, 0.2))) == pytest.approx(0.2, abs=1e-12)
+    assert float(segment_distance(f64(0.5, 0.4, 0), f64(0.5, 0.4, 0), f64(0, 0, 0), f64(1, 0, 0))) == pytest.approx(0.4, abs=1e-12)
+
+
+def test_a_capsule_and_a_thick_link_by_hand():
+    zone = Capsule(start=(0, 0, 0), end=(0, 0, 1), radius=0.1)
+    # a link crossing 0.5 m from the capsule's axis, at mid-height: 0.4 m clear, 0.35 m with a 5 cm radius
+    link = f64(0.5, -1, 0.5, 0.5, 1, 0.5).reshape(2, 3)
+    tool = f64(0.5, 1, 0.5, 0.5, 1, 0.0).reshape(2, 3)[1:]  # the tool goes on from the link's end
+    points = torch.cat([link, tool])[None]  # (1, 3, 3): two segments, the second the tool
+    assert float(KeepOut([zone])(points)[1]) == pytest.approx(0.4, abs=1e-12)
+    thick = KeepOut([zone], radii=[0.05, 0.004])
+    per_segment = thick.clearances(points)[0, 0]
+    assert per_segment.tolist() == pytest.approx([0.35, math.hypot(0.5, 1.0) - 0.1 - 0.004], abs=1e-12)
+    with pytest.raises(ConfigError, match=r"link radii: 3 given, the arm has 2 segments \(1 links and the tool\)"):
+        KeepOut([zone], radii=[0.05, 0.05, 0.004]).clearances(points)
+
+
+@pytest.mark.parametrize("build, message", [
+    (lambda: Capsule(start=(0, 0, 0), end=(0, 0, 0), radius=0.1), "capsule start and end must differ (a length > 0 m), both are [0.0, 0.0, 0.0]"),
+    (lambda: Capsule(start=(0, 0, 0), end=(0, 0, 1), radius=0.0), "capsule radius must be > 0 m, got 0.0"),
+    (lambda: KeepOut([Sphere(center=(0, 0, 0), radius=0.1)], radii=[0.1, -0.01]), "link radii must be >= 0 m, got [0.1, -0.01]"),
+])
+def test_bad_zones_are_one_clear_line(build, message):
+    with pytest.raises(ConfigError) as info:
+        build()
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+def test_link_radii_of_the_wrong_length_are_one_line():
+    with pytest.raises(ConfigError) as info:
+        build_experiment(make(["scene=anatomy", "robot.link_radii=[0.08,0.08]"]))
+    assert str(info.value) == "robot.link_radii has 2 radii, iiwa14 has 7 links (one per joint): give 7"
+
+
+def test_every_controller_is_measured_against_the_zones_and_the_fixture_steps_are_counted(tmp_path):
+    """The default line passes 10 cm below the port. A 1 cm sphere 5 cm below the port sits on the tool's line at
+    the line's middle: following step k (s = k/20) exactly puts the 4 mm tool into it while the tip is less
+    than 2 × 14 mm from the middle, |s − 1/2| · 0.1 m / 2 < 0.014 m, that is k = 5..15 (11 steps)."""
+    vessel = "{kind: sphere, name: vessel, center: [0.55, 0.0, 0.30], radius: 0.01, margin: 0.0, fixture: true}"
+    beside = "{kind: sphere, name: beside, center: [0.65, 0.0, 0.30], radius: 0.01, margin: 0.0}"
+    overrides = ["controller=rcm_jacobian", "trajectory=line", "steps=20", "logging.tensorboard=false", "logging.figures=false"]
+    metrics = run(make([*overrides, f"scene.keep_out=[{vessel},{beside}]"]), tmp_path / "on")
+    assert metrics["fixture_steps"] == 11 and set(metrics["zones"]) == {"vessel", "beside"}
+    # the Jacobian controller cannot see the zone: at the middle its tool's axis runs through the vessel's centre
+    assert metrics["zones"]["vessel"]["violation_steps"] > 0
+    assert metrics["zones"]["vessel"]["min_clearance_mm"] == pytest.approx(-14.0, abs=0.5)
+    assert metrics["zones"]["beside"]["violation_steps"] == 0 and metrics["zones"]["beside"]["min_clearance_mm"] > 50
+    assert metrics["tracking_max_outside_fixture_mm"] <= metrics["tracking_max_mm"]
+    # the pre-flight check saw the same 11 recorded steps cross the fixture (and warned: it is a fixture)
+    assert metrics["feasibility"]["feasible"] and metrics["feasibility"]["fixture_points"] == 11
+    assert metrics["feasibility"]["first_fixture_point"]["step"] == 4 and metrics["feasibility"]["first_fixture_point"]["zone"] == "vessel"
+    metrics = run(make([*overrides, f"scene.keep_out=[{beside}]"]), tmp_path / "off")
+    assert metrics["fixture_steps"] == 0 and metrics["tracking_max_outside_fixture_mm"] == pytest.approx(metrics["tracking_max_mm"])
+    assert metrics["feasibility"]["fixture_points"] == 0
+
+
+def test_a_path_through_a_zone_that_is_no_fixture_is_refused_naming_the_zone_and_the_step(tmp_path):
+    vessel = "{kind: sphere, name: vessel, center: [0.55, 0.0, 0.30], radius: 0.01, margin: 0.0}"
+    cfg = make(["controller=rcm_jacobian", "trajectory=line", "steps=20", f"scene.keep_out=[{vessel}]"])
+    with pytest.raises(InfeasiblePath) as info:
+        run(cfg, tmp_path)
+    message = str(info.value)
+    assert "\n" not in message and message.startswith("the path is not reachable outside the keep-out zones: step 4 of 20")
+    assert "inside zone 'vessel'" in message and "11 of" in message
+
+
+@pytest.mark.slow
+def test_in_the_anatomy_scene_an_arm_that_ignores_the_zones_enters_them_and_baornn_plus_enters_none(tmp_path):
+    common = ["experiment=clinical_anatomy", "kinematics.backend=fused", "logging.tensorboard=false", "logging.figures=false",
+              "controller.pairs=16", "controller.iterations_per_step=5"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        blind = run(make([*common, "scene.keep_out_mode=measure"]), tmp_path / "measure")
+        plus = run(make(common), tmp_path / "avoid")
+    # the second instrument and the endoscope holder each matter: an arm that does not avoid them enters both
+    assert blind["zones"]["second instrument"]["violation_steps"] > 0 and blind["zones"]["endoscope holder"]["violation_steps"] > 0
+    assert all(zone["violation_steps"] == 0 for zone in plus["zones"].values())
+    assert plus["clearance_violation_steps"] == 0 and plus["incision_violation_steps"] == 0
