@@ -448,13 +448,13 @@ def _write_renders(rollout, plant, rcm_point, cfg, output_dir: Path, tensorboard
     from .plant.render import render_instants, write_gif
 
     r = rollout.valid()
-    theta, reference, tip = (t[:, 0].detach().cpu().numpy() for t in (r.theta, r.reference, r.tip))
+    theta, reference, tip, port = (t[:, 0].detach().cpu().numpy() for t in (r.theta, r.reference, r.tip, r.rcm_point))
     rcm = rcm_point.detach().cpu().numpy()
     figures = output_dir / "figures"
     figures.mkdir(parents=True, exist_ok=True)
     if cfg.logging.figures:
         steps = [round(i * (r.steps_done - 1) / 3) for i in range(4)]
-        images = render_instants(plant.arm, theta, reference, tip, rcm, steps)
+        images = render_instants(plant.arm, theta, reference, tip, rcm, steps, port=port)
         if images is None:
             return
         from PIL import Image
@@ -465,7 +465,7 @@ def _write_renders(rollout, plant, rcm_point, cfg, output_dir: Path, tensorboard
                 tensorboard.writer.add_image(f"mujoco/step_{k:05d}", image, 0, dataformats="HWC")
     if cfg.logging.video:
         steps = list(range(0, r.steps_done, max(1, r.steps_done // 60)))
-        images = render_instants(plant.arm, theta, reference, tip, rcm, steps, height=300, width=400)
+        images = render_instants(plant.arm, theta, reference, tip, rcm, steps, height=300, width=400, port=port)
         if images is not None:
             write_gif(images, figures / "run.gif")
 

@@ -169,3 +169,22 @@ def test_the_breathing_preset_records_the_moving_port_and_checks_the_path_agains
 def test_a_path_fixed_in_the_base_frame_does_not_move_with_the_port():
     _, _, _, reference, _, rcm, _, port = build_experiment(make(["experiment=clinical_breathing", "scene.path_frame=base", "steps=50"]))
     assert torch.allclose(reference[:, 0], Circle().reference(rcm, 50)) and not torch.allclose(port.steps[:, 0], rcm.expand(50, 3))
+
+
+def test_the_replay_moves_the_incision_with_the_port_and_draws_the_capsules(tmp_path):
+    from baornn_torch.viewer import build_replay, load_run
+    from baornn_torch.viewer.app import select_arms
+    from baornn_torch.viewer.scene import write_html
+
+    cfg = make(["experiment=clinical_all", "controller=rcm_jacobian", "steps=60", "scene.port_motion.frequency=2.0",
+                "logging.tensorboard=false", "logging.figures=false", "kinematics.backend=fused", "feasibility.check=off"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run(cfg, tmp_path)
+    replay = build_replay(load_run(tmp_path), frames=12)
+    arrays = np.load(tmp_path / "rollout.npz")
+    assert np.array_equal(replay.rcm_path[:, 0], arrays["rcm_point"][replay.steps, 0])
+    assert np.ptp(replay.rcm_path[:, 0, 2]) > 0.005  # 60 steps at 2 Hz: more than a breath, 5 mm each side
+    assert {zone["kind"] for zone in replay.keep_out} == {"capsule", "sphere"}
+    page = write_html(select_arms(tmp_path, 12), tmp_path / "replay.html")
+    assert page.stat().st_size > 10_000

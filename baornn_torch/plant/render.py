@@ -12,7 +12,7 @@ import warnings
 
 import numpy as np
 
-from .model import ArmModel
+from .model import INCISION, ArmModel
 
 PATH_RGBA = np.array([0.9, 0.1, 0.1, 1.0], dtype=np.float32)
 TRAIL_RGBA = np.array([0.1, 0.7, 0.2, 1.0], dtype=np.float32)
@@ -50,8 +50,9 @@ def _camera(rcm_point):
 
 
 def render_instants(arm: ArmModel, theta: np.ndarray, reference: np.ndarray, tip: np.ndarray, rcm_point, steps,
-                    height: int = 480, width: int = 640) -> list[np.ndarray] | None:
-    """RGB images (H, W, 3) of trial 0 at control ``steps``: θ (T, m), reference and tip (T, 3)."""
+                    height: int = 480, width: int = 640, port: np.ndarray | None = None) -> list[np.ndarray] | None:
+    """RGB images (H, W, 3) of trial 0 at control ``steps``: θ (T, m), reference and tip (T, 3); ``port`` (T, 3),
+    where the incision disc is at each step when the port moves (default: where the model has it)."""
     import mujoco
 
     renderer = _renderer(arm.model, height, width)
@@ -60,9 +61,13 @@ def render_instants(arm: ArmModel, theta: np.ndarray, reference: np.ndarray, tip
     data = mujoco.MjData(arm.model)
     camera = _camera(rcm_point)
     path = reference[:: max(1, len(reference) // 120)]
+    disc = arm.model.geom(INCISION).id
+    rest = arm.model.geom_pos[disc].copy()
     images = []
     try:
         for k in steps:
+            if port is not None:
+                arm.model.geom_pos[disc] = port[k]
             data.qpos[arm.qpos] = theta[k]
             mujoco.mj_forward(arm.model, data)
             renderer.update_scene(data, camera)
@@ -70,6 +75,7 @@ def render_instants(arm: ArmModel, theta: np.ndarray, reference: np.ndarray, tip
             _add_points(renderer.scene, tip[: k + 1][:: max(1, (k + 1) // 150)], 0.0009, TRAIL_RGBA)
             images.append(renderer.render().copy())
     finally:
+        arm.model.geom_pos[disc] = rest
         renderer.close()
     return images
 

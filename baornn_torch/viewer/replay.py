@@ -56,7 +56,8 @@ class Replay(NamedTuple):
     events: np.ndarray  # (F, B) bool: the incision left (d⊥ > radius) or a joint within the safety margin of a limit
     reference_path: np.ndarray  # (T, 3): the whole path of the first trial
     tip_path: np.ndarray  # (T, B, 3): the tip at every step (the trail)
-    rcm_point: np.ndarray  # (3,)
+    rcm_point: np.ndarray  # (3,) the port at rest (P_rcm(0))
+    rcm_path: np.ndarray  # (F, B, 3) the port at each frame (it moves with scene.port_motion)
     incision_radius: float
     surface_normal: np.ndarray  # (3,) the body surface's outward normal at the incision (a half-space zone's, else +z)
     keep_out: list  # the scene's keep-out zones, as dicts
@@ -221,7 +222,10 @@ def build_replay(run: Run, frames: int | None = None, trials: list[int] | None =
         tracking_mm=arrays["tracking_error"][steps][:, trials] * 1e3, d_perp_mm=d_perp * 1e3, kappa=arrays["kappa"][steps][:, trials],
         events=(d_perp > radius) | near_limit,
         reference_path=arrays["reference"][:done, trials[0]], tip_path=arrays["tip"][:done][:, trials],
-        rcm_point=np.asarray(scene.rcm_point, dtype=float), incision_radius=radius, surface_normal=normal, keep_out=zones,
+        rcm_point=np.asarray(scene.rcm_point, dtype=float),
+        rcm_path=(arrays["rcm_point"][steps][:, trials] if "rcm_point" in arrays  # written before the port could move: it stood still
+                  else np.broadcast_to(np.asarray(scene.rcm_point, dtype=float), (len(steps), len(trials), 3)).copy()),
+        incision_radius=radius, surface_normal=normal, keep_out=zones,
         tool_length=float(scene.tip_length), tool_axis=np.asarray(cfg.robot.tool_axis, dtype=float),
         end_link=kinematics.end_link, dt=float(dt),
     )

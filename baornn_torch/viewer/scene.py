@@ -97,22 +97,23 @@ class ReplayScene:
         scene = server.scene
         scene.set_up_direction("+z")
         scene.add_grid("/ground", width=2.0, height=2.0 + SPACING * (len(arms) - 1), position=(0.3, SPACING * (len(arms) - 1) / 2, 0.0))
-        self.links, self.ghosts, self.labels = [], [], []
+        self.links, self.ghosts, self.labels, self.discs = [], [], [], []
         for a, arm in enumerate(arms):
             replay, root = arm.replay, f"/arm{a}"
-            self._static(scene, root, arm)
+            self.discs.append(self._static(scene, root, arm))
             self.links.append(self._arm(scene, f"{root}/arm", replay, ARM_COLOR, None))
             self.ghosts.append(None if replay.ghost_poses is None else self._arm(scene, f"{root}/commanded", replay, GHOST_COLOR, 0.35))
             self.labels.append(scene.add_label(f"{root}/readout", "", position=replay.rcm_point + arm.offset + np.array([0.0, 0.0, 0.30])))
         self.frame = -1
 
     @staticmethod
-    def _static(scene, root: str, arm: Arm) -> None:
+    def _static(scene, root: str, arm: Arm):
+        """The scene around one arm → the incision disc's handle (it moves with the port)."""
         replay, offset = arm.replay, arm.offset
         # the incision: a thin disc of the incision radius, normal to the body surface
         vertices, faces = cylinder_mesh(replay.incision_radius, 0.002, 48)
-        scene.add_mesh_simple(f"{root}/incision", vertices, faces, color=INCISION_COLOR, opacity=0.8,
-                              wxyz=_wxyz(frame_along(replay.surface_normal)), position=replay.rcm_point + offset)
+        disc = scene.add_mesh_simple(f"{root}/incision", vertices, faces, color=INCISION_COLOR, opacity=0.8,
+                                     wxyz=_wxyz(frame_along(replay.surface_normal)), position=replay.rcm_path[0, arm.column] + offset)
         path = replay.reference_path + offset
         scene.add_line_segments(f"{root}/reference", np.stack([path[:-1], path[1:]], axis=1), PATH_COLOR, thickness=0.002)
         for z, zone in enumerate(replay.keep_out):
@@ -122,6 +123,13 @@ class ReplayScene:
             elif zone.get("kind") == "halfspace":
                 scene.add_box(f"{root}/keep_out_{z}", dimensions=(0.6, 0.6, 0.001), color=(200, 0, 0), opacity=0.15,
                               wxyz=_wxyz(frame_along(zone["normal"])), position=np.asarray(zone["point"]) + offset)
+            elif zone.get("kind") == "capsule":
+                start, end = np.asarray(zone["start"], dtype=float), np.asarray(zone["end"], dtype=float)
+                _add_visual(scene, f"{root}/keep_out_{z}", stick_visual(start + offset, end + offset, float(zone["radius"])), (200, 0, 0), 0.25)
+                for e, point in enumerate((start, end)):
+                    scene.add_icosphere(f"{root}/keep_out_{z}_end{e}", radius=float(zone["radius"]), color=(200, 0, 0), opacity=0.25,
+                                        position=point + offset)
+        return disc
 
     def _arm(self, scene, root: str, replay: Replay, color, opacity) -> list:
         handles = []
@@ -145,6 +153,7 @@ class ReplayScene:
                 for handle, pose in zip(handles, poses[k, column], strict=True):
                     handle.wxyz = _wxyz(pose[:3, :3])
                     handle.position = pose[:3, 3] + arm.offset
+            self.discs[a].position = replay.rcm_path[k, column] + arm.offset
             step = int(replay.steps[k])
             trail = replay.tip_path[: step + 1, column]
             trail = trail[:: max(1, len(trail) // TRAIL_SEGMENTS)]
