@@ -605,6 +605,53 @@ def plant_table(quick: bool = False, tiny: bool = False) -> list[dict]:
     return rows
 
 
+#: scenario rows (issue 21): every clinical preset × these controllers × both plants
+SCENARIOS = ("clinical_spiral", "clinical_breathing", "clinical_anatomy", "clinical_fixture", "clinical_all")
+SCENARIO_CONTROLLERS = ("baornn_plus", "baornn_plus P=16 K=5", "baornn (paper, Λ=2.5, K=30)", "rcm_jacobian")
+SCENARIO_KEYS = ("tracking_rms_mm", "tracking_max_mm", "rcm_max_mm", "incision_violation_steps", "clearance_violation_steps",
+                 "min_clearance_mm", "fixture_steps", "tracking_rms_outside_fixture_mm", "tracking_max_outside_fixture_mm",
+                 "peak_torque_fraction", "joint_second_difference_rms", "command_limit_violations", "wall_s")
+
+
+def scenario_table(quick: bool = False, tiny: bool = False) -> list[dict]:
+    """The clinical presets, each a `baornn` run through run(cfg) on the kinematic and the MuJoCo plant (dt = 0.01 s)."""
+    import tempfile
+
+    from hydra import compose, initialize_config_dir
+
+    from baornn_torch.app import run
+    from baornn_torch.config import register_configs
+
+    register_configs()
+    if tiny:
+        specs = [("clinical_fixture", "rcm_jacobian", "kinematic", ["steps=40"])]
+    elif quick:
+        specs = [(preset, name, "kinematic", []) for preset in ("clinical_breathing", "clinical_fixture") for name in ("baornn_plus P=16 K=5", "rcm_jacobian")]
+    else:
+        specs = [(preset, name, plant, []) for preset in SCENARIOS for name in SCENARIO_CONTROLLERS for plant in ("kinematic", "mujoco")]
+    rows = []
+    for preset, name, plant, extra in specs:
+        overrides = [f"experiment={preset}", *PLANT_CONTROLLERS[name], f"plant={plant}", "dt=0.01", "kinematics.backend=fused",
+                     "logging.tensorboard=false", "logging.figures=false", "logging.progress=false", *extra]
+        with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
+            cfg = compose(config_name="config", overrides=overrides)
+        with tempfile.TemporaryDirectory() as out, warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                metrics = run(cfg, output_dir=out)
+            except BAORNNError as exc:
+                rows.append({"scenario": preset, "controller": name, "plant": plant, "error": str(exc)})
+                print(f"scenario {preset} {name} {plant}: FAILED: {exc}", flush=True)
+                continue
+        row = {"scenario": preset, "controller": name, "plant": plant, "steps": int(cfg.steps), "overrides": overrides,
+               "time": dt.datetime.now().isoformat(timespec="seconds"), **{k: metrics.get(k) for k in SCENARIO_KEYS},
+               "zones": metrics.get("zones")}
+        rows.append(row)
+        print(f"scenario {preset:18s} {name:28s} {plant:9s}: track max {row['tracking_max_mm']:.4f} | rcm max {row['rcm_max_mm']:.4f} mm | "
+              f"clearance violations {row['clearance_violation_steps']} | {row['wall_s']:.1f} s", flush=True)
+    return rows
+
+
 #: plan rows: the reach map's targets (75 around the default port) and the port map's (64)
 REACH_GRID = dict(center=(0.55, 0.0, 0.25), size=(0.12, 0.12, 0.08), n=(5, 5, 3))
 PORT_TARGETS = dict(center=(0.55, 0.0, 0.25), size=(0.09, 0.09, 0.06), n=(4, 4, 4))
@@ -754,6 +801,21 @@ def markdown(result: dict) -> str:
                        f"{number(r['torque_saturated_physics_steps'], 'd')} | {number(r['servo_lag_max_rad'], '.2e')} | "
                        f"{number(r.get('command_clamped_steps'), 'd')} | {number(r.get('compensation_max_offset_rad'), '.2e')} | "
                        f"{number(r.get('command_limit_violations'), 'd')} | {number(r['real_time_factor'], '.2f')} |")
+    if result.get("scenario"):
+        out += ["", "## Clinical scenarios (issue 21; errors in mm; clearance of the executed arm, zones by name)", "",
+                "| scenario | controller | plant | tracking RMS | tracking max | RCM max | incision viol. | clearance viol. | min clearance per zone | "
+                "fixture steps | tracking max outside fixture | peak τ / limit | joint 2nd diff RMS |",
+                "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in result["scenario"]:
+            if "error" in r:
+                out.append(f"| {r['scenario']} | {r['controller']} | {r['plant']} | failed: {r['error']} |")
+                continue
+            number = lambda v, f: "–" if v is None else format(v, f)  # noqa: E731
+            zones = ", ".join(f"{k} {v['min_clearance_mm']:.1f}" for k, v in (r.get("zones") or {}).items()) or "–"
+            out.append(f"| {r['scenario']} | {r['controller']} | {r['plant']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | "
+                       f"{r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {number(r['clearance_violation_steps'], 'd')} | {zones} | "
+                       f"{number(r['fixture_steps'], 'd')} | {number(r['tracking_max_outside_fixture_mm'], '.4f')} | "
+                       f"{number(r['peak_torque_fraction'], '.2f')} | {number(r['joint_second_difference_rms'], '.2e')} |")
     if result.get("plan"):
         out += ["", "## Planning (reachability through the incision; 16 starts per pair unless stated)", ""]
         for r in result["plan"]:
@@ -798,7 +860,7 @@ def main(argv=None) -> int:
     parser.add_argument("--tiny", action="store_true", help="minimal sizes, for the test suite")
     parser.add_argument("--out", type=Path, default=None, help="write every figure as JSON here")
     parser.add_argument("--device", default="cpu", help="where the plan rows' batches run (cpu or cuda)")
-    parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick", "seeds", "plant", "plan"])
+    parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick", "seeds", "plant", "plan", "scenario"])
     args = parser.parse_args(argv)
     os.chdir(ROOT)
     if args.tiny:
@@ -820,6 +882,8 @@ def main(argv=None) -> int:
                                             plus_seeds=sizes.get("plus_seeds"))
     if "plant" not in args.skip:
         result["plant"] = plant_table(quick=args.quick, tiny=args.tiny)
+    if "scenario" not in args.skip:
+        result["scenario"] = scenario_table(quick=args.quick, tiny=args.tiny)
     if "plan" not in args.skip:
         result["plan"] = plan_table(quick=args.quick, tiny=args.tiny, device=args.device)
     if not (args.quick or args.tiny) and "seeds" not in args.skip:

@@ -15,7 +15,9 @@ def test_bench_tiny_writes_every_table(tmp_path):
                           capture_output=True, text=True, timeout=600, env=env)
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())
-    assert {"machine", "date", "accuracy", "speed", "tick", "plant", "plan"} <= set(data)
+    assert {"machine", "date", "accuracy", "speed", "tick", "plant", "plan", "scenario"} <= set(data)
+    scenario, = data["scenario"]  # the virtual fixture's preset, 40 steps
+    assert scenario["scenario"] == "clinical_fixture" and scenario["fixture_steps"] > 0 and "vessel" in scenario["zones"]
     kinds = {r["kind"]: r for r in data["plan"]}
     assert set(kinds) == {"reach_map", "port_map", "agreement", "no_check", "feasibility"}
     assert kinds["agreement"]["agree"] + len(kinds["agreement"]["disagreements"]) == kinds["agreement"]["pairs"]
