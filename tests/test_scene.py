@@ -188,3 +188,57 @@ def test_the_replay_moves_the_incision_with_the_port_and_draws_the_capsules(tmp_
     assert {zone["kind"] for zone in replay.keep_out} == {"capsule", "sphere"}
     page = write_html(select_arms(tmp_path, 12), tmp_path / "replay.html")
     assert page.stat().st_size > 10_000
+
+
+def test_a_run_through_a_breathing_port_resumes_from_its_checkpoint_bit_identically(iiwa_fused, tmp_path):
+    from baornn_torch.checkpoint import load_checkpoint, save_checkpoint
+    from baornn_torch.rollout import Recorder
+
+    circle, steps, lead = Circle(), 40, 5
+    ports = port_path(RCM, PortMotion("breathing", amplitude=0.004, frequency=1.0, direction=(1, 0, 1)), steps, 0.01, 1, lead)
+    reference = circle.reference(RCM, steps)[:, None] + (ports.steps - RCM)
+    lead_in = circle.lead_in(RCM, steps, lead)[:, None] + (ports.lead_in - RCM)
+
+    def network():
+        cell = baornn_plus(iiwa_fused, RCM, pairs=8, seed=4)
+        return cell, UnrolledNetwork(cell, iterations_per_step=3, dt=0.01)
+
+    def prepared(net):
+        recorder = Recorder()
+        state, _ = net.prepare(f64(*READY)[None], reference, circle.start(RCM), recorder=recorder, lead_in=lead_in,
+                               port=ports.steps, lead_in_port=ports.lead_in)
+        return state, recorder
+
+    _, whole = network()
+    state, full = prepared(whole)
+    whole.run_steps(state, full, 0, steps)
+    cell, first = network()
+    state, part = prepared(first)
+    first.run_steps(state, part, 0, 17)
+    save_checkpoint(tmp_path / "checkpoint.pt", part, cell)
+    cell, second = network()  # a fresh controller, built at the port's rest point
+    resumed = Recorder()
+    load_checkpoint(tmp_path / "checkpoint.pt", resumed, cell)
+    second.run_steps(resumed.state, resumed, 17, steps)
+    assert resumed.moving_port and torch.equal(resumed.buffers["rcm_point"], ports.steps)
+    assert torch.equal(resumed.buffers["theta"], full.buffers["theta"]) and torch.equal(resumed.buffers["d_perp"], full.buffers["d_perp"])
+
+
+def test_the_clinical_presets_run_from_the_cli_as_one_multirun(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    sweep = tmp_path / "sweep"
+    env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
+    proc = subprocess.run([sys.executable, str(PROJECT_ROOT / "scripts" / "run.py"), "-m",
+                           "experiment=clinical_breathing,clinical_spiral,clinical_anatomy,clinical_fixture,clinical_all",
+                           "controller=rcm_jacobian", "steps=30", "logging.figures=false", "logging.tensorboard=false",
+                           "feasibility.check=off", f"hydra.sweep.dir={sweep}"], capture_output=True, text=True, timeout=600, env=env, cwd=PROJECT_ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    jobs = {json.loads((sweep / str(i) / "metrics.json").read_text())["experiment"] for i in range(5)}
+    assert jobs == {"clinical_breathing", "clinical_spiral", "clinical_anatomy", "clinical_fixture", "clinical_all"}
+    fixture = next(json.loads((sweep / str(i) / "metrics.json").read_text()) for i in range(5)
+                   if json.loads((sweep / str(i) / "metrics.json").read_text())["experiment"] == "clinical_fixture")
+    assert fixture["fixture_steps"] > 0 and "vessel" in fixture["zones"]
