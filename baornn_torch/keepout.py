@@ -176,22 +176,7 @@ class KeepOut(nn.Module):
 
     def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """points (..., n, 3) (joint origins, flange, tip) → penalty (...,), min clearance (...,) [m]."""
-        start, end = points[..., :-1, :], points[..., 1:, :]
-        if self.radii is not None:
-            return self._thick(points)
-        penalty = torch.zeros(points.shape[:-2], dtype=points.dtype, device=points.device)
-        clearance = torch.full_like(penalty, float("inf"))
-        for zone in self.zones:
-            c = zone.clearance(start, end)  # (..., S)
-            if not zone.include_tool:
-                c = c[..., :-1]
-            penalty = penalty + torch.relu(zone.margin - c).square().sum(-1)
-            clearance = torch.minimum(clearance, c.min(-1).values)
-        return self.weight * penalty, clearance
-
-    def _thick(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         c = self.clearances(points)  # (Z, ..., S)
         margins = torch.tensor([z.margin for z in self.zones], dtype=points.dtype, device=points.device)
-        margins = margins.reshape((-1,) + (1,) * (c.dim() - 1))
-        penalty = torch.relu(margins - c).square().sum(-1).sum(0)
+        penalty = torch.relu(margins.reshape((-1,) + (1,) * (c.dim() - 1)) - c).square().sum(-1).sum(0)
         return self.weight * penalty, c.amin(dim=(0, -1))
