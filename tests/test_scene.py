@@ -138,6 +138,17 @@ def test_baornn_plus_keeps_the_tool_in_a_breathing_port_and_its_d_perp_is_agains
     assert float(still.max()) > 2e-3
 
 
+def test_a_run_after_one_with_a_moving_port_starts_from_the_rest_point_again(iiwa_fused):
+    cell = paper(iiwa_fused, RCM, 2.5, seed=3)
+    circle, steps = Circle(), 20
+    net = UnrolledNetwork(cell, iterations_per_step=3)
+    moving = RCM + torch.linspace(0, 0.004, steps, dtype=torch.float64)[:, None] * f64(1, 0, 0)
+    net(f64(*READY)[None], circle.reference(RCM, steps), circle.start(RCM), port=moving)
+    assert torch.equal(cell.rcm_point.reshape(3), moving[-1])
+    still = net(f64(*READY)[None], circle.reference(RCM, steps), circle.start(RCM))
+    assert torch.equal(cell.rcm_point.reshape(3), RCM) and torch.equal(still.rcm_point, RCM.expand(steps, 1, 3))
+
+
 def test_a_still_port_given_as_a_path_is_the_run_without_one(iiwa_fused):
     circle, steps = Circle(), 40
     plain = UnrolledNetwork(paper(iiwa_fused, RCM, 2.5, seed=3), iterations_per_step=3)(f64(*READY)[None], circle.reference(RCM, steps), circle.start(RCM))

@@ -278,7 +278,9 @@ class UnrolledNetwork(nn.Module):
                 settle_port = lead_in_port[0]
         else:
             target = start
-        if port is not None:  # settling and the controller's first state meet the port where settling ends
+        if port is not None or getattr(self.cell, "_owns_rcm_point", False):
+            # settling and the controller's first state meet the port where settling ends (a run after one
+            # with a moving port starts from the rest point again)
             self.settle_cell.set_rcm_point(settle_port)
             self.cell.set_rcm_point(settle_port)
         state, report = settle(self.settle_cell, theta_home, target, self.settle_options)
