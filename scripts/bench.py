@@ -569,8 +569,9 @@ PLANT_KEYS = ("tracking_rms_mm", "tracking_max_mm", "rcm_rms_mm", "rcm_max_mm", 
               "compensation_max_offset_rad", "command_limit_violations", "wall_s")
 
 
-def plant_table(quick: bool = False, tiny: bool = False) -> list[dict]:
-    """The plant rows: each a `baornn` run through the app's run(cfg), on the plant its overrides name."""
+def _run_app(overrides: list[str]):
+    """One `baornn` run through the app's run(cfg) in a temporary directory → (cfg, its metrics), or (cfg, the
+    one-line error of a run the app refused or stopped)."""
     import tempfile
 
     from hydra import compose, initialize_config_dir
@@ -579,19 +580,26 @@ def plant_table(quick: bool = False, tiny: bool = False) -> list[dict]:
     from baornn_torch.config import register_configs
 
     register_configs()
+    with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
+        cfg = compose(config_name="config", overrides=overrides)
+    with tempfile.TemporaryDirectory() as out, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            return cfg, run(cfg, output_dir=out)
+        except BAORNNError as exc:
+            return cfg, str(exc)
+
+
+def plant_table(quick: bool = False, tiny: bool = False) -> list[dict]:
+    """The plant rows: each a `baornn` run through the app's run(cfg), on the plant its overrides name."""
     rows = []
     for name, case, overrides in _plant_specs(quick, tiny):
         overrides = ["kinematics.backend=fused", "logging.tensorboard=false", "logging.figures=false", "logging.progress=false", *overrides]
-        with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
-            cfg = compose(config_name="config", overrides=overrides)
-        with tempfile.TemporaryDirectory() as out, warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            try:
-                metrics = run(cfg, output_dir=out)
-            except BAORNNError as exc:
-                rows.append({"plant": cfg.plant.name, "controller": name, "case": case, "error": str(exc)})
-                print(f"plant {name} {case}: FAILED: {exc}", flush=True)
-                continue
+        cfg, metrics = _run_app(overrides)
+        if isinstance(metrics, str):
+            rows.append({"plant": cfg.plant.name, "controller": name, "case": case, "error": metrics})
+            print(f"plant {name} {case}: FAILED: {metrics}", flush=True)
+            continue
         row = {"plant": metrics["plant"], "controller": name, "case": case, "trajectory": cfg.trajectory.kind, "dt": cfg.dt,
                "steps": int(cfg.steps), "trials": int(cfg.trials), "feedback": metrics.get("feedback", ""), "payload_error": cfg.plant.payload_error,
                "sensor_noise": cfg.plant.sensor_noise, "latency_cycles": cfg.plant.latency_cycles, "pairs": int(cfg.controller.pairs),
@@ -615,14 +623,6 @@ SCENARIO_KEYS = ("tracking_rms_mm", "tracking_max_mm", "rcm_max_mm", "incision_v
 
 def scenario_table(quick: bool = False, tiny: bool = False) -> list[dict]:
     """The clinical presets, each a `baornn` run through run(cfg) on the kinematic and the MuJoCo plant (dt = 0.01 s)."""
-    import tempfile
-
-    from hydra import compose, initialize_config_dir
-
-    from baornn_torch.app import run
-    from baornn_torch.config import register_configs
-
-    register_configs()
     if tiny:
         specs = [("clinical_fixture", "rcm_jacobian", "kinematic", ["steps=40"])]
     elif quick:
@@ -633,16 +633,11 @@ def scenario_table(quick: bool = False, tiny: bool = False) -> list[dict]:
     for preset, name, plant, extra in specs:
         overrides = [f"experiment={preset}", *PLANT_CONTROLLERS[name], f"plant={plant}", "dt=0.01", "kinematics.backend=fused",
                      "logging.tensorboard=false", "logging.figures=false", "logging.progress=false", *extra]
-        with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
-            cfg = compose(config_name="config", overrides=overrides)
-        with tempfile.TemporaryDirectory() as out, warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            try:
-                metrics = run(cfg, output_dir=out)
-            except BAORNNError as exc:
-                rows.append({"scenario": preset, "controller": name, "plant": plant, "error": str(exc)})
-                print(f"scenario {preset} {name} {plant}: FAILED: {exc}", flush=True)
-                continue
+        cfg, metrics = _run_app(overrides)
+        if isinstance(metrics, str):
+            rows.append({"scenario": preset, "controller": name, "plant": plant, "error": metrics})
+            print(f"scenario {preset} {name} {plant}: FAILED: {metrics}", flush=True)
+            continue
         row = {"scenario": preset, "controller": name, "plant": plant, "steps": int(cfg.steps), "overrides": overrides,
                "time": dt.datetime.now().isoformat(timespec="seconds"), **{k: metrics.get(k) for k in SCENARIO_KEYS},
                "zones": metrics.get("zones")}
@@ -767,6 +762,11 @@ def plan_table(quick: bool = False, tiny: bool = False, device: str = "cpu") -> 
     return rows
 
 
+def _number(value, spec: str) -> str:
+    """A table cell: ``value`` formatted, or – where there is none."""
+    return "–" if value is None else format(value, spec)
+
+
 def markdown(result: dict) -> str:
     m = result["machine"]
     out = [f"# baornn_torch benchmark, {result['date']}", "", f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, quick={result['quick']}", ""]
@@ -795,12 +795,11 @@ def markdown(result: dict) -> str:
             if "error" in r:
                 out.append(f"| {r['controller']} | {r['case']} | failed: {r['error']} |")
                 continue
-            number = lambda v, f: "–" if v is None else format(v, f)  # noqa: E731
             out.append(f"| {r['controller']} | {r['case']} | {r['trajectory']} | {r['dt']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | "
-                       f"{r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {number(r['peak_torque_fraction'], '.3f')} | "
-                       f"{number(r['torque_saturated_physics_steps'], 'd')} | {number(r['servo_lag_max_rad'], '.2e')} | "
-                       f"{number(r.get('command_clamped_steps'), 'd')} | {number(r.get('compensation_max_offset_rad'), '.2e')} | "
-                       f"{number(r.get('command_limit_violations'), 'd')} | {number(r['real_time_factor'], '.2f')} |")
+                       f"{r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {_number(r['peak_torque_fraction'], '.3f')} | "
+                       f"{_number(r['torque_saturated_physics_steps'], 'd')} | {_number(r['servo_lag_max_rad'], '.2e')} | "
+                       f"{_number(r.get('command_clamped_steps'), 'd')} | {_number(r.get('compensation_max_offset_rad'), '.2e')} | "
+                       f"{_number(r.get('command_limit_violations'), 'd')} | {_number(r['real_time_factor'], '.2f')} |")
     if result.get("scenario"):
         out += ["", "## Clinical scenarios (issue 21; errors in mm; clearance of the executed arm, zones by name)", "",
                 "| scenario | controller | plant | tracking RMS | tracking max | RCM max | incision viol. | clearance viol. | min clearance per zone | "
@@ -810,12 +809,11 @@ def markdown(result: dict) -> str:
             if "error" in r:
                 out.append(f"| {r['scenario']} | {r['controller']} | {r['plant']} | failed: {r['error']} |")
                 continue
-            number = lambda v, f: "–" if v is None else format(v, f)  # noqa: E731
             zones = ", ".join(f"{k} {v['min_clearance_mm']:.1f}" for k, v in (r.get("zones") or {}).items()) or "–"
             out.append(f"| {r['scenario']} | {r['controller']} | {r['plant']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | "
-                       f"{r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {number(r['clearance_violation_steps'], 'd')} | {zones} | "
-                       f"{number(r['fixture_steps'], 'd')} | {number(r['tracking_max_outside_fixture_mm'], '.4f')} | "
-                       f"{number(r['peak_torque_fraction'], '.2f')} | {number(r['joint_second_difference_rms'], '.2e')} |")
+                       f"{r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {_number(r['clearance_violation_steps'], 'd')} | {zones} | "
+                       f"{_number(r['fixture_steps'], 'd')} | {_number(r['tracking_max_outside_fixture_mm'], '.4f')} | "
+                       f"{_number(r['peak_torque_fraction'], '.2f')} | {_number(r['joint_second_difference_rms'], '.2e')} |")
     if result.get("plan"):
         out += ["", "## Planning (reachability through the incision; 16 starts per pair unless stated)", ""]
         for r in result["plan"]:
