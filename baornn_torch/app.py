@@ -212,10 +212,11 @@ def build_experiment(cfg: DictConfig) -> Experiment:
 
 
 def _port_motion(scene) -> PortMotion:
-    motion = scene.get("port_motion") or {}
-    direction = motion.get("direction")
-    return PortMotion(motion.get("kind", "none"), motion.get("amplitude", 0.005), motion.get("frequency", 0.25),
-                      None if direction is None else tuple(direction))
+    """``scene.port_motion`` (a run saved before the port could move has none: it stands still)."""
+    motion = OmegaConf.to_container(scene.get("port_motion") or {}, resolve=True)
+    if motion.get("direction") is not None:
+        motion["direction"] = tuple(motion["direction"])
+    return PortMotion(**motion)
 
 
 def preflight(cfg: DictConfig, experiment: Experiment) -> dict | None:
