@@ -26,3 +26,24 @@ def ur5e():
 
 def f64(*values):
     return torch.tensor(values, dtype=torch.float64)
+
+
+def checkpoint_round_trip(network, prepared, cut: int, steps: int, path):
+    """Run ``steps`` control steps whole, and again cut at ``cut``: checkpointed there and resumed in a fresh
+    controller. ``network()`` → (cell, UnrolledNetwork); ``prepared(net)`` → (state, Recorder).
+    → (the whole run's recorder, the cut run's at the cut, the resumed one's)."""
+    from baornn_torch.checkpoint import load_checkpoint, save_checkpoint
+    from baornn_torch.rollout import Recorder
+
+    _, whole = network()
+    state, full = prepared(whole)
+    whole.run_steps(state, full, 0, steps)
+    cell, first = network()
+    state, part = prepared(first)
+    first.run_steps(state, part, 0, cut)
+    save_checkpoint(path, part, cell)
+    cell, second = network()
+    resumed = Recorder()
+    load_checkpoint(path, resumed, cell)
+    second.run_steps(resumed.state, resumed, resumed.steps_done, steps)
+    return full, part, resumed

@@ -14,7 +14,7 @@ from baornn_torch.presets import compose, settling
 from baornn_torch.rollout import RCMWeightSchedule, UnrolledNetwork
 from baornn_torch.trajectories import Circle, lead_in_times
 
-from .conftest import RCM_POINT, READY, f64
+from .conftest import RCM_POINT, READY, checkpoint_round_trip, f64
 
 RCM = f64(*RCM_POINT)
 X_REF = f64(0.58, 0.02, 0.24)
@@ -253,7 +253,6 @@ def test_adaptive_rcm_weight_rule():
 
 
 def test_baornn_plus_resumes_from_a_checkpoint_bit_identically(iiwa_fused, tmp_path):
-    from baornn_torch.checkpoint import load_checkpoint, save_checkpoint
     from baornn_torch.rollout import Recorder
 
     circle, steps = Circle(), 30
@@ -269,18 +268,8 @@ def test_baornn_plus_resumes_from_a_checkpoint_bit_identically(iiwa_fused, tmp_p
                                lead_in=circle.lead_in(RCM, steps, 5))
         return state, recorder
 
-    _, whole = network()
-    state, full = prepared(whole)
-    whole.run_steps(state, full, 0, steps)
-    cell, first = network()
-    state, part = prepared(first)
-    first.run_steps(state, part, 0, 12)
+    full, part, resumed = checkpoint_round_trip(network, prepared, 12, steps, tmp_path / "checkpoint.pt")
     assert part.state.antennae is not None  # the shaped antennae are part of the saved state
-    save_checkpoint(tmp_path / "checkpoint.pt", part, cell)
-    cell, second = network()
-    resumed = Recorder()
-    load_checkpoint(tmp_path / "checkpoint.pt", resumed, cell)
-    second.run_steps(resumed.state, resumed, resumed.steps_done, steps)
     assert torch.equal(resumed.buffers["theta"], full.buffers["theta"])
 
 

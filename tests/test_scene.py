@@ -20,7 +20,7 @@ from baornn_torch.presets import baornn_plus, paper
 from baornn_torch.scene import PortMotion, port_path, run_times
 from baornn_torch.trajectories import Spiral
 
-from .conftest import RCM_POINT, READY, f64
+from .conftest import RCM_POINT, READY, checkpoint_round_trip, f64
 
 RCM = f64(*RCM_POINT)
 register_configs()
@@ -202,7 +202,6 @@ def test_the_replay_moves_the_incision_with_the_port_and_draws_the_capsules(tmp_
 
 
 def test_a_run_through_a_breathing_port_resumes_from_its_checkpoint_bit_identically(iiwa_fused, tmp_path):
-    from baornn_torch.checkpoint import load_checkpoint, save_checkpoint
     from baornn_torch.rollout import Recorder
 
     circle, steps, lead = Circle(), 40, 5
@@ -220,17 +219,7 @@ def test_a_run_through_a_breathing_port_resumes_from_its_checkpoint_bit_identica
                                port=ports.steps, lead_in_port=ports.lead_in)
         return state, recorder
 
-    _, whole = network()
-    state, full = prepared(whole)
-    whole.run_steps(state, full, 0, steps)
-    cell, first = network()
-    state, part = prepared(first)
-    first.run_steps(state, part, 0, 17)
-    save_checkpoint(tmp_path / "checkpoint.pt", part, cell)
-    cell, second = network()  # a fresh controller, built at the port's rest point
-    resumed = Recorder()
-    load_checkpoint(tmp_path / "checkpoint.pt", resumed, cell)
-    second.run_steps(resumed.state, resumed, 17, steps)
+    full, _, resumed = checkpoint_round_trip(network, prepared, 17, steps, tmp_path / "checkpoint.pt")  # resumed in a fresh controller, built at the port's rest point
     assert resumed.moving_port and torch.equal(resumed.buffers["rcm_point"], ports.steps)
     assert torch.equal(resumed.buffers["theta"], full.buffers["theta"]) and torch.equal(resumed.buffers["d_perp"], full.buffers["d_perp"])
 
