@@ -31,13 +31,22 @@ class Sphere:
         require(math.isfinite(self.radius) and self.radius > 0, ConfigError, f"sphere radius must be > 0 m, got {self.radius!r}")
         require(self.margin >= 0, ConfigError, f"keep-out margin must be >= 0 m, got {self.margin!r}")
 
-    def clearance(self, start: torch.Tensor, end: torch.Tensor) -> torch.Tensor:
-        """Signed clearance of segments (..., S, 3) → (..., S)."""
+    def _closest(self, start: torch.Tensor, end: torch.Tensor):
         c = torch.tensor(self.center, dtype=start.dtype, device=start.device)
         seg = end - start
         t = (((c - start) * seg).sum(-1) / seg.square().sum(-1).clamp_min(1e-18)).clamp(0.0, 1.0)
-        closest = start + t.unsqueeze(-1) * seg
-        return (closest - c).norm(dim=-1) - self.radius
+        return t, start + t.unsqueeze(-1) * seg - c
+
+    def clearance(self, start: torch.Tensor, end: torch.Tensor) -> torch.Tensor:
+        """Signed clearance of segments (..., S, 3) → (..., S)."""
+        return self._closest(start, end)[1].norm(dim=-1) - self.radius
+
+    def witness(self, start: torch.Tensor, end: torch.Tensor):
+        """Clearance (..., S), where along each segment it is attained (s ∈ [0, 1]) and the unit normal
+        (..., S, 3) from the zone towards that point: the clearance's rate is normal · ṗ(s)."""
+        t, away = self._closest(start, end)
+        distance = away.norm(dim=-1)
+        return distance - self.radius, t, away / distance.clamp_min(1e-12).unsqueeze(-1)
 
 
 @dataclass
@@ -62,10 +71,23 @@ class HalfSpace:
         # a segment is closest to a plane at one of its ends
         return torch.minimum(((start - p) * n).sum(-1), ((end - p) * n).sum(-1))
 
+    def witness(self, start: torch.Tensor, end: torch.Tensor):
+        """As :meth:`Sphere.witness`: the nearer end, and the plane's normal."""
+        p = torch.tensor(self.point, dtype=start.dtype, device=start.device)
+        n = torch.tensor(self.normal, dtype=start.dtype, device=start.device)
+        at_start, at_end = ((start - p) * n).sum(-1), ((end - p) * n).sum(-1)
+        return torch.minimum(at_start, at_end), (at_end < at_start).to(start.dtype), n.expand_as(start)
+
 
 def segment_distance(p1: torch.Tensor, q1: torch.Tensor, p2: torch.Tensor, q2: torch.Tensor, eps: float = 1e-18) -> torch.Tensor:
     """Distance between segments p1q1 and p2q2, (..., 3) each, broadcast → (...,): the clamped closest
     points of the two lines (Ericson, Real-Time Collision Detection, 5.1.9), a point-like segment included."""
+    return segment_closest(p1, q1, p2, q2, eps)[2].norm(dim=-1)
+
+
+def segment_closest(p1: torch.Tensor, q1: torch.Tensor, p2: torch.Tensor, q2: torch.Tensor, eps: float = 1e-18):
+    """The closest points of segments p1q1 and p2q2 → (s, t, gap): their parameters along each (...,) and
+    the vector (..., 3) from the second's closest point to the first's."""
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
     a, e = d1.square().sum(-1), d2.square().sum(-1)
     b, c, f = (d1 * d2).sum(-1), (d1 * r).sum(-1), (d2 * r).sum(-1)
@@ -81,7 +103,7 @@ def segment_distance(p1: torch.Tensor, q1: torch.Tensor, p2: torch.Tensor, q2: t
     s = torch.where(t_low, (-c / a_safe).clamp(0.0, 1.0), torch.where(t_high, ((b - c) / a_safe).clamp(0.0, 1.0), s))
     s = torch.where(a <= eps, torch.zeros_like(a), s)
     t = torch.where(e <= eps, torch.zeros_like(t), t)
-    return ((p1 + s.unsqueeze(-1) * d1) - (p2 + t.unsqueeze(-1) * d2)).norm(dim=-1)
+    return s, t, (p1 + s.unsqueeze(-1) * d1) - (p2 + t.unsqueeze(-1) * d2)
 
 
 @dataclass
@@ -106,6 +128,14 @@ class Capsule:
         a = torch.tensor(self.start, dtype=start.dtype, device=start.device)
         b = torch.tensor(self.end, dtype=start.dtype, device=start.device)
         return segment_distance(start, end, a.expand_as(start), b.expand_as(start)) - self.radius
+
+    def witness(self, start: torch.Tensor, end: torch.Tensor):
+        """As :meth:`Sphere.witness`, against the capsule's segment."""
+        a = torch.tensor(self.start, dtype=start.dtype, device=start.device)
+        b = torch.tensor(self.end, dtype=start.dtype, device=start.device)
+        s, _, gap = segment_closest(start, end, a.expand_as(start), b.expand_as(start))
+        distance = gap.norm(dim=-1)
+        return distance - self.radius, s, gap / distance.clamp_min(1e-12).unsqueeze(-1)
 
 
 ZONES = {"sphere": Sphere, "halfspace": HalfSpace, "capsule": Capsule}
@@ -141,15 +171,20 @@ class KeepOut(nn.Module):
         self.radii = radii
         self.fixtures = [bool(f) for f in fixtures] if fixtures is not None else [False] * len(self.zones)
 
+    def _thickness(self, points: torch.Tensor):
+        """Each segment's radius (S,), or 0.0 for lines; the radii must match the polyline's segments."""
+        segments = points.shape[-2] - 1
+        if self.radii is None:
+            return 0.0
+        require(len(self.radii) == segments, ConfigError,
+                f"link radii: {len(self.radii)} given, the arm has {segments} segments ({segments - 1} links and the tool)")
+        return torch.tensor(self.radii, dtype=points.dtype, device=points.device)
+
     def clearances(self, points: torch.Tensor) -> torch.Tensor:
         """points (..., n, 3) → each zone's clearance (Z, ..., S) of each segment's surface [m] (+inf where
         a zone exempts the tool)."""
         start, end = points[..., :-1, :], points[..., 1:, :]
-        segments = start.shape[-2]
-        if self.radii is not None:
-            require(len(self.radii) == segments, ConfigError,
-                    f"link radii: {len(self.radii)} given, the arm has {segments} segments ({segments - 1} links and the tool)")
-        thickness = 0.0 if self.radii is None else torch.tensor(self.radii, dtype=points.dtype, device=points.device)
+        thickness = self._thickness(points)
         found = []
         for zone in self.zones:
             c = zone.clearance(start, end) - thickness  # (..., S)
@@ -157,6 +192,21 @@ class KeepOut(nn.Module):
                 c = torch.cat([c[..., :-1], torch.full_like(c[..., -1:], float("inf"))], dim=-1)
             found.append(c)
         return torch.stack(found)
+
+    def witnesses(self, points: torch.Tensor):
+        """As :meth:`clearances`, with where each is attained: → clearance (Z, ..., S) [m] (+inf where a zone
+        exempts the tool), s (Z, ..., S) along each segment, unit normal (Z, ..., S, 3) from the zone. A
+        zone's clearance changes at the rate normal · ((1 − s) ṗ_start + s ṗ_end) as the arm moves."""
+        start, end = points[..., :-1, :], points[..., 1:, :]
+        thickness = self._thickness(points)
+        found = []
+        for zone in self.zones:
+            c, s, normal = zone.witness(start, end)
+            c = c - thickness
+            if not zone.include_tool:
+                c = torch.cat([c[..., :-1], torch.full_like(c[..., -1:], float("inf"))], dim=-1)
+            found.append((c, s, normal))
+        return tuple(torch.stack(part) for part in zip(*found, strict=True))
 
     def tool_clearances(self, flange: torch.Tensor, tip: torch.Tensor) -> torch.Tensor:
         """The tool alone, from ``flange`` to ``tip`` (..., 3) → each zone's clearance (Z, ...) of its surface

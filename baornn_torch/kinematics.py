@@ -203,6 +203,9 @@ class Kinematics(nn.Module):
             "only revolute joints are supported; found "
             + ", ".join(f"{f.joint.name}:{f.joint.joint_type}" for f in frames if f.joint.joint_type not in ("fixed", "revolute")),
         )
+        # each joint's axis in its own frame, for the geometric Jacobian (a rotation leaves its own axis alone)
+        axes = torch.stack([f.joint.axis.to(torch.float64).reshape(3) for f in frames if f.joint.joint_type != "fixed"])
+        self.register_buffer("_joint_axes", axes / axes.norm(dim=-1, keepdim=True))
         self._build_fused(frames)
 
     # -- the fused backend's tables, read from the pk chain -------------------------------------
@@ -358,6 +361,26 @@ class Kinematics(nn.Module):
         frames = self._chain.forward_kinematics_tensor(q, analytical_grad=False)[self._end_frame]
         flange = frames[:, :3, 3]
         return flange, flange + frames[:, :3, :3] @ self.tool_offset
+
+    def point_jacobians(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The polyline of :meth:`link_points` (B, n, 3), n = m + 2, and each point's position Jacobian
+        (B, n, 3, m), from pk's frames: a revolute joint j turns every point P downstream of it about its
+        axis a_j through its origin O_j, ∂P/∂θ_j = a_j × (P − O_j) (the geometric Jacobian); joint origin
+        P_i moves with the joints before it only."""
+        frames = self._chain.forward_kinematics_tensor(q, analytical_grad=False)  # (F, B, 4, 4)
+        joint_frames = frames[self._joint_frames]  # (m, B, 4, 4)
+        origins = joint_frames[..., :3, 3].transpose(0, 1)  # (B, m, 3)
+        axes = (joint_frames[..., :3, :3] @ self._joint_axes[:, None, :, None]).squeeze(-1).transpose(0, 1)  # (B, m, 3)
+        end = frames[self._end_frame]
+        flange = end[:, :3, 3]
+        tip = flange + end[:, :3, :3] @ self.tool_offset
+        points = torch.cat([origins, flange.unsqueeze(1), tip.unsqueeze(1)], dim=1)  # (B, n, 3)
+        lever = points[:, :, None, :] - origins[:, None, :, :]  # (B, n, m, 3): P − O_j
+        jac = torch.linalg.cross(axes[:, None, :, :].expand_as(lever), lever, dim=-1)  # (B, n, m, 3)
+        m = q.shape[1]
+        downstream = torch.ones(points.shape[1], m, dtype=torch.bool, device=q.device).tril(-1)  # P_i: joints j < i
+        downstream[m:] = True  # flange and tip: every joint
+        return points, (jac * downstream[None, :, :, None]).transpose(-1, -2)
 
     def forward(self, q: torch.Tensor) -> ArmPose:
         """FK of a joint batch ``q`` (B, m) → :class:`ArmPose` of (B, m, 3), (B, 3), (B, 3)."""
