@@ -137,7 +137,7 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     mode = scene.get("keep_out_mode", "avoid")
     require(mode in KEEP_OUT_MODES, ConfigError, f"scene.keep_out_mode must be one of {list(KEEP_OUT_MODES)}, got {mode!r}")
     avoided = keep_out if mode == "avoid" else None  # measure: the zones are only measured (an ablation)
-    cell = build_controller(cfg.controller, kinematics, rcm_point, seed=int(cfg.seed), keep_out=avoided)
+    cell = build_controller(cfg.controller, kinematics, rcm_point, seed=int(cfg.seed), keep_out=avoided, incision_radius=scene.incision_radius)
     if cfg.kinematics.compile:
         cell.compile()
     settle_cell = presets.settling(
@@ -398,6 +398,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     )
     metrics.update(plant_metrics(rollout, network.plant, kinematics, cfg.dt, cfg.plant.feedback, network.loop_wall_s, network.closed_loop))
     metrics.update(zone_metrics(rollout, network.keep_out, kinematics))
+    metrics.update(network.cell.summary(rollout))
     metrics.update(
         iterations_per_step=int(cfg.controller.iterations_per_step),
         controller=cfg.controller.name,

@@ -49,7 +49,10 @@ def _skew(v: torch.Tensor) -> torch.Tensor:
     )
 
 
-class _JacobianController(Controller):
+class JacobianController(Controller):
+    """What the Jacobian controllers share: a joint-space step from position Jacobians, the state kept as
+    θ with its tool points, the joints clamped to their limits and the step's velocity box."""
+
     def __init__(self, kinematics: Kinematics, rcm_point, rcm_weight=0.0, gain: float = 1.0, damping: float = 1e-4) -> None:
         super().__init__()
         require(math.isfinite(gain) and 0 < gain <= 2, ConfigError, f"controller.gain must be in (0, 2], got {gain!r}")
@@ -104,7 +107,7 @@ class _JacobianController(Controller):
         return theta if bounds is None else torch.maximum(torch.minimum(theta, bounds[1]), bounds[0])
 
 
-class JacobianPseudoInverse(_JacobianController):
+class JacobianPseudoInverse(JacobianController):
     """θ ← clamp(θ + J_tip⁺ · gain · (x_r − f(θ))): tip tracking only, the RCM ignored (JMPI)."""
 
     def forward(self, state: JacobianState, x_ref: torch.Tensor, bounds=None):
@@ -113,7 +116,7 @@ class JacobianPseudoInverse(_JacobianController):
         return self._state(self._clamp(state.theta + step, bounds), x_ref)
 
 
-class ExtendedJacobianRCM(_JacobianController):
+class ExtendedJacobianRCM(JacobianController):
     """Aghakhani et al. (2013): [θ; λ] ← [θ; λ] + J_ext⁺ · gain · [x_r − f(θ); P_rcm − p_rcm(θ, λ)].
 
     p_rcm(θ, λ) = P_{m−1} + λ (P_m − P_{m−1}) is the point of the tool meant to sit at the incision.

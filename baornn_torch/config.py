@@ -87,7 +87,7 @@ class TrajectoryConfig:
 
 @dataclass
 class ControllerConfig:
-    name: str = "baornn"  # baornn | baornn_plus | jmpi | rcm_jacobian
+    name: str = "baornn"  # baornn | baornn_plus | jmpi | rcm_jacobian | qp_vfi
     rcm_weight: float = 0.0  # Λ of eq. 14
     iterations_per_step: int = 20  # K
     # BAORNN family
@@ -111,9 +111,18 @@ class ControllerConfig:
     rcm_weight_schedule: str = "constant"  # constant | adaptive (Λ per trial from d⊥; see RCMWeightSchedule)
     rcm_weight_min: float = 0.5  # adaptive Λ bounds
     rcm_weight_max: float = 100.0
-    # Jacobian baselines
+    # Jacobian baselines and the QP peer
     gain: float = 1.0  # task-error gain per iteration
-    damping: float = 1e-4  # damped least squares λ²
+    damping: float = 1e-4  # damped least squares λ² (the QP's μ ‖Δθ‖²)
+    # qp_vfi, the constrained peer: the RCM task's weight beside the tip's, the hard bound on d⊥ [m] (None:
+    # 0.2 × scene.incision_radius), each VFI's gain η per control step in (0, 1], the QP solver and its tolerance
+    rcm_task_weight: float = 1.0
+    incision_bound: float | None = None
+    incision_gain: float = 0.5
+    zone_gain: float = 0.5
+    joint_gain: float = 0.5
+    solver: str = "daqp"  # daqp | proxsuite | osqp
+    solver_tolerance: float = 1e-9
 
 
 @dataclass

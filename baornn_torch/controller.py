@@ -75,6 +75,10 @@ class Controller(nn.Module):
         """Where the controller keeps P_rcm: its ``rcm_point`` buffer unless a subclass says otherwise."""
         self.rcm_point = point
 
+    def summary(self, rollout) -> dict:
+        """metrics.json's figures of the controller itself, from its ``rollout``; none by default."""
+        return {}
+
     def checkpoint_state(self) -> dict:
         """What a checkpoint must hold to resume this controller bit-identically (beyond the state)."""
         return {"rcm_weight": self.rcm_weight}

@@ -10,19 +10,22 @@ from .kinematics import Kinematics
 BAORNN_FAMILY = ("baornn", "baornn_plus")
 
 
-def build_controller(cfg, kinematics: Kinematics, rcm_point, seed: int, keep_out=None):
-    """A cell for ``cfg.name``: ``baornn`` (the paper), ``baornn_plus``, ``jmpi`` or ``rcm_jacobian``; ``keep_out``
-    zones go to the BAORNN family, the only one that honours them."""
+def build_controller(cfg, kinematics: Kinematics, rcm_point, seed: int, keep_out=None, incision_radius: float = 0.005):
+    """A cell for ``cfg.name``: ``baornn`` (the paper), ``baornn_plus``, ``jmpi``, ``rcm_jacobian`` or ``qp_vfi``;
+    ``keep_out`` zones go to the BAORNN family and the QP peer, the ones that honour them; the QP peer
+    bounds d⊥ by ``incision_radius`` at most."""
     name = cfg.name
     require(
         name in CONTROLLERS,
         ConfigError,
         f"controller.name must be one of {sorted(CONTROLLERS)}, got {name!r}",
     )
-    # keep-out zones enter the BAORNN family's g; a Jacobian controller cannot see them (the run measures
-    # its clearance all the same, so a table can say that it enters them)
+    # keep-out zones enter the BAORNN family's g and the QP's inequalities; a Jacobian controller cannot see
+    # them (the run measures its clearance all the same, so a table can say that it enters them)
     if name in BAORNN_FAMILY:
         return _baornn(cfg, kinematics, rcm_point, seed, keep_out)
+    if name == "qp_vfi":
+        return _qp_vfi(cfg, kinematics, rcm_point, keep_out, incision_radius)
     return CONTROLLERS[name](cfg, kinematics, rcm_point, seed)
 
 
@@ -61,4 +64,14 @@ def _rcm_jacobian(cfg, kinematics, rcm_point, seed):
     return ExtendedJacobianRCM(kinematics, rcm_point, rcm_weight=cfg.rcm_weight, gain=cfg.gain, damping=cfg.damping)
 
 
-CONTROLLERS = {"baornn": _baornn, "baornn_plus": _baornn, "jmpi": _jmpi, "rcm_jacobian": _rcm_jacobian}
+def _qp_vfi(cfg, kinematics, rcm_point, keep_out, incision_radius):
+    from .qp import QPVFIController  # the QP solvers are an optional extra
+
+    bound = cfg.incision_bound if cfg.incision_bound is not None else 0.2 * incision_radius
+    return QPVFIController(kinematics, rcm_point, rcm_weight=cfg.rcm_weight, gain=cfg.gain, damping=cfg.damping,
+                           rcm_task_weight=cfg.rcm_task_weight, incision_bound=bound, incision_radius=incision_radius,
+                           incision_gain=cfg.incision_gain, zone_gain=cfg.zone_gain, joint_gain=cfg.joint_gain, keep_out=keep_out,
+                           solver=cfg.solver, tolerance=cfg.solver_tolerance)
+
+
+CONTROLLERS = {"baornn": _baornn, "baornn_plus": _baornn, "jmpi": _jmpi, "rcm_jacobian": _rcm_jacobian, "qp_vfi": _qp_vfi}

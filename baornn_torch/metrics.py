@@ -72,6 +72,8 @@ def compute_metrics(
         "command_incision_flags": int((flags & 16 > 0).sum()),
         "command_clamped_flags": int((flags & 32 > 0).sum()),
         "divergence_flags": int((flags & 64 > 0).sum()),
+        # the controller found no step meeting its hard constraints and held (the QP peer)
+        "unsolved_flags": int((flags & 128 > 0).sum()),
     }
     if steps and bool(torch.isfinite(r.clearance).any()):
         metrics["min_clearance_mm"] = _finite(float(r.clearance.min()) * MM)

@@ -23,7 +23,7 @@ from ..objective import evaluate
 from ..plant.command import CommandLimits
 from .closed_loop import ClosedLoop
 from .records import PLANT_FIELDS, Observer, Recorder, Rollout, StepRecord, _trial_list
-from .safety import HELD, INCISION, LIMIT_PROXIMITY, LOST_TRACKING, VIOLATIONS, SafetyMonitor
+from .safety import HELD, INCISION, LIMIT_PROXIMITY, LOST_TRACKING, UNSOLVED, VIOLATIONS, SafetyMonitor
 from .schedule import RCMWeightSchedule
 from .settle import SettleOptions, settle
 
@@ -89,6 +89,7 @@ class UnrolledNetwork(nn.Module):
         self.dt = dt
         self.rcm_schedule = rcm_schedule
         self.safety = safety
+        self.unsolved: torch.Tensor | None = None
         # the kinematic plant (exact: the arm is where it was commanded) is the rollout's own ideal loop
         self.plant = None if plant is None or plant.exact else plant
         self.closed_loop = None
@@ -141,9 +142,13 @@ class UnrolledNetwork(nn.Module):
         bounds = self._velocity_box(state.theta)
         state, _ = self.cell.begin_control_step(state, x_ref, bounds=bounds)
         accepted = torch.zeros(state.theta.shape[0], dtype=state.theta.dtype, device=state.theta.device)
+        self.unsolved = None  # (B,) where a controller that can find no admissible step (the QP peer) held
         for _ in range(self.iterations_per_step):
             state, info = self.cell(state, x_ref, bounds=bounds)
             accepted = accepted + info.accepted
+            infeasible = getattr(info, "infeasible", None)
+            if infeasible is not None:
+                self.unsolved = infeasible if self.unsolved is None else self.unsolved | infeasible
         return state, accepted / self.iterations_per_step
 
     def run_steps(self, state, recorder: Recorder, start: int, stop: int, observers: Sequence[Observer] = (), record: bool = True):
@@ -224,6 +229,13 @@ class UnrolledNetwork(nn.Module):
         near_limit = ((state.theta - kin.lower < safety.limit_margin) | (kin.upper - state.theta < safety.limit_margin)).any(-1)
         lost = geom.tracking_sq.sqrt() > safety.lost_tracking
         flags = incision.int() * INCISION + near_limit.int() * LIMIT_PROXIMITY + lost.int() * LOST_TRACKING
+        if self.unsolved is not None:
+            flags = flags + self.unsolved.int() * UNSOLVED
+            entering = self.unsolved & ~recorder.unsolved if recorder.unsolved is not None else self.unsolved
+            if bool(entering.any()) and safety.on_violation != "stop":
+                warnings.warn(f"step {k}: {_trial_list(entering)}: no step meets the controller's hard constraints "
+                              "(an infeasible QP); the pose is held", stacklevel=3)
+            recorder.unsolved = self.unsolved
         executed = (state.theta, state.tip, state.flange)
         if safety.on_violation == "hold":
             if recorder.safe is None:

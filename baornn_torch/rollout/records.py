@@ -55,7 +55,7 @@ class Rollout(NamedTuple):
     g: torch.Tensor  # (T, B)
     acceptance: torch.Tensor  # (T, B)
     rcm_weight: torch.Tensor  # (T, B) Λ in force at each step (changes only under adaptive Λ)
-    safety_flags: torch.Tensor  # (T, B) int bits: 1 incision, 2 limit proximity, 4 lost tracking, 8 held
+    safety_flags: torch.Tensor  # (T, B) int bits: see rollout.safety (1 incision, 2 limit proximity, 4 lost tracking, 8 held, …)
     clearance: torch.Tensor  # (T, B) min clearance from the keep-out zones [m] (inf without zones)
     rcm_point: torch.Tensor  # (T, B, 3) P_rcm at each step (the same every step unless the port moves)
     settle: SettleReport
@@ -123,6 +123,7 @@ class Recorder:
         self.lead_in_port: torch.Tensor | None = None  # (L, B, 3) P_rcm at the lead-in steps
         self.safe = None  # the last executed (safe) pose under safety.on_violation=hold
         self.violating: torch.Tensor | None = None
+        self.unsolved: torch.Tensor | None = None  # trials whose controller held last step (warn on entering)
 
     def rollout(self) -> Rollout | None:
         """The rollout so far (``steps_done`` may be < T), or None before settling finished."""

@@ -11,11 +11,13 @@ from ..errors import ConfigError, require
 from .records import _trial_list
 
 #: Bits of the safety monitor's per-step flags. The first four judge the controller's solution (and, with a
-#: plant, the measured arm's incision); the last three the command actually sent to a plant's servo.
+#: plant, the measured arm's incision); the next three the command actually sent to a plant's servo; the
+#: last one the controller's own report that it held.
 INCISION, LIMIT_PROXIMITY, LOST_TRACKING, HELD = 1, 2, 4, 8
 COMMAND_INCISION = 16  # the pose the command sent brings the arm to would put the tool's line outside the incision
 CLAMPED = 32  # the command was clamped to the joint limits (less plant.command_margin) or the velocity limits
 DIVERGED = 64  # the measured joints have been apart from the command for safety.divergence_periods periods
+UNSOLVED = 128  # the controller found no step that meets its hard constraints (the QP peer's infeasible QP) and held its pose
 #: the bits a violation is made of: what ``hold`` holds against and ``stop`` stops on
 VIOLATIONS = INCISION | COMMAND_INCISION | DIVERGED
 
