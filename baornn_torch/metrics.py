@@ -132,8 +132,9 @@ def zone_metrics(rollout: Rollout, keep_out, kinematics) -> dict:
 
     ``zones``: per zone (by name) the executed arm's least clearance [mm] and its steps × trials inside.
     ``fixture_steps``: steps × trials where following the path exactly (the tool's line from x_r(k) through
-    P_rcm(k)) would put the tool into a zone; ``tracking_*_outside_fixture_mm``: the tracking error over
-    the other steps (what a virtual fixture should leave as it was).
+    P_rcm(k)) would put the tool within a zone's margin (what a controller keeps the tool out of, the zone
+    itself and the margin around it); ``tracking_*_outside_fixture_mm``: the tracking error over the other
+    steps (what a virtual fixture should leave as it was).
     """
     r = rollout.valid()
     steps, trials = r.tracking_error.shape
@@ -143,7 +144,9 @@ def zone_metrics(rollout: Rollout, keep_out, kinematics) -> dict:
     per_zone = keep_out.clearances(points).amin(dim=-1)  # (Z, T, B)
     zones = {name: {"min_clearance_mm": _finite(float(c.min()) * MM), "violation_steps": int((c < 0).sum())}
              for name, c in zip(keep_out.names, per_zone, strict=True)}
-    fixture = (keep_out.following_clearances(r.reference, r.rcm_point, kinematics.tool_length) < 0).any(0)  # (T, B)
+    margins = torch.tensor([z.margin for z in keep_out.zones], dtype=r.reference.dtype, device=r.reference.device)
+    following = keep_out.following_clearances(r.reference, r.rcm_point, kinematics.tool_length)  # (Z, T, B)
+    fixture = (following < margins[:, None, None]).any(0)  # (T, B)
     free = r.tracking_error[~fixture]
     return {
         "zones": zones,

@@ -116,8 +116,12 @@ def test_in_the_anatomy_scene_an_arm_that_ignores_the_zones_enters_them_and_baor
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         blind = run(make([*common, "scene.keep_out_mode=measure"]), tmp_path / "measure")
+        jacobian = run(make([*common, "controller=rcm_jacobian"]), tmp_path / "jacobian")
         plus = run(make(common), tmp_path / "avoid")
-    # the second instrument and the endoscope holder each matter: an arm that does not avoid them enters both
-    assert blind["zones"]["second instrument"]["violation_steps"] > 0 and blind["zones"]["endoscope holder"]["violation_steps"] > 0
+    # the second instrument and the endoscope holder each matter: an arm that does not avoid them enters one or the
+    # other, as its self-motion goes (BAORNN+ with the zones only measured swings its elbow into the holder, the
+    # extended-Jacobian controller's forearm passes through the instrument)
+    assert blind["zones"]["endoscope holder"]["violation_steps"] > 0
+    assert jacobian["zones"]["second instrument"]["violation_steps"] > 0
     assert all(zone["violation_steps"] == 0 for zone in plus["zones"].values())
     assert plus["clearance_violation_steps"] == 0 and plus["incision_violation_steps"] == 0

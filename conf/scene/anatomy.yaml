@@ -3,9 +3,11 @@
 # * the patient's body: a 30 cm torso (a capsule along the table, its top surface at the port; the tool
 #   exempt). Not a half-space through the port: the arm's base stands below the port's height here, so an
 #   unbounded plane would hold the base and shoulder inside it;
-# * a second instrument's shaft, 10 mm across, rising out of a second port 13.5 cm beside the first,
-#   tilted towards the arm's wrist (a controller that does not see it enters it by 8 mm on the default circle;
-#   the wrist has little self-motion to clear it, so its penalty starts only 3 mm out);
+# * a second instrument's shaft, 10 mm across, rising out of a second port 15 cm beside the first, tilted
+#   towards the arm's forearm (link 5): rcm_jacobian, which does not see it, enters it by 3.6 mm on 90 steps of
+#   the default circle. Following the circle exactly can keep it 1.4 mm beyond its 3 mm margin at best
+#   (scripts/zone_slack.py, 2026-12-16): 1.5 cm nearer, as the scene first had it, no exact pose clears it
+#   (10 mm inside at best, steps 650–800), and every controller had to give up tracking there;
 # * an endoscope holder (or a lamp) overhead, a 16 cm sphere just above where the elbow goes (entered by
 #   18 mm on the default circle by an arm that does not avoid it: scene.keep_out_mode=measure).
 defaults:
@@ -19,5 +21,5 @@ home: null
 keep_out_weight: 100.0
 keep_out:
   - {kind: capsule, name: body, start: [0.55, -0.50, 0.20], end: [0.55, 0.70, 0.20], radius: 0.15, include_tool: false, margin: 0.01}
-  - {kind: capsule, name: second instrument, start: [0.55, 0.135, 0.35], end: [0.55, 0.165, 0.80], radius: 0.005, margin: 0.003}
+  - {kind: capsule, name: second instrument, start: [0.55, 0.150, 0.35], end: [0.55, 0.180, 0.80], radius: 0.005, margin: 0.003}
   - {kind: sphere, name: endoscope holder, center: [0.165, 0.049, 0.873], radius: 0.08, margin: 0.005}
