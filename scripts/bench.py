@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Benchmark: accuracy of every controller, speed of the BAORNN cell, real-time tick latency.
 
-    python scripts/bench.py [--quick] [--out FILE.json] [--tiny]
+    python scripts/bench.py [--quick] [--out FILE.json] [--tiny] [--skip SECTION ...] [--controllers NAME ...]
 
 ``--quick`` took 2 min 54 s from a cold compile cache and 82 s warm, the interpreter's start included,
 on this project's 2-core machine (2026-12-15, after the one-graph tick: two compiled ticks, the peer,
@@ -72,6 +72,8 @@ from baornn_torch import Circle, Line, UnrolledNetwork, build_kinematics, preset
 from baornn_torch.baselines import ExtendedJacobianRCM, JacobianPseudoInverse  # noqa: E402
 from baornn_torch.errors import BAORNNError  # noqa: E402
 from baornn_torch.io import write_json  # noqa: E402
+from baornn_torch.qp import QPVFIController  # noqa: E402
+from baornn_torch.qp.pinocchio import tool_jacobians  # noqa: E402
 
 RCM = (0.55, 0.0, 0.35)
 HOME = (0.0, 0.5, 0.0, -1.2, 0.0, 0.9, 0.0)
@@ -171,9 +173,10 @@ def tick_table(backends, pairs_list, ticks, iterations=5, compiled_options=(Fals
                         configs.append(_tick_config(kin, backend, pairs, iterations, compiled, plus=False))
         fused = build_kinematics("urdf/iiwa14.urdf", backend="fused")
         configs += [_tick_config(fused, "fused", pairs, k, True, plus=True) for pairs, k in extra]
-        peer = _pinocchio_tick()
-        if peer is not None:
-            configs.append(peer)
+        configs.append(_qp_tick(fused))
+        for peer in (_pinocchio_tick(), _pinocchio_qp_tick(fused)):
+            if peer is not None:
+                configs.append(peer)
         per_round = [[] for _ in configs]
         for _ in range(rounds):
             for config, out in zip(configs, per_round, strict=True):
@@ -242,17 +245,8 @@ class PinocchioRCMJacobian:
         return placement.translation.copy(), placement.translation + placement.rotation @ self.tool
 
     def tick(self, q, lam, x_ref):
-        np, pin = self.np, self.pin
-        pin.computeJointJacobians(self.model, self.data, q)  # FK and every joint's Jacobian
-        pin.updateFramePlacements(self.model, self.data)
-        placement = self.data.oMf[self.frame]
-        flange = placement.translation
-        arm = placement.rotation @ self.tool
-        tip = flange + arm
-        jac = pin.getFrameJacobian(self.model, self.data, self.frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)  # (6, m): v, ω
-        skew = np.array([[0.0, -arm[2], arm[1]], [arm[2], 0.0, -arm[0]], [-arm[1], arm[0], 0.0]])
-        j_flange = jac[:3]
-        j_tip = j_flange - skew @ jac[3:]  # v_tip = v_flange + ω × arm
+        np = self.np
+        flange, tip, j_flange, j_tip = tool_jacobians(self.model, self.data, self.frame, self.tool, q)
         tool = tip - flange
         extended = np.zeros((6, q.shape[0] + 1))
         extended[:3, :-1] = j_tip
@@ -285,6 +279,58 @@ def _pinocchio_tick() -> dict | None:
 
     run(20)
     return {"row": {"cell": "pinocchio_rcm_jacobian", "backend": "pinocchio", "compiled": False, "iterations": 1, "pairs": 0, "rng": ""},
+            "run": run}
+
+
+def _qp_tick(kin) -> dict:
+    """The constrained peer's tick (``controller=qp_vfi`` at its defaults, the default scene): linearise on
+    pytorch-kinematics, build the QP, solve it with DAQP, one arm."""
+    cell = QPVFIController(kin, torch.tensor(RCM, dtype=kin.lower.dtype), damping=1e-6, incision_bound=0.001, incision_radius=0.005)
+    box = list(_ready_state(cell, 1))
+    for _ in range(5):
+        box[0], _ = cell(box[0], box[1])
+
+    def run(n):
+        lat = []
+        for _ in range(n):
+            t = time.perf_counter()
+            box[0], _ = cell(box[0], box[1])
+            lat.append((time.perf_counter() - t) * 1e6)
+        return lat
+
+    return {"row": {"cell": "qp_vfi", "backend": "torch+daqp", "compiled": False, "iterations": 1, "pairs": 0, "rng": ""}, "run": run}
+
+
+def _pinocchio_qp_tick(kin) -> dict | None:
+    """The same QP on Pinocchio's kinematics (``baornn_torch.qp.pinocchio``; the same step as the torch
+    controller's to 1e-9 rad, tests/test_qp_vfi.py): None, with a line, where ``pin`` is not installed."""
+    try:
+        from baornn_torch.qp.pinocchio import PinocchioQPVFI
+
+        peer = PinocchioQPVFI("urdf/iiwa14.urdf", kin.end_link, kin.tool_length, RCM, incision_bound=0.001).match_geometry(kin)
+    except ImportError:
+        print("tick  pinocchio_qp_vfi: skipped (pip install pin)", flush=True)
+        return None
+    np = __import__("numpy")
+    q = np.array(HOME)
+    x_ref = np.array((0.58, 0.01, 0.25))
+    reach = kin.velocity_limit.numpy() * 0.01  # the 10 ms step's velocity box, as the harness gives it
+    box = [q]
+
+    def tick():
+        step, _ = peer.step(box[0], x_ref, (box[0] - reach, box[0] + reach))
+        box[0] = np.clip(box[0] + step, peer.lower, peer.upper)
+
+    def run(n):
+        lat = []
+        for _ in range(n):
+            t = time.perf_counter()
+            tick()
+            lat.append((time.perf_counter() - t) * 1e6)
+        return lat
+
+    run(20)
+    return {"row": {"cell": "pinocchio_qp_vfi", "backend": "pinocchio+daqp", "compiled": False, "iterations": 1, "pairs": 0, "rng": ""},
             "run": run}
 
 
@@ -357,6 +403,7 @@ def _specs(quick: bool, tiny: bool, baornn_iterations) -> list[dict]:
                 specs.append(dict(controller="baornn", trajectory=trajectory, rcm_weight=weight, iterations=k))
         specs.append(dict(controller="jmpi", trajectory=trajectory, iterations=1))
         specs.append(dict(controller="rcm_jacobian", trajectory=trajectory, iterations=1))
+        specs.append(dict(controller="qp_vfi", trajectory=trajectory, iterations=1))
         plus = dict(controller="baornn_plus", trajectory=trajectory, rcm_weight=2.5, **PLUS)
         if tiny:
             specs.append({**plus, "pairs": 4, "iterations": 2, "lead_in": 2})
@@ -396,6 +443,8 @@ def _run_spec(spec: dict, steps: int, seeds: int) -> dict:
         cell = presets.compose(kin, rcm, spec.get("rcm_weight", 0.0), **switches, seed=spec.get("seed", 0))
     elif name == "jmpi":
         cell = JacobianPseudoInverse(kin, rcm, damping=1e-6)
+    elif name == "qp_vfi":  # the constrained peer at its defaults (conf/controller/qp_vfi.yaml)
+        cell = QPVFIController(kin, rcm, damping=1e-6, incision_bound=0.001, incision_radius=0.005)
     else:
         cell = ExtendedJacobianRCM(kin, rcm, damping=1e-6)
     # a spec with a seed seeds the settling cell alike (else the settling cell keeps its own default seed)
@@ -466,17 +515,26 @@ def seed_summary(rows: list[dict]) -> list[dict]:
     return out
 
 
+#: ``--controllers``: the controller names whose accuracy, plant and scenario rows run (None: all)
+CONTROLLERS: set[str] | None = None
+
+
+def _wanted(label: str) -> bool:
+    """Whether a row's controller (its label's first word: ``baornn_plus P=16 K=5`` is ``baornn_plus``) is asked for."""
+    return CONTROLLERS is None or label.split()[0] in CONTROLLERS
+
+
 def accuracy_table(steps, seeds, baornn_iterations, quick=False, tiny=False, plus_seeds=None) -> list[dict]:
     rows = []
     try:
-        for trajectory in ("circle", "line"):
+        for trajectory in ("circle", "line") if _wanted("pinocchio_rcm_jacobian") else ():
             rows.append(pinocchio_accuracy(steps if tiny else 1000, trajectory))
             r = rows[-1]
             print(f"acc   pinocchio_rcm_jacobian {trajectory:6s}: track rms {r['tracking_rms_mm']:.4f} max {r['tracking_max_mm']:.4f} | "
                   f"rcm max {r['rcm_max_mm']:.4f} mm | {r['us_per_step']:.0f} us/step", flush=True)
     except ImportError:
         print("acc   pinocchio_rcm_jacobian: skipped (pip install pin)", flush=True)
-    for spec in _specs(quick, tiny, baornn_iterations):
+    for spec in (spec for spec in _specs(quick, tiny, baornn_iterations) if _wanted(spec["controller"])):
         n = plus_seeds if (plus_seeds and spec["controller"] == "baornn_plus") else seeds
         plus_steps = steps if tiny else 1000  # BAORNN+'s targets are stated at 1000 steps per path
         try:
@@ -502,6 +560,7 @@ PLANT_CONTROLLERS = {
     "baornn_plus": ["controller=baornn_plus"],
     "baornn_plus P=16 K=5": ["controller=baornn_plus", "controller.pairs=16", "controller.iterations_per_step=5"],
     "rcm_jacobian": ["controller=rcm_jacobian"],
+    "qp_vfi": ["controller=qp_vfi"],
     "jmpi": ["controller=jmpi"],
     "baornn (paper, Λ=2.5, K=30)": ["controller=baornn", "controller.rcm_weight=2.5", "controller.iterations_per_step=30"],
 }
@@ -514,7 +573,8 @@ def _plant_specs(quick: bool, tiny: bool) -> list[tuple[str, str, list[str]]]:
     if quick:
         tick = PLANT_CONTROLLERS["baornn_plus P=16 K=5"] + ["plant=mujoco"]
         return [("baornn_plus P=16 K=5", "closed loop", tick), ("baornn_plus P=16 K=5", "open-loop replay", tick + ["plant.feedback=none"]),
-                ("rcm_jacobian", "closed loop", PLANT_CONTROLLERS["rcm_jacobian"] + ["plant=mujoco"])]
+                ("rcm_jacobian", "closed loop", PLANT_CONTROLLERS["rcm_jacobian"] + ["plant=mujoco"]),
+                ("qp_vfi", "closed loop", PLANT_CONTROLLERS["qp_vfi"] + ["plant=mujoco"])]
     specs = []
     paths = ("circle", "line")
     names = tuple(PLANT_CONTROLLERS)
@@ -593,7 +653,7 @@ def _run_app(overrides: list[str]):
 def plant_table(quick: bool = False, tiny: bool = False) -> list[dict]:
     """The plant rows: each a `baornn` run through the app's run(cfg), on the plant its overrides name."""
     rows = []
-    for name, case, overrides in _plant_specs(quick, tiny):
+    for name, case, overrides in (spec for spec in _plant_specs(quick, tiny) if _wanted(spec[0])):
         overrides = ["kinematics.backend=fused", "logging.tensorboard=false", "logging.figures=false", "logging.progress=false", *overrides]
         cfg, metrics = _run_app(overrides)
         if isinstance(metrics, str):
@@ -615,10 +675,10 @@ def plant_table(quick: bool = False, tiny: bool = False) -> list[dict]:
 
 #: scenario rows (issue 21): every clinical preset × these controllers × both plants
 SCENARIOS = ("clinical_spiral", "clinical_breathing", "clinical_anatomy", "clinical_fixture", "clinical_all")
-SCENARIO_CONTROLLERS = ("baornn_plus", "baornn_plus P=16 K=5", "baornn (paper, Λ=2.5, K=30)", "rcm_jacobian")
+SCENARIO_CONTROLLERS = ("baornn_plus", "baornn_plus P=16 K=5", "baornn (paper, Λ=2.5, K=30)", "rcm_jacobian", "qp_vfi")
 SCENARIO_KEYS = ("tracking_rms_mm", "tracking_max_mm", "rcm_max_mm", "incision_violation_steps", "clearance_violation_steps",
                  "min_clearance_mm", "fixture_steps", "tracking_rms_outside_fixture_mm", "tracking_max_outside_fixture_mm",
-                 "peak_torque_fraction", "joint_second_difference_rms", "command_limit_violations", "wall_s")
+                 "peak_torque_fraction", "joint_second_difference_rms", "command_limit_violations", "qp_infeasible_steps", "wall_s")
 
 
 def scenario_table(quick: bool = False, tiny: bool = False) -> list[dict]:
@@ -626,11 +686,12 @@ def scenario_table(quick: bool = False, tiny: bool = False) -> list[dict]:
     if tiny:
         specs = [("clinical_fixture", "rcm_jacobian", "kinematic", ["steps=40"])]
     elif quick:
-        specs = [(preset, name, "kinematic", []) for preset in ("clinical_breathing", "clinical_fixture") for name in ("baornn_plus P=16 K=5", "rcm_jacobian")]
+        specs = [(preset, name, "kinematic", []) for preset in ("clinical_breathing", "clinical_fixture")
+                 for name in ("baornn_plus P=16 K=5", "rcm_jacobian", "qp_vfi")]
     else:
         specs = [(preset, name, plant, []) for preset in SCENARIOS for name in SCENARIO_CONTROLLERS for plant in ("kinematic", "mujoco")]
     rows = []
-    for preset, name, plant, extra in specs:
+    for preset, name, plant, extra in (spec for spec in specs if _wanted(spec[1])):
         overrides = [f"experiment={preset}", *PLANT_CONTROLLERS[name], f"plant={plant}", "dt=0.01", "kinematics.backend=fused",
                      "logging.tensorboard=false", "logging.figures=false", "logging.progress=false", *extra]
         cfg, metrics = _run_app(overrides)
@@ -859,7 +920,11 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="write every figure as JSON here")
     parser.add_argument("--device", default="cpu", help="where the plan rows' batches run (cpu or cuda)")
     parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick", "seeds", "plant", "plan", "scenario"])
+    parser.add_argument("--controllers", nargs="*", default=None,
+                        help="only these controllers' accuracy, plant and scenario rows (e.g. qp_vfi); default: all")
     args = parser.parse_args(argv)
+    global CONTROLLERS
+    CONTROLLERS = None if args.controllers is None else set(args.controllers)
     os.chdir(ROOT)
     if args.tiny:
         sizes = dict(batches=(1, 4), repeats=2, dtypes=("float64",), compiled_batches=(), ticks=20, pairs=(1, 8), tick_compiled=(False,), steps=8, seeds=2, ks=(2,))

@@ -31,9 +31,10 @@ def test_bench_tiny_writes_every_table(tmp_path):
     tick_keys = {"backend", "compiled", "iterations", "pairs", "p50_us", "p99_us"}
     for rows, keys in ((data["accuracy"], acc_keys), (data["speed"], speed_keys), (data["tick"], tick_keys)):
         assert rows and all(keys <= set(r) for r in rows)
-    assert {r["controller"] for r in data["accuracy"]} == {"baornn", "baornn_plus", "jmpi", "rcm_jacobian", "pinocchio_rcm_jacobian"}
+    assert {r["controller"] for r in data["accuracy"]} == {"baornn", "baornn_plus", "jmpi", "rcm_jacobian", "qp_vfi", "pinocchio_rcm_jacobian"}
     peer = [r for r in data["tick"] if r["cell"] == "pinocchio_rcm_jacobian"]
     assert len(peer) == 1 and peer[0]["backend"] == "pinocchio" and len(peer[0]["rounds"]) == 3
+    assert {"qp_vfi", "pinocchio_qp_vfi"} <= {r["cell"] for r in data["tick"]}  # the constrained peer's ticks, in the same rounds
     assert all(r["p99_us"] == max(x["p99_us"] for x in r["rounds"]) for r in data["tick"])  # the worst round's p99
     assert {r["backend"] for r in data["speed"]} == {"pk", "fused"}
     for r in data["speed"]:
