@@ -3,9 +3,9 @@
 
     python scripts/bench.py [--quick] [--out FILE.json] [--tiny] [--skip SECTION ...] [--controllers NAME ...]
 
-``--quick`` took 2 min 54 s from a cold compile cache and 82 s warm, the interpreter's start included,
-on this project's 2-core machine (2026-12-15, after the one-graph tick: two compiled ticks, the peer,
-three plant rows, the plan rows at small sizes); ``--tiny`` shrinks every size further (for
+``--quick`` took 3 min 50 s from a cold compile cache and 138 s warm, the interpreter's start included,
+on this project's 2-core machine (2026-12-16: two compiled ticks, the Pinocchio peers and the QP peer's
+tick, four plant rows, six scenario rows, the plan rows at small sizes); ``--tiny`` shrinks every size further (for
 the test suite). The JSON's parts, a stable format read by people's own tooling:
 
 * ``accuracy``: rows {controller, trajectory, rcm_weight, iterations_per_step, seeds, steps,
