@@ -75,6 +75,11 @@ class Controller(nn.Module):
         """Where the controller keeps P_rcm: its ``rcm_point`` buffer unless a subclass says otherwise."""
         self.rcm_point = point
 
+    def unsolved(self, info) -> torch.Tensor | None:
+        """(B,) where this iteration found no step that meets the controller's hard constraints and held the
+        pose (the QP peer's infeasible QP), or None for a controller that always has a step (the default)."""
+        return None
+
     def summary(self, rollout) -> dict:
         """metrics.json's figures of the controller itself, from its ``rollout``; none by default."""
         return {}

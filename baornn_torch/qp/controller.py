@@ -98,6 +98,9 @@ class QPVFIController(JacobianController):
         new, info = self._state(self._clamp(state.theta + step, bounds), x_ref)
         return new, QPInfo(accepted=~unsolved, kappa=info.kappa, d_perp=info.d_perp, tracking_error=info.tracking_error, infeasible=unsolved)
 
+    def unsolved(self, info: QPInfo) -> torch.Tensor:
+        return info.infeasible
+
     def summary(self, rollout) -> dict:
         """The solver, its tolerance, and the steps × trials where the QP was infeasible and the pose held."""
         held = rollout.valid().acceptance < 1

@@ -48,8 +48,7 @@ class IncisionVFI:
 
     def directions(self, lin: ArmLinearization) -> torch.Tensor:
         """The polygon's unit normals n_i (B, sides, 3), across the tool's direction u."""
-        tool = lin.tip - lin.flange
-        u = tool / torch.linalg.vector_norm(tool, dim=-1, keepdim=True)
+        u = lin.tool_direction
         # any vector not along u: the base axis u is least aligned with
         helper = torch.eye(3, dtype=u.dtype, device=u.device)[u.abs().argmin(-1)]
         e1 = torch.linalg.cross(u, helper, dim=-1)

@@ -31,6 +31,12 @@ class ArmLinearization(NamedTuple):
     def tip(self) -> torch.Tensor:
         return self.points[:, -1]
 
+    @property
+    def tool_direction(self) -> torch.Tensor:
+        """u (B, 3): the unit vector from the flange to the tip."""
+        tool = self.tip - self.flange
+        return tool / torch.linalg.vector_norm(tool, dim=-1, keepdim=True)
+
     def rcm_foot(self, port: torch.Tensor):
         """The foot c of the perpendicular from ``port`` to the tool's line (κ of eq. 11, corrected), the
         vector d = P_rcm − c (B, 3) and c's Jacobian at fixed κ (B, 3, m). Moving κ slides c along the
@@ -76,7 +82,6 @@ class RCMTask:
 
     def residual(self, lin: ArmLinearization, x_ref: torch.Tensor, port: torch.Tensor):
         _, gap, j_foot = lin.rcm_foot(port)
-        tool = lin.tip - lin.flange
-        u = tool / torch.linalg.vector_norm(tool, dim=-1, keepdim=True)
+        u = lin.tool_direction
         across = torch.eye(3, dtype=u.dtype, device=u.device) - u.unsqueeze(-1) * u.unsqueeze(-2)
         return across @ j_foot, self.gain * gap

@@ -146,7 +146,7 @@ class UnrolledNetwork(nn.Module):
         for _ in range(self.iterations_per_step):
             state, info = self.cell(state, x_ref, bounds=bounds)
             accepted = accepted + info.accepted
-            infeasible = getattr(info, "infeasible", None)
+            infeasible = self.cell.unsolved(info)
             if infeasible is not None:
                 self.unsolved = infeasible if self.unsolved is None else self.unsolved | infeasible
         return state, accepted / self.iterations_per_step
