@@ -25,11 +25,12 @@ from .errors import ConfigError, InfeasiblePath, RunInterrupted, finite_vector, 
 from .io import hydra_output_dir, write_json, write_npz
 from .kinematics import Kinematics, build_kinematics
 from .logging import ProgressObserver, TensorBoardObserver, to_numpy
-from .metrics import compute_metrics, plant_metrics, zone_metrics
+from .metrics import compute_metrics, fault_metrics, plant_metrics, zone_metrics
 from .planning import ReachOptions
 from .planning.feasibility import check_path
 from .plant import ServoCompensation, make_plant
-from .rollout import RCMWeightSchedule, Recorder, SafetyMonitor, SettleOptions, UnrolledNetwork
+from .plant.monitor import FaultMonitor
+from .rollout import Observer, RCMWeightSchedule, Recorder, SafetyMonitor, SettleOptions, UnrolledNetwork
 from .scene import PATH_FRAMES, PortMotion, PortPath, port_path
 from .trajectories import LEAD_IN_PROFILES, Spiral, make_trajectory
 
@@ -171,12 +172,14 @@ def build_experiment(cfg: DictConfig) -> Experiment:
         rcm_point=rcm_point, incision_radius=scene.incision_radius, dt=cfg.dt, model=plant_cfg.model, timestep=plant_cfg.timestep,
         tool_mass=plant_cfg.tool_mass, payload_error=plant_cfg.payload_error, kp=plant_cfg.kp, kd=plant_cfg.kd, ki=plant_cfg.ki,
         torque_limit=plant_cfg.torque_limit, sensor_noise=plant_cfg.sensor_noise, latency_cycles=plant_cfg.latency_cycles,
-        seed=int(cfg.seed), contacts=bool(plant_cfg.contacts),
+        seed=int(cfg.seed), contacts=bool(plant_cfg.contacts), faults=_faults(plant_cfg),
     )
+    monitor = None
     if plant is not None:
         require(math.isfinite(plant_cfg.hold_s) and plant_cfg.hold_s >= 0, ConfigError, f"plant.hold_s must be >= 0 s, got {plant_cfg.hold_s!r}")
-        require(not cfg.checkpoint_every and not cfg.get("resume"), ConfigError,
-                "checkpoint_every / resume are not available with plant=mujoco: the simulator's state is not checkpointed")
+        watch = plant_cfg.get("monitor") or {}
+        if watch.get("enabled", True):
+            monitor = FaultMonitor(plant, **{key: value for key, value in watch.items() if key != "enabled"})
     require(plant_cfg.feedback in FEEDBACK, ConfigError, f"plant.feedback must be one of {list(FEEDBACK)}, got {plant_cfg.feedback!r}")
     compensation = None
     if plant is not None and plant_cfg.feedback != "none":
@@ -186,7 +189,7 @@ def build_experiment(cfg: DictConfig) -> Experiment:
         cell, controller.iterations_per_step, settle_cell=settle_cell, settle_options=options,
         dt=cfg.dt, rcm_schedule=schedule, safety=safety, plant=plant, rebase=plant_cfg.feedback == "rebase", compensation=compensation,
         hold_steps=round(plant_cfg.hold_s / cfg.dt) if plant is not None else 0, command_margin=plant_cfg.command_margin,
-        keep_out=keep_out,
+        keep_out=keep_out, monitor=monitor,
     )
     lead_steps = int(controller.lead_in_steps)
     require(lead_steps >= 0, ConfigError, f"controller.lead_in_steps must be >= 0, got {lead_steps}")
@@ -209,6 +212,12 @@ def build_experiment(cfg: DictConfig) -> Experiment:
             reference = reference + (port.steps - rcm_point)
             lead_in = None if lead_in is None else lead_in + (port.lead_in - rcm_point)
     return Experiment(kinematics, network, home.expand(int(cfg.trials), -1).clone(), reference, start, rcm_point, lead_in, port)
+
+
+def _faults(plant_cfg) -> list | None:
+    """``plant.faults`` as plain mappings (a run saved before faults existed has none)."""
+    faults = plant_cfg.get("faults")
+    return None if faults is None else OmegaConf.to_container(faults, resolve=True) if OmegaConf.is_config(faults) else list(faults)
 
 
 def _port_motion(scene) -> PortMotion:
@@ -252,6 +261,36 @@ def preflight(cfg: DictConfig, experiment: Experiment) -> dict | None:
         if check == "warn":
             print(f"baornn: warning: {record['reason']} (feasibility.check=warn: running it anyway)", file=sys.stderr)
     return record
+
+
+class LockFeasibility(Observer):
+    """When the fault monitor finds a joint locked, the feasibility check of the rest of the path on the
+    joints left (the locked one's limits closed at its angle): whether the remaining redundancy can carry
+    the task. Its verdicts go to metrics.json's ``joints_locked``; an infeasible rest is reported on stderr."""
+
+    def __init__(self, cfg: DictConfig, experiment: Experiment) -> None:
+        self.cfg, self.experiment, self.records = cfg, experiment, []
+
+    def on_fault(self, event: dict) -> None:
+        if event["event"] != "joint_locked":
+            return
+        started = time.perf_counter()
+        cfg, experiment = self.cfg, self.experiment
+        step, trial, joint, angle = event["step"], event["trial"], event["joint"] - 1, event["angle_rad"]
+        kinematics = experiment_kinematics(cfg, backend="fused")
+        kinematics.lower[joint] = kinematics.upper[joint] = angle
+        path = experiment.reference[step:, trial]
+        ports = experiment.rcm_point if experiment.port is None else experiment.port.steps[step:, trial]
+        home = experiment.home[0].clone()
+        home[joint] = angle
+        verdict = check_path(kinematics, ports, path, home, keep_out=experiment.network.keep_out, spacing=cfg.feasibility.spacing,
+                             refine_margin=cfg.feasibility.refine_margin, options=ReachOptions.from_config(cfg.feasibility.search))
+        record = {**event, "rest_feasible": verdict.feasible, "check_s": time.perf_counter() - started}
+        if not verdict.feasible:
+            record["reason"] = verdict.reason()
+            print(f"baornn: warning: joint {joint + 1} locked at step {step}: the rest of the path on the joints left is not "
+                  f"feasible: {record['reason']}", file=sys.stderr)
+        self.records.append(record)
 
 
 def _keep_out(cfg, kinematics):
@@ -372,13 +411,16 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     progress = ProgressObserver(int(cfg.steps), enabled=progress_enabled)
     observers.append(progress)
     recorder = Recorder()
+    lock_check = LockFeasibility(cfg, experiment) if network.closed_loop is not None and network.closed_loop.faults is not None else None
+    if lock_check is not None:
+        observers.append(lock_check)
     if cfg.checkpoint_every:
-        observers.append(CheckpointObserver(output_dir / CHECKPOINT, recorder, network.cell, cfg.checkpoint_every))
+        observers.append(CheckpointObserver(output_dir / CHECKPOINT, recorder, network.cell, cfg.checkpoint_every, network.closed_loop))
     error: BaseException | None = None
     try:
         with _StopOnSignal(), torch.inference_mode():
             if resume_dir:
-                load_checkpoint(output_dir / CHECKPOINT, recorder, network.cell)
+                load_checkpoint(output_dir / CHECKPOINT, recorder, network.cell, network)
                 network.run_steps(recorder.state, recorder, recorder.steps_done, reference.shape[0], observers)
             else:
                 network(home, reference, start_reference=start, observers=observers, recorder=recorder, lead_in=lead_in,
@@ -398,6 +440,10 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     )
     metrics.update(plant_metrics(rollout, network.plant, kinematics, cfg.dt, cfg.plant.feedback, network.loop_wall_s, network.closed_loop))
     metrics.update(zone_metrics(rollout, network.keep_out, kinematics))
+    metrics.update(fault_metrics(rollout, network.closed_loop, cfg.dt))
+    if lock_check is not None and lock_check.records:  # the locks found in this sitting, with their feasibility verdicts
+        verdicts = {(r["step"], r["trial"], r["joint"]): r for r in lock_check.records}
+        metrics["joints_locked"] = [verdicts.get((e["step"], e["trial"], e["joint"]), e) for e in metrics["joints_locked"]]
     metrics.update(network.cell.summary(rollout))
     metrics.update(
         iterations_per_step=int(cfg.controller.iterations_per_step),

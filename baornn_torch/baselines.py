@@ -75,8 +75,14 @@ class JacobianController(Controller):
         j_tip = j_flange - _skew(arm) @ j_rot  # v_tip = v_flange + ω × arm
         return flange, flange + arm, j_flange, j_tip
 
-    def _solve(self, jac: torch.Tensor, error: torch.Tensor) -> torch.Tensor:
-        """Damped least squares: Jᵀ (J Jᵀ + μ I)⁻¹ e for J (B, r, n), e (B, r) → (B, n)."""
+    def _solve(self, jac: torch.Tensor, error: torch.Tensor, bounds=None) -> torch.Tensor:
+        """Damped least squares: Jᵀ (J Jᵀ + μ I)⁻¹ e for J (B, r, n), e (B, r) → (B, n). A joint whose box
+        ``bounds`` is closed (a locked joint) takes no part: its column is dropped."""
+        if bounds is not None:
+            closed = bounds[0] >= bounds[1]  # (B, m): the first m columns are the joints
+            if bool(closed.any()):
+                free = torch.cat([~closed, torch.ones_like(closed[:, :jac.shape[2] - closed.shape[1]])], dim=-1)
+                jac = jac * free.unsqueeze(1)
         rows = jac.shape[1]
         eye = torch.eye(rows, dtype=jac.dtype, device=jac.device)
         y = torch.linalg.solve(jac @ jac.transpose(1, 2) + self.damping * eye, error.unsqueeze(-1))
@@ -112,7 +118,7 @@ class JacobianPseudoInverse(JacobianController):
 
     def forward(self, state: JacobianState, x_ref: torch.Tensor, bounds=None):
         _, tip, _, j_tip = self._jacobians(state.theta)
-        step = self._solve(j_tip, self.gain * (x_ref - tip))
+        step = self._solve(j_tip, self.gain * (x_ref - tip), bounds)
         return self._state(self._clamp(state.theta + step, bounds), x_ref)
 
 
@@ -133,6 +139,6 @@ class ExtendedJacobianRCM(JacobianController):
         bottom = torch.cat([j_rcm, tool.unsqueeze(-1)], dim=-1)
         jac = torch.cat([top, bottom], dim=1)  # (B, 6, m + 1)
         rcm_error = self.rcm_point - (flange + lam[:, None] * tool)
-        step = self._solve(jac, self.gain * torch.cat([x_ref - tip, rcm_error], dim=-1))
+        step = self._solve(jac, self.gain * torch.cat([x_ref - tip, rcm_error], dim=-1), bounds)
         theta = self._clamp(state.theta + step[:, :-1], bounds)
         return self._state(theta, x_ref, rcm_parameter=(lam + step[:, -1]).clamp(0.0, 1.0))

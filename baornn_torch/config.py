@@ -153,6 +153,18 @@ class SafetyConfig:
 
 
 @dataclass
+class FaultMonitorConfig:
+    """The fault monitor (``plant.monitor``): each reading against the servo model's prediction; see plant.monitor."""
+
+    enabled: bool = True
+    sigmas: float = 6.0  # a joint's reading is flagged beyond sigmas × plant.sensor_noise + floor (+ the model's drift)
+    floor: float = 1e-6  # [rad] above rounding: where the servo's model is right its law is exact
+    bias_tau: float = 0.1  # [s] time constant of the residual's slow level (what the servo model leaves out slowly)
+    clear_periods: int = 10  # clean readings that end an episode
+    lock_periods: int = 3  # readings a flagged joint stands still, the others moving, before it counts as locked
+
+
+@dataclass
 class PlantConfig:
     """``plant=kinematic`` (the arm is where it was commanded) or ``plant=mujoco`` (physics in the loop)."""
 
@@ -178,6 +190,9 @@ class PlantConfig:
     compensation_max_offset: float = 0.1  # [rad] per joint: the compensation's level and offset never exceed it
     command_margin: float = 0.01  # [rad]: every command sent stays this far inside the joint limits
     contacts: bool = False  # keep MuJoCo's contacts of the model's collision geometry (the task has none)
+    # events to inject, each {kind, at [s], duration [s] (0: to the end), ...}: see plant.faults
+    faults: list[Any] = field(default_factory=list)
+    monitor: FaultMonitorConfig = field(default_factory=FaultMonitorConfig)
 
 
 @dataclass

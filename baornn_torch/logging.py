@@ -89,6 +89,13 @@ class TensorBoardObserver(Observer):
     def on_end(self, rollout: Rollout) -> None:
         self._write_window()
 
+    def on_fault(self, event: dict) -> None:
+        """Each fault event at its step: a scalar faults/<event> (the trial, or 1) and a line of text."""
+        step = int(event["step"])
+        self.writer.add_scalar(f"faults/{event['event']}", float(event.get("trial", 0)) + 1.0, step)
+        details = ", ".join(f"{key}={value}" for key, value in event.items() if key not in ("event", "step"))
+        self.writer.add_text("faults", f"step {step}: {event['event']}: {details}", step)
+
     def add_figures(self, figures: dict) -> None:
         for name, fig in figures.items():
             self.writer.add_figure(f"figures/{name}", fig, 0, close=False)

@@ -74,6 +74,8 @@ def compute_metrics(
         "divergence_flags": int((flags & 64 > 0).sum()),
         # the controller found no step meeting its hard constraints and held (the QP peer)
         "unsolved_flags": int((flags & 128 > 0).sum()),
+        # the fault monitor confirmed a fault (plant.monitor)
+        "fault_flags": int((flags & 256 > 0).sum()),
     }
     if steps and bool(torch.isfinite(r.clearance).any()):
         metrics["min_clearance_mm"] = _finite(float(r.clearance.min()) * MM)
@@ -154,3 +156,77 @@ def zone_metrics(rollout: Rollout, keep_out, kinematics) -> dict:
         "tracking_rms_outside_fixture_mm": _finite(float(_rms(free)) * MM) if free.numel() else None,
         "tracking_max_outside_fixture_mm": _finite(float(free.max()) * MM) if free.numel() else None,
     }
+
+
+#: tracking back within this [mm] counts as recovered from a fault; d⊥ and recovery are judged over this [s] after it
+FAULT_RECOVERY_MM, FAULT_AFTER_S = 0.03, 1.0
+
+
+def fault_metrics(rollout: Rollout, closed_loop, dt: float | None) -> dict:
+    """The faults of a physics plant's run: each injected fault and what came of it, and the monitor's detections.
+
+    ``faults``: per injected fault (over its trials, the worst): its spec; ``observable``, whether it moved
+    the arm or its reading beyond the monitor's threshold (from the simulator's truth, which detection
+    never sees) and ``observable_at_s``, from when; ``detected``, whether a detection began between its start and one second after its end,
+    ``detected_at_s``, ``latency_ms`` and ``classified_as`` (the monitor's kind: outlier, stale, deviation,
+    locked_joint); ``d_perp_max_mm`` over the fault and the second after it; ``tracking_max_mm`` over the
+    fault; ``recovery_s``, from the fault's end until the tracking error stays within 0.03 mm for the rest
+    of that second (None where it does not), and ``recovered`` (within 1 s). A fault to the end of the
+    run (duration 0) has no recovery: ``tracking_rms_before_mm`` (the second before it) and
+    ``tracking_rms_during_mm`` say how tracking degrades. ``fault_detection_latency_ms_max`` over the
+    detected faults; ``fault_false_alarms``, detections no injected fault explains; ``joints_locked``,
+    the joints taken out of the controller."""
+    if closed_loop is None or dt is None:
+        return {}
+    faults = getattr(closed_loop.plant, "faults", [])
+    reaction = closed_loop.faults
+    if not faults and reaction is None:
+        return {}
+    import numpy as np
+
+    r = rollout.valid()
+    steps = r.steps_done
+    tracking, d_perp = r.tracking_error.cpu().numpy() * MM, r.d_perp.cpu().numpy() * MM
+    episodes = [] if reaction is None else reaction.monitor.episodes
+    effect = np.stack(reaction.monitor.effect) if reaction is not None and reaction.monitor.effect else None
+    after = round(FAULT_AFTER_S / dt)
+    explained = set()
+    records = []
+    for fault in faults:
+        first = math.ceil(fault.at / dt - 1e-9)
+        last = steps if math.isinf(fault.end) else max(first + 1, math.ceil(fault.end / dt - 1e-9))  # steps [first, last)
+        if first >= steps:
+            records.append({**fault.record(), "reached": False})
+            continue
+        record = {**fault.record(), "reached": True}
+        beyond = None if effect is None else np.nonzero(effect[first:min(last + 2, steps)].max(-1) > 1.0)[0]
+        match = [e for e in episodes if first <= e.start < min(last + after, steps)]
+        record["observable"] = None if beyond is None else bool(beyond.size)
+        if beyond is not None and beyond.size:  # a lock or a lost command shows only as the arm is meant to move
+            record["observable_at_s"] = round((first + int(beyond[0])) * dt, 9)
+        record["detected"] = bool(match)
+        if match:
+            first_detection = min(match, key=lambda e: e.start)
+            explained.update(id(e) for e in match)
+            record.update(detected_at_s=round(first_detection.start * dt, 9), latency_ms=round((first_detection.start * dt - fault.at) * 1e3, 6),
+                          classified_as=first_detection.kind)
+        window = slice(first, min(last + after, steps))
+        record["d_perp_max_mm"] = _finite(float(d_perp[window].max()))
+        record["tracking_max_mm"] = _finite(float(tracking[first:min(last, steps)].max()))
+        if math.isinf(fault.end):
+            before = tracking[max(0, first - after):first]
+            record["tracking_rms_before_mm"] = _finite(float(np.sqrt((before ** 2).mean()))) if before.size else None
+            record["tracking_rms_during_mm"] = _finite(float(np.sqrt((tracking[first:] ** 2).mean())))
+        elif last + after <= steps:
+            beyond = np.nonzero((tracking[last:last + after] > FAULT_RECOVERY_MM).any(-1))[0]
+            recovery = 0.0 if beyond.size == 0 else (int(beyond[-1]) + 1) * dt
+            record["recovery_s"] = recovery if recovery < FAULT_AFTER_S else None
+            record["recovered"] = recovery < FAULT_AFTER_S
+        records.append(record)
+    detected = [rec["latency_ms"] for rec in records if rec.get("detected")]
+    metrics = {"faults": records, "fault_detection_latency_ms_max": max(detected) if detected else None,
+               "fault_detections": [e.record(dt) for e in episodes], "fault_false_alarms": sum(id(e) not in explained for e in episodes)}
+    if reaction is not None:
+        metrics["fault_threshold_rad"] = float(reaction.monitor.threshold)
+        metrics["joints_locked"] = list(reaction.locks)
+    return metrics

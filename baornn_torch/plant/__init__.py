@@ -34,6 +34,9 @@ class Plant:
     exact = False
     lookahead = 0
     name = "plant"
+    faults: tuple = ()  # the faults it injects (see plant.faults); none by default
+    period = 0  # control periods advanced since reset
+    origin: int | None = None  # the period the recorded path started at (set by the loop)
 
     def reset(self, theta: torch.Tensor) -> None:
         """Start at rest at the joints ``theta`` (B, m)."""
@@ -88,17 +91,20 @@ __all__ = ["PLANTS", "CommandLimits", "CommandPath", "KinematicPlant", "Plant", 
 
 def make_plant(name: str, *, kinematics, urdf, end_frame: str, rcm_point, incision_radius: float, dt, model=None, timestep=0.001,
                tool_mass=0.2, payload_error=0.0, kp=None, kd=None, ki=None, torque_limit=None, sensor_noise=0.0, latency_cycles=0,
-               seed=0, contacts=False) -> Plant | None:
+               seed=0, contacts=False, faults=None) -> Plant | None:
     """The plant ``name`` for ``kinematics``: None for ``kinematic`` (the rollout's own ideal plant), or a
     :class:`~baornn_torch.plant.mujoco_plant.MuJoCoPlant` built from ``model`` (default: ``urdf``).
 
     The simulated arm carries ``tool_mass + payload_error`` kg of tool; the servo's own model of it,
     ``tool_mass``. ``contacts``: keep MuJoCo's contacts between the model's collision geometry (off: the
-    task has no contact, see :func:`~baornn_torch.plant.model.build_arm_model`)."""
+    task has no contact, see :func:`~baornn_torch.plant.model.build_arm_model`). ``faults``: ``plant.faults``,
+    the events to inject (:mod:`~baornn_torch.plant.faults`); refused on the kinematic plant."""
     require(name in PLANTS, ConfigError, f"plant.name must be one of {list(PLANTS)}, got {name!r}")
     if name == "kinematic":
+        require(not faults, ConfigError, "plant.faults need a physics plant (plant=mujoco): the kinematic plant has no servo, encoder or brake to fail")
         return None
-    from .model import build_arm_model
+    from .faults import parse_faults
+    from .model import TOOL_BODY, build_arm_model
     from .mujoco_plant import IIWA14_POSITION_GAINS, IIWA14_TORQUE_LIMITS, MuJoCoPlant
 
     require(math.isfinite(timestep) and timestep > 0, ConfigError, f"plant.timestep must be > 0 s, got {timestep!r}")
@@ -113,10 +119,12 @@ def make_plant(name: str, *, kinematics, urdf, end_frame: str, rcm_point, incisi
     arm = build(tool_mass + payload_error)
     _check_matches(arm, kinematics, model or urdf)
     servo = build(tool_mass) if payload_error != 0 else arm
+    links = [arm.model.body(i).name for i in range(1, arm.model.nbody) if arm.model.body(i).name != TOOL_BODY]
+    injected = parse_faults(faults, m, links)
     like = kinematics.lower
     return MuJoCoPlant(arm, servo, dt, IIWA14_POSITION_GAINS if kp is None else kp, kd, ki,
                        IIWA14_TORQUE_LIMITS if torque_limit is None else torque_limit, sensor_noise, latency_cycles, seed,
-                       dtype=like.dtype, device=like.device)
+                       dtype=like.dtype, device=like.device, faults=injected)
 
 
 def _check_matches(arm, kinematics, path, tolerance: float = 1e-4) -> None:

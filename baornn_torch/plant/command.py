@@ -99,6 +99,12 @@ class ServoCompensation:
         self.largest_offset = max(self.largest_offset, float(offset.abs().max()))
         return offset
 
+    def state(self) -> dict:
+        return {"level": self._level, "levels": list(self._levels), "largest_offset": self.largest_offset}
+
+    def load_state(self, state: dict) -> None:
+        self._level, self._levels, self.largest_offset = state["level"], list(state["levels"]), float(state["largest_offset"])
+
 
 class CommandLimits(NamedTuple):
     """The box every command sent to the servo stays in: the joint limits less ``margin`` [rad], and at
@@ -186,6 +192,29 @@ class CommandPath:
         if self.compensation is not None:
             self.compensation.restart(rows)
         return command._replace(sent=sent, clamped=clamped, offset=torch.where(rows2, 0.0, command.offset))
+
+    def replace(self, command: Command, sent: torch.Tensor) -> Command:
+        """``command`` sent as ``sent`` instead (the fault reaction's hold or locked joints): the next
+        servo error and velocity clamp start from what actually left."""
+        self._sent[-1] = sent
+        return command._replace(sent=sent)
+
+    def received(self, rows: torch.Tensor, kept: torch.Tensor) -> None:
+        """The trials ``rows`` (B,): their servo never got the command now taking effect and kept ``kept``
+        (B, m) (a lost command, as the fault monitor found): the servo error and the velocity clamp are
+        taken against what it has."""
+        rows2 = rows.unsqueeze(-1)
+        self._sent = [torch.where(rows2, kept, sent) if i == 0 else sent for i, sent in enumerate(self._sent)]
+
+    def state(self) -> dict:
+        return {"sent": list(self._sent), "previous": self._previous, "frozen": self._frozen, "clamped_steps": self.clamped_steps,
+                "compensation": None if self.compensation is None else self.compensation.state()}
+
+    def load_state(self, state: dict) -> None:
+        self._sent, self._previous, self._frozen = list(state["sent"]), state["previous"], state["frozen"]
+        self.clamped_steps = int(state["clamped_steps"])
+        if self.compensation is not None:
+            self.compensation.load_state(state["compensation"])
 
     @property
     def largest_offset(self) -> float:

@@ -12,7 +12,12 @@ velocity feed-forward) and a = kp (q_d − q) + kd (v_d − q̇) + ki ∫(q_d �
 where M̂ and ĉ (Coriolis and gravity) come from the *servo's* model, which may differ from the simulated
 arm's (``payload_error`` kg of tool the servo does not know). Torques beyond τ_max saturate and are
 counted. Encoders add N(0, σ²) per joint (``sensor_noise``); a command takes effect ``latency_cycles``
-whole control periods after the measurement it was computed from.
+whole control periods after the measurement it was computed from. Faults (:mod:`.faults`) act at the
+hooks they name: the reading, the command received, each physics step.
+
+:meth:`MuJoCoPlant.state` is everything a resumed run needs to continue bit-identically: each arm's
+MuJoCo state (``mj_getState`` with ``mjSTATE_INTEGRATION``), the command queue and the interpolation's
+start, the servo's integrators, the noise stream, the clock and the faults' memories.
 """
 
 from __future__ import annotations
@@ -51,12 +56,14 @@ class MuJoCoPlant(Plant):
         sensor_noise: σ of the encoder noise [rad], ≥ 0.
         latency_cycles: whole control periods between a measurement and its command taking effect, ≥ 0.
         seed: seed of the encoder noise.
+        faults: the :class:`~baornn_torch.plant.faults.Fault` s to inject (times from :attr:`origin`).
     """
 
     name = "mujoco"
 
     def __init__(self, arm: ArmModel, servo_arm: ArmModel, dt: float, kp, kd=None, ki=None, torque_limit=IIWA14_TORQUE_LIMITS,
-                 sensor_noise: float = 0.0, latency_cycles: int = 0, seed: int = 0, dtype=torch.float64, device="cpu") -> None:
+                 sensor_noise: float = 0.0, latency_cycles: int = 0, seed: int = 0, dtype=torch.float64, device="cpu",
+                 faults=()) -> None:
         import mujoco
 
         self._mj = mujoco
@@ -83,6 +90,21 @@ class MuJoCoPlant(Plant):
         self._data: list = []
         self._servo: list = []
         self.torque_saturated_steps = 0  # physics steps (summed over trials) with any joint at its limit
+        self.faults = list(faults)
+        for fault in self.faults:
+            if getattr(fault, "link", None):
+                fault.body = mujoco.mj_name2id(arm.model, mujoco.mjtObj.mjOBJ_BODY, fault.link)
+        self._pushes = any(getattr(fault, "link", None) for fault in self.faults)
+        self.period = 0  # control periods advanced since reset
+        self.origin: int | None = None  # the period the recorded path starts at: fault times count from it
+        self.lost_commands = 0  # commands (per control period) a command_loss fault dropped
+
+    def clock(self, substep: int = 0) -> float:
+        """Seconds since the recorded path started, at the ``substep``-th physics step of the coming
+        period; −∞ before it starts (holding and leading in: no fault acts there)."""
+        if self.origin is None:
+            return -math.inf
+        return (self.period - self.origin) * self.dt + substep * self.dt / self.substeps
 
     # -- the interface ---------------------------------------------------------------------------
     def reset(self, theta: torch.Tensor) -> None:
@@ -96,18 +118,30 @@ class MuJoCoPlant(Plant):
         self._previous = q.copy()  # the command the interpolation starts from
         self._queue = deque([q.copy() for _ in range(self.lookahead + 1)], maxlen=self.lookahead + 1)
         self._integral = np.zeros_like(q)
+        self._reading: np.ndarray | None = None  # the last reading delivered (an encoder_stale repeats it)
+        self.period, self.origin = 0, None
 
     def joints(self) -> np.ndarray:
         """The arms' true joints (B, m) now."""
         return np.stack([data.qpos[self.arm.qpos] for data in self._data])
 
     def measure(self) -> torch.Tensor:
-        q = self.joints()
-        if self.sensor_noise > 0:
-            q = q + self._rng.normal(0.0, self.sensor_noise, size=q.shape)
+        true = self.joints()
+        fresh = true + self._rng.normal(0.0, self.sensor_noise, size=true.shape) if self.sensor_noise > 0 else true
+        t = self.clock()
+        q = fresh
+        for fault in self.faults:
+            q = fault.measure(t, q, self._reading)
+        self._reading = q
+        self.truth = (true, q - fresh)  # for the fault report only: the true joints, the faults' change of the reading
         return torch.as_tensor(q, dtype=self._dtype, device=self._device)
 
     def command(self, theta: torch.Tensor) -> None:
+        t = self.clock()
+        if any(fault.loses(t) for fault in self.faults):  # the packet is lost: the servo keeps the last one
+            self.lost_commands += 1
+            self._queue.append(self._queue[-1].copy())
+            return
         self._queue.append(theta.detach().cpu().numpy().astype(float))
 
     def advance(self) -> dict[str, torch.Tensor]:
@@ -119,8 +153,12 @@ class MuJoCoPlant(Plant):
         lag = np.zeros_like(target)
         clipped = np.zeros(target.shape, dtype=bool)
         h = float(arm.model.opt.timestep)
+        limits = [self.torque_limit] * self.substeps
+        for fault in self.faults:
+            limits = [fault.torque_limit(self.clock(s), limit) for s, limit in enumerate(limits)]
         for b, (data, model_data) in enumerate(zip(self._data, self._servo, strict=True)):
             for s in range(self.substeps):
+                torque_limit = limits[s]
                 q, v = data.qpos[arm.qpos], data.qvel[arm.dofs]
                 desired = start[b] + (target[b] - start[b]) * (s / self.substeps)  # the command at this instant
                 error = desired - q
@@ -132,23 +170,68 @@ class MuJoCoPlant(Plant):
                 model_data.qacc[servo.dofs] = acceleration
                 mj.mj_inverse(servo.model, model_data)
                 torque = model_data.qfrc_inverse[servo.dofs]
-                saturated = np.abs(torque) > self.torque_limit
+                saturated = np.abs(torque) > torque_limit
                 if saturated.any():
                     self.torque_saturated_steps += 1
                     clipped[b] |= saturated
-                    torque = np.clip(torque, -self.torque_limit, self.torque_limit)
+                    torque = np.clip(torque, -torque_limit, torque_limit)
                 data.qfrc_applied[:] = 0.0
                 data.qfrc_applied[arm.dofs] = torque
+                if self._pushes:
+                    data.xfrc_applied[:] = 0.0
+                for fault in self.faults:
+                    fault.physics(self.clock(s), self, b, data)
                 np.maximum(peak[b], np.abs(torque), out=peak[b])
                 np.maximum(lag[b], np.abs(error), out=lag[b])
                 mj.mj_step(arm.model, data)
         self._previous = target
+        self.period += 1
         as_tensor = lambda a: torch.as_tensor(a, dtype=self._dtype, device=self._device)  # noqa: E731
         return {"theta": as_tensor(self.joints()), "torque": as_tensor(peak), "servo_lag": as_tensor(lag),
                 "torque_fraction": as_tensor((peak / self.torque_limit).max(-1)),
                 "saturated": torch.as_tensor(clipped, device=self._device)}
 
     def summary(self) -> dict:
-        return {"torque_saturated_physics_steps": int(self.torque_saturated_steps), "physics_timestep_s": float(self.arm.model.opt.timestep),
-                "substeps_per_control_step": self.substeps}
+        summary = {"torque_saturated_physics_steps": int(self.torque_saturated_steps), "physics_timestep_s": float(self.arm.model.opt.timestep),
+                   "substeps_per_control_step": self.substeps}
+        if self.faults:
+            summary["lost_commands"] = int(self.lost_commands)
+        return summary
+
+    # -- checkpoints -------------------------------------------------------------------------------
+    def state(self) -> dict:
+        """Everything the coming periods depend on (see the module docstring), as plain arrays."""
+        mj = self._mj
+        spec = mj.mjtState.mjSTATE_INTEGRATION
+
+        def physics(model, datas):
+            states = np.zeros((len(datas), mj.mj_stateSize(model, spec)))
+            for row, data in zip(states, datas, strict=True):
+                mj.mj_getState(model, data, row, spec)
+            return states
+
+        return {"arms": physics(self.arm.model, self._data), "servo_models": physics(self.servo_arm.model, self._servo),
+                "queue": np.stack(list(self._queue)), "previous": self._previous.copy(), "integral": self._integral.copy(),
+                "reading": None if self._reading is None else self._reading.copy(), "rng": self._rng.bit_generator.state,
+                "period": self.period, "origin": self.origin, "torque_saturated_steps": self.torque_saturated_steps,
+                "lost_commands": self.lost_commands, "faults": [fault.state() for fault in self.faults]}
+
+    def load_state(self, state: dict) -> None:
+        """Continue from :meth:`state`: as if the run had never stopped."""
+        mj = self._mj
+        spec = mj.mjtState.mjSTATE_INTEGRATION
+        self._data = [mj.MjData(self.arm.model) for _ in state["arms"]]
+        self._servo = [mj.MjData(self.servo_arm.model) for _ in state["servo_models"]]
+        for model, datas, rows in ((self.arm.model, self._data, state["arms"]), (self.servo_arm.model, self._servo, state["servo_models"])):
+            for data, row in zip(datas, rows, strict=True):
+                # no mj_forward: the next mj_step computes from this state alone, as the uninterrupted run did
+                mj.mj_setState(model, data, np.ascontiguousarray(row), spec)
+        self._queue = deque([q.copy() for q in state["queue"]], maxlen=self.lookahead + 1)
+        self._previous, self._integral = state["previous"].copy(), state["integral"].copy()
+        self._reading = None if state["reading"] is None else state["reading"].copy()
+        self._rng.bit_generator.state = state["rng"]
+        self.period, self.origin = int(state["period"]), None if state["origin"] is None else int(state["origin"])
+        self.torque_saturated_steps, self.lost_commands = int(state["torque_saturated_steps"]), int(state["lost_commands"])
+        for fault, saved in zip(self.faults, state["faults"], strict=True):
+            fault.load_state(saved)
 

@@ -15,6 +15,7 @@ import torch
 
 from ..objective import evaluate
 from ..plant.command import Command, CommandLimits, CommandPath
+from .faults import FaultReaction
 from .records import Observer, Recorder
 from .safety import CLAMPED, COMMAND_INCISION, DIVERGED, HELD, INCISION, DivergenceGuard
 
@@ -31,10 +32,12 @@ class ClosedLoop:
             the plant (open loop), clamped all the same.
         hold_steps: with a compensation, control periods the arm holds its start pose before the run (its
             static error is measured and compensated meanwhile).
+        monitor: the :class:`~baornn_torch.plant.monitor.FaultMonitor` judging each reading, or None.
     """
 
-    def __init__(self, plant, limits: CommandLimits, rebase: bool = False, compensation=None, hold_steps: int = 0) -> None:
+    def __init__(self, plant, limits: CommandLimits, rebase: bool = False, compensation=None, hold_steps: int = 0, monitor=None) -> None:
         self.plant = plant
+        self.faults = None if monitor is None else FaultReaction(plant, monitor)
         self.rebase = bool(rebase)
         self.commands = CommandPath(limits, compensation, plant.lookahead)
         self.hold_steps = int(hold_steps)
@@ -67,7 +70,14 @@ class ClosedLoop:
             x_ref, x_aim = self.references(recorder, k, record, plant.lookahead)
             port = network.port_at(recorder, k, record) if recorder.moving_port else cell.rcm_point  # P_rcm at x_r(k)
             network.move_port(recorder, k, record, plant.lookahead)  # the controller aims at the port it will meet
-            measured = plant.measure()
+            if record and k == 0:
+                plant.origin = plant.period  # fault times count from the start of the path
+            obs = None
+            if self.faults is None:
+                measured = plant.measure()
+            else:  # stale and outlying readings replaced by the servo model's prediction; locked joints taken out
+                measured, obs = self.faults.measure(k, record, observers)
+                state = self.faults.adjust(obs, network, state, measured, x_aim, k, observers)
             if self.rebase:
                 state = cell.rebase(state, measured, x_aim)
             state, acceptance = network.step(state, x_aim)
@@ -81,11 +91,25 @@ class ClosedLoop:
                 flange_m, tip_m = kin.tool_points(measured)
                 measured_incision = evaluate(flange_m, tip_m, x_ref, port, 0.0).d_perp_sq.sqrt() > safety.incision_radius
                 flags = flags | measured_incision.int() * INCISION
-            command = self.commands(pose, measured, self._saturated, count=record)
+            frozen = self._saturated
+            if obs is not None and bool((obs.held | obs.catching_up).any()):
+                # a reading held out, or the error of a command the servo never got, is no servo lag: the
+                # compensation must not learn it; and the servo has the command it kept, not the one sent
+                faulty = torch.as_tensor(obs.held | obs.catching_up, device=pose.device).unsqueeze(-1).expand_as(pose)
+                frozen = faulty if frozen is None else frozen | faulty
+                if bool(obs.lost.any()):
+                    self.commands.received(torch.as_tensor(obs.lost, device=pose.device), torch.as_tensor(obs.kept).to(pose))
+            command = self.commands(pose, measured, frozen, count=record)
             if record and safety is not None:
                 command, flags = self.judge_command(command, pose, flags, x_aim, network, k)
+            if obs is not None:
+                sent, flags = self.faults.react(command.sent, obs, flags, safety, k, observers)
+                command = self.commands.replace(command, sent)
             plant.command(command.sent)
             out = plant.advance()
+            if self.faults is not None:
+                self.faults.sent(command.sent)
+                self.faults.advanced()
             self._saturated = out.get("saturated")
             if not record:
                 recorder.state = state
@@ -95,6 +119,8 @@ class ClosedLoop:
             geom = evaluate(flange, tip, x_ref, port, weight)
             for name, value in (("commanded", command.sent), ("measured", measured), ("torque", out["torque"]), ("servo_lag", out["servo_lag"])):
                 recorder.buffers[name][k] = value
+            if obs is not None:
+                recorder.buffers["residual"][k] = torch.as_tensor(obs.residual, dtype=measured.dtype, device=measured.device)
             readings = {
                 "torque_fraction": out["torque_fraction"],
                 "servo_lag_rad": out["servo_lag"].amax(-1),
@@ -143,11 +169,36 @@ class ClosedLoop:
         self.plant.reset(theta)
         self.commands.reset(theta)
         self._saturated, self._guard, self._events = None, None, {}
+        if self.faults is not None:
+            self.faults.reset(theta)
         if self.compensation is None:
             return
         for _ in range(self.hold_steps):
-            self.plant.command(self.commands(theta, self.plant.measure(), self._saturated, count=False).sent)
+            measured = self.plant.measure() if self.faults is None else self.faults.measure(0, False, holding=True)[0]
+            sent = self.commands(theta, measured, self._saturated, count=False).sent
+            self.plant.command(sent)
             self._saturated = self.plant.advance().get("saturated")
+            if self.faults is not None:
+                self.faults.sent(sent)
+                self.faults.advanced()
+
+    def checkpoint_state(self) -> dict:
+        """What the loop must keep across a checkpoint: the plant's state, the command path's, the fault
+        monitor's, and its own memories (the last period's saturation, the divergence count, the warnings)."""
+        return {"plant": self.plant.state(), "commands": self.commands.state(), "saturated": self._saturated,
+                "guard": None if self._guard is None else self._guard.state(), "events": dict(self._events),
+                "faults": None if self.faults is None else self.faults.state()}
+
+    def load_checkpoint_state(self, state: dict, network) -> None:
+        self.plant.load_state(state["plant"])
+        self.commands.load_state(state["commands"])
+        self._saturated, self._events = state["saturated"], dict(state["events"])
+        self._guard = None
+        if state["guard"] is not None:
+            self._guard = DivergenceGuard(network.safety)
+            self._guard.load_state(state["guard"])
+        if self.faults is not None:
+            self.faults.load_state(state["faults"], network)
 
     def references(self, recorder: Recorder, k: int, record: bool, lookahead: int):
         """x_r(k) and the point ``lookahead`` steps further along (the lead-in runs into the path)."""

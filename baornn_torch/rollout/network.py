@@ -53,6 +53,8 @@ class UnrolledNetwork(nn.Module):
             (and within θ̇_max per period of the last), whatever the controller and the compensation ask.
         keep_out: the zones whose clearance is recorded (default: the controller's own; give them for a
             controller that does not honour zones, to measure what it does).
+        monitor: with a plant, the :class:`~baornn_torch.plant.monitor.FaultMonitor` judging each reading
+            (see :mod:`.faults`), or None.
     """
 
     def __init__(
@@ -70,6 +72,7 @@ class UnrolledNetwork(nn.Module):
         hold_steps: int = 0,
         command_margin: float = 0.01,
         keep_out: nn.Module | None = None,
+        monitor=None,
     ) -> None:
         super().__init__()
         require(
@@ -90,13 +93,14 @@ class UnrolledNetwork(nn.Module):
         self.rcm_schedule = rcm_schedule
         self.safety = safety
         self.unsolved: torch.Tensor | None = None
+        self.locked: tuple[torch.Tensor, torch.Tensor] | None = None  # (mask, angle) of joints taken out
         # the kinematic plant (exact: the arm is where it was commanded) is the rollout's own ideal loop
         self.plant = None if plant is None or plant.exact else plant
         self.closed_loop = None
         if self.plant is not None:
             # the servo is commanded once per plant period: the velocity clamp's reach is θ̇_max times that
             limits = CommandLimits.of(cell.kinematics, getattr(self.plant, "dt", dt), command_margin)
-            self.closed_loop = ClosedLoop(self.plant, limits, rebase, compensation, hold_steps)
+            self.closed_loop = ClosedLoop(self.plant, limits, rebase, compensation, hold_steps, monitor)
         require(
             rcm_schedule is None or cell.adapts_rcm_weight,
             ConfigError,
@@ -134,7 +138,17 @@ class UnrolledNetwork(nn.Module):
             return None
         kin = self.cell.kinematics
         reach = kin.velocity_limit * self.dt
-        return torch.maximum(theta - reach, kin.lower), torch.minimum(theta + reach, kin.upper)
+        lower, upper = torch.maximum(theta - reach, kin.lower), torch.minimum(theta + reach, kin.upper)
+        if self.locked is not None:  # a locked joint's box is closed at its angle
+            mask, angle = self.locked
+            lower, upper = torch.where(mask, angle, lower), torch.where(mask, angle, upper)
+        return lower, upper
+
+    def lock_joints(self, mask: torch.Tensor, angle: torch.Tensor) -> None:
+        """Take the joints ``mask`` (B, m) out of the controller: their bounds are closed at ``angle`` (B, m)
+        from the next control step on (a locked joint; see :mod:`.faults`)."""
+        like = self.cell.kinematics.lower
+        self.locked = (mask.to(like.device), angle.to(like))
 
     def step(self, state, x_ref: torch.Tensor):
         """One control step of the controller: its per-step layer (BAORNN+'s curvature probe and
@@ -263,6 +277,7 @@ class UnrolledNetwork(nn.Module):
         Fills ``recorder`` (settle report, settled pose, motion so far, allocated buffers).
         """
         recorder = recorder if recorder is not None else Recorder()
+        self.locked = None  # every run starts with all its joints
         require(
             isinstance(reference, torch.Tensor) and reference.dim() in (2, 3) and reference.shape[-1] == 3,
             ShapeError,

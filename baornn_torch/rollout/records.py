@@ -78,8 +78,9 @@ STACKED_FIELDS = (
 )
 #: The (T, B, m) records of a physics plant: the command sent (after servo compensation), the joints
 #: as measured (encoder noise included), the peak |τ| of the period [N m] and the servo's peak
-#: |q_d − q| over the period [rad]. θ, tip and flange are then the simulated arm's true pose.
-PLANT_FIELDS = ("commanded", "measured", "torque", "servo_lag")
+#: |q_d − q| over the period [rad], and the fault monitor's residual r = y − q̂ − b [rad] (NaN without a
+#: monitor). θ, tip and flange are then the simulated arm's true pose.
+PLANT_FIELDS = ("commanded", "measured", "torque", "servo_lag", "residual")
 
 
 class Observer:
@@ -93,6 +94,10 @@ class Observer:
 
     def on_end(self, rollout: Rollout) -> None:
         pass
+
+    def on_fault(self, event: dict) -> None:
+        """A fault event of a physics plant's loop, with its recorded ``step``: ``injected`` (a fault
+        of ``plant.faults`` begins), ``detected`` (the monitor's episode begins) or ``joint_locked``."""
 
 
 

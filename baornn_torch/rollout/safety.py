@@ -18,8 +18,9 @@ COMMAND_INCISION = 16  # the pose the command sent brings the arm to would put t
 CLAMPED = 32  # the command was clamped to the joint limits (less plant.command_margin) or the velocity limits
 DIVERGED = 64  # the measured joints have been apart from the command for safety.divergence_periods periods
 UNSOLVED = 128  # the controller found no step that meets its hard constraints (the QP peer's infeasible QP) and held its pose
+FAULT = 256  # the fault monitor flagged the reading: it is off the servo model's prediction (see plant.monitor)
 #: the bits a violation is made of: what ``hold`` holds against and ``stop`` stops on
-VIOLATIONS = INCISION | COMMAND_INCISION | DIVERGED
+VIOLATIONS = INCISION | COMMAND_INCISION | DIVERGED | FAULT
 
 
 @dataclass
@@ -63,6 +64,7 @@ class SafetyMonitor:
             COMMAND_INCISION: f"the command sent would take the tool's line outside the {self.incision_radius * 1e3:g} mm incision",
             DIVERGED: (f"the arm does not follow its command (a joint more than {self.divergence_rad:g} rad from it for "
                        f"{self.divergence_periods} control periods)"),
+            FAULT: "a fault detected (a reading off the servo model's prediction)",
         }
         return "; ".join(f"{text} for {_trial_list((flags & bit) > 0)}" for bit, text in texts.items() if bits & bit and bool((flags & bit).any()))
 
@@ -81,3 +83,9 @@ class DivergenceGuard:
         count = torch.zeros(apart.shape, dtype=torch.long, device=apart.device) if self._count is None else self._count
         self._count = torch.where(apart, count + 1, 0)
         return self._count >= self.periods
+
+    def state(self) -> dict:
+        return {"count": self._count}
+
+    def load_state(self, state: dict) -> None:
+        self._count = state["count"]

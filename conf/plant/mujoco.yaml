@@ -20,3 +20,8 @@ plant:
   compensation_max_offset: 0.1
   command_margin: 0.01
   contacts: false
+  faults: []  # events to inject: push, encoder_stale, encoder_spike, command_loss, joint_lock, torque_drop (see plant.faults)
+  monitor:  # each reading against the servo model's prediction (see plant.monitor)
+    enabled: true
+    sigmas: 6.0
+    floor: 1.0e-6
