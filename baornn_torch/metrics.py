@@ -168,7 +168,7 @@ def fault_metrics(rollout: Rollout, closed_loop, dt: float | None) -> dict:
     ``faults``: per injected fault (over its trials, the worst): its spec; ``observable``, whether it moved
     the arm or its reading beyond the monitor's threshold (from the simulator's truth, which detection
     never sees) and ``observable_at_s``, from when; ``detected``, whether a detection began between its start and one second after its end,
-    ``detected_at_s``, ``latency_ms`` and ``classified_as`` (the monitor's kind: outlier, stale, deviation,
+    ``detected_at_s``, ``latency_ms`` (from the fault's start; ``latency_from_observable_ms``, from when it showed) and ``classified_as`` (the monitor's kind: outlier, stale, deviation,
     locked_joint); ``d_perp_max_mm`` over the fault and the second after it; ``tracking_max_mm`` over the
     fault; ``recovery_s``, from the fault's end until the tracking error stays within 0.03 mm for the rest
     of that second (None where it does not), and ``recovered`` (within 1 s). A fault to the end of the
@@ -210,6 +210,8 @@ def fault_metrics(rollout: Rollout, closed_loop, dt: float | None) -> dict:
             explained.update(id(e) for e in match)
             record.update(detected_at_s=round(first_detection.start * dt, 9), latency_ms=round((first_detection.start * dt - fault.at) * 1e3, 6),
                           classified_as=first_detection.kind)
+            if record.get("observable_at_s") is not None:  # a lock shows only once the joint was meant to move
+                record["latency_from_observable_ms"] = round((record["detected_at_s"] - record["observable_at_s"]) * 1e3, 6)
         window = slice(first, min(last + after, steps))
         record["d_perp_max_mm"] = _finite(float(d_perp[window].max()))
         record["tracking_max_mm"] = _finite(float(tracking[first:min(last, steps)].max()))

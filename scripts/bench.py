@@ -33,6 +33,11 @@ the test suite). The JSON's parts, a stable format read by people's own tooling:
   servo_lag_max_rad, command_gap_max_mm, real_time_factor, wall_s}: each a run of the Hydra app itself
   (``run(cfg)``) with the row's overrides, one trial, on the MuJoCo plant (``plant=mujoco``: errors are
   the simulated arm's) or, for comparison, the kinematic one.
+* ``fault``: rows {controller, fault, spec, steps, overrides, time, observable, observable_at_s, detected,
+  latency_ms, classified_as, d_perp_max_mm, tracking_max_mm, recovery_s, recovered,
+  tracking_rms_before_mm, tracking_rms_during_mm, incision_violation_steps, false_alarms, tracking_rms_mm,
+  rest_feasible, wall_s}: each a run of the app on the MuJoCo plant, default circle, with one fault of
+  ``plant.faults`` at t = 3 s (the figures are that fault's entry in metrics.json's ``faults``).
 * ``plan``: rows by ``kind``: ``reach_map`` and ``port_map`` {device, ports, targets, starts, wall_s,
   target_s, reachable | best_fraction, worst_fraction}; ``agreement`` {peer, peer_starts, starts, pairs,
   agree, agreement, disagreements (each pair with both methods' best tip error and d⊥)}; ``no_check``
@@ -708,6 +713,52 @@ def scenario_table(quick: bool = False, tiny: bool = False) -> list[dict]:
     return rows
 
 
+#: fault rows (issue 23): each fault mid-path (t = 3 s) on the default circle, closed loop, dt = 0.01 s
+FAULT_CASES = {
+    "push 30 N on link 4 for 0.2 s, +y": "{kind:push,at:3.0,duration:0.2,link:iiwa_link_4,force:[0,30,0]}",
+    "push 30 N on link 4 for 0.2 s, +x": "{kind:push,at:3.0,duration:0.2,link:iiwa_link_4,force:[30,0,0]}",
+    "encoder stale for 50 ms": "{kind:encoder_stale,at:3.0,duration:0.05}",
+    "encoder spike 0.01 rad on joint 2": "{kind:encoder_spike,at:3.0,joint:2,value:0.01}",
+    "five lost commands": "{kind:command_loss,at:3.0,duration:0.05}",
+    "torque drop to 50 % on joint 2 for 1 s": "{kind:torque_drop,at:3.0,duration:1.0,joint:2,fraction:0.5}",
+    "torque drop to 10 % on joint 4 for 0.1 s": "{kind:torque_drop,at:3.0,duration:0.1,joint:4,fraction:0.1}",
+    "joint 3 locked": "{kind:joint_lock,at:3.0,joint:3}",
+    "joint 7 locked": "{kind:joint_lock,at:3.0,joint:7}",
+}
+FAULT_CONTROLLERS = ("baornn_plus", "rcm_jacobian", "qp_vfi")
+FAULT_KEYS = ("observable", "observable_at_s", "detected", "latency_ms", "classified_as", "d_perp_max_mm", "tracking_max_mm", "recovery_s",
+              "recovered", "tracking_rms_before_mm", "tracking_rms_during_mm")
+
+
+def fault_table(quick: bool = False, tiny: bool = False) -> list[dict]:
+    """Each fault × controller: a `baornn` run through run(cfg) on the MuJoCo plant with that one fault."""
+    if tiny:
+        specs = [("rcm_jacobian", "encoder spike", "{kind:encoder_spike,at:0.1,joint:2,value:0.01}", ["steps=20"])]
+    elif quick:
+        specs = [("rcm_jacobian", case, FAULT_CASES[case], []) for case in ("push 30 N on link 4 for 0.2 s, +y", "five lost commands")]
+    else:
+        specs = [(name, case, fault, []) for name in FAULT_CONTROLLERS for case, fault in FAULT_CASES.items()]
+    rows = []
+    for name, case, fault, extra in (spec for spec in specs if _wanted(spec[0])):
+        overrides = [*PLANT_CONTROLLERS[name], "plant=mujoco", f"plant.faults=[{fault}]", "kinematics.backend=fused", "logging.tensorboard=false",
+                     "logging.figures=false", "logging.progress=false", *extra]
+        cfg, metrics = _run_app(overrides)
+        if isinstance(metrics, str):
+            rows.append({"controller": name, "fault": case, "error": metrics})
+            print(f"fault {name} {case}: FAILED: {metrics}", flush=True)
+            continue
+        (record,) = metrics["faults"]
+        locks = metrics.get("joints_locked") or []
+        row = {"controller": name, "fault": case, "spec": fault, "steps": int(cfg.steps), "overrides": overrides,
+               "time": dt.datetime.now().isoformat(timespec="seconds"), **{k: record.get(k) for k in FAULT_KEYS},
+               "incision_violation_steps": metrics["incision_violation_steps"], "false_alarms": metrics["fault_false_alarms"],
+               "tracking_rms_mm": metrics["tracking_rms_mm"], "rest_feasible": [lock.get("rest_feasible") for lock in locks], "wall_s": metrics["wall_s"]}
+        rows.append(row)
+        print(f"fault {name:14s} {case:42s}: detected {row['detected']} ({_number(row['latency_ms'], '.0f')} ms, {row['classified_as']}) | "
+              f"d_perp max {row['d_perp_max_mm']:.3f} mm | recovered {row['recovered']} ({row['recovery_s']}) | {row['wall_s']:.1f} s", flush=True)
+    return rows
+
+
 #: plan rows: the reach map's targets (75 around the default port) and the port map's (64)
 REACH_GRID = dict(center=(0.55, 0.0, 0.25), size=(0.12, 0.12, 0.08), n=(5, 5, 3))
 PORT_TARGETS = dict(center=(0.55, 0.0, 0.25), size=(0.09, 0.09, 0.06), n=(4, 4, 4))
@@ -875,6 +926,26 @@ def markdown(result: dict) -> str:
                        f"{r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {_number(r['clearance_violation_steps'], 'd')} | {zones} | "
                        f"{_number(r['fixture_steps'], 'd')} | {_number(r['tracking_max_outside_fixture_mm'], '.4f')} | "
                        f"{_number(r['peak_torque_fraction'], '.2f')} | {_number(r['joint_second_difference_rms'], '.2e')} |")
+    if result.get("fault"):
+        out += ["", "## Faults in the loop (issue 23; default circle, MuJoCo plant, closed loop, dt = 0.01 s, the fault at t = 3 s; mm)", "",
+                "| controller | fault | observable | detected | latency ms | classified as | d⊥ max (fault + 1 s) | tracking max (fault) | "
+                "recovered ≤ 0.03 mm after | tracking RMS before / during | incision viol. | false alarms |",
+                "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in result["fault"]:
+            if "error" in r:
+                out.append(f"| {r['controller']} | {r['fault']} | failed: {r['error']} |")
+                continue
+            recovered = ("to the end" if r["recovered"] is None else f"{r['recovery_s']:.2f} s" if r["recovered"] else "no (> 1 s)")
+            degrade = "–" if r["tracking_rms_during_mm"] is None else f"{r['tracking_rms_before_mm']:.4f} / {r['tracking_rms_during_mm']:.4f}"
+            observable, latency = "yes" if r["observable"] else "no", _number(r["latency_ms"], ".0f")
+            shown = r.get("observable_at_s")
+            if r["observable"] and shown is not None and shown > 3.01 + 1e-9:  # it showed later than the next reading
+                observable += f" (from {shown:.2f} s)"
+                if r["latency_ms"] is not None:
+                    latency += f" ({int(round(r['latency_ms'] - (shown - 3.0) * 1e3))} after it showed)"
+            out.append(f"| {r['controller']} | {r['fault']} | {observable} | {'yes' if r['detected'] else 'no'} | {latency} | "
+                       f"{r['classified_as'] or '–'} | {r['d_perp_max_mm']:.3f} | {r['tracking_max_mm']:.4f} | {recovered} | {degrade} | "
+                       f"{r['incision_violation_steps']} | {r['false_alarms']} |")
     if result.get("plan"):
         out += ["", "## Planning (reachability through the incision; 16 starts per pair unless stated)", ""]
         for r in result["plan"]:
@@ -919,7 +990,7 @@ def main(argv=None) -> int:
     parser.add_argument("--tiny", action="store_true", help="minimal sizes, for the test suite")
     parser.add_argument("--out", type=Path, default=None, help="write every figure as JSON here")
     parser.add_argument("--device", default="cpu", help="where the plan rows' batches run (cpu or cuda)")
-    parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick", "seeds", "plant", "plan", "scenario"])
+    parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick", "seeds", "plant", "plan", "scenario", "fault"])
     parser.add_argument("--controllers", nargs="*", default=None,
                         help="only these controllers' accuracy, plant and scenario rows (e.g. qp_vfi); default: all")
     args = parser.parse_args(argv)
@@ -947,6 +1018,8 @@ def main(argv=None) -> int:
         result["plant"] = plant_table(quick=args.quick, tiny=args.tiny)
     if "scenario" not in args.skip:
         result["scenario"] = scenario_table(quick=args.quick, tiny=args.tiny)
+    if "fault" not in args.skip:
+        result["fault"] = fault_table(quick=args.quick, tiny=args.tiny)
     if "plan" not in args.skip:
         result["plan"] = plan_table(quick=args.quick, tiny=args.tiny, device=args.device)
     if not (args.quick or args.tiny) and "seeds" not in args.skip:

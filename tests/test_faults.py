@@ -19,8 +19,8 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from baornn_torch.errors import ConfigError, RunInterrupted
-from baornn_torch.plant.faults import parse_faults
 from baornn_torch.kinematics import PROJECT_ROOT
+from baornn_torch.plant.faults import parse_faults
 
 pytest.importorskip("mujoco")
 CLI = [sys.executable, str(PROJECT_ROOT / "scripts" / "run.py")]  # the baornn console script

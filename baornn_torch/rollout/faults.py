@@ -13,8 +13,8 @@ its command is the locked angle, so the remaining redundancy carries the task. A
   readings are fresh again the controller is re-based on the measured arm and goes on from there. Against
   a deviation (a push, a lost command) the command is not held: the servo already holds the arm on the
   commanded path, and holding the command while the path moves on only defers a catch-up at the joints'
-  speed limit (measured, one-off: holding through the 30 N push on link 4 took d⊥ to 20 mm, against 0.7 mm
-  going on);
+  speed limit (measured, one-off, rcm_jacobian: holding through the 30 N push on link 4 took d⊥ to 20 mm,
+  against 0.69 mm going on);
 * ``stop``: the run stops once a fault is confirmed (partial results kept), as on any violation.
 
 The ``FAULT`` bit marks the confirmed readings; a reading held out as a possible outlier is not one yet
@@ -104,9 +104,9 @@ class FaultReaction:
                 episode = self.monitor.open[trial]
                 for observer in observers:
                     observer.on_fault({"event": "detected", "step": k, "trial": trial, "joints": sorted(episode.joints)})
-            if safety is not None and safety.on_violation == "warn":
-                warnings.warn(f"step {k}: a fault detected for trials {torch.nonzero(started).flatten().tolist()}: a reading "
-                              f"{self.monitor.threshold:.3g} rad or more from the servo model's prediction", stacklevel=3)
+                if safety is not None and safety.on_violation != "stop":  # stop raises once the fault is confirmed
+                    warnings.warn(f"step {k}: a fault detected for trial {trial}: joint(s) {sorted(episode.joints) or 'all'} read off the "
+                                  f"servo model's prediction by more than τ ({self.monitor.threshold:.3g} rad and the model's drift)", stacklevel=3)
         confirmed = torch.as_tensor(obs.confirmed, device=sent.device)
         if flags is not None:
             flags = flags | confirmed.int() * FAULT
