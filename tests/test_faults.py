@@ -212,6 +212,21 @@ def test_a_locked_joint_is_taken_out_and_the_circle_goes_on(tmp_path):
     assert record["d_perp_max_mm"] < 5.0 and record["tracking_rms_during_mm"] < 0.01
 
 
+@pytest.mark.slow
+def test_baornn_plus_goes_on_on_six_joints(tmp_path):
+    metrics = _run(tmp_path, "controller=baornn_plus", "controller.pairs=16", "controller.iterations_per_step=5", "kinematics.backend=fused",
+                   "plant.faults=[{kind:joint_lock,at:3.0,joint:3}]")
+    (record,) = metrics["faults"]
+    assert record["classified_as"] == "locked_joint" and record["latency_ms"] <= 20.0
+    assert metrics["joints_locked"][0]["rest_feasible"] is True
+    assert metrics["safety"]["incision_flags"] == 0 and record["d_perp_max_mm"] < 0.5
+    # the curvature probe and the antennae see the six joints left (one-off: 0.0010 mm RMS before, 0.0014 during;
+    # 0.078 mm when the antennae still spent a seventh of their length on the locked joint)
+    assert record["tracking_rms_during_mm"] < 0.005
+    theta = np.load(tmp_path / "rollout.npz")["theta"][:, 0, 2]
+    assert np.ptp(theta[metrics["joints_locked"][0]["step"]:]) < 1e-9  # the arm's joint 3 never moved again
+
+
 def test_hold_holds_the_command_while_blind_and_stop_stops_on_a_confirmed_fault(tmp_path):
     metrics = _run(tmp_path / "hold", "steps=300", "safety.on_violation=hold", "plant.faults=[{kind:encoder_stale,at:1.5,duration:0.05}]")
     flags = np.load(tmp_path / "hold" / "rollout.npz")["safety_flags"][:, 0]

@@ -143,6 +143,30 @@ def test_self_motion_is_the_task_jacobians_null_space(iiwa):
     assert not accepted.any() and torch.equal(predicted.theta, state.theta)
 
 
+def test_a_locked_joint_leaves_the_self_motion_and_the_antennae(iiwa):
+    """With joint 3's box closed, the self-motion is that of the six joints left (the task Jacobian's
+    null space without column 3) and no antenna moves joint 3."""
+    theta = f64(*READY) + f64(0.2, 0.1, -0.3, 0.2, 0.1, -0.1, 0.3)
+    rcm = rcm_on_the_tool(iiwa, theta)
+    cell = compose(iiwa, rcm, rcm_weight=2.5, pairs=64, shaped_antennae=True, predictive=True, self_motion_filter=True, seed=3)
+    state = cell.initial_state(theta[None], iiwa(theta[None]).tip)
+    closed = torch.zeros(1, 7, dtype=torch.bool)
+    closed[0, 2] = True
+    _, vectors, flat = cell.per_step.probe.eigen(cell, state, closed)
+    jacobian = task_jacobian(iiwa, theta, rcm)
+    jacobian[:, 2] = 0.0
+    null = torch.linalg.svd(jacobian)[2][5:]  # 7 - 5 = 2 directions, one of them e_3 itself
+    free_null = null - null[:, 2:3] * f64(0, 0, 1, 0, 0, 0, 0)  # their part on the six joints left
+    free_null = torch.linalg.svd(free_null)[2][:1]  # rank 1: the six joints' one self-motion (the tool's roll)
+    flat_vectors = vectors[0][:, flat[0]].T
+    assert flat_vectors.shape[0] == 1 and flat_vectors[0, 2].abs() < 1e-9  # joint 3 takes no part in the self-motion
+    torch.testing.assert_close(flat_vectors[0].abs(), free_null[0].abs(), atol=1e-6, rtol=0)
+    bounds = (theta[None] - 0.01 * ~closed, theta[None] + 0.01 * ~closed)  # joint 3's box closed at its angle
+    shaped, _ = cell.begin_control_step(state, X_REF, bounds=bounds)
+    draws = shape_directions(cell.directions(64, 1, torch.float64), shaped.antennae)[:, 0]
+    assert draws[:, 2].abs().max() == 0.0 and torch.allclose(torch.linalg.vector_norm(draws, dim=-1), torch.ones(64, dtype=torch.float64))
+
+
 def test_antenna_shape_rounds_the_valley_and_leaves_flat_directions_alone():
     gen = torch.Generator().manual_seed(0)
     vectors = torch.linalg.qr(torch.randn(1, 5, 5, generator=gen, dtype=torch.float64))[0]

@@ -65,15 +65,24 @@ class CurvatureProbe(nn.Module):
         curvature[:, j, i] = off
         return curvature
 
-    def eigen(self, cell, state: CellState):
+    def eigen(self, cell, state: CellState, closed: torch.Tensor | None = None):
         """Eigenvalues (B, m), eigenvectors (B, m, m) of the probed H, and which are flat (B, m).
+
+        ``closed`` (B, m) bool: joints whose box is closed (a locked joint). Their rows and columns of H
+        are replaced by the largest diagonal entry on the diagonal: a locked joint is no flat direction
+        (the self-motion is that of the joints left) and its antenna weight is the smallest.
 
         Flat: an eigenvalue below ``max(1e-6, 100 √ε)`` of the largest in size, far below any task
         direction's short of a singularity (for the iiwa along the benchmark's paths the weakest task
         curvature is about 1e-4 of the largest, the self-motion's about 1e-12). In float32 the
         threshold is 3.5e-2, so weak task directions may count as flat too.
         """
-        values, vectors = torch.linalg.eigh(self(cell, state))
+        curvature = self(cell, state)
+        if closed is not None:
+            free = (~closed).to(curvature)
+            stiff = curvature.diagonal(dim1=-2, dim2=-1).abs().amax(-1, keepdim=True) * closed.to(curvature)
+            curvature = curvature * free.unsqueeze(-1) * free.unsqueeze(-2) + torch.diag_embed(stiff)
+        values, vectors = torch.linalg.eigh(curvature)
         largest = values.abs().amax(-1, keepdim=True)
         threshold = max(1e-6, 100 * torch.finfo(values.dtype).eps ** 0.5)
         return values, vectors, (values.abs() <= threshold * largest) & (largest > 0)
@@ -82,15 +91,16 @@ class CurvatureProbe(nn.Module):
 class Curvature:
     """One control step's curvature of g at θ_k: probed on first use, then shared by the parts."""
 
-    def __init__(self, probe: CurvatureProbe, cell, state: CellState) -> None:
+    def __init__(self, probe: CurvatureProbe, cell, state: CellState, bounds=None) -> None:
         self._probe, self._cell, self._state = probe, cell, state
+        self._closed = None if bounds is None else bounds[1] <= bounds[0]  # locked joints (see CurvatureProbe.eigen)
         self._eigen = None
 
     @property
     def eigen(self):
         """(values, vectors, flat) of :meth:`CurvatureProbe.eigen`."""
         if self._eigen is None:
-            self._eigen = self._probe.eigen(self._cell, self._state)
+            self._eigen = self._probe.eigen(self._cell, self._state, self._closed)
         return self._eigen
 
 
@@ -135,7 +145,7 @@ class PerStepLayer(nn.Module):
         return any(part.remembers_motion for part in self.parts)
 
     def forward(self, cell, step: ControlStep) -> ControlStep:
-        curvature = Curvature(self.probe, cell, step.state)
+        curvature = Curvature(self.probe, cell, step.state, step.bounds)
         for part in self.parts:
             step = part(cell, step, curvature)
         return step
@@ -152,7 +162,10 @@ class ShapedAntennae(PerStepPart):
     """
 
     def forward(self, cell, step: ControlStep, curvature: Curvature) -> ControlStep:
-        return step._replace(state=step.state._replace(antennae=antenna_shape(*curvature.eigen)))
+        shape = antenna_shape(*curvature.eigen)
+        if step.bounds is not None:  # a joint whose box is closed (a locked joint) gets no antenna component
+            shape = shape * (step.bounds[1] > step.bounds[0]).to(shape).unsqueeze(-1)
+        return step._replace(state=step.state._replace(antennae=shape))
 
 
 class SelfMotionFilter(PerStepPart):

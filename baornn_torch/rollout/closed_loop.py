@@ -91,14 +91,7 @@ class ClosedLoop:
                 flange_m, tip_m = kin.tool_points(measured)
                 measured_incision = evaluate(flange_m, tip_m, x_ref, port, 0.0).d_perp_sq.sqrt() > safety.incision_radius
                 flags = flags | measured_incision.int() * INCISION
-            frozen = self._saturated
-            if obs is not None and bool((obs.held | obs.catching_up).any()):
-                # a reading held out, or the error of a command the servo never got, is no servo lag: the
-                # compensation must not learn it; and the servo has the command it kept, not the one sent
-                faulty = torch.as_tensor(obs.held | obs.catching_up, device=pose.device).unsqueeze(-1).expand_as(pose)
-                frozen = faulty if frozen is None else frozen | faulty
-                if bool(obs.lost.any()):
-                    self.commands.received(torch.as_tensor(obs.lost, device=pose.device), torch.as_tensor(obs.kept).to(pose))
+            frozen = self._saturated if obs is None else self.faults.frozen(obs, self._saturated, self.commands, pose)
             command = self.commands(pose, measured, frozen, count=record)
             if record and safety is not None:
                 command, flags = self.judge_command(command, pose, flags, x_aim, network, k)

@@ -1,7 +1,8 @@
 """What the closed loop does about a fault: the monitor's verdict on each reading, and the reaction.
 
 Always, whatever ``safety.on_violation``: a stale reading or a held-out outlier is replaced by the servo
-model's prediction before the controller sees it (:class:`~baornn_torch.plant.monitor.FaultMonitor`), and
+model's prediction before the controller sees it (:class:`~baornn_torch.plant.monitor.FaultMonitor`), the
+compensation does not learn from it nor from a lost command (:meth:`FaultReaction.frozen`), and
 a joint found locked is taken out of the controller's joints: its bounds are closed at the measured angle
 (:meth:`~baornn_torch.rollout.UnrolledNetwork.lock_joints`), the controller's state is re-based there and
 its command is the locked angle, so the remaining redundancy carries the task. A detection sets the
@@ -93,6 +94,18 @@ class FaultReaction:
         network.lock_joints(self.lock_mask, self.lock_angle)
         theta = torch.where(self.lock_mask, self.lock_angle.to(state.theta), state.theta)
         return network.cell.rebase(state, theta, x_aim)
+
+    def frozen(self, obs, saturated: torch.Tensor | None, commands, pose: torch.Tensor) -> torch.Tensor | None:
+        """The joints (B, m) whose compensation must not learn this step: those the servo saturated, and every
+        joint of a trial whose reading was held out or whose servo never got its command (neither error is
+        the servo's lag). Where a command was lost, the command path learns which one the servo kept."""
+        faulty = obs.held | obs.catching_up
+        if not faulty.any():
+            return saturated
+        if obs.lost.any():
+            commands.received(torch.as_tensor(obs.lost, device=pose.device), torch.as_tensor(obs.kept).to(pose))
+        faulty = torch.as_tensor(faulty, device=pose.device).unsqueeze(-1).expand_as(pose)
+        return faulty if saturated is None else saturated | faulty
 
     def react(self, sent: torch.Tensor, obs, flags, safety, k: int, observers=()):
         """The command after the reaction, and the flags with the FAULT bit."""
