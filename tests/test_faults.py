@@ -245,9 +245,10 @@ def test_hold_holds_the_command_while_blind_and_stop_stops_on_a_confirmed_fault(
 def test_faults_reach_tensorboard_with_their_steps(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    _run(tmp_path, "steps=200", "logging.tensorboard=true", f"plant.faults=[{PUSH}]")
+    # listed out of time order: each is written at its own step
+    _run(tmp_path, "steps=200", "logging.tensorboard=true", f"plant.faults=[{{kind:joint_lock,at:1.8,joint:3}},{PUSH}]")
     events = EventAccumulator(str(tmp_path / "tb")).Reload()
-    assert [e.step for e in events.Scalars("faults/injected")] == [150]
+    assert [e.step for e in events.Scalars("faults/injected")] == [150, 180]
     assert [e.step for e in events.Scalars("faults/detected")] == [151]
 
 

@@ -43,7 +43,7 @@ class FaultReaction:
         self.lock_mask: torch.Tensor | None = None  # (B, m) bool: joints taken out
         self.lock_angle: torch.Tensor | None = None  # (B, m)
         self.locks: list[dict] = []  # each joint taken out: trial, joint (from 1), step, angle
-        self.announced = 0  # injected faults reported to observers so far
+        self.announced: set[int] = set()  # the injected faults (by index) reported to observers so far
         self.holding: torch.Tensor | None = None  # (B,) bool: held this step (safety.on_violation=hold)
         self.resume: torch.Tensor | None = None  # (B,) bool: the hold ended: re-base the controller next step
 
@@ -51,7 +51,7 @@ class FaultReaction:
         self.monitor.reset(theta.detach().cpu().numpy())
         self.held = theta.clone()
         self.lock_mask, self.lock_angle = torch.zeros_like(theta, dtype=torch.bool), theta.clone()
-        self.locks, self.announced = [], 0
+        self.locks, self.announced = [], set()
         self.holding, self.resume = torch.zeros(theta.shape[0], dtype=torch.bool, device=theta.device), None
 
     def measure(self, k: int, record: bool, observers=(), holding: bool = False):
@@ -67,13 +67,12 @@ class FaultReaction:
 
     def _announce(self, k: int, observers) -> None:
         """Tell observers of the injected faults that begin at step ``k``."""
-        faults = self.plant.faults
         t = self.plant.clock()
-        while self.announced < len(faults) and faults[self.announced].at <= t + 1e-9:
-            fault = faults[self.announced]
-            for observer in observers:
-                observer.on_fault({"event": "injected", "step": k, **fault.record(), "description": fault.describe()})
-            self.announced += 1
+        for i, fault in enumerate(self.plant.faults):  # in any order the list gives them
+            if i not in self.announced and fault.at <= t + 1e-9:
+                for observer in observers:
+                    observer.on_fault({"event": "injected", "step": k, **fault.record(), "description": fault.describe()})
+                self.announced.add(i)
 
     def adjust(self, obs, network, state, measured: torch.Tensor, x_aim: torch.Tensor, k: int, observers=()):
         """The controller's state for this step: re-based on the measured arm where a hold ends (the
@@ -143,12 +142,12 @@ class FaultReaction:
 
     def state(self) -> dict:
         return {"monitor": self.monitor.state(), "held": self.held, "lock_mask": self.lock_mask, "lock_angle": self.lock_angle,
-                "locks": list(self.locks), "announced": self.announced, "holding": self.holding, "resume": self.resume}
+                "locks": list(self.locks), "announced": sorted(self.announced), "holding": self.holding, "resume": self.resume}
 
     def load_state(self, state: dict, network) -> None:
         self.monitor.load_state(state["monitor"])
         self.held, self.lock_mask, self.lock_angle = state["held"], state["lock_mask"], state["lock_angle"]
-        self.locks, self.announced = list(state["locks"]), int(state["announced"])
+        self.locks, self.announced = list(state["locks"]), set(state["announced"])
         self.holding, self.resume = state["holding"], state["resume"]
         if bool(self.lock_mask.any()):
             network.lock_joints(self.lock_mask, self.lock_angle)
