@@ -464,7 +464,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     write_npz(output_dir / "rollout.npz", to_numpy(rollout))
     write_json(output_dir / "metrics.json", metrics)
     if cfg.logging.figures and rollout.steps_done > 0:
-        _write_figures(rollout, kinematics, rcm_point, cfg, output_dir, tensorboard)
+        _write_figures(rollout, kinematics, rcm_point, cfg, output_dir, tensorboard, metrics)
     if network.plant is not None and rollout.steps_done > 0 and (cfg.logging.figures or cfg.logging.video):
         _write_renders(rollout, network.plant, rcm_point, cfg, output_dir, tensorboard)
     if cfg.logging.viewer and rollout.steps_done > 0:
@@ -480,11 +480,13 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     return metrics
 
 
-def _write_figures(rollout, kinematics, rcm_point, cfg, output_dir: Path, tensorboard) -> None:
-    from .figures import arm_snapshots, close_all, paper_panels, save_figures
+def _write_figures(rollout, kinematics, rcm_point, cfg, output_dir: Path, tensorboard, metrics: dict | None = None) -> None:
+    from .figures import arm_snapshots, close_all, fault_timeline, paper_panels, save_figures
 
     figures = paper_panels(rollout, rcm_point, cfg.scene.incision_radius, kinematics.lower, kinematics.upper)
     figures["f_arm_snapshots"] = arm_snapshots(rollout, kinematics, rcm_point, cfg.scene.incision_radius)
+    if metrics and (metrics.get("faults") or metrics.get("fault_detections")) and "fault_threshold_rad" in metrics:
+        figures["h_faults"] = fault_timeline(rollout, metrics["faults"], metrics["fault_threshold_rad"], cfg.scene.incision_radius, cfg.dt)
     save_figures(figures, output_dir / "figures")
     if tensorboard is not None:
         tensorboard.add_figures(figures)

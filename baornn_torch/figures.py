@@ -113,6 +113,34 @@ def arm_snapshots(rollout: Rollout, kinematics, rcm_point, incision_radius: floa
     return fig
 
 
+def fault_timeline(rollout: Rollout, faults: list[dict], threshold: float, incision_radius: float, dt: float, trial: int = 0):
+    """The faults of a physics run over time: each fault's span shaded (``faults``: metrics.json's records),
+    the monitor's largest |r| per reading against τ (log scale), and d⊥ and the tracking error."""
+    r = rollout.valid()
+    time = np.arange(r.steps_done) * dt
+    residual = r.plant["residual"][:, trial].abs().amax(-1).cpu().numpy() if r.plant is not None else np.full(r.steps_done, np.nan)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    top.semilogy(time, np.maximum(residual, 1e-16), lw=0.8, label="largest |r| of the reading")
+    top.axhline(threshold, color="tab:red", ls="--", lw=0.8, label=f"τ = {threshold:.2g} rad (without the model's drift)")
+    bottom.plot(time, r.d_perp[:, trial].cpu().numpy() * MM, lw=0.8, label="d⊥ [mm]")
+    bottom.plot(time, r.tracking_error[:, trial].cpu().numpy() * MM, lw=0.8, label="tracking error [mm]")
+    bottom.axhline(incision_radius * MM, color="tab:red", ls="--", lw=0.8, label="incision radius")
+    for n, fault in enumerate(faults):
+        start = fault["at_s"]
+        if fault["kind"] == "encoder_spike":  # one reading
+            end = start + dt
+        else:
+            end = time[-1] if fault["duration_s"] == 0 else start + max(fault["duration_s"], dt)
+        for ax in (top, bottom):
+            ax.axvspan(start, end, color=f"C{2 + n % 6}", alpha=0.2)
+        marker = "detected" if fault.get("detected") else "not detected"
+        top.text(start, 0.03, f" {fault['kind']} ({marker})", transform=top.get_xaxis_transform(), fontsize=7, rotation=90, va="bottom")
+    top.set_ylabel("residual [rad]"), bottom.set_ylabel("mm"), bottom.set_xlabel("t [s]")
+    top.legend(fontsize=7, loc="upper right"), bottom.legend(fontsize=7, loc="upper right")
+    fig.suptitle("faults in the loop: the monitor's residual, d⊥ and tracking")
+    return fig
+
+
 def save_figures(figures: dict, directory: Path) -> list[Path]:
     directory.mkdir(parents=True, exist_ok=True)
     paths = []

@@ -242,11 +242,12 @@ def test_hold_holds_the_command_while_blind_and_stop_stops_on_a_confirmed_fault(
     assert stopped["partial"] and stopped["steps_done"] == 153
 
 
-def test_faults_reach_tensorboard_with_their_steps(tmp_path):
+def test_faults_reach_tensorboard_and_the_figures_with_their_steps(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     # listed out of time order: each is written at its own step
-    _run(tmp_path, "steps=200", "logging.tensorboard=true", f"plant.faults=[{{kind:joint_lock,at:1.8,joint:3}},{PUSH}]")
+    _run(tmp_path, "steps=200", "logging.tensorboard=true", "logging.figures=true", f"plant.faults=[{{kind:joint_lock,at:1.8,joint:3}},{PUSH}]")
+    assert (tmp_path / "figures" / "h_faults.png").stat().st_size > 10_000  # the timeline of residual, d⊥ and tracking
     events = EventAccumulator(str(tmp_path / "tb")).Reload()
     assert [e.step for e in events.Scalars("faults/injected")] == [150, 180]
     assert [e.step for e in events.Scalars("faults/detected")] == [151]
