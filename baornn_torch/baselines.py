@@ -78,11 +78,10 @@ class JacobianController(Controller):
     def _solve(self, jac: torch.Tensor, error: torch.Tensor, bounds=None) -> torch.Tensor:
         """Damped least squares: Jᵀ (J Jᵀ + μ I)⁻¹ e for J (B, r, n), e (B, r) → (B, n). A joint whose box
         ``bounds`` is closed (a locked joint) takes no part: its column is dropped."""
-        if bounds is not None:
-            closed = bounds[0] >= bounds[1]  # (B, m): the first m columns are the joints
-            if bool(closed.any()):
-                free = torch.cat([~closed, torch.ones_like(closed[:, :jac.shape[2] - closed.shape[1]])], dim=-1)
-                jac = jac * free.unsqueeze(1)
+        if bounds is not None:  # no branch on the data (no host sync): a factor 1 leaves the other columns exact
+            free = (bounds[0] < bounds[1]).to(jac)  # (B, m): the first m columns are the joints
+            free = torch.cat([free, torch.ones_like(free[:, :jac.shape[2] - free.shape[1]])], dim=-1)
+            jac = jac * free.unsqueeze(1)
         rows = jac.shape[1]
         eye = torch.eye(rows, dtype=jac.dtype, device=jac.device)
         y = torch.linalg.solve(jac @ jac.transpose(1, 2) + self.damping * eye, error.unsqueeze(-1))
