@@ -36,7 +36,7 @@ from .trajectories import LEAD_IN_PROFILES, Spiral, make_trajectory
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 #: plant.feedback: how the measured joints close the loop around a physics plant
-FEEDBACK = ("compensate", "rebase", "none")
+FEEDBACK = ("compensate", "rebase", "invert", "none")
 #: feasibility.check: what an unreachable path does to a run
 FEASIBILITY_CHECKS = ("refuse", "warn", "off")
 #: scene.keep_out_mode: the zones enter the controller's g and settling (avoid), or are only measured (measure)
@@ -185,11 +185,16 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     if plant is not None and plant_cfg.feedback != "none":
         compensation = ServoCompensation.for_period(cfg.dt, plant_cfg.compensation_tau, plant_cfg.compensation_window_s, plant_cfg.latency_cycles,
                                                     plant_cfg.compensation_max_offset)
+    servo_law = None
+    if plant is not None and plant_cfg.feedback == "invert":  # each command the servo law's inverse of the pose wanted
+        from .plant.servo_law import ServoLaw
+
+        servo_law = ServoLaw(plant.kp, plant.kd, plant.ki, plant.dt, plant.substeps, plant.lookahead)
     network = UnrolledNetwork(
         cell, controller.iterations_per_step, settle_cell=settle_cell, settle_options=options,
         dt=cfg.dt, rcm_schedule=schedule, safety=safety, plant=plant, rebase=plant_cfg.feedback == "rebase", compensation=compensation,
         hold_steps=round(plant_cfg.hold_s / cfg.dt) if plant is not None else 0, command_margin=plant_cfg.command_margin,
-        keep_out=keep_out, monitor=monitor,
+        keep_out=keep_out, monitor=monitor, servo_law=servo_law,
     )
     lead_steps = int(controller.lead_in_steps)
     require(lead_steps >= 0, ConfigError, f"controller.lead_in_steps must be >= 0, got {lead_steps}")

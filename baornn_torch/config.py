@@ -181,7 +181,8 @@ class PlantConfig:
     sensor_noise: float = 0.0  # σ of the encoders [rad]
     latency_cycles: int = 0  # whole control periods between a measurement and its command taking effect
     # how the measured joints close the loop: compensate (they drive the servo-error compensation),
-    # rebase (the controller's state is also re-based on them each step), none (open-loop replay)
+    # rebase (the controller's state is also re-based on them each step), invert (compensate, and each
+    # command is the servo law's inverse of the pose wanted: it leads the servo's lag), none (open-loop replay)
     feedback: str = "compensate"
     compensation_window_s: float = 0.2  # the span over which the compensation's drift is measured [s] (0: none)
     hold_s: float = 1.0  # the arm holds its start pose this long before the run (compensation settles)

@@ -522,11 +522,13 @@ def seed_summary(rows: list[dict]) -> list[dict]:
 
 #: ``--controllers``: the controller names whose accuracy, plant and scenario rows run (None: all)
 CONTROLLERS: set[str] | None = None
+CASES: list[str] | None = None  # --cases: only the rows whose case contains one of these words
 
 
-def _wanted(label: str) -> bool:
-    """Whether a row's controller (its label's first word: ``baornn_plus P=16 K=5`` is ``baornn_plus``) is asked for."""
-    return CONTROLLERS is None or label.split()[0] in CONTROLLERS
+def _wanted(label: str, case: str = "") -> bool:
+    """Whether a row's controller (its label's first word: ``baornn_plus P=16 K=5`` is ``baornn_plus``) is asked
+    for, and its case (``--cases``: a row whose case contains one of the words)."""
+    return (CONTROLLERS is None or label.split()[0] in CONTROLLERS) and (CASES is None or any(word in case for word in CASES))
 
 
 def accuracy_table(steps, seeds, baornn_iterations, quick=False, tiny=False, plus_seeds=None) -> list[dict]:
@@ -589,15 +591,19 @@ def _plant_specs(quick: bool, tiny: bool) -> list[tuple[str, str, list[str]]]:
             specs.append((name, "kinematic", base + ["plant=kinematic", "dt=0.01"]))
             specs.append((name, "closed loop", base + ["plant=mujoco"]))
             if name in ("baornn_plus", "rcm_jacobian"):
+                specs.append((name, "closed loop, feedback=invert", base + ["plant=mujoco", "plant.feedback=invert"]))
                 specs.append((name, "open-loop replay", base + ["plant=mujoco", "plant.feedback=none"]))
                 specs.append((name, "payload error 0.3 kg", base + ["plant=mujoco", "plant.payload_error=0.3"]))
                 specs.append((name, "payload error 0.3 kg, open loop", base + ["plant=mujoco", "plant.payload_error=0.3", "plant.feedback=none"]))
+                specs.append((name, "payload error 0.3 kg, feedback=invert", base + ["plant=mujoco", "plant.payload_error=0.3", "plant.feedback=invert"]))
     for name in ("baornn_plus", "rcm_jacobian"):
         base = PLANT_CONTROLLERS[name] + ["plant=mujoco"]
         specs += [
             (name, "dt=0.002 (94 mm/s)", base + ["dt=0.002"]),
             (name, "dt=0.002 (94 mm/s), open loop", base + ["dt=0.002", "plant.feedback=none"]),
             (name, "noise 1e-5 rad, latency 2", base + ["plant.sensor_noise=1e-5", "plant.latency_cycles=2"]),
+            (name, "noise 1e-5 rad, latency 2, feedback=invert", base + ["plant.sensor_noise=1e-5", "plant.latency_cycles=2", "plant.feedback=invert"]),
+            (name, "dt=0.002 (94 mm/s), feedback=invert", base + ["dt=0.002", "plant.feedback=invert"]),
             (name, "feedback=rebase", base + ["plant.feedback=rebase"]),
         ]
     specs += _third_party_specs()
@@ -658,7 +664,7 @@ def _run_app(overrides: list[str]):
 def plant_table(quick: bool = False, tiny: bool = False) -> list[dict]:
     """The plant rows: each a `baornn` run through the app's run(cfg), on the plant its overrides name."""
     rows = []
-    for name, case, overrides in (spec for spec in _plant_specs(quick, tiny) if _wanted(spec[0])):
+    for name, case, overrides in (spec for spec in _plant_specs(quick, tiny) if _wanted(spec[0], spec[1])):
         overrides = ["kinematics.backend=fused", "logging.tensorboard=false", "logging.figures=false", "logging.progress=false", *overrides]
         cfg, metrics = _run_app(overrides)
         if isinstance(metrics, str):
@@ -695,10 +701,12 @@ def scenario_table(quick: bool = False, tiny: bool = False) -> list[dict]:
                  for name in ("baornn_plus P=16 K=5", "rcm_jacobian", "qp_vfi")]
     else:
         specs = [(preset, name, plant, []) for preset in SCENARIOS for name in SCENARIO_CONTROLLERS for plant in ("kinematic", "mujoco")]
+        specs += [(preset, name, "mujoco, feedback=invert", []) for preset in SCENARIOS for name in ("baornn_plus", "rcm_jacobian")]
     rows = []
-    for preset, name, plant, extra in (spec for spec in specs if _wanted(spec[1])):
-        overrides = [f"experiment={preset}", *PLANT_CONTROLLERS[name], f"plant={plant}", "dt=0.01", "kinematics.backend=fused",
-                     "logging.tensorboard=false", "logging.figures=false", "logging.progress=false", *extra]
+    for preset, name, plant, extra in (spec for spec in specs if _wanted(spec[1], spec[2])):
+        feedback = ["plant.feedback=invert"] if plant.endswith("invert") else []
+        overrides = [f"experiment={preset}", *PLANT_CONTROLLERS[name], f"plant={plant.split(',')[0]}", "dt=0.01", "kinematics.backend=fused",
+                     "logging.tensorboard=false", "logging.figures=false", "logging.progress=false", *feedback, *extra]
         cfg, metrics = _run_app(overrides)
         if isinstance(metrics, str):
             rows.append({"scenario": preset, "controller": name, "plant": plant, "error": metrics})
@@ -739,7 +747,7 @@ def fault_table(quick: bool = False, tiny: bool = False) -> list[dict]:
     else:
         specs = [(name, case, fault, []) for name in FAULT_CONTROLLERS for case, fault in FAULT_CASES.items()]
     rows = []
-    for name, case, fault, extra in (spec for spec in specs if _wanted(spec[0])):
+    for name, case, fault, extra in (spec for spec in specs if _wanted(spec[0], spec[1])):
         overrides = [*PLANT_CONTROLLERS[name], "plant=mujoco", f"plant.faults=[{fault}]", "kinematics.backend=fused", "logging.tensorboard=false",
                      "logging.figures=false", "logging.progress=false", *extra]
         cfg, metrics = _run_app(overrides)
@@ -993,9 +1001,12 @@ def main(argv=None) -> int:
     parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick", "seeds", "plant", "plan", "scenario", "fault"])
     parser.add_argument("--controllers", nargs="*", default=None,
                         help="only these controllers' accuracy, plant and scenario rows (e.g. qp_vfi); default: all")
+    parser.add_argument("--cases", nargs="*", default=None,
+                        help="only the plant, scenario and fault rows whose case (or plant) contains one of these words (e.g. invert)")
     args = parser.parse_args(argv)
-    global CONTROLLERS
+    global CONTROLLERS, CASES
     CONTROLLERS = None if args.controllers is None else set(args.controllers)
+    CASES = None if args.cases is None else list(args.cases)
     os.chdir(ROOT)
     if args.tiny:
         sizes = dict(batches=(1, 4), repeats=2, dtypes=("float64",), compiled_batches=(), ticks=20, pairs=(1, 8), tick_compiled=(False,), steps=8, seeds=2, ks=(2,))

@@ -255,9 +255,10 @@ def test_faults_reach_tensorboard_and_the_figures_with_their_steps(tmp_path):
 
 # -- a run that resumes -----------------------------------------------------------------------------------
 @pytest.mark.slow
-def test_a_mujoco_run_killed_mid_run_resumes_bit_identically(tmp_path):
+@pytest.mark.parametrize("feedback", ["compensate", "invert"])
+def test_a_mujoco_run_killed_mid_run_resumes_bit_identically(tmp_path, feedback):
     args = ["plant=mujoco", "controller=rcm_jacobian", "steps=1000", "checkpoint_every=100", "plant.sensor_noise=1e-5", "plant.latency_cycles=1",
-            "logging.figures=false", "feasibility.check=off",
+            "logging.figures=false", "feasibility.check=off", f"plant.feedback={feedback}",
             "plant.faults=[{kind:encoder_spike,at:0.5,joint:2,value:0.01},{kind:push,at:3.0,duration:0.2,link:iiwa_link_4,force:[0,30,0]},"
             "{kind:joint_lock,at:6.0,joint:3}]"]
     command = [*CLI, *args]
@@ -279,3 +280,34 @@ def test_a_mujoco_run_killed_mid_run_resumes_bit_identically(tmp_path):
     first, resumed = json.loads((whole / "metrics.json").read_text()), json.loads((killed / "metrics.json").read_text())
     assert resumed["resumed"] and resumed["faults"] == first["faults"] and resumed["fault_detections"] == first["fault_detections"]
     assert math.isfinite(resumed["tracking_rms_mm"])
+
+
+# -- the servo law's inverse (plant.feedback=invert) -----------------------------------------------------
+def test_the_servo_law_is_the_plants_and_its_inverse_reaches_the_pose():
+    from baornn_torch.plant.servo_law import ServoLaw
+
+    plant, home = _plant()
+    law = ServoLaw(plant.kp, plant.kd, plant.ki, plant.dt, plant.substeps, plant.lookahead)
+    law.reset(home.numpy())
+    t = np.arange(1, 61)[:, None, None] * plant.dt
+    phase = np.arange(7)[None, None, :]
+    wanted = home.numpy() + 0.02 * np.sin(2 * np.pi * 0.5 * t + phase) - 0.02 * np.sin(phase)  # every joint on a 0.5 Hz wave from rest
+    worst = 0.0
+    for pose in wanted:
+        command = law.invert(pose)
+        np.testing.assert_allclose(law.reach(command), pose, atol=1e-12)  # the inverse and its forward
+        plant.command(torch.as_tensor(command))
+        law.send(command)
+        arm = plant.advance()["theta"].numpy()
+        worst = max(worst, float(np.abs(arm - pose).max()))
+    assert worst < 1e-9  # the simulated arm is where the law's inverse put it: the law is the servo's
+
+
+def test_inverted_commands_lead_the_servo_lag_on_the_spiral(tmp_path):
+    plain = _run(tmp_path / "compensate", "experiment=clinical_spiral", "controller=rcm_jacobian", "plant=mujoco", "kinematics.backend=fused")
+    led = _run(tmp_path / "invert", "experiment=clinical_spiral", "controller=rcm_jacobian", "plant=mujoco", "kinematics.backend=fused",
+               "plant.feedback=invert")
+    kinematic = _run(tmp_path / "kinematic", "experiment=clinical_spiral", "controller=rcm_jacobian", "plant=kinematic", "kinematics.backend=fused")
+    # the servo lag (0.05 mm) is gone: the physics run tracks as the kinematic one does (0.025 mm)
+    assert plain["tracking_max_mm"] > 0.04 and led["tracking_max_mm"] <= kinematic["tracking_max_mm"]
+    assert led["command_limit_violations"] == 0 and led["fault_detections"] == []

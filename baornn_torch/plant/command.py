@@ -135,12 +135,20 @@ class CommandLimits(NamedTuple):
 
 class Command(NamedTuple):
     """One control period's command, each (B, m): what was sent, which joints were clamped, the servo
-    error it was computed from (e_k = u_{k−1−n} − q_k) and the compensation's offset."""
+    error it was computed from (e_k = u_{k−1−n} − q_k, or with the servo law the pose wanted then less
+    q_k) and the compensation's offset; ``aim``, the pose the command brings the arm to less the offset
+    (None: ``sent − offset``)."""
 
     sent: torch.Tensor
     clamped: torch.Tensor
     servo_error: torch.Tensor
     offset: torch.Tensor
+    aim: torch.Tensor | None = None
+
+    @property
+    def pose(self) -> torch.Tensor:
+        """The pose the command brings the arm to, less the compensation's offset (what the servo error it counters leaves)."""
+        return self.sent - self.offset if self.aim is None else self.aim
 
 
 class CommandPath:
@@ -151,10 +159,15 @@ class CommandPath:
         compensation: a :class:`ServoCompensation`, or None (open loop and ``rebase``: the pose is sent,
             clamped).
         latency_cycles: control periods between a command and the measurement that shows it (n).
+        law: a :class:`~baornn_torch.plant.servo_law.ServoLaw` (``plant.feedback=invert``): the command is
+            the law's inverse of the pose wanted (the controller's, plus the compensation's offset), so it
+            leads the servo's lag; the compensation then learns only what the law leaves out
+            (e_k = the pose wanted n + 1 periods ago less q_k). None: the pose wanted is sent.
     """
 
-    def __init__(self, limits: CommandLimits, compensation: ServoCompensation | None = None, latency_cycles: int = 0) -> None:
-        self.limits, self.compensation, self.latency = limits, compensation, int(latency_cycles)
+    def __init__(self, limits: CommandLimits, compensation: ServoCompensation | None = None, latency_cycles: int = 0, law=None) -> None:
+        self.limits, self.compensation, self.latency, self.law = limits, compensation, int(latency_cycles), law
+        self._wanted: list[torch.Tensor] = []  # with the law: the poses wanted, the last n + 1
         self._sent: list[torch.Tensor] = []
         self._previous: torch.Tensor | None = None
         self._frozen: torch.Tensor | None = None
@@ -163,35 +176,59 @@ class CommandPath:
     def reset(self, theta: torch.Tensor) -> None:
         """At rest at ``theta`` (B, m): the commands so far are all ``theta``."""
         self._sent = [theta] * (self.latency + 1)
+        self._wanted = [theta] * (self.latency + 1)
         self._frozen = torch.zeros_like(theta, dtype=torch.bool)
         if self.compensation is not None:
             self.compensation.reset(theta)
+        if self.law is not None:
+            self.law.reset(theta.detach().cpu().numpy())
+
+    def _command(self, wanted: torch.Tensor) -> torch.Tensor:
+        """What to send for the pose ``wanted``: itself, or the servo law's inverse of it."""
+        if self.law is None:
+            return wanted
+        return torch.as_tensor(self.law.invert(wanted.detach().cpu().numpy())).to(wanted)
+
+    def _aim(self, sent: torch.Tensor, offset: torch.Tensor) -> torch.Tensor | None:
+        if self.law is None:
+            return None
+        return torch.as_tensor(self.law.reach(sent.detach().cpu().numpy())).to(sent) - offset
+
+    def commit(self, sent: torch.Tensor) -> None:
+        """The command that left this period (after any reaction): the servo law runs the period with it."""
+        if self.law is not None:
+            self.law.send(sent.detach().cpu().numpy())
 
     def __call__(self, pose: torch.Tensor, measured: torch.Tensor, saturated: torch.Tensor | None = None, count: bool = True) -> Command:
         """The command for the controller's ``pose`` given this period's ``measured`` joints; ``saturated``
         (B, m) bool marks the joints whose torque saturated over the last period."""
-        error = self._sent[0] - measured  # u_{k-1-n}: the command the arm should have reached by now
+        reached = self._sent[0] if self.law is None else self._wanted[0]  # what the arm should have reached by now
+        error = reached - measured
         frozen = self._frozen if saturated is None else self._frozen | saturated
         offset = torch.zeros_like(pose) if self.compensation is None else self.compensation.offset(error, frozen)
         self._previous = self._sent[-1]
-        sent, clamped = self.limits.clamp(pose + offset, self._previous)
+        wanted = pose + offset
+        sent, clamped = self.limits.clamp(self._command(wanted), self._previous)
         self._frozen = clamped
         if count:
             self.clamped_steps += int(clamped.any(-1).sum())
         self._sent = (self._sent + [sent])[-(self.latency + 1):]
-        return Command(sent, clamped, error, offset)
+        self._wanted = (self._wanted + [wanted])[-(self.latency + 1):]
+        return Command(sent, clamped, error, offset, self._aim(sent, offset))
 
     def withdraw(self, command: Command, pose: torch.Tensor, rows: torch.Tensor) -> Command:
         """``command`` with the trials ``rows`` (B,) sent the controller's ``pose`` without the compensation's
         offset (clamped all the same); their compensation starts again from nothing, so an offset that led
         the command astray is not resumed."""
-        bare, clamped = self.limits.clamp(pose, self._previous)
+        bare, clamped = self.limits.clamp(self._command(pose), self._previous)
         rows2 = rows.unsqueeze(-1)
         sent, clamped = torch.where(rows2, bare, command.sent), torch.where(rows2, clamped, command.clamped)
         self._sent[-1], self._frozen = sent, clamped
+        self._wanted[-1] = torch.where(rows2, pose, self._wanted[-1])
         if self.compensation is not None:
             self.compensation.restart(rows)
-        return command._replace(sent=sent, clamped=clamped, offset=torch.where(rows2, 0.0, command.offset))
+        offset = torch.where(rows2, 0.0, command.offset)
+        return command._replace(sent=sent, clamped=clamped, offset=offset, aim=self._aim(sent, offset))
 
     def replace(self, command: Command, sent: torch.Tensor) -> Command:
         """``command`` sent as ``sent`` instead (the fault reaction's hold or locked joints): the next
@@ -207,14 +244,18 @@ class CommandPath:
         self._sent = [torch.where(rows2, kept, sent) if i == 0 else sent for i, sent in enumerate(self._sent)]
 
     def state(self) -> dict:
-        return {"sent": list(self._sent), "previous": self._previous, "frozen": self._frozen, "clamped_steps": self.clamped_steps,
-                "compensation": None if self.compensation is None else self.compensation.state()}
+        return {"sent": list(self._sent), "wanted": list(self._wanted), "previous": self._previous, "frozen": self._frozen,
+                "clamped_steps": self.clamped_steps, "compensation": None if self.compensation is None else self.compensation.state(),
+                "law": None if self.law is None else self.law.state()}
 
     def load_state(self, state: dict) -> None:
         self._sent, self._previous, self._frozen = list(state["sent"]), state["previous"], state["frozen"]
+        self._wanted = list(state.get("wanted", self._sent))
         self.clamped_steps = int(state["clamped_steps"])
         if self.compensation is not None:
             self.compensation.load_state(state["compensation"])
+        if self.law is not None:
+            self.law.load_state(state["law"])
 
     @property
     def largest_offset(self) -> float:

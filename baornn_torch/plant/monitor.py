@@ -2,7 +2,7 @@
 
 The servo (:mod:`.mujoco_plant`) cancels the arm's dynamics with its own model and closes PID around it,
 so, where that model is right, each joint obeys the linear law q̈ = kp (q_d − q) + kd (v_d − q̇) + ki ∫(q_d − q)
-whatever the arm's pose. The monitor runs that law, substep by substep as the physics does, from the
+whatever the arm's pose (:mod:`.servo_law`). The monitor runs that law, substep by substep as the physics does, from the
 commands the loop sent (through the same latency queue and interpolation), open loop: its q̂ is where a
 fault-free arm would be. Each reading's residual per joint is
 
@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ConfigError, require
+from .servo_law import advance
 
 CLASSES = ("outlier", "stale", "command_loss", "deviation", "locked_joint")
 
@@ -147,15 +148,7 @@ class FaultMonitor:
         self.previous = self.queue[0]
 
     def _law(self, target, start, q, v, integral):
-        velocity = (target - start) / self.dt
-        h = self.dt / self.substeps
-        integral = integral.copy()
-        for s in range(self.substeps):
-            error = start + (target - start) * (s / self.substeps) - q
-            integral += error * h
-            v = v + h * (self.kp * error + self.kd * (velocity - v) + self.ki * integral)
-            q = q + h * v
-        return q, v, integral
+        return advance(target, start, q, v, integral, self.kp, self.kd, self.ki, self.dt, self.substeps)
 
     # -- each reading ------------------------------------------------------------------------------
     def observe(self, reading: np.ndarray, step: int | None = None, truth: tuple | None = None, holding: bool = False) -> Observation:

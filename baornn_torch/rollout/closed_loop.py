@@ -33,13 +33,16 @@ class ClosedLoop:
         hold_steps: with a compensation, control periods the arm holds its start pose before the run (its
             static error is measured and compensated meanwhile).
         monitor: the :class:`~baornn_torch.plant.monitor.FaultMonitor` judging each reading, or None.
+        servo_law: a :class:`~baornn_torch.plant.servo_law.ServoLaw` whose inverse each command is
+            (``plant.feedback=invert``), or None.
     """
 
-    def __init__(self, plant, limits: CommandLimits, rebase: bool = False, compensation=None, hold_steps: int = 0, monitor=None) -> None:
+    def __init__(self, plant, limits: CommandLimits, rebase: bool = False, compensation=None, hold_steps: int = 0, monitor=None,
+                 servo_law=None) -> None:
         self.plant = plant
         self.faults = None if monitor is None else FaultReaction(plant, monitor)
         self.rebase = bool(rebase)
-        self.commands = CommandPath(limits, compensation, plant.lookahead)
+        self.commands = CommandPath(limits, compensation, plant.lookahead, servo_law)
         self.hold_steps = int(hold_steps)
         self.wall_s = 0.0  # wall time of the recorded steps (for the real-time factor)
         self._saturated: torch.Tensor | None = None  # (B, m) joints whose torque saturated in the last period
@@ -98,6 +101,7 @@ class ClosedLoop:
             if obs is not None:
                 sent, flags = self.faults.react(command.sent, obs, flags, safety, k, observers)
                 command = self.commands.replace(command, sent)
+            self.commands.commit(command.sent)
             plant.command(command.sent)
             out = plant.advance()
             if self.faults is not None:
@@ -136,7 +140,7 @@ class ClosedLoop:
         safety, cell = network.safety, network.cell
         if self._guard is None:
             self._guard = DivergenceGuard(safety)
-        flange, tip = cell.kinematics.tool_points(command.sent - command.offset)
+        flange, tip = cell.kinematics.tool_points(command.pose)
         outside = evaluate(flange, tip, x_aim, cell.rcm_point, 0.0).d_perp_sq.sqrt() > safety.incision_radius
         diverged = self._guard.update(command.servo_error)
         flags = flags | command.clamped.any(-1).int() * CLAMPED | outside.int() * COMMAND_INCISION | diverged.int() * DIVERGED
@@ -169,6 +173,7 @@ class ClosedLoop:
         for _ in range(self.hold_steps):
             measured = self.plant.measure() if self.faults is None else self.faults.measure(0, False, holding=True)[0]
             sent = self.commands(theta, measured, self._saturated, count=False).sent
+            self.commands.commit(sent)
             self.plant.command(sent)
             self._saturated = self.plant.advance().get("saturated")
             if self.faults is not None:

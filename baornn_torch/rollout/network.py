@@ -55,6 +55,8 @@ class UnrolledNetwork(nn.Module):
             controller that does not honour zones, to measure what it does).
         monitor: with a plant, the :class:`~baornn_torch.plant.monitor.FaultMonitor` judging each reading
             (see :mod:`.faults`), or None.
+        servo_law: with a plant, a :class:`~baornn_torch.plant.servo_law.ServoLaw` whose inverse each command
+            is (``plant.feedback=invert``: the command leads the servo's lag), or None.
     """
 
     def __init__(
@@ -73,6 +75,7 @@ class UnrolledNetwork(nn.Module):
         command_margin: float = 0.01,
         keep_out: nn.Module | None = None,
         monitor=None,
+        servo_law=None,
     ) -> None:
         super().__init__()
         require(
@@ -100,7 +103,7 @@ class UnrolledNetwork(nn.Module):
         if self.plant is not None:
             # the servo is commanded once per plant period: the velocity clamp's reach is θ̇_max times that
             limits = CommandLimits.of(cell.kinematics, getattr(self.plant, "dt", dt), command_margin)
-            self.closed_loop = ClosedLoop(self.plant, limits, rebase, compensation, hold_steps, monitor)
+            self.closed_loop = ClosedLoop(self.plant, limits, rebase, compensation, hold_steps, monitor, servo_law)
         require(
             rcm_schedule is None or cell.adapts_rcm_weight,
             ConfigError,
