@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ConfigError, require
-from .servo_law import advance
+from .servo_law import ServoLaw
 
 CLASSES = ("outlier", "stale", "command_loss", "deviation", "locked_joint")
 
@@ -101,8 +101,8 @@ class FaultMonitor:
         require(math.isfinite(bias_tau) and bias_tau > 0, ConfigError, f"plant.monitor.bias_tau must be > 0 s, got {bias_tau!r}")
         for name, value in (("clear_periods", clear_periods), ("lock_periods", lock_periods)):
             require(int(value) == value and value >= 1, ConfigError, f"plant.monitor.{name} must be a whole number >= 1, got {value!r}")
-        self.kp, self.kd, self.ki = plant.kp, plant.kd, plant.ki
-        self.dt, self.substeps, self.latency = plant.dt, plant.substeps, plant.lookahead
+        self.law = ServoLaw(plant.kp, plant.kd, plant.ki, plant.dt, plant.substeps, plant.lookahead)  # where a fault-free arm is
+        self.dt = plant.dt
         self.noise = plant.sensor_noise
         self.threshold = sigmas * self.noise + floor  # τ [rad] less the drift term
         self.still_band = sigmas * math.sqrt(2) * self.noise + floor  # |Δy| of a joint standing still: two readings' noise
@@ -118,10 +118,8 @@ class FaultMonitor:
     def reset(self, theta: np.ndarray) -> None:
         """The arm at rest at ``theta`` (B, m), as the plant starts."""
         theta = np.asarray(theta, dtype=float)
-        self.q, self.v, self.integral = theta.copy(), np.zeros_like(theta), np.zeros_like(theta)
-        self.previous = theta.copy()
-        self.queue = [theta.copy() for _ in range(self.latency + 1)]
-        self.kept = (self.q.copy(), self.v.copy(), self.integral.copy())  # the law's state had the last command been lost
+        self.law.reset(theta)
+        self.kept = (theta.copy(), np.zeros_like(theta), np.zeros_like(theta))  # the law's state had the last command been lost
         self.kept_target = theta.copy()  # the command that servo would have kept
         self.bias = np.zeros_like(theta)
         self.levels = [self.bias.copy()]  # b over the last T_b, for its drift ḃ
@@ -136,19 +134,12 @@ class FaultMonitor:
         self.effect: list[np.ndarray] = []  # per recorded step (B,): the truth's largest deviation, in units of τ
 
     def command(self, sent: np.ndarray) -> None:
-        """The command sent this period (it reaches the servo ``latency`` periods later)."""
-        self.queue = (self.queue + [np.asarray(sent, dtype=float).copy()])[-(self.latency + 1):]
-
-    def predict(self) -> None:
-        """Advance the law one control period, as the servo and the physics do (semi-implicit Euler), and
-        beside it the law for a servo that kept its last command (the one it takes effect with was lost)."""
-        start = self.previous
-        self.kept, self.kept_target = self._law(start, start, self.q, self.v, self.integral), start
-        self.q, self.v, self.integral = self._law(self.queue[0], start, self.q, self.v, self.integral)
-        self.previous = self.queue[0]
-
-    def _law(self, target, start, q, v, integral):
-        return advance(target, start, q, v, integral, self.kp, self.kd, self.ki, self.dt, self.substeps)
+        """The command sent this period (it reaches the servo ``latency`` periods later), and the period run:
+        the law advances, and beside it the law of a servo that kept its last command (for a lost one)."""
+        law = self.law
+        start = law.previous  # beside the law, the law of a servo that kept its last command
+        self.kept, self.kept_target = law.advance_from(start, start), start
+        law.send(sent)
 
     # -- each reading ------------------------------------------------------------------------------
     def observe(self, reading: np.ndarray, step: int | None = None, truth: tuple | None = None, holding: bool = False) -> Observation:
@@ -158,7 +149,7 @@ class FaultMonitor:
         y = np.asarray(reading, dtype=float)
         drift = (self.levels[-1] - self.levels[0]) / (max(1, len(self.levels) - 1) * self.dt)  # ḃ (B, m)
         tau = self.threshold + self.mismatch + 2 * np.abs(drift) * self.bias_tau  # (B, m)
-        expected = self.q + self.bias
+        expected = self.law.q + self.bias
         residual = y - expected
         if step is None:  # before the path, flag nothing: b settles while the arm holds (ten times faster),
             if holding:  # and the lead-in measures what the law leaves out as the arm moves
@@ -174,7 +165,7 @@ class FaultMonitor:
             true_q, disturbance = truth
             self.effect.append((np.maximum(np.abs(true_q - expected), np.abs(disturbance)) / tau).max(-1))
         over = np.abs(residual) > tau
-        moved = (np.abs(self.q - self.last_q) > tau).any(-1)
+        moved = (np.abs(self.law.q - self.last_q) > tau).any(-1)
         repeated = np.all(y == self.last, axis=-1) if self.last is not None else np.zeros(y.shape[0], bool)
         stale = repeated & (moved | (self.noise > 0))
         # off the law, on the law of a servo that kept its last command (and the two differ): a lost command.
@@ -183,8 +174,9 @@ class FaultMonitor:
         lost = over.any(-1) & ~stale & (np.abs(y - kept) <= tau).all(-1) & (np.abs(kept - expected) > tau).any(-1)
         if lost.any():
             rows = lost[:, None]
-            self.q, self.v, self.integral = (np.where(rows, k, m) for k, m in zip(self.kept, (self.q, self.v, self.integral), strict=True))
-            self.previous = np.where(rows, self.kept_target, self.previous)
+            law = self.law
+            law.q, law.v, law.integral = (np.where(rows, k, m) for k, m in zip(self.kept, (law.q, law.v, law.integral), strict=True))
+            law.previous = np.where(rows, self.kept_target, law.previous)
             expected = np.where(rows, kept, expected)
             residual = y - expected
             over = over & ~rows
@@ -227,7 +219,7 @@ class FaultMonitor:
             confirmed[b] = bool(stale[b]) or episode.kind in ("deviation", "locked_joint", "command_loss")
             if self.last is not None and not stale[b]:
                 # locked: the encoder says the joint stands still (within the noise alone), the law says it moves
-                step_y, step_q = np.abs(y[b] - self.last[b]), np.abs(self.q[b] - self.last_q[b])
+                step_y, step_q = np.abs(y[b] - self.last[b]), np.abs(self.law.q[b] - self.last_q[b])
                 still = (step_y <= self.still_band) & (step_q > tau[b]) & over[b]
                 self.still[b] = np.where(still, self.still[b] + 1, 0)
                 others_move = (step_y > self.still_band) & ~still
@@ -244,17 +236,17 @@ class FaultMonitor:
         self.bias = np.where((held | young)[:, None], self.bias, self.bias + self.bias_rate * residual)
         self._level()
         self._remember(y)
-        return Observation(accepted, residual, flagged, confirmed, started, held, locked, lost, self.previous.copy(), lost_episode)
+        return Observation(accepted, residual, flagged, confirmed, started, held, locked, lost, self.law.previous.copy(), lost_episode)
 
     def _level(self) -> None:
         self.levels = (self.levels + [self.bias.copy()])[-(self.window + 1):]
 
     def _remember(self, y: np.ndarray) -> None:
-        self.last, self.last_q = y.copy(), self.q.copy()
+        self.last, self.last_q = y.copy(), self.law.q.copy()
 
     # -- checkpoints -------------------------------------------------------------------------------
     def state(self) -> dict:
-        return {name: getattr(self, name) for name in ("q", "v", "integral", "kept", "kept_target", "previous", "queue", "bias", "levels", "mismatch", "last", "last_q", "clean",
+        return {"law": self.law.state()} | {name: getattr(self, name) for name in ("kept", "kept_target", "bias", "levels", "mismatch", "last", "last_q", "clean",
                                                        "still", "locked", "episodes", "effect")} | {
             "open": [None if e is None else self.episodes.index(e) for e in self.open]}
 
@@ -262,7 +254,8 @@ class FaultMonitor:
         import copy
 
         state = copy.deepcopy(state)
+        self.law.load_state(state["law"])
         for name, value in state.items():
-            if name != "open":
+            if name not in ("open", "law"):
                 setattr(self, name, value)
         self.open = [None if i is None else self.episodes[i] for i in state["open"]]

@@ -52,6 +52,11 @@ class ServoLaw:
     def _period(self, target, start, q, v, integral):
         return advance(target, start, q, v, integral, self.kp, self.kd, self.ki, self.dt, self.substeps)
 
+    def advance_from(self, target, start):
+        """The law's (q, v, ∫) one period on from now with the command interpolated from ``start`` to
+        ``target``, the state left as it is (a what-if: the fault monitor's servo that kept its command)."""
+        return self._period(target, start, self.q, self.v, self.integral)
+
     def reset(self, theta: np.ndarray) -> None:
         """At rest at ``theta`` (B, m), every command so far ``theta``."""
         theta = np.asarray(theta, dtype=float)

@@ -106,7 +106,6 @@ class ClosedLoop:
             out = plant.advance()
             if self.faults is not None:
                 self.faults.sent(command.sent)
-                self.faults.advanced()
             self._saturated = out.get("saturated")
             if not record:
                 recorder.state = state
@@ -178,7 +177,6 @@ class ClosedLoop:
             self._saturated = self.plant.advance().get("saturated")
             if self.faults is not None:
                 self.faults.sent(sent)
-                self.faults.advanced()
 
     def checkpoint_state(self) -> dict:
         """What the loop must keep across a checkpoint: the plant's state, the command path's, the fault

@@ -135,10 +135,8 @@ class FaultReaction:
         return sent, flags
 
     def sent(self, command: torch.Tensor) -> None:
+        """The command that left this period: the monitor's law runs the period with it."""
         self.monitor.command(command.detach().cpu().numpy())
-
-    def advanced(self) -> None:
-        self.monitor.predict()
 
     def state(self) -> dict:
         return {"monitor": self.monitor.state(), "held": self.held, "lock_mask": self.lock_mask, "lock_angle": self.lock_angle,
