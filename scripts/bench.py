@@ -994,7 +994,7 @@ def markdown(result: dict) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description="baornn_torch benchmark")
-    parser.add_argument("--quick", action="store_true", help="smaller sizes (3 minutes from a cold compile cache on 2 cores, 1.5 warm)")
+    parser.add_argument("--quick", action="store_true", help="smaller sizes (4 minutes from a cold compile cache on 2 cores, 2.5 warm)")
     parser.add_argument("--tiny", action="store_true", help="minimal sizes, for the test suite")
     parser.add_argument("--out", type=Path, default=None, help="write every figure as JSON here")
     parser.add_argument("--device", default="cpu", help="where the plan rows' batches run (cpu or cuda)")
