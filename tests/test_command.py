@@ -44,6 +44,16 @@ def test_the_clamp_keeps_each_joint_in_its_limits_and_its_velocity_box():
     assert float(sent[0, 0]) <= 1.0
 
 
+def test_a_command_the_fault_reaction_replaces_stays_in_the_limits():
+    limits = box()
+    path = CommandPath(limits)
+    path.reset(f64(0.0, 0.0)[None])
+    command = path(f64(0.05, 0.0)[None], f64(0.0, 0.0)[None])
+    # a locked joint's measured angle, noise and all, just past the limit less the margin
+    replaced = path.replace(command, f64(1.0 + 1e-6, -0.05)[None])
+    assert replaced.sent.tolist() == [[1.0, -0.05]] and torch.equal(path._sent[-1], replaced.sent)
+
+
 def test_the_limits_of_an_arm_take_the_margin_and_the_period(iiwa):
     limits = CommandLimits.of(iiwa, 0.01, margin=0.005)
     assert torch.allclose(limits.lower, iiwa.lower + 0.005) and torch.allclose(limits.upper, iiwa.upper - 0.005)

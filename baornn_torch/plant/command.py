@@ -231,8 +231,10 @@ class CommandPath:
         return command._replace(sent=sent, clamped=clamped, offset=offset, aim=self._aim(sent, offset))
 
     def replace(self, command: Command, sent: torch.Tensor) -> Command:
-        """``command`` sent as ``sent`` instead (the fault reaction's hold or locked joints): the next
+        """``command`` sent as ``sent`` instead (the fault reaction's hold or locked joints), kept inside the
+        joint limits less the margin (a locked joint's measured angle carries the encoder's noise): the next
         servo error and velocity clamp start from what actually left."""
+        sent = torch.minimum(torch.maximum(sent, self.limits.lower), self.limits.upper)
         self._sent[-1] = sent
         return command._replace(sent=sent)
 
