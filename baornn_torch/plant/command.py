@@ -183,16 +183,21 @@ class CommandPath:
         if self.law is not None:
             self.law.reset(theta.detach().cpu().numpy())
 
-    def _command(self, wanted: torch.Tensor) -> torch.Tensor:
-        """What to send for the pose ``wanted``: itself, or the servo law's inverse of it."""
+    def _command(self, wanted: torch.Tensor, free) -> torch.Tensor:
+        """What to send for the pose ``wanted``: itself, or the servo law's inverse of it (``free``: the law's
+        free response this period)."""
         if self.law is None:
             return wanted
-        return torch.as_tensor(self.law.invert(wanted.detach().cpu().numpy())).to(wanted)
+        return torch.as_tensor(self.law.invert(wanted.detach().cpu().numpy(), free)).to(wanted)
 
-    def _aim(self, sent: torch.Tensor, offset: torch.Tensor) -> torch.Tensor | None:
+    def _aim(self, sent: torch.Tensor, offset: torch.Tensor, free) -> torch.Tensor | None:
         if self.law is None:
             return None
-        return torch.as_tensor(self.law.reach(sent.detach().cpu().numpy())).to(sent) - offset
+        return torch.as_tensor(self.law.reach(sent.detach().cpu().numpy(), free)).to(sent) - offset
+
+    def _free(self):
+        """The servo law's free response this period (None without a law): one pass for the inverse and its forward."""
+        return None if self.law is None else self.law.free_response()
 
     def commit(self, sent: torch.Tensor) -> None:
         """The command that left this period (after any reaction): the servo law runs the period with it."""
@@ -208,19 +213,21 @@ class CommandPath:
         offset = torch.zeros_like(pose) if self.compensation is None else self.compensation.offset(error, frozen)
         self._previous = self._sent[-1]
         wanted = pose + offset
-        sent, clamped = self.limits.clamp(self._command(wanted), self._previous)
+        free = self._free()
+        sent, clamped = self.limits.clamp(self._command(wanted, free), self._previous)
         self._frozen = clamped
         if count:
             self.clamped_steps += int(clamped.any(-1).sum())
         self._sent = (self._sent + [sent])[-(self.latency + 1):]
         self._wanted = (self._wanted + [wanted])[-(self.latency + 1):]
-        return Command(sent, clamped, error, offset, self._aim(sent, offset))
+        return Command(sent, clamped, error, offset, self._aim(sent, offset, free))
 
     def withdraw(self, command: Command, pose: torch.Tensor, rows: torch.Tensor) -> Command:
         """``command`` with the trials ``rows`` (B,) sent the controller's ``pose`` without the compensation's
         offset (clamped all the same); their compensation starts again from nothing, so an offset that led
         the command astray is not resumed."""
-        bare, clamped = self.limits.clamp(self._command(pose), self._previous)
+        free = self._free()
+        bare, clamped = self.limits.clamp(self._command(pose, free), self._previous)
         rows2 = rows.unsqueeze(-1)
         sent, clamped = torch.where(rows2, bare, command.sent), torch.where(rows2, clamped, command.clamped)
         self._sent[-1], self._frozen = sent, clamped
@@ -228,7 +235,7 @@ class CommandPath:
         if self.compensation is not None:
             self.compensation.restart(rows)
         offset = torch.where(rows2, 0.0, command.offset)
-        return command._replace(sent=sent, clamped=clamped, offset=offset, aim=self._aim(sent, offset))
+        return command._replace(sent=sent, clamped=clamped, offset=offset, aim=self._aim(sent, offset, free))
 
     def replace(self, command: Command, sent: torch.Tensor) -> Command:
         """``command`` sent as ``sent`` instead (the fault reaction's hold or locked joints), kept inside the

@@ -64,8 +64,9 @@ class ServoLaw:
         self.previous = theta.copy()
         self.queue = [theta.copy() for _ in range(self.latency)]  # sent, not yet taken up
 
-    def _free_response(self) -> np.ndarray:
-        """q at the end of the period the next command takes effect in, were that command 0: a·q + b·v + c·∫ + d·start."""
+    def free_response(self) -> np.ndarray:
+        """q at the end of the period the next command takes effect in, were that command 0: a·q + b·v + c·∫ + d·start.
+        It changes only when a period runs: :meth:`invert` and :meth:`reach` take it to spare a second pass."""
         q, v, integral, start = self.q, self.v, self.integral, self.previous
         for queued in self.queue:  # the periods before this command takes effect
             q, v, integral = self._period(queued, start, q, v, integral)
@@ -73,15 +74,16 @@ class ServoLaw:
         a, b, c, d, _ = self.coefficients
         return a * q + b * v + c * integral + d * start
 
-    def invert(self, desired: np.ndarray) -> np.ndarray:
+    def invert(self, desired: np.ndarray, free: np.ndarray | None = None) -> np.ndarray:
         """The command (B, m) to send now so that, once the servo takes it up (``latency`` periods on),
-        the law puts the joints at ``desired`` (B, m) at the end of that period."""
-        return (desired - self._free_response()) / self.coefficients[4]
+        the law puts the joints at ``desired`` (B, m) at the end of that period (``free``: this period's
+        :meth:`free_response`, if already at hand)."""
+        return (desired - (self.free_response() if free is None else free)) / self.coefficients[4]
 
-    def reach(self, command: np.ndarray) -> np.ndarray:
+    def reach(self, command: np.ndarray, free: np.ndarray | None = None) -> np.ndarray:
         """Where the law puts the joints (B, m) at the end of the period ``command`` takes effect in (the
         inverse's forward: ``reach(invert(x)) == x``)."""
-        return self._free_response() + self.coefficients[4] * command
+        return (self.free_response() if free is None else free) + self.coefficients[4] * command
 
     def send(self, command: np.ndarray) -> None:
         """The command sent this period, and the period run: the law advances with what the servo takes up."""
