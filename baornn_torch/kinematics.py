@@ -362,18 +362,23 @@ class Kinematics(nn.Module):
         flange = frames[:, :3, 3]
         return flange, flange + frames[:, :3, :3] @ self.tool_offset
 
+    def joint_axes(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Each joint's origin and unit axis in the base frame (B, m, 3) each, the flange (B, 3) and the tool
+        vector tip − flange (B, 3), from pk's frames."""
+        frames = self._chain.forward_kinematics_tensor(q, analytical_grad=False)  # (F, B, 4, 4)
+        joint_frames = frames[self._joint_frames]
+        origins = joint_frames[..., :3, 3].transpose(0, 1)
+        axes = (joint_frames[..., :3, :3] @ self._joint_axes[:, None, :, None]).squeeze(-1).transpose(0, 1)
+        end = frames[self._end_frame]
+        return origins, axes, end[:, :3, 3], end[:, :3, :3] @ self.tool_offset
+
     def point_jacobians(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The polyline of :meth:`link_points` (B, n, 3), n = m + 2, and each point's position Jacobian
         (B, n, 3, m), from pk's frames: a revolute joint j turns every point P downstream of it about its
         axis a_j through its origin O_j, ∂P/∂θ_j = a_j × (P − O_j) (the geometric Jacobian); joint origin
         P_i moves with the joints before it only."""
-        frames = self._chain.forward_kinematics_tensor(q, analytical_grad=False)  # (F, B, 4, 4)
-        joint_frames = frames[self._joint_frames]  # (m, B, 4, 4)
-        origins = joint_frames[..., :3, 3].transpose(0, 1)  # (B, m, 3)
-        axes = (joint_frames[..., :3, :3] @ self._joint_axes[:, None, :, None]).squeeze(-1).transpose(0, 1)  # (B, m, 3)
-        end = frames[self._end_frame]
-        flange = end[:, :3, 3]
-        tip = flange + end[:, :3, :3] @ self.tool_offset
+        origins, axes, flange, tool = self.joint_axes(q)
+        tip = flange + tool
         points = torch.cat([origins, flange.unsqueeze(1), tip.unsqueeze(1)], dim=1)  # (B, n, 3)
         lever = points[:, :, None, :] - origins[:, None, :, :]  # (B, n, m, 3): P − O_j
         jac = torch.linalg.cross(axes[:, None, :, :].expand_as(lever), lever, dim=-1)  # (B, n, m, 3)
