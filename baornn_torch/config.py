@@ -198,11 +198,14 @@ class PlantConfig:
 
 @dataclass
 class ReachSearchConfig:
-    """The derivative-free reachability search (``planning.ReachOptions``) shared by the pre-flight check and ``baornn-plan``."""
+    """The reachability search (``planning.ReachOptions``) shared by the pre-flight check and ``baornn-plan``."""
 
-    starts: int = 16  # starting poses per target (the home pose first): a "no" failed from all of them
-    iterations: int = 600  # the most search iterations per start
+    starts: int = 16  # starting poses per target (the home pose first): a searched "no" failed from all of them
+    iterations: int = 60  # the most search iterations per start (each a model step, then antenna_iterations)
     pairs: int = 8  # antenna pairs of the search cell
+    antenna_iterations: int = 0  # BAORNN iterations after each model step (0: the model robot and the if-gate alone)
+    proofs: bool = True  # rule pairs out by the S-R-S arm's joint-angle bounds before any search
+    retry_starts: int = 48  # more starts for a pair that failed all of them but came within 1 mm of a valid pose
     batch: int = 8192  # the most trials in one FK batch
     seed: int = 0
 

@@ -30,7 +30,9 @@ CONF = str(PROJECT_ROOT / "conf")
 register_configs()
 #: the issue's infeasible scene: joint 6 would need more than its 120° on part of this circle
 INFEASIBLE = ["scene.rcm_point=[0.60,-0.10,0.40]", "scene.tip_length=0.35", "trajectory.radius=0.04"]
-FAST = ReachOptions(starts=8, iterations=400)
+FAST = ReachOptions(starts=8, iterations=40)
+#: the same search with the S-R-S proofs off, so that its "no"s are the search's own
+SEARCH_ONLY = ReachOptions(starts=8, iterations=40, proofs=False)
 
 
 def make(config_name="config", overrides=()):
@@ -113,15 +115,17 @@ def test_small_grid_agrees_with_the_jacobian_baseline(iiwa):
 def test_the_search_is_reproducible_under_its_seed(iiwa_fused):
     port = f64(*RCM_POINT)
     targets = target_grid([0.55, 0.0, 0.29], [0.12, 0.12, 0.0], [2, 2, 1])
-    a, b = (search_reach(iiwa_fused, port, targets, None, FAST) for _ in range(2))
+    a, b = (search_reach(iiwa_fused, port, targets, None, SEARCH_ONLY) for _ in range(2))
+    assert 0 < int(a.reachable.sum()) < 4  # both verdicts, so every start of the "no"s is replayed
     assert torch.equal(a.reachable, b.reachable) and torch.equal(a.theta, b.theta)
 
 
 def test_the_pool_gives_the_same_verdicts_in_small_batches(iiwa_fused):
     port = f64(*RCM_POINT)
     targets = target_grid([0.55, 0.0, 0.27], [0.12, 0.12, 0.04], [3, 3, 2])
-    whole = search_reach(iiwa_fused, port, targets, f64(*READY), FAST).reachable
-    pooled = search_reach(iiwa_fused, port, targets, f64(*READY), ReachOptions(starts=8, iterations=400, batch=5)).reachable
+    whole = search_reach(iiwa_fused, port, targets, f64(*READY), SEARCH_ONLY).reachable
+    pooled = search_reach(iiwa_fused, port, targets, f64(*READY), ReachOptions(starts=8, iterations=40, batch=5, proofs=False)).reachable
+    assert 0 < int(whole.sum()) < len(targets)
     assert torch.equal(whole, pooled)
 
 
@@ -176,13 +180,13 @@ def test_an_unreachable_path_is_refused_with_the_reason(tmp_path):
     assert proc.returncode == 2
     errors = [line for line in proc.stderr.splitlines() if line.startswith("baornn: error:")]
     assert len(errors) == 1 and "Traceback" not in proc.stderr
-    assert "not reachable through the incision" in errors[0] and "joint 6 at its" in errors[0] and "step " in errors[0]
+    assert "not reachable through the incision" in errors[0] and "joint 6 would need at least" in errors[0] and "step " in errors[0]
     # nothing written but the refusal record (and Hydra's own log)
     assert {p.name for p in tmp_path.iterdir()} <= {"metrics.json", ".hydra", "baornn.log"}
     record = json.loads((tmp_path / "metrics.json").read_text())
     assert record["refused"] is True and record["feasibility"]["feasible"] is False
     first = record["feasibility"]["first_unreachable"]
-    assert first["tip_error_mm"] > 0.01 and first["binding"].startswith("joint 6")
+    assert first["binding"].startswith("joint 6 would need at least") and first["tip_error_mm"] is None  # proven: no pose to report
 
 
 def test_warn_runs_on_and_records_the_verdict(tmp_path, capsys):
@@ -256,6 +260,8 @@ def test_whole_numbers_in_a_list_of_points_are_numbers(tmp_path):
     (["plan=port", "plan.surface.normal=[0,0,0]"], "plan.surface.normal must have a length > 0"),
     (["plan=port", "plan.ports=[[0.5,0.0,nan]]"], "plan.ports[0] must be 3 finite numbers"),
     (["plan.targets=[[0.5,inf,0.2]]"], "plan.targets[0] must be 3 finite numbers"),
+    (["plan.search.antenna_iterations=-1"], "reach search: antenna_iterations must be an integer >= 0, got -1"),
+    (["plan.search.iterations=0"], "reach search: iterations must be an integer >= 1, got 0"),
 ])
 def test_bad_plan_input_is_one_clear_line(tmp_path, overrides, message):
     with pytest.raises(ConfigError) as info:

@@ -104,6 +104,8 @@ def _reach_record(result: ReachResult, kinematics, port, targets, wall_s: float)
         "targets": targets,
         "reachable": result.reachable[0].tolist(),
         "reachable_count": int(result.reachable[0].sum()),
+        "proven": result.proven[0].tolist(),
+        "proven_count": int(result.proven[0].sum()),
         "joint_margin_rad": _finite_or_none(result.joint_margin[0].tolist()),
         "tip_error_mm": _finite_or_none([e * 1e3 for e in result.tip_error[0].tolist()]),
         "d_perp_mm": _finite_or_none([e * 1e3 for e in result.d_perp[0].tolist()]),
@@ -126,6 +128,7 @@ def _port_record(result: ReachResult, ports, targets, wall_s: float) -> dict:
         "targets": targets,
         "reachable_fraction": fraction.tolist(),
         "mean_margin_rad": _finite_or_none(margin.tolist()),
+        "proven_pairs": int(result.proven.sum()),
         "best": {"index": best, "port": ports[best], "reachable_fraction": float(fraction[best]),
                  "mean_margin_rad": _finite_or_none([float(margin[best])])[0]},
         "starts": result.starts,
@@ -153,10 +156,11 @@ def _plan_and_report(cfg: DictConfig) -> float:
     record = plan(cfg)
     if cfg.plan.mode == "reach":
         print(f"reach: {record['reachable_count']} of {len(record['targets'])} targets reachable through "
-              f"({', '.join(f'{v:.3f}' for v in record['port'])}) m, {record['starts']} starts | {record['wall_s']:.1f} s")
+              f"({', '.join(f'{v:.3f}' for v in record['port'])}) m ({record['proven_count']} proven out), {record['starts']} starts | "
+              f"{record['wall_s']:.2f} s")
         return record["reachable_count"] / len(record["targets"])
     best = record["best"]
     print(f"ports: best {best['index']} at ({', '.join(f'{v:.3f}' for v in best['port'])}) m reaches "
           f"{best['reachable_fraction'] * 100:.1f}% of {len(record['targets'])} targets "
-          f"(of {len(record['ports'])} ports) | {record['wall_s']:.1f} s")
+          f"(of {len(record['ports'])} ports) | {record['wall_s']:.2f} s")
     return best["reachable_fraction"]

@@ -1,27 +1,32 @@
 """Reachability under an incision: is there a pose that puts the tool tip on a target while the shaft
 passes through a port, within the joint limits? Batched over ports × targets × starting poses, and
-answered by the project's own derivative-free search (a BAORNN cell), with no Jacobian.
+answered by the project's own search: BAORNN's virtual robots, objective neurons and if-gate, with a
+model robot as the candidate (values of the tool's pose only; no analytic Jacobian).
 
 "Reachable" means a pose θ inside the joint limits with ||x_t − f(θ)|| ≤ ``tolerance``, d⊥ ≤
 ``tolerance`` and κ ∈ [0, 1] (eq. 5, 9, 10): the same geometry the controller is held to.
 
-Two facts of the geometry are used before any search. With the tip at the target and the tool line
+Facts of the geometry answer pairs before any search. With the tip at the target and the tool line
 through the port, the tool's direction u is fixed (from the port to the target) and κ = 1 − depth/L,
 where depth = |x_t − P_rcm|: a target deeper than the tool length L is unreachable from that port, and
 the smallest tip error any admissible pose can have is depth − L (the tip is at most L beyond the
-flange, and the flange must stay outside the port). And the flange must then sit at x_t − L u: no pose
+flange, and the flange must stay outside the port). The flange must then sit at x_t − L u: no pose
 puts it farther from the first joint than the sum of the arm's link lengths (each the fixed distance
-between consecutive joint origins), the arm's reach. Such pairs are answered without a search.
+between consecutive joint origins), the arm's reach. And on an arm with a spherical shoulder and wrist
+(the iiwa), the wrist point is fixed too, which bounds joints 2, 4 and 6 from below in every pose
+(:mod:`~baornn_torch.planning.proofs`): a pair whose bound exceeds a limit is proven unreachable.
 
 The search runs jobs (one port–target pair from one starting pose) in a pool of at most ``batch``
 trials. Every pair first tries its first start (the home pose when given); the pairs that did not reach
-their target then try the other starts, and a pair's remaining jobs end as soon as one of them gets there. A job ends when it reaches the target, when
-it stalls (g fell by less than ``stall_ratio`` over ``check_every`` iterations while still more than 100
-tolerances away: a local minimum, in practice a joint limit) or after ``iterations``; the pool refills from the queue. The search cell is
-BAORNN with ``pairs`` antenna pairs, an adaptive step, κ as a penalty (so a start outside the port
-enters it) and antennae shaped by g's probed curvature every ``check_every`` iterations (the
-:class:`~baornn_torch.plus.per_step.ShapedAntennae` part), which turns the search's slow tail into a few
-hundred iterations.
+their target then try the other starts, and a pair's remaining jobs end as soon as one of them gets
+there. Each iteration offers a job's cell one candidate, the minimiser of the tool's local linear model
+fitted by 2m virtual robots (:class:`~baornn_torch.planning.model_step.ModelRobot`, damped as in
+Levenberg–Marquardt: less after an accepted step, more after a rejected one), then runs
+``antenna_iterations`` BAORNN iterations with antennae shaped by g's probed curvature. A job ends when
+it reaches the target (checked every iteration, so the pool refills at once), when it stalls (g fell by
+less than ``stall_ratio`` in ``patience`` iterations in a row: a local minimum, in practice a joint
+limit) or after ``iterations``. A pair that failed every start but came within ``retry_within`` of a
+valid pose, a near miss at the edge of the reachable set, gets ``retry_starts`` more.
 """
 
 from __future__ import annotations
@@ -38,6 +43,8 @@ from ..errors import ConfigError, NonFiniteError, ShapeError, require
 from ..kinematics import Kinematics
 from ..objective import evaluate, kappa_violation
 from ..state import CellState
+from .model_step import DAMPING_MAX, DAMPING_MIN, ModelRobot
+from .proofs import SphericalArm
 
 #: a joint this close to a limit [rad] at the best pose found is named as what binds
 AT_LIMIT = 1e-3
@@ -48,19 +55,30 @@ class ReachOptions:
     """How hard the search tries; the defaults are what the benchmark's agreement figures were measured with."""
 
     starts: int = 16  # starting poses per pair: the home pose (if given), then uniform draws in the limits
-    iterations: int = 600  # the most iterations one job runs
+    iterations: int = 60  # the most iterations one job runs (each a model step, then the antennae's)
     tolerance: float = 1e-5  # [m], on the tip error and on d⊥
     pairs: int = 8  # antenna pairs of the search cell
     rcm_weight: float = 2.5  # Λ of the search's objective
-    check_every: int = 50  # iterations between checks (reached / stalled) and curvature probes
-    stall_ratio: float = 0.999  # a job whose g fell by less than this factor over a check window has stalled
+    antenna_iterations: int = 0  # BAORNN iterations after each model step, antennae shaped to g's curvature
+    damping: float = 1e-3  # the model step's first Levenberg–Marquardt damping, relative to its stiffest curvature
+    stall_ratio: float = 0.99  # an iteration that leaves g above this factor of its value before makes no progress
+    patience: int = 6  # iterations in a row without progress after which a job has stalled
+    proofs: bool = True  # rule pairs out by the S-R-S arm's joint-angle bounds (planning.proofs) before any search
+    retry_starts: int = 48  # more uniform starts for a pair that failed all ``starts`` but came within ``retry_within``
+    retry_within: float = 1e-3  # [m] of a valid pose (max(tip error, d⊥) plus L·dist(κ, [0, 1]))
     batch: int = 8192  # the most trials in one FK batch
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("starts", "iterations", "pairs", "check_every", "batch"):
+        for name in ("starts", "iterations", "pairs", "patience", "batch"):
             value = getattr(self, name)
             require(int(value) == value and value >= 1, ConfigError, f"reach search: {name} must be an integer >= 1, got {value!r}")
+        for name in ("antenna_iterations", "retry_starts"):
+            value = getattr(self, name)
+            require(int(value) == value and value >= 0, ConfigError, f"reach search: {name} must be an integer >= 0, got {value!r}")
+        require(math.isfinite(self.retry_within) and self.retry_within >= 0, ConfigError,
+                f"reach search: retry_within must be a finite length >= 0 m, got {self.retry_within!r}")
+        require(math.isfinite(self.damping) and self.damping > 0, ConfigError, f"reach search: damping must be finite and > 0, got {self.damping!r}")
         require(math.isfinite(self.tolerance) and self.tolerance > 0, ConfigError,
                 f"reach search: tolerance must be a finite length > 0 m, got {self.tolerance!r}")
         require(math.isfinite(self.rcm_weight) and self.rcm_weight > 0, ConfigError,
@@ -69,8 +87,9 @@ class ReachOptions:
 
     @classmethod
     def from_config(cls, node, **overrides) -> ReachOptions:
-        """From a ``ReachSearchConfig`` node (starts, iterations, pairs, batch, seed)."""
-        return cls(**{key: node[key] for key in ("starts", "iterations", "pairs", "batch", "seed")}, **overrides)
+        """From a ``ReachSearchConfig`` node (starts, iterations, pairs, antenna_iterations, proofs, retry_starts, batch, seed)."""
+        keys = ("starts", "iterations", "pairs", "antenna_iterations", "proofs", "retry_starts", "batch", "seed")
+        return cls(**{key: node[key] for key in keys}, **overrides)
 
 
 class ReachResult(NamedTuple):
@@ -88,8 +107,11 @@ class ReachResult(NamedTuple):
     flange_distance: torch.Tensor  # [m] from the first joint to where the flange must be, x_t − L u
     beyond_reach: torch.Tensor  # bool: that is farther than the arm's reach (tip error, d⊥, κ and θ are NaN)
     arm_reach: float  # [m] the sum of the arm's link lengths, first joint to flange
+    proven: torch.Tensor  # bool: ruled out by an S-R-S bound (planning.proofs; tip error, d⊥, κ and θ are NaN)
+    proof_joint: torch.Tensor  # long: the joint whose limit proves it, 0-based (−1: none; a wrist beyond the stretch)
+    proof_angle: torch.Tensor  # [rad] the least angle that joint would need (inf: the wrist beyond the arm's stretch)
     starts_used: torch.Tensor  # long: starting poses tried before the pair was reached (or all of them)
-    starts: int  # the starting poses a "no" failed from
+    starts: int  # the starting poses a "no" failed from (a near miss: starts + retry_starts; see starts_used)
     iterations: int  # the most iterations per start
 
     def binding(self, port: int, target: int, kinematics: Kinematics) -> str:
@@ -101,6 +123,13 @@ class ReachResult(NamedTuple):
         if bool(self.beyond_reach[port, target]):
             return (f"the flange would have to be {float(self.flange_distance[port, target]):.3f} m from the first joint, "
                     f"beyond the arm's reach of {self.arm_reach:.3f} m")
+        if bool(self.proven[port, target]):
+            joint = int(self.proof_joint[port, target])
+            angle = float(self.proof_angle[port, target])
+            if not math.isfinite(angle):
+                return "the wrist would have to be farther from the shoulder than the upper arm and forearm reach"
+            limit = max(abs(float(kinematics.lower[joint])), abs(float(kinematics.upper[joint])))
+            return f"joint {joint + 1} would need at least {math.degrees(angle):.2f}° in every pose (its limit is ±{math.degrees(limit):.2f}°)"
         joint = int(self.tightest_joint[port, target])
         if float(self.joint_margin[port, target]) <= AT_LIMIT:
             side, limits = ("upper", kinematics.upper) if bool(self.at_upper[port, target]) else ("lower", kinematics.lower)
@@ -157,7 +186,15 @@ def search_reach(
     direction = (targets[pair_target] - ports[pair_port]) / depth.clamp_min(1e-12)[:, None]
     flange_distance = (targets[pair_target] - kinematics.tool_length * direction - shoulder).norm(dim=-1)
     beyond_reach = ~too_deep & (flange_distance > arm_reach)
-    ruled_out = too_deep | beyond_reach
+    arm = SphericalArm.of(kinematics) if options.proofs else None
+    if arm is not None:
+        proof = arm.prove(ports[pair_port], targets[pair_target], kinematics.tool_length, options.tolerance)
+        proven = proof.ruled_out & ~too_deep & ~beyond_reach
+    else:
+        proven = torch.zeros_like(too_deep)
+        proof = None
+    ruled_out = too_deep | beyond_reach | proven
+    unknown = beyond_reach | proven  # no pose to report
 
     generator = torch.Generator(device=like.device).manual_seed(int(options.seed))
     search = _Search(kinematics, ports[pair_port], targets[pair_target], home, options, generator)
@@ -165,6 +202,10 @@ def search_reach(
     candidates = (~ruled_out).nonzero().squeeze(-1)
     search.run([(0, candidates)])
     search.run([(s, candidates) for s in range(1, options.starts)])
+    # a near miss (within ``retry_within`` of a valid pose) is where more starts can still find one
+    near = candidates[~search.reached[candidates] & (search.best.residual[candidates] <= options.retry_within)]
+    if near.numel():
+        search.run([(s, near) for s in range(options.starts, options.starts + options.retry_starts)])
 
     best = search.best
     margin_low, margin_high = best.theta - kinematics.lower, kinematics.upper - best.theta
@@ -180,9 +221,9 @@ def search_reach(
     return ReachResult(
         reachable=grid(search.reached & ~ruled_out),
         theta=grid(torch.where(ruled_out[:, None], float("nan"), best.theta)),
-        tip_error=grid(torch.where(too_deep, depth - kinematics.tool_length, torch.where(beyond_reach, nan, best.tip_error))),
-        d_perp=grid(torch.where(too_deep, 0.0, torch.where(beyond_reach, nan, best.d_perp))),
-        kappa=grid(torch.where(too_deep, 1.0 - depth / kinematics.tool_length, torch.where(beyond_reach, nan, best.kappa))),
+        tip_error=grid(torch.where(too_deep, depth - kinematics.tool_length, torch.where(unknown, nan, best.tip_error))),
+        d_perp=grid(torch.where(too_deep, 0.0, torch.where(unknown, nan, best.d_perp))),
+        kappa=grid(torch.where(too_deep, 1.0 - depth / kinematics.tool_length, torch.where(unknown, nan, best.kappa))),
         joint_margin=grid(torch.where(ruled_out, nan, joint_margin)),
         tightest_joint=grid(torch.where(ruled_out, -1, tightest)),
         at_upper=grid(at_upper & ~ruled_out),
@@ -190,6 +231,9 @@ def search_reach(
         flange_distance=grid(flange_distance),
         beyond_reach=grid(beyond_reach),
         arm_reach=arm_reach,
+        proven=grid(proven),
+        proof_joint=grid(torch.where(proven, proof.joint, -1) if proof is not None else torch.full_like(pair_port, -1)),
+        proof_angle=grid(torch.where(proven, proof.needed, nan) if proof is not None else nan),
         starts_used=grid(search.starts_used),
         starts=int(options.starts),
         iterations=int(options.iterations),
@@ -228,6 +272,7 @@ class _Search:
         self.starts_used = torch.zeros(n, dtype=torch.long, device=like.device)
         inf = torch.full((n,), float("inf"), dtype=like.dtype, device=like.device)
         self.best = _Best(torch.full((n, m), float("nan"), dtype=like.dtype, device=like.device), inf.clone(), inf.clone(), inf.clone(), inf)
+        self.model = ModelRobot(kinematics, options.rcm_weight)
         self.cell = presets.compose(kinematics, rcm_points[:1], options.rcm_weight, pairs=options.pairs, adaptive_step=True,
                                     shaped_antennae=True, kappa_mode="penalty", seed=options.seed)
 
@@ -240,8 +285,11 @@ class _Search:
 
     def run(self, queue: list[tuple[int, torch.Tensor]]) -> None:
         options = self.options
-        pairs = torch.zeros(0, dtype=torch.long, device=self.reached.device)  # the pair of each active job
-        age = torch.zeros(0, dtype=torch.long, device=self.reached.device)
+        device = self.reached.device
+        pairs = torch.zeros(0, dtype=torch.long, device=device)  # the pair of each active job
+        age = torch.zeros(0, dtype=torch.long, device=device)
+        slow = torch.zeros(0, dtype=torch.long, device=device)  # windows in a row without real progress
+        damping = torch.zeros(0, dtype=self.kinematics.lower.dtype, device=device)
         state: CellState | None = None
         queue = list(queue)
         while True:
@@ -260,23 +308,29 @@ class _Search:
                 self.starts_used[taken] = start + 1
                 fresh = self._initial(self._starting_poses(start, taken.numel()), taken)
                 state = fresh if state is None else CellState(*(None if a is None else torch.cat([a, b]) for a, b in zip(state, fresh, strict=True)))
-                pairs, age = torch.cat([pairs, taken]), torch.cat([age, torch.zeros_like(taken)])
+                zeros = torch.zeros_like(taken)
+                pairs, age, slow = torch.cat([pairs, taken]), torch.cat([age, zeros]), torch.cat([slow, zeros])
+                damping = torch.cat([damping, torch.full(taken.shape, options.damping, dtype=damping.dtype, device=device)])
             if pairs.numel() == 0:
                 return
             self._point_cell(pairs)
-            x = self.targets[pairs]
+            x, ports = self.targets[pairs], self.rcm_points[pairs]
             g_before = state.g
-            state, _ = self.cell.begin_control_step(state, x)  # re-shape the antennae to g's curvature here
-            for _ in range(options.check_every):
-                state, _ = self.cell(state, x)
-            age = age + options.check_every
-            reached, residual = self._record(state, pairs)
-            # a job on its final approach (within 100 tolerances) is slow, not stalled: it runs to its cap
-            stalled = (state.g > options.stall_ratio * g_before) & (residual > 100 * options.tolerance)
-            done = reached | stalled | (age >= options.iterations)
-            done = done | self.reached[pairs]  # another start of the pair got there
+            candidate = self.model.propose(state.theta, state.flange, state.tip, x, ports, damping)
+            state, accepted = self.cell.gate(state, x, candidate)
+            damping = torch.where(accepted, damping / 3, damping * 8).clamp(DAMPING_MIN, DAMPING_MAX)
+            if options.antenna_iterations:
+                state, _ = self.cell.begin_control_step(state, x)  # the antennae shaped to g's curvature here
+                for _ in range(options.antenna_iterations):
+                    state, _ = self.cell(state, x)
+            age = age + 1
+            reached, _ = self._record(state, pairs)
+            # the model step converges quadratically near a solution, so a job that makes no progress for
+            # ``patience`` iterations in a row sits in a local minimum (in practice at a joint limit)
+            slow = torch.where(state.g > options.stall_ratio * g_before, slow + 1, 0)
+            done = reached | (slow >= options.patience) | (age >= options.iterations) | self.reached[pairs]
             keep = ~done
-            pairs, age, state = pairs[keep], age[keep], state.index(keep)
+            pairs, age, slow, damping, state = pairs[keep], age[keep], slow[keep], damping[keep], state.index(keep)
             if pairs.numel() == 0:
                 state = None
 
