@@ -38,8 +38,12 @@ the test suite). The JSON's parts, a stable format read by people's own tooling:
   tracking_rms_before_mm, tracking_rms_during_mm, incision_violation_steps, false_alarms, tracking_rms_mm,
   rest_feasible, wall_s}: each a run of the app on the MuJoCo plant, default circle, with one fault of
   ``plant.faults`` at t = 3 s (the figures are that fault's entry in metrics.json's ``faults``).
-* ``plan``: rows by ``kind``: ``reach_map`` and ``port_map`` {device, ports, targets, starts, wall_s,
-  target_s, reachable | best_fraction, worst_fraction}; ``agreement`` {peer, peer_starts, starts, pairs,
+* ``plan``: rows by ``kind``: ``reach_map`` and ``port_map`` {variant (the model robot without and with
+  the S-R-S proofs, in the same run), device, ports, targets, starts, iterations, reachable, proven,
+  wall_s, target_s, best_fraction, worst_fraction; with the proofs and pydrake installed, Drake's IK
+  on the same targets (the port map: a fixed random sample of 512 pairs, scaled) drake_solver,
+  drake_starts, drake_wall_s | drake_sample_pairs, drake_sample_wall_s, drake_sample_reachable,
+  ours_sample_reachable, drake_scaled_wall_s, drake_agreement, speedup, target_speedup}; ``agreement`` {peer, peer_starts, starts, pairs,
   agree, agreement, disagreements (each pair with both methods' best tip error and d⊥)}; ``no_check``
   (full runs) {pairs, no, larger_starts, larger_iterations, overturned, overturned_pairs};
   ``feasibility`` {scene, trajectory, feasible, checked, points, wall_s, reason}: the pre-flight check
@@ -59,6 +63,7 @@ noisy machine treats them alike. A Markdown copy goes to outputs/bench/.
 from __future__ import annotations
 
 import argparse
+import copy
 import datetime as dt
 import os
 import platform
@@ -781,6 +786,17 @@ def _scene_overrides(rcm, tool, radius, line_scale) -> dict:
     return {"circle": base + [f"trajectory.radius={radius}"], "line": base + ["trajectory=line", *line]}
 
 
+def _drake_peer(kin):
+    """Drake's IK on the planner's arm, or None (with a line saying so) where pydrake is not installed."""
+    try:
+        from baornn_torch.planning.drake_peer import DrakeReach
+
+        return DrakeReach("urdf/iiwa14.urdf", copy.deepcopy(kin).cpu())
+    except BAORNNError as error:
+        print(f"plan: {error}: the Drake peer's columns are left out", flush=True)
+        return None
+
+
 def plan_table(quick: bool = False, tiny: bool = False, device: str = "cpu") -> list[dict]:
     """The plan rows (issue 14): reach map and port map wall times, agreement with the extended-Jacobian
     peer, how often a default "no" is overturned by a 4× larger search, and the pre-flight check of every
@@ -796,25 +812,59 @@ def plan_table(quick: bool = False, tiny: bool = False, device: str = "cpu") -> 
     home = torch.tensor(HOME, dtype=dtype, device=device)
     rcm = torch.tensor(RCM, dtype=dtype, device=device)
     options = ReachOptions()
+    drake = _drake_peer(kin)
     rows = []
     grid = dict(REACH_GRID, n=(2, 2, 2)) if tiny else REACH_GRID
     targets = target_grid(**grid).to(device)
-    t = time.perf_counter()
-    reach = search_reach(kin, rcm, targets, home, options)
-    rows.append({"kind": "reach_map", "device": device, "ports": 1, "targets": len(targets), "starts": options.starts,
-                 "reachable": int(reach.reachable.sum()), "wall_s": time.perf_counter() - t, "target_s": 60})
-    print(f"plan reach map: {rows[-1]['reachable']}/{len(targets)} reachable in {rows[-1]['wall_s']:.1f} s", flush=True)
-
+    search_reach(kin, rcm, targets[:2], home, options)  # the first call's one-off costs (allocator, thread pool) out of the timing
     n_ports = 4 if tiny else 16 if quick else 1024
     port_targets = target_grid(**(dict(PORT_TARGETS, n=(2, 2, 2)) if tiny else PORT_TARGETS)).to(device)
     ports, _ = port_disc(RCM, (0.0, 0.0, 1.0), 0.05, n_ports, dtype=dtype, device=device)
-    t = time.perf_counter()
-    port_map = search_reach(kin, ports, port_targets, home, options)
-    fraction = port_map.reachable.to(dtype).mean(1)
-    rows.append({"kind": "port_map", "device": device, "ports": n_ports, "targets": len(port_targets), "starts": options.starts,
-                 "best_fraction": float(fraction.max()), "worst_fraction": float(fraction.min()), "wall_s": time.perf_counter() - t,
-                 "target_s": 600 if n_ports == 1024 else None})
-    print(f"plan port map: {n_ports} ports × {len(port_targets)} targets in {rows[-1]['wall_s']:.1f} s", flush=True)
+    # Drake's IK on the reach map's targets and on a fixed random sample of the port map's pairs, scaled
+    n_pairs = n_ports * len(port_targets)
+    sample = torch.randperm(n_pairs, generator=torch.Generator().manual_seed(0))[: min(n_pairs, 8 if tiny else 64 if quick else 512)]
+    sample_pairs = [(int(k) // len(port_targets), int(k) % len(port_targets)) for k in sample]
+    if drake is not None:
+        drake_reach = drake.solve(rcm, targets, home, starts=options.starts)
+        drake_ports = drake.solve(ports, port_targets, home, starts=options.starts, pairs=sample_pairs)
+        print(f"plan Drake ({drake.solver_name}): reach map {drake_reach.wall_s:.3f} s, {len(sample_pairs)} port-map pairs "
+              f"{drake_ports.wall_s:.2f} s", flush=True)
+    # each change measured in the same run: the model robot without the S-R-S proofs, then with them
+    for variant, variant_options in (("model robot, no proofs", ReachOptions(proofs=False)), ("model robot + S-R-S proofs", options)):
+        t = time.perf_counter()
+        reach = search_reach(kin, rcm, targets, home, variant_options)
+        wall = time.perf_counter() - t
+        row = {"kind": "reach_map", "variant": variant, "device": device, "ports": 1, "targets": len(targets), "starts": variant_options.starts,
+               "iterations": variant_options.iterations, "reachable": int(reach.reachable.sum()), "proven": int(reach.proven.sum()),
+               "wall_s": wall, "target_s": 0.2}
+        if drake is not None:
+            row.update(drake_solver=drake_reach.solver, drake_starts=options.starts, drake_wall_s=drake_reach.wall_s,
+                       drake_reachable=int(drake_reach.reachable.sum()),
+                       drake_agreement=float((drake_reach.reachable == reach.reachable.cpu()).double().mean()),
+                       speedup=drake_reach.wall_s / wall, target_speedup=5)
+        rows.append(row)
+        print(f"plan reach map ({variant}): {row['reachable']}/{len(targets)} reachable ({row['proven']} proven no) in {wall:.3f} s"
+              + (f"; Drake {row['drake_wall_s']:.3f} s, agreement {row['drake_agreement']:.3f}" if "drake_wall_s" in row else ""), flush=True)
+        t = time.perf_counter()
+        port_map = search_reach(kin, ports, port_targets, home, variant_options)
+        wall = time.perf_counter() - t
+        fraction = port_map.reachable.to(dtype).mean(1)
+        row = {"kind": "port_map", "variant": variant, "device": device, "ports": n_ports, "targets": len(port_targets),
+               "starts": variant_options.starts, "iterations": variant_options.iterations, "reachable": int(port_map.reachable.sum()),
+               "proven": int(port_map.proven.sum()), "best_fraction": float(fraction.max()), "worst_fraction": float(fraction.min()),
+               "wall_s": wall, "target_s": 30 if n_ports == 1024 else None}
+        if drake is not None:
+            agree = sum(bool(drake_ports.reachable[i, j]) == bool(port_map.reachable[i, j]) for i, j in sample_pairs)
+            scaled = drake_ports.wall_s * n_pairs / len(sample_pairs)
+            row.update(drake_solver=drake_ports.solver, drake_starts=options.starts, drake_sample_pairs=len(sample_pairs),
+                       drake_sample_wall_s=drake_ports.wall_s,
+                       drake_sample_reachable=int(sum(bool(drake_ports.reachable[i, j]) for i, j in sample_pairs)),
+                       ours_sample_reachable=int(sum(bool(port_map.reachable[i, j]) for i, j in sample_pairs)),
+                       drake_scaled_wall_s=scaled, drake_agreement=agree / len(sample_pairs), speedup=scaled / wall, target_speedup=10)
+        rows.append(row)
+        print(f"plan port map ({variant}): {n_ports} ports × {len(port_targets)} targets in {wall:.2f} s"
+              + (f"; Drake {row['drake_sample_wall_s']:.2f} s on {row['drake_sample_pairs']} pairs (scaled {row['drake_scaled_wall_s']:.1f} s), "
+                 f"agreement {row['drake_agreement']:.3f}" if "drake_scaled_wall_s" in row else ""), flush=True)
 
     # the same pairs decided by the peer and by a 4× larger search of our own
     n_check = 1 if tiny or quick else 8
@@ -822,7 +872,8 @@ def plan_table(quick: bool = False, tiny: bool = False, device: str = "cpu") -> 
     check_ports = torch.cat([rcm[None], check_ports[: n_check - 1]])
     ours = search_reach(kin, check_ports, targets, home, options)
     # --quick leaves the larger search out (it alone would take a fifth of --quick's budget)
-    larger = None if quick else search_reach(kin, check_ports, targets, home, ReachOptions(starts=64, iterations=2400, seed=1))
+    larger_options = ReachOptions(starts=4 * options.starts, iterations=4 * options.iterations, seed=1, proofs=False)
+    larger = None if quick else search_reach(kin, check_ports, targets, home, larger_options)
     peer_starts = 8 if tiny else 32 if quick else 64
     pk_kin = build_kinematics("urdf/iiwa14.urdf", backend="pk", tool_length=0.30, dtype=dtype, device=device)
     disagreements, agree, overturned = [], 0, []
@@ -844,7 +895,8 @@ def plan_table(quick: bool = False, tiny: bool = False, device: str = "cpu") -> 
                  "peer_wall_s": time.perf_counter() - t})
     no = int((~ours.reachable).sum())
     if larger is not None:
-        rows.append({"kind": "no_check", "pairs": pairs, "no": no, "larger_starts": 64, "larger_iterations": 2400, "overturned": len(overturned),
+        rows.append({"kind": "no_check", "pairs": pairs, "no": no, "proven": int(ours.proven.sum()), "larger_starts": larger_options.starts,
+                     "larger_iterations": larger_options.iterations, "larger_proofs": False, "overturned": len(overturned),
                      "overturned_pairs": overturned})
     print(f"plan agreement with the Jacobian peer: {agree}/{pairs}; 'no's overturned by a 4x search: "
           f"{'not run' if larger is None else f'{len(overturned)}/{no}'}", flush=True)
@@ -869,7 +921,7 @@ def plan_table(quick: bool = False, tiny: bool = False, device: str = "cpu") -> 
         record = preflight(cfg, build_experiment(cfg))
         rows.append({"kind": "feasibility", "scene": name, "trajectory": path, "feasible": record["feasible"], "checked": record["checked"],
                      "points": record["points"], "wall_s": time.perf_counter() - t, "reason": record.get("reason", "")})
-        print(f"plan feasibility {name} {path}: {'feasible' if record['feasible'] else 'refused'} in {rows[-1]['wall_s']:.1f} s", flush=True)
+        print(f"plan feasibility {name} {path}: {'feasible' if record['feasible'] else 'refused'} in {rows[-1]['wall_s']:.3f} s", flush=True)
     if not (tiny or quick):
         env = dict(os.environ, PYTHONPATH=str(ROOT))
         t = time.perf_counter()
@@ -959,10 +1011,22 @@ def markdown(result: dict) -> str:
         for r in result["plan"]:
             kind = r["kind"]
             if kind in ("reach_map", "port_map"):
-                extra = f"{r['reachable']} reachable" if kind == "reach_map" else f"best port {r['best_fraction'] * 100:.1f}%, worst {r['worst_fraction'] * 100:.1f}%"
+                extra = (f"{r['reachable']} reachable" if kind == "reach_map" else
+                         f"best port {r['best_fraction'] * 100:.1f}%, worst {r['worst_fraction'] * 100:.1f}%")
+                extra += f", {r.get('proven', 0)} pairs proven unreachable before any search"
                 target = f" (target ≤ {r['target_s']} s)" if r.get("target_s") else ""
-                out.append(f"- {kind.replace('_', ' ')}: {r['ports']} port(s) × {r['targets']} targets on {r['device']}: "
-                           f"{r['wall_s']:.1f} s{target}; {extra}")
+                variant = f" [{r['variant']}]" if r.get("variant") else ""
+                out.append(f"- {kind.replace('_', ' ')}{variant}: {r['ports']} port(s) × {r['targets']} targets on {r['device']}: "
+                           f"{r['wall_s']:.3f} s{target}; {extra}")
+                if "drake_wall_s" in r:
+                    out.append(f"  - Drake's IK ({r['drake_solver']}, {r['drake_starts']} starts) on the same targets: {r['drake_wall_s']:.3f} s, "
+                               f"{r['drake_reachable']} reachable; agreement {r['drake_agreement'] * 100:.1f}%; "
+                               f"baornn {r['speedup']:.1f}× faster (target ≥ {r['target_speedup']}×)")
+                if "drake_scaled_wall_s" in r:
+                    out.append(f"  - Drake's IK ({r['drake_solver']}, {r['drake_starts']} starts) on a fixed random sample of {r['drake_sample_pairs']} "
+                               f"pairs: {r['drake_sample_wall_s']:.2f} s ({r['drake_sample_reachable']} reachable; baornn says "
+                               f"{r['ours_sample_reachable']}), scaled to all pairs {r['drake_scaled_wall_s']:.0f} s; agreement "
+                               f"{r['drake_agreement'] * 100:.1f}%; baornn {r['speedup']:.0f}× faster (target ≥ {r['target_speedup']}×)")
             elif kind == "agreement":
                 out.append(f"- agreement with {r['peer']} from {r['peer_starts']} starts: {r['agree']} of {r['pairs']} pairs "
                            f"({r['agreement'] * 100:.1f}%)")
@@ -971,11 +1035,12 @@ def markdown(result: dict) -> str:
                                f"d⊥ {d['baornn_d_perp_mm']:.4f} mm), jacobian {d['jacobian']} (tip {d['jacobian_tip_mm']:.4f} mm, "
                                f"d⊥ {d['jacobian_d_perp_mm']:.4f} mm)")
             elif kind == "no_check":
-                out.append(f"- 'no' verdicts overturned by a search with {r['larger_starts']} starts × {r['larger_iterations']} iterations: "
-                           f"{r['overturned']} of {r['no']}")
+                out.append(f"- 'no' verdicts overturned by a search with {r['larger_starts']} starts × {r['larger_iterations']} iterations"
+                           f"{' and no proofs' if r.get('larger_proofs') is False else ''}: {r['overturned']} of {r['no']}"
+                           + (f" ({r['proven']} of them proven)" if "proven" in r else ""))
             elif kind == "feasibility":
                 verdict = "feasible" if r["feasible"] else f"refused: {r['reason']}"
-                out.append(f"- pre-flight check, {r['scene']} {r['trajectory']}: {verdict} ({r['checked']} of {r['points']} points checked, {r['wall_s']:.1f} s)")
+                out.append(f"- pre-flight check, {r['scene']} {r['trajectory']}: {verdict} ({r['checked']} of {r['points']} points checked, {r['wall_s']:.3f} s)")
             elif kind == "refusal_cli":
                 out.append(f"- the CLI on the infeasible scene: exit {r['exit_code']} in {r['wall_s']:.1f} s (target ≤ {r['target_s']} s, "
                            f"process start included)")
