@@ -115,34 +115,57 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     )
     traj_cfg = cfg.trajectory
     params = {
-        "circle": dict(center_offset=tuple(traj_cfg.center_offset), radius=traj_cfg.radius, axis_a=tuple(traj_cfg.axis_a), axis_b=tuple(traj_cfg.axis_b)),
+        "circle": dict(
+            center_offset=tuple(traj_cfg.center_offset),
+            radius=traj_cfg.radius,
+            axis_a=tuple(traj_cfg.axis_a),
+            axis_b=tuple(traj_cfg.axis_b),
+        ),
         "line": dict(start_offset=tuple(traj_cfg.start_offset), end_offset=tuple(traj_cfg.end_offset)),
-        "spiral": dict(radius=traj_cfg.radius, turns=traj_cfg.turns, depth_start=traj_cfg.depth_start, depth_end=traj_cfg.depth_end,
-                       axis_a=tuple(traj_cfg.axis_a), axis_b=tuple(traj_cfg.axis_b)),
+        "spiral": dict(
+            radius=traj_cfg.radius,
+            turns=traj_cfg.turns,
+            depth_start=traj_cfg.depth_start,
+            depth_end=traj_cfg.depth_end,
+            axis_a=tuple(traj_cfg.axis_a),
+            axis_b=tuple(traj_cfg.axis_b),
+        ),
         "hold": dict(offset=tuple(traj_cfg.offset)),
     }.get(traj_cfg.kind, {})
     trajectory = make_trajectory(traj_cfg.kind, **params)
     if isinstance(trajectory, Spiral):
-        require(trajectory.farthest() < scene.tip_length, ConfigError,
-                f"trajectory: the spiral reaches {trajectory.farthest():.4g} m from the port (depth up to "
-                f"{max(trajectory.depth_start, trajectory.depth_end):g} m, radius {trajectory.radius:g} m), beyond the tool "
-                f"(scene.tip_length {scene.tip_length:g} m): the tip could not get there through the incision")
+        require(
+            trajectory.farthest() < scene.tip_length,
+            ConfigError,
+            f"trajectory: the spiral reaches {trajectory.farthest():.4g} m from the port (depth up to "
+            f"{max(trajectory.depth_start, trajectory.depth_end):g} m, radius {trajectory.radius:g} m), beyond the tool "
+            f"(scene.tip_length {scene.tip_length:g} m): the tip could not get there through the incision",
+        )
     reference = trajectory.reference(rcm_point, int(cfg.steps)).unsqueeze(1).expand(-1, int(cfg.trials), 3).contiguous()
     start = trajectory.start(rcm_point)
     motion = _port_motion(scene)
-    require(not motion.moves or cfg.dt is not None, ConfigError,
-            f"scene.port_motion.kind={motion.kind} moves the port in seconds: set dt (seconds per control step), e.g. dt=0.01")
+    require(
+        not motion.moves or cfg.dt is not None,
+        ConfigError,
+        f"scene.port_motion.kind={motion.kind} moves the port in seconds: set dt (seconds per control step), e.g. dt=0.01",
+    )
     require(scene.path_frame in PATH_FRAMES, ConfigError, f"scene.path_frame must be one of {list(PATH_FRAMES)}, got {scene.path_frame!r}")
 
     keep_out = _keep_out(cfg, kinematics)
     mode = scene.get("keep_out_mode", "avoid")
     require(mode in KEEP_OUT_MODES, ConfigError, f"scene.keep_out_mode must be one of {list(KEEP_OUT_MODES)}, got {mode!r}")
     avoided = keep_out if mode == "avoid" else None  # measure: the zones are only measured (an ablation)
-    cell = build_controller(cfg.controller, kinematics, rcm_point, seed=int(cfg.seed), keep_out=avoided, incision_radius=scene.incision_radius)
+    cell = build_controller(
+        cfg.controller, kinematics, rcm_point, seed=int(cfg.seed), keep_out=avoided, incision_radius=scene.incision_radius
+    )
     if cfg.kinematics.compile:
         cell.compile()
     settle_cell = presets.settling(
-        kinematics, rcm_point, rcm_weight=cfg.settle.rcm_weight, pairs=cfg.settle.pairs, seed=int(cfg.seed) + 10_000,
+        kinematics,
+        rcm_point,
+        rcm_weight=cfg.settle.rcm_weight,
+        pairs=cfg.settle.pairs,
+        seed=int(cfg.seed) + 10_000,
         keep_out=avoided,
     )
     options = SettleOptions(
@@ -161,51 +184,94 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     schedule = None
     if controller.rcm_weight_schedule == "adaptive":
         initial = min(max(float(controller.rcm_weight), controller.rcm_weight_min), controller.rcm_weight_max)
-        schedule = RCMWeightSchedule(scene.incision_radius, initial=initial, minimum=controller.rcm_weight_min, maximum=controller.rcm_weight_max)
+        schedule = RCMWeightSchedule(
+            scene.incision_radius, initial=initial, minimum=controller.rcm_weight_min, maximum=controller.rcm_weight_max
+        )
         require(cell.adapts_rcm_weight, ConfigError, "adaptive Λ (rcm_weight_schedule=adaptive) needs a BAORNN-family controller")
         cell.set_rcm_weight(torch.full((int(cfg.trials),), initial, dtype=dtype, device=device))
-    safety = SafetyMonitor(scene.incision_radius, cfg.safety.on_violation, cfg.safety.limit_margin, cfg.safety.lost_tracking,
-                           cfg.safety.divergence_rad, cfg.safety.divergence_periods)
+    safety = SafetyMonitor(
+        scene.incision_radius,
+        cfg.safety.on_violation,
+        cfg.safety.limit_margin,
+        cfg.safety.lost_tracking,
+        cfg.safety.divergence_rad,
+        cfg.safety.divergence_periods,
+    )
     plant_cfg = cfg.plant
     plant = make_plant(
-        plant_cfg.name, kinematics=kinematics, urdf=cfg.robot.urdf, end_frame=plant_cfg.end_frame or kinematics.end_link,
-        rcm_point=rcm_point, incision_radius=scene.incision_radius, dt=cfg.dt, model=plant_cfg.model, timestep=plant_cfg.timestep,
-        tool_mass=plant_cfg.tool_mass, payload_error=plant_cfg.payload_error, kp=plant_cfg.kp, kd=plant_cfg.kd, ki=plant_cfg.ki,
-        torque_limit=plant_cfg.torque_limit, sensor_noise=plant_cfg.sensor_noise, latency_cycles=plant_cfg.latency_cycles,
-        seed=int(cfg.seed), contacts=bool(plant_cfg.contacts), faults=_faults(plant_cfg),
+        plant_cfg.name,
+        kinematics=kinematics,
+        urdf=cfg.robot.urdf,
+        end_frame=plant_cfg.end_frame or kinematics.end_link,
+        rcm_point=rcm_point,
+        incision_radius=scene.incision_radius,
+        dt=cfg.dt,
+        model=plant_cfg.model,
+        timestep=plant_cfg.timestep,
+        tool_mass=plant_cfg.tool_mass,
+        payload_error=plant_cfg.payload_error,
+        kp=plant_cfg.kp,
+        kd=plant_cfg.kd,
+        ki=plant_cfg.ki,
+        torque_limit=plant_cfg.torque_limit,
+        sensor_noise=plant_cfg.sensor_noise,
+        latency_cycles=plant_cfg.latency_cycles,
+        seed=int(cfg.seed),
+        contacts=bool(plant_cfg.contacts),
+        faults=_faults(plant_cfg),
     )
     monitor = None
     if plant is not None:
-        require(math.isfinite(plant_cfg.hold_s) and plant_cfg.hold_s >= 0, ConfigError, f"plant.hold_s must be >= 0 s, got {plant_cfg.hold_s!r}")
+        require(
+            math.isfinite(plant_cfg.hold_s) and plant_cfg.hold_s >= 0, ConfigError, f"plant.hold_s must be >= 0 s, got {plant_cfg.hold_s!r}"
+        )
         watch = plant_cfg.get("monitor") or {}
         if watch.get("enabled", True):
             monitor = FaultMonitor(plant, **{key: value for key, value in watch.items() if key != "enabled"})
     require(plant_cfg.feedback in FEEDBACK, ConfigError, f"plant.feedback must be one of {list(FEEDBACK)}, got {plant_cfg.feedback!r}")
     compensation = None
     if plant is not None and plant_cfg.feedback != "none":
-        compensation = ServoCompensation.for_period(cfg.dt, plant_cfg.compensation_tau, plant_cfg.compensation_window_s, plant_cfg.latency_cycles,
-                                                    plant_cfg.compensation_max_offset)
+        compensation = ServoCompensation.for_period(
+            cfg.dt, plant_cfg.compensation_tau, plant_cfg.compensation_window_s, plant_cfg.latency_cycles, plant_cfg.compensation_max_offset
+        )
     servo_law = None
     if plant is not None and plant_cfg.feedback == "invert":  # each command the servo law's inverse of the pose wanted
         from .plant.servo_law import ServoLaw
 
         servo_law = ServoLaw(plant.kp, plant.kd, plant.ki, plant.dt, plant.substeps, plant.lookahead)
     network = UnrolledNetwork(
-        cell, controller.iterations_per_step, settle_cell=settle_cell, settle_options=options,
-        dt=cfg.dt, rcm_schedule=schedule, safety=safety, plant=plant, rebase=plant_cfg.feedback == "rebase", compensation=compensation,
-        hold_steps=round(plant_cfg.hold_s / cfg.dt) if plant is not None else 0, command_margin=plant_cfg.command_margin,
-        keep_out=keep_out, monitor=monitor, servo_law=servo_law,
+        cell,
+        controller.iterations_per_step,
+        settle_cell=settle_cell,
+        settle_options=options,
+        dt=cfg.dt,
+        rcm_schedule=schedule,
+        safety=safety,
+        plant=plant,
+        rebase=plant_cfg.feedback == "rebase",
+        compensation=compensation,
+        hold_steps=round(plant_cfg.hold_s / cfg.dt) if plant is not None else 0,
+        command_margin=plant_cfg.command_margin,
+        keep_out=keep_out,
+        monitor=monitor,
+        servo_law=servo_law,
     )
     lead_steps = int(controller.lead_in_steps)
     require(lead_steps >= 0, ConfigError, f"controller.lead_in_steps must be >= 0, got {lead_steps}")
     if plant is not None:
         # a servo lags a command that starts at full speed from rest: every controller gets a lead-in of
         # at least plant.lead_in_s on a physics plant
-        require(math.isfinite(plant_cfg.lead_in_s) and plant_cfg.lead_in_s >= 0, ConfigError,
-                f"plant.lead_in_s must be >= 0 s, got {plant_cfg.lead_in_s!r}")
+        require(
+            math.isfinite(plant_cfg.lead_in_s) and plant_cfg.lead_in_s >= 0,
+            ConfigError,
+            f"plant.lead_in_s must be >= 0 s, got {plant_cfg.lead_in_s!r}",
+        )
         lead_steps = max(lead_steps, round(plant_cfg.lead_in_s / cfg.dt))
-    require(controller.lead_in_profile in LEAD_IN_PROFILES, ConfigError,
-            f"controller.lead_in_profile must be one of {list(LEAD_IN_PROFILES)}, got {controller.lead_in_profile!r}")
+    require(
+        controller.lead_in_profile in LEAD_IN_PROFILES,
+        ConfigError,
+        f"controller.lead_in_profile must be one of {list(LEAD_IN_PROFILES)}, got {controller.lead_in_profile!r}",
+    )
     lead_in = None
     if lead_steps:
         lead_in = trajectory.lead_in(rcm_point, int(cfg.steps), lead_steps, controller.lead_in_profile)
@@ -255,12 +321,22 @@ def preflight(cfg: DictConfig, experiment: Experiment) -> dict | None:
             ports = torch.cat([experiment.port.lead_in[:, 0], ports])
     # the fused product of the same chain: the search's many FK batches at several times pk's speed
     kinematics = experiment.kinematics if cfg.kinematics.backend == "fused" else experiment_kinematics(cfg, backend="fused")
-    verdict = check_path(kinematics, ports, path, experiment.home[0], lead_steps=lead_steps, keep_out=experiment.network.keep_out,
-                         spacing=cfg.feasibility.spacing, refine_margin=cfg.feasibility.refine_margin,
-                         options=ReachOptions.from_config(cfg.feasibility.search))
+    verdict = check_path(
+        kinematics,
+        ports,
+        path,
+        experiment.home[0],
+        lead_steps=lead_steps,
+        keep_out=experiment.network.keep_out,
+        spacing=cfg.feasibility.spacing,
+        refine_margin=cfg.feasibility.refine_margin,
+        options=ReachOptions.from_config(cfg.feasibility.search),
+    )
     record = verdict.record(check)
     if verdict.fixture is not None:
-        print(f"baornn: warning: {verdict.fixture_reason()} (a virtual fixture: the tool keeps out, the tracking gives way)", file=sys.stderr)
+        print(
+            f"baornn: warning: {verdict.fixture_reason()} (a virtual fixture: the tool keeps out, the tracking gives way)", file=sys.stderr
+        )
     if not verdict.feasible:
         record["reason"] = verdict.reason()
         if check == "warn":
@@ -277,6 +353,7 @@ class LockFeasibility(Observer):
         self.cfg, self.experiment, self.records = cfg, experiment, []
 
     def on_fault(self, event: dict) -> None:
+        """On a joint lock, check the rest of the path with the joints left and record whether it is still feasible."""
         if event["event"] != "joint_locked":
             return
         started = time.perf_counter()
@@ -288,13 +365,24 @@ class LockFeasibility(Observer):
         ports = experiment.rcm_point if experiment.port is None else experiment.port.steps[step:, trial]
         home = experiment.home[0].clone()
         home[joint] = angle
-        verdict = check_path(kinematics, ports, path, home, keep_out=experiment.network.keep_out, spacing=cfg.feasibility.spacing,
-                             refine_margin=cfg.feasibility.refine_margin, options=ReachOptions.from_config(cfg.feasibility.search))
+        verdict = check_path(
+            kinematics,
+            ports,
+            path,
+            home,
+            keep_out=experiment.network.keep_out,
+            spacing=cfg.feasibility.spacing,
+            refine_margin=cfg.feasibility.refine_margin,
+            options=ReachOptions.from_config(cfg.feasibility.search),
+        )
         record = {**event, "rest_feasible": verdict.feasible, "check_s": time.perf_counter() - started}
         if not verdict.feasible:
             record["reason"] = verdict.reason()
-            print(f"baornn: warning: joint {joint + 1} locked at step {step}: the rest of the path on the joints left is not "
-                  f"feasible: {record['reason']}", file=sys.stderr)
+            print(
+                f"baornn: warning: joint {joint + 1} locked at step {step}: the rest of the path on the joints left is not "
+                f"feasible: {record['reason']}",
+                file=sys.stderr,
+            )
         self.records.append(record)
 
 
@@ -318,8 +406,11 @@ def _keep_out(cfg, kinematics):
             require(zone.point is not None and zone.normal is not None, ConfigError, "a halfspace keep-out zone needs point and normal")
             params.update(point=tuple(zone.point), normal=tuple(zone.normal))
         elif zone.kind == "capsule":
-            require(zone.start is not None and zone.end is not None and zone.radius is not None, ConfigError,
-                    "a capsule keep-out zone needs start, end and radius")
+            require(
+                zone.start is not None and zone.end is not None and zone.radius is not None,
+                ConfigError,
+                "a capsule keep-out zone needs start, end and radius",
+            )
             params.update(start=tuple(zone.start), end=tuple(zone.end), radius=zone.radius)
         zones.append(make_zone(zone.kind, **params))
         names.append(zone.get("name") or f"{zone.kind} #{i}")
@@ -328,7 +419,11 @@ def _keep_out(cfg, kinematics):
     m = kinematics.n_joints
     if links is not None:
         links = finite_vector("robot.link_radii", links, size=None)
-        require(len(links) == m, ConfigError, f"robot.link_radii has {len(links)} radii, {cfg.robot.name} has {m} links (one per joint): give {m}")
+        require(
+            len(links) == m,
+            ConfigError,
+            f"robot.link_radii has {len(links)} radii, {cfg.robot.name} has {m} links (one per joint): give {m}",
+        )
     tool = float(scene.get("tool_radius", 0.0))
     require(math.isfinite(tool) and tool >= 0, ConfigError, f"scene.tool_radius must be >= 0 m, got {tool!r}")
     return KeepOut(zones, weight=scene.keep_out_weight, radii=[*(links or [0.0] * m), tool], names=names, fixtures=fixtures)
@@ -409,7 +504,9 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
             raise InfeasiblePath(f"{feasibility['reason']} (feasibility.check=warn runs it anyway)")
         OmegaConf.save(cfg, output_dir / "config.yaml", resolve=True)
     observers = []
-    tensorboard = TensorBoardObserver(output_dir / "tb", cfg.logging.histogram_every, cfg.logging.scalar_every) if cfg.logging.tensorboard else None
+    tensorboard = (
+        TensorBoardObserver(output_dir / "tb", cfg.logging.histogram_every, cfg.logging.scalar_every) if cfg.logging.tensorboard else None
+    )
     if tensorboard is not None:
         observers.append(tensorboard)
     progress_enabled = cfg.logging.progress if cfg.logging.progress is not None else (sys.stderr.isatty() and not _in_multirun())
@@ -428,8 +525,16 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
                 load_checkpoint(output_dir / CHECKPOINT, recorder, network.cell, network)
                 network.run_steps(recorder.state, recorder, recorder.steps_done, reference.shape[0], observers)
             else:
-                network(home, reference, start_reference=start, observers=observers, recorder=recorder, lead_in=lead_in,
-                        port=None if port is None else port.steps, lead_in_port=None if port is None else port.lead_in)
+                network(
+                    home,
+                    reference,
+                    start_reference=start,
+                    observers=observers,
+                    recorder=recorder,
+                    lead_in=lead_in,
+                    port=None if port is None else port.steps,
+                    lead_in_port=None if port is None else port.lead_in,
+                )
     except (KeyboardInterrupt, Exception) as exc:  # any failure mid-run: keep what was done, then re-raise
         error = exc
     finally:
@@ -438,11 +543,11 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     if rollout is None:  # failed before the trajectory started: nothing to save but the reason
         if tensorboard is not None:
             tensorboard.close()
-        write_json(output_dir / "metrics.json", {"partial": True, "steps_done": 0, "error": str(error), "wall_s": time.perf_counter() - started})
+        write_json(
+            output_dir / "metrics.json", {"partial": True, "steps_done": 0, "error": str(error), "wall_s": time.perf_counter() - started}
+        )
         raise error
-    metrics = compute_metrics(
-        rollout, cfg.scene.incision_radius, kinematics.lower, kinematics.upper, kinematics.velocity_limit, cfg.dt
-    )
+    metrics = compute_metrics(rollout, cfg.scene.incision_radius, kinematics.lower, kinematics.upper, kinematics.velocity_limit, cfg.dt)
     metrics.update(plant_metrics(rollout, network.plant, kinematics, cfg.dt, cfg.plant.feedback, network.loop_wall_s, network.closed_loop))
     metrics.update(zone_metrics(rollout, network.keep_out, kinematics))
     metrics.update(fault_metrics(rollout, network.closed_loop, cfg.dt))
@@ -478,7 +583,10 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
 
         write_html(select_arms(output_dir, int(cfg.logging.viewer_frames)), output_dir / "replay.html")
     if tensorboard is not None:
-        tensorboard.add_hparams(_hparams(cfg), {k: metrics[k] for k in ("tracking_rms_mm", "tracking_max_mm", "rcm_rms_mm", "rcm_max_mm", "incision_violation_steps")})
+        tensorboard.add_hparams(
+            _hparams(cfg),
+            {k: metrics[k] for k in ("tracking_rms_mm", "tracking_max_mm", "rcm_rms_mm", "rcm_max_mm", "incision_violation_steps")},
+        )
         tensorboard.close()
     if error is not None:
         raise error
@@ -526,7 +634,7 @@ def _write_renders(rollout, plant, rcm_point, cfg, output_dir: Path, tensorboard
 
 
 def main() -> None:
-    """The ``baornn`` console script: a Hydra app over conf/ (see the README for the overrides)."""
+    """The ``baornn`` console script: a Hydra app over conf/ (every override: docs/cli.md)."""
     hydra_entry("baornn", "config", _run_and_report)
 
 

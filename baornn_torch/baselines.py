@@ -26,6 +26,8 @@ from .objective import evaluate
 
 
 class JacobianState(NamedTuple):
+    """The recurrent state of a Jacobian controller (NamedTuple of (B, ...) tensors)."""
+
     theta: torch.Tensor  # (B, m)
     g: torch.Tensor  # (B,) eq. 15 at the last reference, for comparison with BAORNN
     tip: torch.Tensor  # (B, 3)
@@ -34,6 +36,8 @@ class JacobianState(NamedTuple):
 
 
 class JacobianInfo(NamedTuple):
+    """Readings of one Jacobian iteration, each (B,): the same fields the cell's StepInfo reports."""
+
     accepted: torch.Tensor  # (B,) always True: a Jacobian step is always taken
     kappa: torch.Tensor
     d_perp: torch.Tensor
@@ -44,7 +48,11 @@ def _skew(v: torch.Tensor) -> torch.Tensor:
     """(B, 3) → (B, 3, 3) with skew(v) @ w = v × w."""
     zero = torch.zeros_like(v[:, 0])
     return torch.stack(
-        [torch.stack([zero, -v[:, 2], v[:, 1]], -1), torch.stack([v[:, 2], zero, -v[:, 0]], -1), torch.stack([-v[:, 1], v[:, 0], zero], -1)],
+        [
+            torch.stack([zero, -v[:, 2], v[:, 1]], -1),
+            torch.stack([v[:, 2], zero, -v[:, 0]], -1),
+            torch.stack([-v[:, 1], v[:, 0], zero], -1),
+        ],
         dim=1,
     )
 
@@ -80,7 +88,7 @@ class JacobianController(Controller):
         ``bounds`` is closed (a locked joint) takes no part: its column is dropped."""
         if bounds is not None:  # no branch on the data (no host sync): a factor 1 leaves the other columns exact
             free = (bounds[0] < bounds[1]).to(jac)  # (B, m): the first m columns are the joints
-            free = torch.cat([free, torch.ones_like(free[:, :jac.shape[2] - free.shape[1]])], dim=-1)
+            free = torch.cat([free, torch.ones_like(free[:, : jac.shape[2] - free.shape[1]])], dim=-1)
             jac = jac * free.unsqueeze(1)
         rows = jac.shape[1]
         eye = torch.eye(rows, dtype=jac.dtype, device=jac.device)
@@ -94,11 +102,15 @@ class JacobianController(Controller):
             rcm_parameter = ev.kappa.clamp(0.0, 1.0)
         state = JacobianState(theta=theta, g=ev.g, tip=tip, flange=flange, rcm_parameter=rcm_parameter)
         info = JacobianInfo(
-            accepted=torch.ones_like(ev.g, dtype=torch.bool), kappa=ev.kappa, d_perp=ev.d_perp_sq.sqrt(), tracking_error=ev.tracking_sq.sqrt()
+            accepted=torch.ones_like(ev.g, dtype=torch.bool),
+            kappa=ev.kappa,
+            d_perp=ev.d_perp_sq.sqrt(),
+            tracking_error=ev.tracking_sq.sqrt(),
         )
         return state, info
 
     def initial_state(self, theta: torch.Tensor, x_ref: torch.Tensor) -> JacobianState:
+        """The state at θ_0 (B, m) against ``x_ref`` (B, 3) or (3,)."""
         self.kinematics.check_joints(theta)
         return self._state(theta, x_ref)[0]
 
@@ -116,6 +128,7 @@ class JacobianPseudoInverse(JacobianController):
     """θ ← clamp(θ + J_tip⁺ · gain · (x_r − f(θ))): tip tracking only, the RCM ignored (JMPI)."""
 
     def forward(self, state: JacobianState, x_ref: torch.Tensor, bounds=None):
+        """One damped-least-squares step of the tip's Jacobian toward ``x_ref``, within ``bounds`` → (state, info)."""
         _, tip, _, j_tip = self._jacobians(state.theta)
         step = self._solve(j_tip, self.gain * (x_ref - tip), bounds)
         return self._state(self._clamp(state.theta + step, bounds), x_ref)
@@ -130,6 +143,7 @@ class ExtendedJacobianRCM(JacobianController):
     """
 
     def forward(self, state: JacobianState, x_ref: torch.Tensor, bounds=None):
+        """One damped-least-squares step of the extended (tip + RCM) Jacobian toward ``x_ref``, within ``bounds`` → (state, info)."""
         flange, tip, j_flange, j_tip = self._jacobians(state.theta)
         lam = state.rcm_parameter
         tool = tip - flange

@@ -82,14 +82,23 @@ class BAORNNCell(Controller):
         super().__init__()
         like = kinematics.lower
         rcm_point, rcm_weight = _as_tensor(rcm_point, like), _as_tensor(rcm_weight, like)
-        require(rcm_point.shape[-1:] == (3,) and rcm_point.dim() in (1, 2), ShapeError,
-                f"rcm_point must have shape (3,) or (B, 3), got {tuple(rcm_point.shape)}")
+        require(
+            rcm_point.shape[-1:] == (3,) and rcm_point.dim() in (1, 2),
+            ShapeError,
+            f"rcm_point must have shape (3,) or (B, 3), got {tuple(rcm_point.shape)}",
+        )
         require(bool(torch.isfinite(rcm_point).all()), NonFiniteError, f"rcm_point must be finite, got {rcm_point.tolist()}")
-        require(bool(torch.isfinite(rcm_weight).all()) and bool((rcm_weight >= 0).all()), ConfigError,
-                f"rcm_weight (Λ) must be finite and >= 0, got {rcm_weight.tolist()}")
+        require(
+            bool(torch.isfinite(rcm_weight).all()) and bool((rcm_weight >= 0).all()),
+            ConfigError,
+            f"rcm_weight (Λ) must be finite and >= 0, got {rcm_weight.tolist()}",
+        )
         require(int(pairs) == pairs and pairs >= 1, ConfigError, f"pairs must be an integer >= 1, got {pairs!r}")
-        require(math.isfinite(insertion_weight) and insertion_weight >= 0, ConfigError,
-                f"insertion_weight must be finite and >= 0, got {insertion_weight!r}")
+        require(
+            math.isfinite(insertion_weight) and insertion_weight >= 0,
+            ConfigError,
+            f"insertion_weight must be finite and >= 0, got {insertion_weight!r}",
+        )
         require(kappa_mode in ("strict", "penalty"), ConfigError, f"kappa_mode must be 'strict' or 'penalty', got {kappa_mode!r}")
         self.kinematics, self.pairs, self.kappa_mode = kinematics, int(pairs), kappa_mode
         self.step_size = step_size if step_size is not None else PaperStepSize()
@@ -106,13 +115,16 @@ class BAORNNCell(Controller):
 
     @property
     def rcm_point(self) -> torch.Tensor:
+        """P_rcm, (3,) or (B, 3) [m]."""
         return self.objective.rcm_point
 
     @property
     def rcm_weight(self) -> torch.Tensor:
+        """Λ of eq. 14, a scalar or (B,)."""
         return self.objective.rcm_weight
 
     def set_rcm_weight(self, weight: torch.Tensor) -> None:
+        """Set Λ (a scalar or (B,)): what an adaptive-Λ schedule calls after each control step."""
         self.objective.rcm_weight = weight
 
     def _store_rcm_point(self, point: torch.Tensor) -> None:
@@ -120,6 +132,7 @@ class BAORNNCell(Controller):
 
     @property
     def keep_out(self) -> nn.Module | None:
+        """The keep-out zones whose penalty joins g, or None."""
         return self.virtual_robots.keep_out
 
     @property
@@ -128,9 +141,11 @@ class BAORNNCell(Controller):
         return self.step_size.steps_to_antenna
 
     def checkpoint_state(self) -> dict:
+        """What a checkpoint keeps of the cell besides the recurrent state: Λ and the direction stream's state."""
         return {"rcm_weight": self.rcm_weight, "directions": self.directions.get_state()}
 
     def load_checkpoint_state(self, saved: dict) -> None:
+        """Restore what :meth:`checkpoint_state` saved."""
         self.set_rcm_weight(saved["rcm_weight"])
         self.directions.set_state(saved["directions"])
 
@@ -153,8 +168,13 @@ class BAORNNCell(Controller):
         last = None if state.last_theta is None else state.last_theta + (theta - state.theta)
         return fresh._replace(scale=state.scale, antennae=state.antennae, last_theta=last)
 
-    def forward(self, state: CellState, x_ref: torch.Tensor, directions: torch.Tensor | None = None,
-                bounds: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[CellState, StepInfo]:
+    def forward(
+        self,
+        state: CellState,
+        x_ref: torch.Tensor,
+        directions: torch.Tensor | None = None,
+        bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> tuple[CellState, StepInfo]:
         """One BAORNN iteration for B trials → the state after the if-gate and a :class:`StepInfo`.
 
         ``directions`` (P, B, m) are used as given; by default they are drawn from the cell's seeded
@@ -271,8 +291,16 @@ class BAORNNCell(Controller):
 
     def _unpack(self, row: torch.Tensor, state: CellState, scale: torch.Tensor) -> CellState:
         pk = self.packing
-        return CellState(theta=row[:, : pk.m], g=row[:, pk.g], tip=row[:, pk.tip], flange=row[:, pk.flange], scale=scale,
-                         penalty=row[:, pk.penalty], antennae=state.antennae, last_theta=state.last_theta)
+        return CellState(
+            theta=row[:, : pk.m],
+            g=row[:, pk.g],
+            tip=row[:, pk.tip],
+            flange=row[:, pk.flange],
+            scale=scale,
+            penalty=row[:, pk.penalty],
+            antennae=state.antennae,
+            last_theta=state.last_theta,
+        )
 
     def step(self, state: CellState, x_ref: torch.Tensor, b: torch.Tensor, bounds=None) -> tuple[CellState, StepInfo]:
         """The deterministic part of one iteration, given the directions b (P, B, m): lines 6–11 of Algorithm 1."""

@@ -71,9 +71,12 @@ def load_checkpoint(path: Path, recorder: Recorder, cell, network=None) -> None:
         recorder.buffers["rcm_point"] = cell.rcm_point.to(reference).expand(reference.shape).clone()
     loop = None if network is None else network.closed_loop
     saved_loop = data.get("closed_loop")
-    require((loop is None) == (saved_loop is None), ConfigError,
-            f"{path}: the checkpoint was written {'with' if saved_loop is not None else 'without'} a physics plant, the run resumes "
-            f"{'with' if loop is not None else 'without'} one")
+    require(
+        (loop is None) == (saved_loop is None),
+        ConfigError,
+        f"{path}: the checkpoint was written {'with' if saved_loop is not None else 'without'} a physics plant, the run resumes "
+        f"{'with' if loop is not None else 'without'} one",
+    )
     if loop is not None:
         loop.load_checkpoint_state(saved_loop, network)
     if "controller" in data:
@@ -98,5 +101,6 @@ class CheckpointObserver(Observer):
         self.closed_loop = closed_loop
 
     def on_step(self, record: StepRecord) -> None:
+        """Write a checkpoint every ``every`` control steps."""
         if (record.step + 1) % self.every == 0:
             save_checkpoint(self.path, self.recorder, self.cell, self.closed_loop)

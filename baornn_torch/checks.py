@@ -12,6 +12,7 @@ from .state import CellState
 
 
 def check_reference(cell, x_ref: torch.Tensor, batch: int) -> None:
+    """Refuse a reference that is not a finite (3,) or (B, 3) tensor of the cell's dtype and device, in one line."""
     like = cell.kinematics.lower
     if not isinstance(x_ref, torch.Tensor) or x_ref.shape not in ((3,), (batch, 3)):
         shape = tuple(x_ref.shape) if isinstance(x_ref, torch.Tensor) else type(x_ref).__name__
@@ -24,6 +25,7 @@ def check_reference(cell, x_ref: torch.Tensor, batch: int) -> None:
 
 
 def check_state(cell, state: CellState) -> None:
+    """Refuse a state whose fields do not match the batch, the joints or the cell's dtype, in one line."""
     cell.kinematics.check_joints(state.theta)
     batch = state.theta.shape[0]
     for name in ("g", "scale", "penalty", "tip", "flange"):

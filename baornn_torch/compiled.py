@@ -42,6 +42,7 @@ class CompiledCell:
         self.ticks: dict[int, object] = {}
 
     def compile_iteration(self, cell, **options) -> None:
+        """``torch.compile`` one cell iteration (fullgraph), falling back to eager with a warning where it cannot."""
         options.setdefault("fullgraph", True)
         try:
             self.iteration_ran = False
@@ -67,6 +68,7 @@ class CompiledCell:
         return result
 
     def compile_tick(self, cell, iterations: int, **options) -> None:
+        """``torch.compile`` a whole control tick (per-step layer and K iterations) as one graph, with Inductor options for one arm."""
         options.setdefault("fullgraph", True)
         if "mode" not in options:
             options.setdefault("options", dict(TICK_INDUCTOR_OPTIONS))

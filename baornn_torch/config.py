@@ -1,7 +1,7 @@
 """Structured-config schemas (dataclasses) registered in Hydra's ConfigStore.
 
 The YAML files in ``conf/`` fill these in; Hydra refuses a wrong type or an unknown key with its own
-clear message. The override names documented in the README (``controller.rcm_weight``, ``steps``,
+clear message. The override names documented on the command-line page (docs/cli.md) (``controller.rcm_weight``, ``steps``,
 ``scene.rcm_point`` ...) are this module's field names: a stable public interface.
 """
 
@@ -16,6 +16,8 @@ from omegaconf import MISSING
 
 @dataclass
 class RobotConfig:
+    """``robot=``: the arm (URDF, flange link, tool axis, home pose, link radii)."""
+
     name: str = MISSING
     urdf: str = MISSING  # path, relative to the project root or the working directory
     end_link: str | None = None  # default: the URDF's last link
@@ -27,6 +29,8 @@ class RobotConfig:
 
 @dataclass
 class KeepOutConfig:
+    """One keep-out zone of ``scene.keep_out``: a sphere, a half-space or a capsule."""
+
     kind: str = "sphere"  # sphere | halfspace | capsule
     name: str | None = None  # what it is (an instrument, a vessel): named in messages
     center: list[float] | None = None  # sphere centre [m]
@@ -52,6 +56,8 @@ class PortMotionConfig:
 
 @dataclass
 class SceneConfig:
+    """``scene=``: the incision, the tool, the keep-out zones and the port's motion."""
+
     name: str = "default"
     rcm_point: list[float] = field(default_factory=lambda: [0.55, 0.0, 0.35])  # P_rcm in the base frame [m]
     tip_length: float = 0.30  # tool length L beyond the flange [m]
@@ -67,6 +73,8 @@ class SceneConfig:
 
 @dataclass
 class TrajectoryConfig:
+    """``trajectory=``: the reference path, relative to P_rcm (circle, line, spiral, hold)."""
+
     kind: str = "circle"  # circle | line | spiral | hold
     # circle (eq. 27): centre relative to P_rcm, radius, plane axes
     center_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, -0.10])
@@ -87,6 +95,8 @@ class TrajectoryConfig:
 
 @dataclass
 class ControllerConfig:
+    """``controller=``: the controller and its switches (the BAORNN family, the Jacobian baselines, the QP peer)."""
+
     name: str = "baornn"  # baornn | baornn_plus | jmpi | rcm_jacobian | qp_vfi
     rcm_weight: float = 0.0  # Λ of eq. 14
     iterations_per_step: int = 20  # K
@@ -127,12 +137,16 @@ class ControllerConfig:
 
 @dataclass
 class KinematicsConfig:
+    """``kinematics.*``: the FK backend and compilation."""
+
     backend: str = "pk"  # pk | fused
     compile: bool = False  # torch.compile the cell step (fullgraph)
 
 
 @dataclass
 class SettleConfig:
+    """``settle.*``: the insertion phase that finds a valid start before a run."""
+
     tracking_tolerance: float = 5e-5  # [m]
     rcm_tolerance: float = 5e-5  # [m]
     max_iterations: int = 30000
@@ -143,6 +157,8 @@ class SettleConfig:
 
 @dataclass
 class SafetyConfig:
+    """``safety.*``: what the run does on an incision violation, a joint near its limit, lost tracking or a fault."""
+
     on_violation: str = "warn"  # hold | warn | stop, on d⊥ above the incision radius
     limit_margin: float = 0.035  # rad from a joint limit that counts as limit proximity
     lost_tracking: float = 0.005  # m of tracking error that counts as lost tracking
@@ -222,6 +238,8 @@ class FeasibilityConfig:
 
 @dataclass
 class LoggingConfig:
+    """``logging.*``: TensorBoard, figures and progress."""
+
     tensorboard: bool = True
     figures: bool = True
     histogram_every: int = 50  # control steps between TensorBoard histograms
@@ -234,6 +252,8 @@ class LoggingConfig:
 
 @dataclass
 class Config:
+    """The ``baornn`` app's whole config (conf/config.yaml), validated against these schemas."""
+
     robot: RobotConfig = MISSING
     scene: SceneConfig = MISSING
     trajectory: TrajectoryConfig = MISSING

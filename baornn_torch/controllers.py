@@ -68,10 +68,22 @@ def _qp_vfi(cfg, kinematics, rcm_point, keep_out, incision_radius):
     from .qp import QPVFIController  # the QP solvers are an optional extra
 
     bound = cfg.incision_bound if cfg.incision_bound is not None else 0.2 * incision_radius
-    return QPVFIController(kinematics, rcm_point, rcm_weight=cfg.rcm_weight, gain=cfg.gain, damping=cfg.damping,
-                           rcm_task_weight=cfg.rcm_task_weight, incision_bound=bound, incision_radius=incision_radius,
-                           incision_gain=cfg.incision_gain, zone_gain=cfg.zone_gain, joint_gain=cfg.joint_gain, keep_out=keep_out,
-                           solver=cfg.solver, tolerance=cfg.solver_tolerance)
+    return QPVFIController(
+        kinematics,
+        rcm_point,
+        rcm_weight=cfg.rcm_weight,
+        gain=cfg.gain,
+        damping=cfg.damping,
+        rcm_task_weight=cfg.rcm_task_weight,
+        incision_bound=bound,
+        incision_radius=incision_radius,
+        incision_gain=cfg.incision_gain,
+        zone_gain=cfg.zone_gain,
+        joint_gain=cfg.joint_gain,
+        keep_out=keep_out,
+        solver=cfg.solver,
+        tolerance=cfg.solver_tolerance,
+    )
 
 
 CONTROLLERS = {"baornn": _baornn, "baornn_plus": _baornn, "jmpi": _jmpi, "rcm_jacobian": _rcm_jacobian, "qp_vfi": _qp_vfi}

@@ -142,6 +142,7 @@ def fault_timeline(rollout: Rollout, faults: list[dict], threshold: float, incis
 
 
 def save_figures(figures: dict, directory: Path) -> list[Path]:
+    """Save each figure as ``<name>.png`` in ``directory`` → their paths."""
     directory.mkdir(parents=True, exist_ok=True)
     paths = []
     for name, fig in figures.items():
@@ -152,5 +153,6 @@ def save_figures(figures: dict, directory: Path) -> list[Path]:
 
 
 def close_all(figures: dict) -> None:
+    """Close every figure of ``figures``."""
     for fig in figures.values():
         plt.close(fig)

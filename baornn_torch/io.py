@@ -27,11 +27,13 @@ def _atomic(path: Path, write) -> Path:
 
 
 def write_json(path: Path, data: dict) -> Path:
+    """Write ``data`` as JSON (no NaN) atomically: a crash leaves the old file or the new one, never half of one."""
     text = json.dumps(data, indent=2, sort_keys=False, allow_nan=False).encode()
     return _atomic(path, lambda handle: handle.write(text + b"\n"))
 
 
 def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> Path:
+    """Write ``arrays`` as a compressed .npz atomically."""
     return _atomic(path, lambda handle: np.savez_compressed(handle, **arrays))
 
 

@@ -21,6 +21,8 @@ from .errors import ConfigError, finite_vector, require
 
 @dataclass
 class Sphere:
+    """A sphere the arm keeps out of (an obstacle: the tool too, unless ``include_tool`` is False)."""
+
     center: tuple
     radius: float
     margin: float = 0.0
@@ -66,6 +68,7 @@ class HalfSpace:
         require(self.margin >= 0, ConfigError, f"keep-out margin must be >= 0 m, got {self.margin!r}")
 
     def clearance(self, start: torch.Tensor, end: torch.Tensor) -> torch.Tensor:
+        """Signed clearance of segments (..., S, 3) → (..., S): the nearer end's distance to the plane."""
         p = torch.tensor(self.point, dtype=start.dtype, device=start.device)
         n = torch.tensor(self.normal, dtype=start.dtype, device=start.device)
         # a segment is closest to a plane at one of its ends
@@ -125,6 +128,7 @@ class Capsule:
         require(self.margin >= 0, ConfigError, f"keep-out margin must be >= 0 m, got {self.margin!r}")
 
     def clearance(self, start: torch.Tensor, end: torch.Tensor) -> torch.Tensor:
+        """Signed clearance of segments (..., S, 3) → (..., S): segment-to-segment distance less the radius."""
         a = torch.tensor(self.start, dtype=start.dtype, device=start.device)
         b = torch.tensor(self.end, dtype=start.dtype, device=start.device)
         return segment_distance(start, end, a.expand_as(start), b.expand_as(start)) - self.radius
@@ -142,6 +146,7 @@ ZONES = {"sphere": Sphere, "halfspace": HalfSpace, "capsule": Capsule}
 
 
 def make_zone(kind: str, **params):
+    """A zone of ``kind`` (sphere, halfspace, capsule) from its parameters; an unknown kind is one line."""
     require(kind in ZONES, ConfigError, f"keep-out kind must be one of {sorted(ZONES)}, got {kind!r}")
     return ZONES[kind](**params)
 
@@ -176,8 +181,11 @@ class KeepOut(nn.Module):
         segments = points.shape[-2] - 1
         if self.radii is None:
             return 0.0
-        require(len(self.radii) == segments, ConfigError,
-                f"link radii: {len(self.radii)} given, the arm has {segments} segments ({segments - 1} links and the tool)")
+        require(
+            len(self.radii) == segments,
+            ConfigError,
+            f"link radii: {len(self.radii)} given, the arm has {segments} segments ({segments - 1} links and the tool)",
+        )
         return torch.tensor(self.radii, dtype=points.dtype, device=points.device)
 
     def clearances(self, points: torch.Tensor) -> torch.Tensor:
@@ -212,8 +220,12 @@ class KeepOut(nn.Module):
         """The tool alone, from ``flange`` to ``tip`` (..., 3) → each zone's clearance (Z, ...) of its surface
         (+inf for a zone that exempts the tool)."""
         thickness = 0.0 if self.radii is None else self.radii[-1]
-        found = [zone.clearance(flange.unsqueeze(-2), tip.unsqueeze(-2))[..., 0] - thickness if zone.include_tool
-                 else torch.full(flange.shape[:-1], float("inf"), dtype=flange.dtype, device=flange.device) for zone in self.zones]
+        found = [
+            zone.clearance(flange.unsqueeze(-2), tip.unsqueeze(-2))[..., 0] - thickness
+            if zone.include_tool
+            else torch.full(flange.shape[:-1], float("inf"), dtype=flange.dtype, device=flange.device)
+            for zone in self.zones
+        ]
         return torch.stack(found)
 
     def following_clearances(self, target: torch.Tensor, port: torch.Tensor, tool_length: float) -> torch.Tensor:

@@ -51,9 +51,9 @@ def mesh_file(filename: str, urdf: Path) -> Path | None:
     """The file a URDF mesh names: a path relative to the URDF (or absolute), or ``package://PKG/rest`` looked
     up as ``rest`` beside the URDF, in a ``PKG`` folder next to it or above it; None where it is not found."""
     if filename.startswith("file://"):
-        filename = filename[len("file://"):]
+        filename = filename[len("file://") :]
     if filename.startswith("package://"):
-        package, _, rest = filename[len("package://"):].partition("/")
+        package, _, rest = filename[len("package://") :].partition("/")
         places = [urdf.parent / rest] + [folder / package / rest for folder in [urdf.parent, *urdf.parent.parents]]
     else:
         places = [Path(filename) if Path(filename).is_absolute() else urdf.parent / filename]
@@ -252,6 +252,7 @@ class Kinematics(nn.Module):
 
     @property
     def n_joints(self) -> int:
+        """m, the number of revolute joints."""
         return len(self.joint_names)
 
     @property
@@ -297,9 +298,7 @@ class Kinematics(nn.Module):
         """
         qt = q.transpose(0, 1)[:, None, None, :]  # (m, 1, 1, B)
         local = (
-            self._fused_rot[..., None]
-            + torch.sin(qt) * self._fused_rot_k[..., None]
-            + (1 - torch.cos(qt)) * self._fused_rot_k2[..., None]
+            self._fused_rot[..., None] + torch.sin(qt) * self._fused_rot_k[..., None] + (1 - torch.cos(qt)) * self._fused_rot_k2[..., None]
         )  # (m, 3, 3, B) rotation part of O_j R_j
         trans = self._fused_trans[..., None, None]  # (m, 3, 1, 1)
         rot = local[0]
@@ -402,6 +401,7 @@ class Kinematics(nn.Module):
         return ((q >= self.lower) & (q <= self.upper)).all(dim=-1)
 
     def extra_repr(self) -> str:
+        """The module's one-line summary (joints, tool length, backend)."""
         return f"joints={self.n_joints}, tool_length={self.tool_length}, backend={self.backend!r}"
 
 
@@ -416,6 +416,4 @@ def build_kinematics(
 ) -> Kinematics:
     """Load ``urdf`` and return a :class:`Kinematics` in ``dtype`` on ``device``."""
     chain = load_serial_chain(urdf, end_link)
-    return Kinematics(chain, tool_length=tool_length, tool_axis=tool_axis, backend=backend).to(
-        dtype=dtype, device=device
-    )
+    return Kinematics(chain, tool_length=tool_length, tool_axis=tool_axis, backend=backend).to(dtype=dtype, device=device)

@@ -78,6 +78,7 @@ class RandomDirections(nn.Module):
 
     @property
     def generator(self) -> torch.Generator:
+        """The ``torch.Generator`` on the block's device (re-created, seeded, after a move)."""
         device = self._anchor.device
         if self._generator is None or self._generator.device != device:
             self._generator = torch.Generator(device=device)
@@ -85,6 +86,7 @@ class RandomDirections(nn.Module):
         return self._generator
 
     def reseed(self, seed: int) -> None:
+        """Restart the stream from ``seed``."""
         self.seed = int(seed)
         self._generator = None
         self._key.fill_(key_of(self.seed))
@@ -95,9 +97,13 @@ class RandomDirections(nn.Module):
         return self._counter.clone() if self.in_graph else self.generator.get_state()
 
     def set_state(self, state: torch.Tensor) -> None:
+        """Restore the stream's state (a generator's byte state, or the counter of the counter-based stream)."""
         if self.in_graph:
-            require(state.dtype == torch.int64 and state.dim() == 0, ConfigError,
-                    f"a counter stream's state is an int64 scalar, got {state.dtype} of shape {tuple(state.shape)}")
+            require(
+                state.dtype == torch.int64 and state.dim() == 0,
+                ConfigError,
+                f"a counter stream's state is an int64 scalar, got {state.dtype} of shape {tuple(state.shape)}",
+            )
             self._counter.copy_(state)
         else:
             require(state.dtype == torch.uint8, ConfigError, f"a generator's state is a uint8 tensor, got {state.dtype}")
@@ -113,9 +119,9 @@ class RandomDirections(nn.Module):
             b = counter_normals(self._key, self._counter, pairs, batch, self.n_joints, torch.float32).to(dtype)
             self._counter.add_(1)
         else:
-            b = torch.randn(
-                (pairs, batch, self.n_joints), generator=self.generator, dtype=torch.float32, device=self._anchor.device
-            ).to(dtype)
+            b = torch.randn((pairs, batch, self.n_joints), generator=self.generator, dtype=torch.float32, device=self._anchor.device).to(
+                dtype
+            )
         return b / b.norm(dim=-1, keepdim=True)
 
 
@@ -170,6 +176,7 @@ class VirtualManipulator(nn.Module):
         self.keep_out = keep_out
 
     def forward(self, thetas: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """FK of candidates (N, B, m) → flange (N, B, 3), tip (N, B, 3), keep-out penalty (N, B)."""
         n, b, m = thetas.shape
         flat = thetas.reshape(n * b, m)
         if self.keep_out is None:
@@ -197,9 +204,15 @@ class ObjectiveNeuron(nn.Module):
         self.tool_length = float(tool_length)
 
     def forward(self, flange: torch.Tensor, tip: torch.Tensor, x_ref: torch.Tensor) -> Evaluation:
+        """g of eq. 15 (with the insertion penalty) of tool poses against ``x_ref`` → :class:`~baornn_torch.objective.Evaluation`."""
         return evaluate(
-            flange, tip, x_ref, self.rcm_point, self.rcm_weight,
-            insertion_weight=self.insertion_weight, tool_length=self.tool_length,
+            flange,
+            tip,
+            x_ref,
+            self.rcm_point,
+            self.rcm_weight,
+            insertion_weight=self.insertion_weight,
+            tool_length=self.tool_length,
         )
 
 

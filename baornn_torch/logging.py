@@ -35,8 +35,11 @@ class TensorBoardObserver(Observer):
     def __init__(self, log_dir: str | Path, histogram_every: int = 50, scalar_every: int = 1) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
-        require(int(scalar_every) == scalar_every and scalar_every >= 1, ConfigError,
-                f"logging.scalar_every must be an integer >= 1, got {scalar_every!r}")
+        require(
+            int(scalar_every) == scalar_every and scalar_every >= 1,
+            ConfigError,
+            f"logging.scalar_every must be an integer >= 1, got {scalar_every!r}",
+        )
         self.log_dir = Path(log_dir)
         self.writer = SummaryWriter(log_dir=str(self.log_dir))
         self.histogram_every = max(1, int(histogram_every))
@@ -45,13 +48,17 @@ class TensorBoardObserver(Observer):
         self._last_step = -1
 
     def on_settled(self, report: SettleReport) -> None:
+        """Log the insertion phase's iterations and residuals."""
         self.writer.add_scalar("settle/iterations_max", float(report.iterations.max()), 0)
         self.writer.add_scalar("settle/tracking_mm_max", float(report.tracking_error.max()) * MM, 0)
         self.writer.add_scalar("settle/rcm_mm_max", float(report.d_perp.max()) * MM, 0)
 
     def on_step(self, record: StepRecord) -> None:
+        """Log one control step's scalars (and histograms every ``histogram_every`` steps)."""
         step = record.step
-        series = dict(zip(self.SERIES, (record.tracking_error * MM, record.d_perp * MM, record.kappa, record.g, record.acceptance), strict=True))
+        series = dict(
+            zip(self.SERIES, (record.tracking_error * MM, record.d_perp * MM, record.kappa, record.g, record.acceptance), strict=True)
+        )
         if record.plant is not None:  # a physics plant's readings: plant/torque_fraction, plant/servo_lag_rad, ...
             series.update({f"plant/{name}": value for name, value in record.plant.items()})
         window = self._window if self._window is not None else {}
@@ -87,6 +94,7 @@ class TensorBoardObserver(Observer):
         self._window = None
 
     def on_end(self, rollout: Rollout) -> None:
+        """Flush the last window and the run's summary."""
         self._write_window()
 
     def on_fault(self, event: dict) -> None:
@@ -97,6 +105,7 @@ class TensorBoardObserver(Observer):
         self.writer.add_text("faults", f"step {step}: {event['event']}: {details}", step)
 
     def add_figures(self, figures: dict) -> None:
+        """Log the run's figures under ``figures/<name>``."""
         for name, fig in figures.items():
             self.writer.add_figure(f"figures/{name}", fig, 0, close=False)
 
@@ -114,6 +123,7 @@ class TensorBoardObserver(Observer):
             self.writer.add_scalar(k, v, 0)
 
     def close(self) -> None:
+        """Write the last window, flush and close the writer (a run cut short keeps what it logged)."""
         self._write_window()  # a run cut short still gets its last window
         self.writer.flush()
         self.writer.close()
@@ -132,15 +142,20 @@ class ProgressObserver(Observer):
             self.bar = tqdm(total=total, desc=description, unit="step", leave=False)
 
     def on_step(self, record: StepRecord) -> None:
+        """Advance the progress bar one control step (its postfix every 25 steps)."""
         if self.bar is not None:
             self.bar.update(1)
             if record.step % 25 == 0:
-                self.bar.set_postfix(track_mm=f"{float(record.tracking_error.mean()) * MM:.3f}", rcm_mm=f"{float(record.d_perp.max()) * MM:.3f}")
+                self.bar.set_postfix(
+                    track_mm=f"{float(record.tracking_error.mean()) * MM:.3f}", rcm_mm=f"{float(record.d_perp.max()) * MM:.3f}"
+                )
 
     def on_end(self, rollout: Rollout) -> None:
+        """Close the bar at the end of the run."""
         self.close()
 
     def close(self) -> None:
+        """Close the bar, once."""
         if self.bar is not None:
             self.bar.close()
             self.bar = None

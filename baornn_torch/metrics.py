@@ -99,8 +99,9 @@ def compute_metrics(
     return metrics
 
 
-def plant_metrics(rollout: Rollout, plant, kinematics, dt: float | None, feedback: str = "compensate", loop_wall_s: float = 0.0,
-                  closed_loop=None) -> dict:
+def plant_metrics(
+    rollout: Rollout, plant, kinematics, dt: float | None, feedback: str = "compensate", loop_wall_s: float = 0.0, closed_loop=None
+) -> dict:
     """What the plant did: ``plant`` ("kinematic" | "mujoco") and, with a physics plant, the peak torque
     as a fraction of its limit, physics steps with a saturated joint, the servo's peak lag |q_d − q|,
     the gap between the command and the simulated arm's tip, the loop's real-time factor, and the
@@ -144,8 +145,10 @@ def zone_metrics(rollout: Rollout, keep_out, kinematics) -> dict:
         return {}
     points = kinematics.link_points(r.theta.reshape(steps * trials, -1)).reshape(steps, trials, -1, 3)
     per_zone = keep_out.clearances(points).amin(dim=-1)  # (Z, T, B)
-    zones = {name: {"min_clearance_mm": _finite(float(c.min()) * MM), "violation_steps": int((c < 0).sum())}
-             for name, c in zip(keep_out.names, per_zone, strict=True)}
+    zones = {
+        name: {"min_clearance_mm": _finite(float(c.min()) * MM), "violation_steps": int((c < 0).sum())}
+        for name, c in zip(keep_out.names, per_zone, strict=True)
+    }
     margins = torch.tensor([z.margin for z in keep_out.zones], dtype=r.reference.dtype, device=r.reference.device)
     following = keep_out.following_clearances(r.reference, r.rcm_point, kinematics.tool_length)  # (Z, T, B)
     fixture = (following < margins[:, None, None]).any(0)  # (T, B)
@@ -199,7 +202,7 @@ def fault_metrics(rollout: Rollout, closed_loop, dt: float | None) -> dict:
             records.append({**fault.record(), "reached": False})
             continue
         record = {**fault.record(), "reached": True}
-        beyond = None if effect is None else np.nonzero(effect[first:min(last + 2, steps)].max(-1) > 1.0)[0]
+        beyond = None if effect is None else np.nonzero(effect[first : min(last + 2, steps)].max(-1) > 1.0)[0]
         match = [e for e in episodes if first <= e.start < min(last + after, steps)]
         record["observable"] = None if beyond is None else bool(beyond.size)
         if beyond is not None and beyond.size:  # a lock or a lost command shows only as the arm is meant to move
@@ -208,26 +211,33 @@ def fault_metrics(rollout: Rollout, closed_loop, dt: float | None) -> dict:
         if match:
             first_detection = min(match, key=lambda e: e.start)
             explained.update(id(e) for e in match)
-            record.update(detected_at_s=round(first_detection.start * dt, 9), latency_ms=round((first_detection.start * dt - fault.at) * 1e3, 6),
-                          classified_as=first_detection.kind)
+            record.update(
+                detected_at_s=round(first_detection.start * dt, 9),
+                latency_ms=round((first_detection.start * dt - fault.at) * 1e3, 6),
+                classified_as=first_detection.kind,
+            )
             if record.get("observable_at_s") is not None:  # a lock shows only once the joint was meant to move
                 record["latency_from_observable_ms"] = round((record["detected_at_s"] - record["observable_at_s"]) * 1e3, 6)
         window = slice(first, min(last + after, steps))
         record["d_perp_max_mm"] = _finite(float(d_perp[window].max()))
-        record["tracking_max_mm"] = _finite(float(tracking[first:min(last, steps)].max()))
+        record["tracking_max_mm"] = _finite(float(tracking[first : min(last, steps)].max()))
         if math.isinf(fault.end):
-            before = tracking[max(0, first - after):first]
-            record["tracking_rms_before_mm"] = _finite(float(np.sqrt((before ** 2).mean()))) if before.size else None
+            before = tracking[max(0, first - after) : first]
+            record["tracking_rms_before_mm"] = _finite(float(np.sqrt((before**2).mean()))) if before.size else None
             record["tracking_rms_during_mm"] = _finite(float(np.sqrt((tracking[first:] ** 2).mean())))
         elif last + after <= steps:
-            beyond = np.nonzero((tracking[last:last + after] > FAULT_RECOVERY_MM).any(-1))[0]
+            beyond = np.nonzero((tracking[last : last + after] > FAULT_RECOVERY_MM).any(-1))[0]
             recovery = 0.0 if beyond.size == 0 else (int(beyond[-1]) + 1) * dt
             record["recovery_s"] = recovery if recovery < FAULT_AFTER_S else None
             record["recovered"] = recovery < FAULT_AFTER_S
         records.append(record)
     detected = [rec["latency_ms"] for rec in records if rec.get("detected")]
-    metrics = {"faults": records, "fault_detection_latency_ms_max": max(detected) if detected else None,
-               "fault_detections": [e.record(dt) for e in episodes], "fault_false_alarms": sum(id(e) not in explained for e in episodes)}
+    metrics = {
+        "faults": records,
+        "fault_detection_latency_ms_max": max(detected) if detected else None,
+        "fault_detections": [e.record(dt) for e in episodes],
+        "fault_false_alarms": sum(id(e) not in explained for e in episodes),
+    }
     if reaction is not None:
         metrics["fault_threshold_rad"] = float(reaction.monitor.threshold)
         metrics["joints_locked"] = list(reaction.locks)

@@ -53,9 +53,7 @@ def kappa_violation(kappa: torch.Tensor) -> torch.Tensor:
     return torch.relu(-kappa) + torch.relu(kappa - 1.0)
 
 
-def combined_objective(
-    tracking: torch.Tensor, d_perp_sq: torch.Tensor, rcm_weight: torch.Tensor | float
-) -> torch.Tensor:
+def combined_objective(tracking: torch.Tensor, d_perp_sq: torch.Tensor, rcm_weight: torch.Tensor | float) -> torch.Tensor:
     """g = g_tr + Λ g_rcm (eq. 15)."""
     return tracking + rcm_weight * d_perp_sq
 

@@ -35,17 +35,25 @@ class PortMotion:
 
     def __post_init__(self) -> None:
         require(self.kind in PORT_MOTIONS, ConfigError, f"scene.port_motion.kind must be one of {list(PORT_MOTIONS)}, got {self.kind!r}")
-        require(math.isfinite(self.amplitude) and self.amplitude >= 0, ConfigError,
-                f"scene.port_motion.amplitude must be >= 0 m, got {self.amplitude!r}")
-        require(math.isfinite(self.frequency) and self.frequency > 0, ConfigError,
-                f"scene.port_motion.frequency must be > 0 Hz, got {self.frequency!r}")
-        direction = torch.tensor(finite_vector("scene.port_motion.direction", self.direction if self.direction is not None else (0, 0, 1)),
-                                 dtype=torch.float64)
+        require(
+            math.isfinite(self.amplitude) and self.amplitude >= 0,
+            ConfigError,
+            f"scene.port_motion.amplitude must be >= 0 m, got {self.amplitude!r}",
+        )
+        require(
+            math.isfinite(self.frequency) and self.frequency > 0,
+            ConfigError,
+            f"scene.port_motion.frequency must be > 0 Hz, got {self.frequency!r}",
+        )
+        direction = torch.tensor(
+            finite_vector("scene.port_motion.direction", self.direction if self.direction is not None else (0, 0, 1)), dtype=torch.float64
+        )
         require(float(direction.norm()) > 0, ConfigError, f"scene.port_motion.direction must have a length > 0, got {direction.tolist()}")
         self._direction = direction / direction.norm()
 
     @property
     def moves(self) -> bool:
+        """Whether the port moves at all."""
         return self.kind != "none" and self.amplitude > 0
 
     def offsets(self, times: torch.Tensor) -> torch.Tensor:

@@ -28,6 +28,7 @@ class CellState(NamedTuple):
     last_theta: torch.Tensor | None = None
 
     def detach(self) -> CellState:
+        """The state with every tensor detached from the autograd graph."""
         return CellState(*(None if t is None else t.detach() for t in self))
 
     def index(self, rows: torch.Tensor) -> CellState:

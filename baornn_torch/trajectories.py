@@ -34,6 +34,7 @@ class Trajectory:
     """Base class: subclasses give ``offsets(s)``, the path relative to P_rcm, (S,) → (S, 3)."""
 
     def offsets(self, s: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+        """Offsets (N, 3) from P_rcm at path parameters ``s`` (N,) in [0, 1]."""
         raise NotImplementedError
 
     def __call__(self, s: torch.Tensor, rcm_point: torch.Tensor) -> torch.Tensor:
@@ -84,6 +85,7 @@ class Circle(Trajectory):
         self._a, self._b = _plane("circle", self.axis_a, self.axis_b)
 
     def offsets(self, s: torch.Tensor) -> torch.Tensor:
+        """Points of the circle (eq. 27) at ``s`` (N,): one turn over [0, 1]."""
         phase = 2 * math.pi * s[:, None]
         return self._center + self.radius * (torch.cos(phase) * self._a + torch.sin(phase) * self._b)
 
@@ -105,6 +107,7 @@ class Line(Trajectory):
         )
 
     def offsets(self, s: torch.Tensor) -> torch.Tensor:
+        """Points of the segment at ``s`` (N,), start to end."""
         return self._start + s[:, None] * (self._end - self._start)
 
 
@@ -140,6 +143,7 @@ class Spiral(Trajectory):
         return math.hypot(max(self.depth_start, self.depth_end), self.radius)
 
     def offsets(self, s: torch.Tensor) -> torch.Tensor:
+        """Points of the helix at ``s`` (N,): ``turns`` turns about the port's axis, depth from start to end."""
         phase = 2 * math.pi * self.turns * s[:, None]
         depth = self.depth_start + (self.depth_end - self.depth_start) * s[:, None]
         return -depth * self._n + self.radius * (torch.cos(phase) * self._a + torch.sin(phase) * self._b)
@@ -155,6 +159,7 @@ class Hold(Trajectory):
         self._offset = _vector("hold offset", self.offset)
 
     def offsets(self, s: torch.Tensor) -> torch.Tensor:
+        """The one point, held for every ``s``."""
         return self._offset.expand(s.shape[0], 3)
 
 

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up (idempotently) and run: `bash scripts/dev.sh run [hydra overrides]` or `bash scripts/dev.sh test [pytest args]`.
-# Setup: a venv in .venv, torch==2.13.0 first, then this project with its dev extras. Re-run whenever
+# Setup: a venv in .venv, torch==2.13.0 first, then this project with its dev and docs extras. Re-run whenever
 # pyproject.toml changes. On this project's machines pip finds a local CPU wheel of torch 2.13.0; an
 # open torch requirement would pull a multi-GB CUDA build. Elsewhere `pip install torch==2.13.0` also
 # resolves to a CUDA build (it works on the CPU too, only larger): for the CPU build alone, install it
@@ -19,7 +19,7 @@ setup() {
     if [ ! -f "$STAMP" ]; then
         "$VENV/bin/python" -m pip install --quiet --upgrade pip
         "$VENV/bin/python" -m pip install --quiet "torch==2.13.0"
-        "$VENV/bin/python" -m pip install --quiet -e ".[dev]"
+        "$VENV/bin/python" -m pip install --quiet -e ".[dev,docs]"
         rm -f "$VENV"/.installed-*
         touch "$STAMP"
     fi

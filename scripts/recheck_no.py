@@ -3,7 +3,7 @@
 Runs the map twice, with and without the S-R-S proofs, and re-decides every pair the two disagree on and
 every "no" that the search (not a proof) gave, with a 16× larger search of our own (256 starts × 240
 iterations, proofs off) and with Drake's IK from 256 starts (when pydrake is installed). Prints one line
-per pair; the README's planning section quotes it.
+per pair; the planning page (docs/planning.md) quotes it.
 
     python scripts/recheck_no.py [--ports N]
 """
@@ -40,8 +40,10 @@ def main(argv=None) -> int:
     full = search_reach(kin, ports, targets, home, ReachOptions())
     searched_no = ~full.reachable & ~full.proven & ~full.too_deep & ~full.beyond_reach
     pairs = sorted(set(map(tuple, ((alone.reachable != full.reachable) | searched_no).nonzero().tolist())))
-    print(f"{args.ports} ports × {len(targets)} targets: {int(full.reachable.sum())} reachable, {int(full.proven.sum())} proven out, "
-          f"{int(searched_no.sum())} searched no; without the proofs {int(alone.reachable.sum())} reachable; rechecking {len(pairs)} pairs")
+    print(
+        f"{args.ports} ports × {len(targets)} targets: {int(full.reachable.sum())} reachable, {int(full.proven.sum())} proven out, "
+        f"{int(searched_no.sum())} searched no; without the proofs {int(alone.reachable.sum())} reachable; rechecking {len(pairs)} pairs"
+    )
     try:
         from baornn_torch.planning.drake_peer import DrakeReach
 
@@ -53,9 +55,11 @@ def main(argv=None) -> int:
     for i, j in pairs:
         big = search_reach(kin, ports[i], targets[j][None], home, larger)
         peer = "–" if drake is None else bool(drake.solve(ports[i], targets[j][None], home, starts=256).reachable[0, 0])
-        print(f"port {i} target {j}: with proofs {bool(full.reachable[i, j])}, without {bool(alone.reachable[i, j])}, "
-              f"256 starts {bool(big.reachable[0, 0])}, Drake 256 starts {peer}; best tip error {float(full.tip_error[i, j]) * 1e3:.4f} mm, "
-              f"{full.binding(i, j, kin) or 'reachable'}")
+        print(
+            f"port {i} target {j}: with proofs {bool(full.reachable[i, j])}, without {bool(alone.reachable[i, j])}, "
+            f"256 starts {bool(big.reachable[0, 0])}, Drake 256 starts {peer}; best tip error {float(full.tip_error[i, j]) * 1e3:.4f} mm, "
+            f"{full.binding(i, j, kin) or 'reachable'}"
+        )
     return 0
 
 

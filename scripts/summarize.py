@@ -15,9 +15,23 @@ from collections import defaultdict
 from pathlib import Path
 
 COLUMNS = [
-    "job", "controller", "trajectory", "rcm_weight", "iterations_per_step", "seed", "steps", "trials",
-    "tracking_rms_mm", "tracking_max_mm", "rcm_rms_mm", "rcm_max_mm", "incision_violation_steps",
-    "joint_limit_violations", "partial", "wall_s", "overrides",
+    "job",
+    "controller",
+    "trajectory",
+    "rcm_weight",
+    "iterations_per_step",
+    "seed",
+    "steps",
+    "trials",
+    "tracking_rms_mm",
+    "tracking_max_mm",
+    "rcm_rms_mm",
+    "rcm_max_mm",
+    "incision_violation_steps",
+    "joint_limit_violations",
+    "partial",
+    "wall_s",
+    "overrides",
 ]
 
 

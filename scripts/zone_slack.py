@@ -73,9 +73,14 @@ def main(argv=None) -> int:
         best, pose = -np.inf, None
         for start in [theta[k]] + [theta[k] + rng.normal(0.0, 0.3, m) for _ in range(args.starts - 1)]:
             x0 = np.concatenate([np.clip(start, lower, upper), [0.6, 0.0]])
-            found = minimize(lambda x: -x[m + 1], x0, method="SLSQP", bounds=[*zip(lower, upper, strict=True), (0.0, 1.0), (-1.0, 1.0)],
-                             constraints=[{"type": "eq", "fun": exact}, {"type": "ineq", "fun": room}],
-                             options={"maxiter": 200, "ftol": 1e-10})
+            found = minimize(
+                lambda x: -x[m + 1],
+                x0,
+                method="SLSQP",
+                bounds=[*zip(lower, upper, strict=True), (0.0, 1.0), (-1.0, 1.0)],
+                constraints=[{"type": "eq", "fun": exact}, {"type": "ineq", "fun": room}],
+                options={"maxiter": 200, "ftol": 1e-10},
+            )
             x = found.x
             if np.abs(exact(x)).max() < 1e-7 and room(x).min() > -1e-7 and x[m + 1] > best:
                 best, pose = x[m + 1], x

@@ -17,9 +17,20 @@ from baornn_torch.trajectories import Circle
 from .conftest import RCM_POINT, READY, f64
 
 METRIC_KEYS = {
-    "tracking_rms_mm", "tracking_max_mm", "rcm_rms_mm", "rcm_max_mm", "kappa_min", "kappa_max",
-    "joint_limit_violations", "incision_violation_steps", "settle", "steps", "trials",
-    "iterations_per_step", "wall_s", "per_trial",
+    "tracking_rms_mm",
+    "tracking_max_mm",
+    "rcm_rms_mm",
+    "rcm_max_mm",
+    "kappa_min",
+    "kappa_max",
+    "joint_limit_violations",
+    "incision_violation_steps",
+    "settle",
+    "steps",
+    "trials",
+    "iterations_per_step",
+    "wall_s",
+    "per_trial",
 }
 PANELS = {"a_tool_path", "b_joint_angles", "c_task_space", "d_tracking_error", "e_rcm_distance", "f_arm_snapshots"}
 
@@ -28,7 +39,11 @@ def cli(*args, timeout=300):
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
     return subprocess.run(
         [sys.executable, str(PROJECT_ROOT / "scripts" / "run.py"), *args],
-        capture_output=True, text=True, timeout=timeout, env=env, cwd=PROJECT_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+        cwd=PROJECT_ROOT,
     )
 
 
@@ -73,13 +88,20 @@ def test_cli_bad_override_prints_one_line_and_fails(tmp_path):
 
 def test_multirun_and_summary(tmp_path):
     sweep = tmp_path / "sweep"
-    proc = cli("-m", "steps=6", "controller.iterations_per_step=1", "controller.rcm_weight=0,2.5",
-               "logging.figures=false", f"hydra.sweep.dir={sweep}")
+    proc = cli(
+        "-m",
+        "steps=6",
+        "controller.iterations_per_step=1",
+        "controller.rcm_weight=0,2.5",
+        "logging.figures=false",
+        f"hydra.sweep.dir={sweep}",
+    )
     assert proc.returncode == 0, proc.stderr
     assert sorted(p.name for p in sweep.iterdir() if p.is_dir()) == ["0", "1"]
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
-    out = subprocess.run([sys.executable, str(PROJECT_ROOT / "scripts" / "summarize.py"), str(sweep)],
-                         capture_output=True, text=True, env=env, timeout=120)
+    out = subprocess.run(
+        [sys.executable, str(PROJECT_ROOT / "scripts" / "summarize.py"), str(sweep)], capture_output=True, text=True, env=env, timeout=120
+    )
     assert out.returncode == 0, out.stderr
     table = (sweep / "summary.md").read_text().splitlines()
     assert len(table) == 4  # header, rule, two jobs
@@ -88,8 +110,11 @@ def test_multirun_and_summary(tmp_path):
     assert len(csv_rows) == 3 and (sweep / "summary.png").exists()
 
 
-@pytest.mark.parametrize("plus", [{}, dict(pairs=8, adaptive_step=True, predictive=True, self_motion_filter=True, shaped_antennae=True)],
-                         ids=["paper", "baornn_plus"])
+@pytest.mark.parametrize(
+    "plus",
+    [{}, dict(pairs=8, adaptive_step=True, predictive=True, self_motion_filter=True, shaped_antennae=True)],
+    ids=["paper", "baornn_plus"],
+)
 def test_cell_inside_a_larger_pipeline(plus):
     class Planner(torch.nn.Module):
         """A toy upstream stage (an offset in the patient frame) feeding the BAORNN layer."""

@@ -122,7 +122,7 @@ def test_compiled_tick_is_built_once_for_its_own_state(iiwa_fused):
     state = cell.initial_state(f64(*READY)[None], x_ref)
     for _ in range(4):
         state, _ = cell.tick(state, x_ref, 3)
-    assert all(t.stride() == (t.shape[-1], 1)[-t.dim():] for t in state if t is not None and t.dim())
+    assert all(t.stride() == (t.shape[-1], 1)[-t.dim() :] for t in state if t is not None and t.dim())
     assert counters["stats"]["unique_graphs"] == 1
 
 
@@ -131,7 +131,8 @@ def test_baseline_under_velocity_limits(iiwa):
     ref = circle.reference(RCM, 200)
     for dt in (0.004, 0.02):  # the free controller needs 1.85× the limits at 4 ms per step, 0.37× at 20 ms
         out = UnrolledNetwork(ExtendedJacobianRCM(iiwa, RCM, damping=1e-6), iterations_per_step=1, dt=dt)(
-            f64(*READY)[None], ref, circle.start(RCM))
+            f64(*READY)[None], ref, circle.start(RCM)
+        )
         speed = torch.cat([out.theta_settled[None], out.theta]).diff(dim=0).abs() / dt
         assert (speed <= iiwa.velocity_limit * (1 + 1e-9)).all()  # the limit always holds
     # where the path is feasible within the limits, the RCM parameter carries over and it still tracks

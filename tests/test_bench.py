@@ -11,12 +11,17 @@ from baornn_torch.kinematics import PROJECT_ROOT
 def test_bench_tiny_writes_every_table(tmp_path):
     out = tmp_path / "bench.json"
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
-    proc = subprocess.run([sys.executable, str(PROJECT_ROOT / "scripts" / "bench.py"), "--tiny", "--out", str(out)],
-                          capture_output=True, text=True, timeout=600, env=env)
+    proc = subprocess.run(
+        [sys.executable, str(PROJECT_ROOT / "scripts" / "bench.py"), "--tiny", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())
     assert {"machine", "date", "accuracy", "speed", "tick", "plant", "plan", "scenario"} <= set(data)
-    scenario, = data["scenario"]  # the virtual fixture's preset, 40 steps
+    (scenario,) = data["scenario"]  # the virtual fixture's preset, 40 steps
     assert scenario["scenario"] == "clinical_fixture" and scenario["fixture_steps"] > 0 and "vessel" in scenario["zones"]
     kinds = {r["kind"]: r for r in data["plan"]}
     assert set(kinds) == {"reach_map", "port_map", "agreement", "no_check", "feasibility"}
@@ -25,13 +30,30 @@ def test_bench_tiny_writes_every_table(tmp_path):
     plant_keys = {"plant", "controller", "case", "dt", "tracking_rms_mm", "rcm_max_mm", "peak_torque_fraction", "real_time_factor", "time"}
     assert data["plant"] and all(plant_keys <= set(r) for r in data["plant"]) and data["plant"][0]["plant"] == "mujoco"
     assert {"cpu", "cores", "torch"} <= set(data["machine"])
-    acc_keys = {"controller", "trajectory", "rcm_weight", "iterations_per_step", "seeds", "tracking_rms_mm",
-                "tracking_max_mm", "rcm_rms_mm", "rcm_max_mm", "us_per_step"}
+    acc_keys = {
+        "controller",
+        "trajectory",
+        "rcm_weight",
+        "iterations_per_step",
+        "seeds",
+        "tracking_rms_mm",
+        "tracking_max_mm",
+        "rcm_rms_mm",
+        "rcm_max_mm",
+        "us_per_step",
+    }
     speed_keys = {"backend", "compiled", "dtype", "batch", "us_per_iteration", "trial_iterations_per_s", "fk_us", "overhead_ratio"}
     tick_keys = {"backend", "compiled", "iterations", "pairs", "p50_us", "p99_us"}
     for rows, keys in ((data["accuracy"], acc_keys), (data["speed"], speed_keys), (data["tick"], tick_keys)):
         assert rows and all(keys <= set(r) for r in rows)
-    assert {r["controller"] for r in data["accuracy"]} == {"baornn", "baornn_plus", "jmpi", "rcm_jacobian", "qp_vfi", "pinocchio_rcm_jacobian"}
+    assert {r["controller"] for r in data["accuracy"]} == {
+        "baornn",
+        "baornn_plus",
+        "jmpi",
+        "rcm_jacobian",
+        "qp_vfi",
+        "pinocchio_rcm_jacobian",
+    }
     peer = [r for r in data["tick"] if r["cell"] == "pinocchio_rcm_jacobian"]
     assert len(peer) == 1 and peer[0]["backend"] == "pinocchio" and len(peer[0]["rounds"]) == 3
     assert {"qp_vfi", "pinocchio_qp_vfi"} <= {r["cell"] for r in data["tick"]}  # the constrained peer's ticks, in the same rounds
@@ -48,8 +70,17 @@ def test_seed_summary_takes_each_groups_worst_seed_against_the_targets():
     from bench import TARGETS_MM, markdown, seed_summary
 
     def row(seed, rms, peak, rcm, trajectory="circle"):
-        return {"scene": "default", "trajectory": trajectory, "pairs": 64, "iterations_per_step": 10, "seeds": 8, "cell_seed": seed,
-                "tracking_rms_mm": rms, "tracking_max_mm": peak, "rcm_max_mm": rcm}
+        return {
+            "scene": "default",
+            "trajectory": trajectory,
+            "pairs": 64,
+            "iterations_per_step": 10,
+            "seeds": 8,
+            "cell_seed": seed,
+            "tracking_rms_mm": rms,
+            "tracking_max_mm": peak,
+            "rcm_max_mm": rcm,
+        }
 
     rows = [row(0, 0.001, 0.004, 0.002), row(1, 0.002, 0.030, 0.001), row(0, 0.001, 0.002, 0.001, "line")]
     circle, line = seed_summary(rows)
@@ -57,6 +88,15 @@ def test_seed_summary_takes_each_groups_worst_seed_against_the_targets():
     assert (circle["tracking_rms_mm"], circle["tracking_max_mm"], circle["rcm_max_mm"]) == (0.002, 0.030, 0.002)
     assert not circle["meets_targets"] and TARGETS_MM["tracking_max_mm"] < 0.030  # seed 1's 0.030 mm maximum fails it
     assert line["meets_targets"]
-    text = markdown({"date": "d", "quick": False, "machine": {"cpu": "c", "cores": 2, "torch": "t"}, "accuracy": [], "speed": [], "tick": [],
-                     "seed_study": rows})
+    text = markdown(
+        {
+            "date": "d",
+            "quick": False,
+            "machine": {"cpu": "c", "cores": 2, "torch": "t"},
+            "accuracy": [],
+            "speed": [],
+            "tick": [],
+            "seed_study": rows,
+        }
+    )
     assert "| default | circle | 64 | 10 | 2 | 16 | 0.0020 | 0.0300 | 0.0020 | no |" in text

@@ -30,6 +30,7 @@ def box(lower=(-1.0, -2.0), upper=(1.0, 2.0), reach=(0.1, 0.2)):
 
 # --- the clamp ---------------------------------------------------------------------------------------
 
+
 def test_the_clamp_keeps_each_joint_in_its_limits_and_its_velocity_box():
     limits = box()
     previous = f64(0.95, 0.0)[None]
@@ -64,6 +65,7 @@ def test_the_limits_of_an_arm_take_the_margin_and_the_period(iiwa):
 
 
 # --- anti-windup ------------------------------------------------------------------------------------
+
 
 def blocked_joint(compensation, limits, steps=60, stuck=0.9):
     """Joint 1 is held at ``stuck`` (a hard stop the controller does not know) while the controller's pose
@@ -117,6 +119,7 @@ def test_the_divergence_guard_counts_periods_in_a_row():
 
 # --- closed loops on arms the controller's model does not describe -----------------------------------
 
+
 def heavy_iiwa_with_a_stop(tmp_path, stop: float, scale: float = 1.3):
     """The iiwa 14 with every link's mass and inertia × ``scale`` and joint 6 stopped at ``stop`` rad (its
     URDF limit, which the controller uses, is 2.09 rad; the default circle takes it to 1.78 rad)."""
@@ -137,11 +140,27 @@ def heavy_iiwa_with_a_stop(tmp_path, stop: float, scale: float = 1.3):
 def closed_loop(kin, model, old=False, on_violation="warn", steps=300):
     """BAORNN+ on the default circle, closed around ``model`` (with 0.3 kg of tool its servo does not know)
     → (rollout, network, the warnings' texts)."""
-    plant = make_plant("mujoco", kinematics=kin, urdf="urdf/iiwa14.urdf", model=str(model), end_frame="iiwa_link_ee",
-                       rcm_point=RCM_POINT, incision_radius=0.005, dt=0.01, payload_error=0.3)
+    plant = make_plant(
+        "mujoco",
+        kinematics=kin,
+        urdf="urdf/iiwa14.urdf",
+        model=str(model),
+        end_frame="iiwa_link_ee",
+        rcm_point=RCM_POINT,
+        incision_radius=0.005,
+        dt=0.01,
+        payload_error=0.3,
+    )
     compensation = ServoCompensation.for_period(0.01, 0.015, 0.2, anti_windup=not old)
-    net = UnrolledNetwork(baornn_plus(kin, RCM, pairs=8, seed=0), iterations_per_step=4, dt=0.01, plant=plant, compensation=compensation,
-                          hold_steps=100, safety=SafetyMonitor(0.005, on_violation))
+    net = UnrolledNetwork(
+        baornn_plus(kin, RCM, pairs=8, seed=0),
+        iterations_per_step=4,
+        dt=0.01,
+        plant=plant,
+        compensation=compensation,
+        hold_steps=100,
+        safety=SafetyMonitor(0.005, on_violation),
+    )
     if old:  # before issue 20: nothing clamped the command
         net.closed_loop.commands.limits = CommandLimits(kin.lower * math.inf, kin.upper * math.inf, None)
     circle = Circle()
@@ -172,8 +191,9 @@ def test_a_joint_that_cannot_move_is_a_divergence_and_each_reaction_says_so(iiwa
         closed_loop(iiwa_fused, model, on_violation="stop", steps=150)
     out, _, caught = closed_loop(iiwa_fused, model, steps=150)
     assert int(((out.safety_flags & DIVERGED) > 0).sum()) > 0
-    assert any("the arm does not follow its command (a joint more than 0.1 rad from it for 5 control periods) for trials [0]" in c
-               for c in caught)
+    assert any(
+        "the arm does not follow its command (a joint more than 0.1 rad from it for 5 control periods) for trials [0]" in c for c in caught
+    )
     held, _, caught = closed_loop(iiwa_fused, model, on_violation="hold", steps=150)
     assert int(((held.safety_flags & HELD) > 0).sum()) > 0
     assert any("does not follow its command" in c and "safety.on_violation=hold" in c for c in caught)
@@ -198,10 +218,25 @@ def issue_20_run(tmp_path, *overrides):
 
     register_configs()
     with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        cfg = compose(config_name="config", overrides=[
-            "plant=mujoco", "dt=0.01", "controller=rcm_jacobian", f"robot.urdf={THIRD_PARTY}/kuka_iiwa/model.urdf",
-            "robot.end_link=lbr_iiwa_link_7", "scene.tip_length=0.345", "trajectory=line", "steps=500", "trials=2", "seed=6",
-            "logging.tensorboard=false", "logging.figures=false", "kinematics.backend=fused", *overrides])
+        cfg = compose(
+            config_name="config",
+            overrides=[
+                "plant=mujoco",
+                "dt=0.01",
+                "controller=rcm_jacobian",
+                f"robot.urdf={THIRD_PARTY}/kuka_iiwa/model.urdf",
+                "robot.end_link=lbr_iiwa_link_7",
+                "scene.tip_length=0.345",
+                "trajectory=line",
+                "steps=500",
+                "trials=2",
+                "seed=6",
+                "logging.tensorboard=false",
+                "logging.figures=false",
+                "kinematics.backend=fused",
+                *overrides,
+            ],
+        )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return run(cfg, output_dir=tmp_path)
@@ -230,8 +265,17 @@ def test_a_ros_style_urdf_with_package_meshes_builds_as_a_plant():
     kin = build_kinematics(urdf, end_link="panda_link8", tool_length=0.2)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # every mesh is found: no warning
-        plant = make_plant("mujoco", kinematics=kin, urdf=urdf, end_frame="panda_link8", rcm_point=RCM_POINT, incision_radius=0.005,
-                           dt=0.01, kp=[600.0] * 7, torque_limit=[87.0] * 4 + [12.0] * 3)
+        plant = make_plant(
+            "mujoco",
+            kinematics=kin,
+            urdf=urdf,
+            end_frame="panda_link8",
+            rcm_point=RCM_POINT,
+            incision_radius=0.005,
+            dt=0.01,
+            kp=[600.0] * 7,
+            torque_limit=[87.0] * 4 + [12.0] * 3,
+        )
     model = plant.arm.model
     assert model.njnt == 7 and plant.arm.joint_names == kin.joint_names  # the two finger joints are welded
     pose = f64(0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0)[None]

@@ -106,8 +106,11 @@ def test_unknown_key_and_wrong_type_are_refused_by_the_schema():
         (["scene.home=[0,0,0]"], ConfigError, "home pose has 3 joints, iiwa14 has 7"),
         (["scene.home=[0,3,0,0,0,0,0]"], ConfigError, "outside the joint limits"),
         (["trials=0"], ConfigError, "trials must be >= 1"),
-        (["controller=baornn_plus", "controller.lead_in_profile=jerk"], ConfigError,
-         r"controller.lead_in_profile must be one of \['ramp', 'constant'\], got 'jerk'"),
+        (
+            ["controller=baornn_plus", "controller.lead_in_profile=jerk"],
+            ConfigError,
+            r"controller.lead_in_profile must be one of \['ramp', 'constant'\], got 'jerk'",
+        ),
         (["controller=baornn_plus", "controller.predictive=false"], ConfigError, "self_motion_filter=True needs predictive=True"),
     ],
 )

@@ -34,9 +34,17 @@ def _cfg(*overrides):
 
     register_configs()
     with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        return compose(config_name="config", overrides=[
-            "plant=mujoco", "controller=rcm_jacobian", "logging.tensorboard=false", "logging.figures=false", "feasibility.check=off",
-            *overrides])
+        return compose(
+            config_name="config",
+            overrides=[
+                "plant=mujoco",
+                "controller=rcm_jacobian",
+                "logging.tensorboard=false",
+                "logging.figures=false",
+                "feasibility.check=off",
+                *overrides,
+            ],
+        )
 
 
 def _run(tmp_path, *overrides):
@@ -59,19 +67,22 @@ def _plant(*overrides):
 
 
 # -- the spec ---------------------------------------------------------------------------------------
-@pytest.mark.parametrize("entry, message", [
-    ({"kind": "meteor", "at": 1.0}, "kind must be one of"),
-    ({"kind": "push", "at": 1.0, "link": "iiwa_link_9", "force": [0, 1, 0]}, "'iiwa_link_9' is not a link"),
-    ({"kind": "push", "at": 1.0, "link": "iiwa_link_4", "force": [0, 1]}, "force must be three numbers"),
-    ({"kind": "joint_lock", "at": 1.0, "joint": 8}, "joint number 1..7, got 8"),
-    ({"kind": "joint_lock", "at": 1.0, "joint": 0}, "joint number 1..7, got 0"),
-    ({"kind": "encoder_stale", "at": -0.1}, "at must be >= 0 s"),
-    ({"kind": "command_loss", "at": 1.0, "duration": -1}, "duration must be >= 0 s"),
-    ({"kind": "torque_drop", "at": 1.0, "joint": 2, "fraction": 0.0}, "fraction must be in (0, 1], got 0.0"),
-    ({"kind": "torque_drop", "at": 1.0, "joint": 2, "fraction": 1.5}, "fraction must be in (0, 1], got 1.5"),
-    ({"kind": "encoder_spike", "at": 1.0, "joint": 2}, "needs value"),
-    ({"kind": "encoder_stale", "at": 1.0, "joint": 2}, "unknown key(s) ['joint']"),
-])
+@pytest.mark.parametrize(
+    "entry, message",
+    [
+        ({"kind": "meteor", "at": 1.0}, "kind must be one of"),
+        ({"kind": "push", "at": 1.0, "link": "iiwa_link_9", "force": [0, 1, 0]}, "'iiwa_link_9' is not a link"),
+        ({"kind": "push", "at": 1.0, "link": "iiwa_link_4", "force": [0, 1]}, "force must be three numbers"),
+        ({"kind": "joint_lock", "at": 1.0, "joint": 8}, "joint number 1..7, got 8"),
+        ({"kind": "joint_lock", "at": 1.0, "joint": 0}, "joint number 1..7, got 0"),
+        ({"kind": "encoder_stale", "at": -0.1}, "at must be >= 0 s"),
+        ({"kind": "command_loss", "at": 1.0, "duration": -1}, "duration must be >= 0 s"),
+        ({"kind": "torque_drop", "at": 1.0, "joint": 2, "fraction": 0.0}, "fraction must be in (0, 1], got 0.0"),
+        ({"kind": "torque_drop", "at": 1.0, "joint": 2, "fraction": 1.5}, "fraction must be in (0, 1], got 1.5"),
+        ({"kind": "encoder_spike", "at": 1.0, "joint": 2}, "needs value"),
+        ({"kind": "encoder_stale", "at": 1.0, "joint": 2}, "unknown key(s) ['joint']"),
+    ],
+)
 def test_bad_fault_is_one_line(entry, message):
     with pytest.raises(ConfigError) as error:
         parse_faults([entry], 7, LINKS)
@@ -79,8 +90,13 @@ def test_bad_fault_is_one_line(entry, message):
 
 
 def test_bad_fault_on_the_command_line_exits_2(tmp_path):
-    done = subprocess.run([*CLI, "plant=mujoco", "plant.faults=[{kind:push,at:1,link:nowhere,force:[0,1,0]}]",
-                           f"hydra.run.dir={tmp_path}"], capture_output=True, text=True, cwd=PROJECT_ROOT, timeout=120)
+    done = subprocess.run(
+        [*CLI, "plant=mujoco", "plant.faults=[{kind:push,at:1,link:nowhere,force:[0,1,0]}]", f"hydra.run.dir={tmp_path}"],
+        capture_output=True,
+        text=True,
+        cwd=PROJECT_ROOT,
+        timeout=120,
+    )
     assert done.returncode == 2
     assert "'nowhere' is not a link of the plant model" in done.stderr and "Traceback" not in done.stderr
 
@@ -103,8 +119,10 @@ def _hold(plant, theta, periods, command=None):
 
 
 def test_encoder_stale_repeats_the_reading_and_spike_jumps_one_reading():
-    plant, home = _plant("plant.sensor_noise=1e-5", "plant.faults=[{kind:encoder_stale,at:0.05,duration:0.03},"
-                         "{kind:encoder_spike,at:0.12,joint:2,value:0.01}]")
+    plant, home = _plant(
+        "plant.sensor_noise=1e-5",
+        "plant.faults=[{kind:encoder_stale,at:0.05,duration:0.03},{kind:encoder_spike,at:0.12,joint:2,value:0.01}]",
+    )
     readings, true = _hold(plant, home, 20)
     assert np.array_equal(readings[5], readings[4]) and np.array_equal(readings[7], readings[4])  # t = 0.05, 0.06, 0.07
     assert not np.array_equal(readings[8], readings[7])  # fresh again at 0.08
@@ -172,13 +190,16 @@ def test_no_false_alarm_with_an_unknown_payload(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("fault, kind, latency_ms", [
-    (PUSH, "deviation", 10.0),
-    ("{kind:encoder_stale,at:1.5,duration:0.05}", "stale", 0.0),
-    ("{kind:encoder_spike,at:1.5,joint:2,value:0.01}", "outlier", 0.0),
-    ("{kind:command_loss,at:1.5,duration:0.05}", "command_loss", 10.0),
-    ("{kind:push,at:1.5,duration:0.2,link:iiwa_link_4,force:[30,0,0]}", "deviation", 10.0),
-])
+@pytest.mark.parametrize(
+    "fault, kind, latency_ms",
+    [
+        (PUSH, "deviation", 10.0),
+        ("{kind:encoder_stale,at:1.5,duration:0.05}", "stale", 0.0),
+        ("{kind:encoder_spike,at:1.5,joint:2,value:0.01}", "outlier", 0.0),
+        ("{kind:command_loss,at:1.5,duration:0.05}", "command_loss", 10.0),
+        ("{kind:push,at:1.5,duration:0.2,link:iiwa_link_4,force:[30,0,0]}", "deviation", 10.0),
+    ],
+)
 def test_each_fault_is_detected_within_two_periods_and_the_tool_stays_in(tmp_path, fault, kind, latency_ms):
     metrics = _run(tmp_path, "steps=400", f"plant.faults=[{fault}]")
     (record,) = metrics["faults"]
@@ -189,8 +210,11 @@ def test_each_fault_is_detected_within_two_periods_and_the_tool_stays_in(tmp_pat
 
 
 def test_a_spike_is_rejected_and_a_drop_that_never_binds_is_not_a_detection(tmp_path):
-    metrics = _run(tmp_path, "steps=300", "plant.faults=[{kind:encoder_spike,at:1.0,joint:2,value:0.01},"
-                   "{kind:torque_drop,at:2.0,duration:0.5,joint:2,fraction:0.5}]")
+    metrics = _run(
+        tmp_path,
+        "steps=300",
+        "plant.faults=[{kind:encoder_spike,at:1.0,joint:2,value:0.01},{kind:torque_drop,at:2.0,duration:0.5,joint:2,fraction:0.5}]",
+    )
     spike, drop = metrics["faults"]
     assert spike["detected"] and spike["classified_as"] == "outlier"
     measured = np.load(tmp_path / "rollout.npz")["measured"]
@@ -208,14 +232,20 @@ def test_a_locked_joint_is_taken_out_and_the_circle_goes_on(tmp_path):
     (lock,) = metrics["joints_locked"]
     assert lock["joint"] == 3 and lock["rest_feasible"] is True
     commanded = np.load(tmp_path / "rollout.npz")["commanded"][:, 0, 2]
-    assert np.ptp(commanded[lock["step"]:]) == 0.0 and commanded[lock["step"]] == pytest.approx(lock["angle_rad"])
+    assert np.ptp(commanded[lock["step"] :]) == 0.0 and commanded[lock["step"]] == pytest.approx(lock["angle_rad"])
     assert record["d_perp_max_mm"] < 5.0 and record["tracking_rms_during_mm"] < 0.01
 
 
 @pytest.mark.slow
 def test_baornn_plus_goes_on_on_six_joints(tmp_path):
-    metrics = _run(tmp_path, "controller=baornn_plus", "controller.pairs=16", "controller.iterations_per_step=5", "kinematics.backend=fused",
-                   "plant.faults=[{kind:joint_lock,at:3.0,joint:3}]")
+    metrics = _run(
+        tmp_path,
+        "controller=baornn_plus",
+        "controller.pairs=16",
+        "controller.iterations_per_step=5",
+        "kinematics.backend=fused",
+        "plant.faults=[{kind:joint_lock,at:3.0,joint:3}]",
+    )
     (record,) = metrics["faults"]
     assert record["classified_as"] == "locked_joint" and record["latency_ms"] <= 20.0
     assert metrics["joints_locked"][0]["rest_feasible"] is True
@@ -224,7 +254,7 @@ def test_baornn_plus_goes_on_on_six_joints(tmp_path):
     # 0.078 mm when the antennae still spent a seventh of their length on the locked joint)
     assert record["tracking_rms_during_mm"] < 0.005
     theta = np.load(tmp_path / "rollout.npz")["theta"][:, 0, 2]
-    assert np.ptp(theta[metrics["joints_locked"][0]["step"]:]) < 1e-9  # the arm's joint 3 never moved again
+    assert np.ptp(theta[metrics["joints_locked"][0]["step"] :]) < 1e-9  # the arm's joint 3 never moved again
 
 
 def test_hold_holds_the_command_while_blind_and_stop_stops_on_a_confirmed_fault(tmp_path):
@@ -246,7 +276,13 @@ def test_faults_reach_tensorboard_and_the_figures_with_their_steps(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     # listed out of time order: each is written at its own step
-    _run(tmp_path, "steps=200", "logging.tensorboard=true", "logging.figures=true", f"plant.faults=[{{kind:joint_lock,at:1.8,joint:3}},{PUSH}]")
+    _run(
+        tmp_path,
+        "steps=200",
+        "logging.tensorboard=true",
+        "logging.figures=true",
+        f"plant.faults=[{{kind:joint_lock,at:1.8,joint:3}},{PUSH}]",
+    )
     assert (tmp_path / "figures" / "h_faults.png").stat().st_size > 10_000  # the timeline of residual, d⊥ and tracking
     events = EventAccumulator(str(tmp_path / "tb")).Reload()
     assert [e.step for e in events.Scalars("faults/injected")] == [150, 180]
@@ -257,10 +293,19 @@ def test_faults_reach_tensorboard_and_the_figures_with_their_steps(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("feedback", ["compensate", "invert"])
 def test_a_mujoco_run_killed_mid_run_resumes_bit_identically(tmp_path, feedback):
-    args = ["plant=mujoco", "controller=rcm_jacobian", "steps=1000", "checkpoint_every=100", "plant.sensor_noise=1e-5", "plant.latency_cycles=1",
-            "logging.figures=false", "feasibility.check=off", f"plant.feedback={feedback}",
-            "plant.faults=[{kind:encoder_spike,at:0.5,joint:2,value:0.01},{kind:push,at:3.0,duration:0.2,link:iiwa_link_4,force:[0,30,0]},"
-            "{kind:joint_lock,at:6.0,joint:3}]"]
+    args = [
+        "plant=mujoco",
+        "controller=rcm_jacobian",
+        "steps=1000",
+        "checkpoint_every=100",
+        "plant.sensor_noise=1e-5",
+        "plant.latency_cycles=1",
+        "logging.figures=false",
+        "feasibility.check=off",
+        f"plant.feedback={feedback}",
+        "plant.faults=[{kind:encoder_spike,at:0.5,joint:2,value:0.01},{kind:push,at:3.0,duration:0.2,link:iiwa_link_4,force:[0,30,0]},"
+        "{kind:joint_lock,at:6.0,joint:3}]",
+    ]
     command = [*CLI, *args]
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     subprocess.run([*command, f"hydra.run.dir={whole}"], check=True, capture_output=True, cwd=PROJECT_ROOT, timeout=300)
@@ -304,10 +349,20 @@ def test_the_servo_law_is_the_plants_and_its_inverse_reaches_the_pose():
 
 
 def test_inverted_commands_lead_the_servo_lag_on_the_spiral(tmp_path):
-    plain = _run(tmp_path / "compensate", "experiment=clinical_spiral", "controller=rcm_jacobian", "plant=mujoco", "kinematics.backend=fused")
-    led = _run(tmp_path / "invert", "experiment=clinical_spiral", "controller=rcm_jacobian", "plant=mujoco", "kinematics.backend=fused",
-               "plant.feedback=invert")
-    kinematic = _run(tmp_path / "kinematic", "experiment=clinical_spiral", "controller=rcm_jacobian", "plant=kinematic", "kinematics.backend=fused")
+    plain = _run(
+        tmp_path / "compensate", "experiment=clinical_spiral", "controller=rcm_jacobian", "plant=mujoco", "kinematics.backend=fused"
+    )
+    led = _run(
+        tmp_path / "invert",
+        "experiment=clinical_spiral",
+        "controller=rcm_jacobian",
+        "plant=mujoco",
+        "kinematics.backend=fused",
+        "plant.feedback=invert",
+    )
+    kinematic = _run(
+        tmp_path / "kinematic", "experiment=clinical_spiral", "controller=rcm_jacobian", "plant=kinematic", "kinematics.backend=fused"
+    )
     # the servo lag (0.05 mm) is gone: the physics run tracks as the kinematic one does (0.025 mm)
     assert plain["tracking_max_mm"] > 0.04 and led["tracking_max_mm"] <= kinematic["tracking_max_mm"]
     assert led["command_limit_violations"] == 0 and led["fault_detections"] == []

@@ -60,11 +60,17 @@ def test_a_capsule_and_a_thick_link_by_hand():
         KeepOut([zone], radii=[0.05, 0.05, 0.004]).clearances(points)
 
 
-@pytest.mark.parametrize("build, message", [
-    (lambda: Capsule(start=(0, 0, 0), end=(0, 0, 0), radius=0.1), "capsule start and end must differ (a length > 0 m), both are [0.0, 0.0, 0.0]"),
-    (lambda: Capsule(start=(0, 0, 0), end=(0, 0, 1), radius=0.0), "capsule radius must be > 0 m, got 0.0"),
-    (lambda: KeepOut([Sphere(center=(0, 0, 0), radius=0.1)], radii=[0.1, -0.01]), "link radii must be >= 0 m, got [0.1, -0.01]"),
-])
+@pytest.mark.parametrize(
+    "build, message",
+    [
+        (
+            lambda: Capsule(start=(0, 0, 0), end=(0, 0, 0), radius=0.1),
+            "capsule start and end must differ (a length > 0 m), both are [0.0, 0.0, 0.0]",
+        ),
+        (lambda: Capsule(start=(0, 0, 0), end=(0, 0, 1), radius=0.0), "capsule radius must be > 0 m, got 0.0"),
+        (lambda: KeepOut([Sphere(center=(0, 0, 0), radius=0.1)], radii=[0.1, -0.01]), "link radii must be >= 0 m, got [0.1, -0.01]"),
+    ],
+)
 def test_bad_zones_are_one_clear_line(build, message):
     with pytest.raises(ConfigError) as info:
         build()
@@ -111,8 +117,14 @@ def test_a_path_through_a_zone_that_is_no_fixture_is_refused_naming_the_zone_and
 
 @pytest.mark.slow
 def test_in_the_anatomy_scene_an_arm_that_ignores_the_zones_enters_them_and_baornn_plus_enters_none(tmp_path):
-    common = ["experiment=clinical_anatomy", "kinematics.backend=fused", "logging.tensorboard=false", "logging.figures=false",
-              "controller.pairs=16", "controller.iterations_per_step=5"]
+    common = [
+        "experiment=clinical_anatomy",
+        "kinematics.backend=fused",
+        "logging.tensorboard=false",
+        "logging.figures=false",
+        "controller.pairs=16",
+        "controller.iterations_per_step=5",
+    ]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         blind = run(make([*common, "scene.keep_out_mode=measure"]), tmp_path / "measure")

@@ -10,11 +10,17 @@ from baornn_torch.errors import ModelError, ShapeError
 from baornn_torch.kinematics import PROJECT_ROOT, build_kinematics
 
 # Standard DH of the iiwa 14 (d, a, alpha), written independently of the URDF.
-IIWA_DH = [(0.36, 0, -math.pi / 2), (0, 0, math.pi / 2), (0.42, 0, math.pi / 2), (0, 0, -math.pi / 2),
-           (0.40, 0, -math.pi / 2), (0, 0, math.pi / 2), (0.126, 0, 0)]
+IIWA_DH = [
+    (0.36, 0, -math.pi / 2),
+    (0, 0, math.pi / 2),
+    (0.42, 0, math.pi / 2),
+    (0, 0, -math.pi / 2),
+    (0.40, 0, -math.pi / 2),
+    (0, 0, math.pi / 2),
+    (0.126, 0, 0),
+]
 # Standard DH of the UR5e on its 0.10 m pedestal.
-UR5E_DH = [(0.1625, 0, math.pi / 2), (0, -0.425, 0), (0, -0.3922, 0), (0.1333, 0, math.pi / 2),
-           (0.0997, 0, -math.pi / 2), (0.0996, 0, 0)]
+UR5E_DH = [(0.1625, 0, math.pi / 2), (0, -0.425, 0), (0, -0.3922, 0), (0.1333, 0, math.pi / 2), (0.0997, 0, -math.pi / 2), (0.0996, 0, 0)]
 
 
 def dh_flange(q, table, base_z=0.0):

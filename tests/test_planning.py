@@ -49,6 +49,7 @@ def valid_line(kinematics, kappa_port=0.5):
 
 # --- geometry truths -------------------------------------------------------------------------------
 
+
 def test_a_target_deeper_than_the_tool_is_unreachable(iiwa_fused):
     port = f64(*RCM_POINT)
     deep = port + f64(0.0, 0.0, -0.31)  # 1 cm beyond the 0.30 m tool
@@ -137,14 +138,26 @@ def test_a_float32_model_is_searched_in_float64_with_the_same_verdicts(iiwa_fuse
     narrow = search_reach(single, port.float(), targets.float(), f64(*READY).float(), FAST)
     assert torch.equal(narrow.reachable, wide.reachable) and narrow.tip_error.dtype == torch.float64
     assert single.lower.dtype == torch.float32  # the caller's model is left as it was
-    metrics = run(make(overrides=["dtype=float32", "steps=30", "controller.iterations_per_step=2", "logging.tensorboard=false",
-                                  "logging.figures=false"]), tmp_path)
+    metrics = run(
+        make(
+            overrides=[
+                "dtype=float32",
+                "steps=30",
+                "controller.iterations_per_step=2",
+                "logging.tensorboard=false",
+                "logging.figures=false",
+            ]
+        ),
+        tmp_path,
+    )
     assert metrics["feasibility"]["feasible"] is True  # a float32 run of the default scene is not refused
 
 
 def test_path_sampling_keeps_the_ends_and_the_spacing():
-    path = torch.stack([torch.linspace(0, 0.01, 101, dtype=torch.float64), torch.zeros(101, dtype=torch.float64),
-                        torch.zeros(101, dtype=torch.float64)], -1)  # 10 mm in 0.1 mm steps
+    path = torch.stack(
+        [torch.linspace(0, 0.01, 101, dtype=torch.float64), torch.zeros(101, dtype=torch.float64), torch.zeros(101, dtype=torch.float64)],
+        -1,
+    )  # 10 mm in 0.1 mm steps
     chosen = sample_path(path, 0.002)
     assert chosen.tolist() == [0, 20, 40, 60, 80, 100]
     with pytest.raises(ConfigError, match="feasibility.spacing"):
@@ -166,6 +179,7 @@ def test_check_path_finds_the_first_unreachable_step(iiwa_fused):
 
 # --- the pre-flight check in a run -------------------------------------------------------------------
 
+
 def test_the_default_run_passes_the_check(tmp_path):
     cfg = make(overrides=["steps=40", "controller.iterations_per_step=2", "logging.tensorboard=false", "logging.figures=false"])
     metrics = run(cfg, tmp_path)
@@ -175,8 +189,14 @@ def test_the_default_run_passes_the_check(tmp_path):
 
 def test_an_unreachable_path_is_refused_with_the_reason(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
-    proc = subprocess.run([sys.executable, str(PROJECT_ROOT / "scripts" / "run.py"), *INFEASIBLE, f"hydra.run.dir={tmp_path}"],
-                          capture_output=True, text=True, timeout=300, env=env, cwd=PROJECT_ROOT)
+    proc = subprocess.run(
+        [sys.executable, str(PROJECT_ROOT / "scripts" / "run.py"), *INFEASIBLE, f"hydra.run.dir={tmp_path}"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+        cwd=PROJECT_ROOT,
+    )
     assert proc.returncode == 2
     errors = [line for line in proc.stderr.splitlines() if line.startswith("baornn: error:")]
     assert len(errors) == 1 and "Traceback" not in proc.stderr
@@ -190,22 +210,43 @@ def test_an_unreachable_path_is_refused_with_the_reason(tmp_path):
 
 
 def test_warn_runs_on_and_records_the_verdict(tmp_path, capsys):
-    cfg = make(overrides=[*INFEASIBLE, "feasibility.check=warn", "steps=30", "controller.iterations_per_step=2",
-                          "logging.tensorboard=false", "logging.figures=false", "feasibility.spacing=0.01"])
+    cfg = make(
+        overrides=[
+            *INFEASIBLE,
+            "feasibility.check=warn",
+            "steps=30",
+            "controller.iterations_per_step=2",
+            "logging.tensorboard=false",
+            "logging.figures=false",
+            "feasibility.spacing=0.01",
+        ]
+    )
     metrics = run(cfg, tmp_path)
     assert metrics["feasibility"]["feasible"] is False and metrics["feasibility"]["check"] == "warn"
     assert "feasibility.check=warn" in capsys.readouterr().err
     assert (tmp_path / "rollout.npz").is_file()
     with pytest.raises(InfeasiblePath):
         run(make(overrides=[*INFEASIBLE, "steps=30", "feasibility.spacing=0.01", "logging.tensorboard=false"]), tmp_path / "refused")
-    off = run(make(overrides=[*INFEASIBLE, "feasibility.check=off", "steps=5", "controller.iterations_per_step=1",
-                              "logging.tensorboard=false", "logging.figures=false"]), tmp_path / "off")
+    off = run(
+        make(
+            overrides=[
+                *INFEASIBLE,
+                "feasibility.check=off",
+                "steps=5",
+                "controller.iterations_per_step=1",
+                "logging.tensorboard=false",
+                "logging.figures=false",
+            ]
+        ),
+        tmp_path / "off",
+    )
     assert "feasibility" not in off
     with pytest.raises(ConfigError, match="feasibility.check must be one of"):
         run(make(overrides=["feasibility.check=maybe"]), tmp_path / "bad")
 
 
 # --- baornn-plan -------------------------------------------------------------------------------------
+
 
 def test_plan_reach_writes_its_record(tmp_path):
     cfg = make("plan", ["plan.grid.n=[3,3,2]", "plan.search.starts=8"])
@@ -247,22 +288,26 @@ def test_whole_numbers_in_a_list_of_points_are_numbers(tmp_path):
     """A person types 0, not 0.0 (issue 20): plan.targets and plan.ports take integers."""
     record = plan(make("plan", ["plan.targets=[[0.55,0,0.25]]", "plan.search.starts=4"]), tmp_path / "reach")
     assert record["targets"] == [[0.55, 0.0, 0.25]] and record["reachable"] == [True]
-    record = plan(make("plan", ["plan=port", "plan.ports=[[0.55,0,0.35]]", "plan.targets=[[0.55,0,0.25]]", "plan.search.starts=4"]),
-                  tmp_path / "port")
+    record = plan(
+        make("plan", ["plan=port", "plan.ports=[[0.55,0,0.35]]", "plan.targets=[[0.55,0,0.25]]", "plan.search.starts=4"]), tmp_path / "port"
+    )
     assert record["ports"] == [[0.55, 0.0, 0.35]] and record["reachable_fraction"] == [1.0]
 
 
-@pytest.mark.parametrize("overrides, message", [
-    (["plan.targets=[]"], "plan.targets is empty"),
-    (["plan.targets=[[0.5,abc,0.2]]"], "plan.targets[0] must be 3 finite numbers, got [0.5, 'abc', 0.2]"),
-    (["plan.targets=[0.5,0.0,0.2]"], "plan.targets[0] must be 3 finite numbers"),
-    (["plan.grid.n=[3,0,2]"], "plan.grid.n must be three integers >= 1"),
-    (["plan=port", "plan.surface.normal=[0,0,0]"], "plan.surface.normal must have a length > 0"),
-    (["plan=port", "plan.ports=[[0.5,0.0,nan]]"], "plan.ports[0] must be 3 finite numbers"),
-    (["plan.targets=[[0.5,inf,0.2]]"], "plan.targets[0] must be 3 finite numbers"),
-    (["plan.search.antenna_iterations=-1"], "reach search: antenna_iterations must be an integer >= 0, got -1"),
-    (["plan.search.iterations=0"], "reach search: iterations must be an integer >= 1, got 0"),
-])
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["plan.targets=[]"], "plan.targets is empty"),
+        (["plan.targets=[[0.5,abc,0.2]]"], "plan.targets[0] must be 3 finite numbers, got [0.5, 'abc', 0.2]"),
+        (["plan.targets=[0.5,0.0,0.2]"], "plan.targets[0] must be 3 finite numbers"),
+        (["plan.grid.n=[3,0,2]"], "plan.grid.n must be three integers >= 1"),
+        (["plan=port", "plan.surface.normal=[0,0,0]"], "plan.surface.normal must have a length > 0"),
+        (["plan=port", "plan.ports=[[0.5,0.0,nan]]"], "plan.ports[0] must be 3 finite numbers"),
+        (["plan.targets=[[0.5,inf,0.2]]"], "plan.targets[0] must be 3 finite numbers"),
+        (["plan.search.antenna_iterations=-1"], "reach search: antenna_iterations must be an integer >= 0, got -1"),
+        (["plan.search.iterations=0"], "reach search: iterations must be an integer >= 1, got 0"),
+    ],
+)
 def test_bad_plan_input_is_one_clear_line(tmp_path, overrides, message):
     with pytest.raises(ConfigError) as info:
         plan(make("plan", overrides), tmp_path)
@@ -278,18 +323,40 @@ def test_bad_points_given_to_the_search_are_named(iiwa_fused):
 
 def test_plan_cli_exits_with_one_line_on_bad_input(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
-    proc = subprocess.run([sys.executable, str(PROJECT_ROOT / "scripts" / "plan.py"), "plan.grid.n=[0,1,1]", f"hydra.run.dir={tmp_path}"],
-                          capture_output=True, text=True, timeout=120, env=env, cwd=PROJECT_ROOT)
+    proc = subprocess.run(
+        [sys.executable, str(PROJECT_ROOT / "scripts" / "plan.py"), "plan.grid.n=[0,1,1]", f"hydra.run.dir={tmp_path}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+        cwd=PROJECT_ROOT,
+    )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert [line for line in proc.stderr.splitlines() if line.startswith("baornn-plan: error:")] == [
-        "baornn-plan: error: plan.grid.n must be three integers >= 1 (points per axis), got [0, 1, 1]"]
+        "baornn-plan: error: plan.grid.n must be three integers >= 1 (points per axis), got [0, 1, 1]"
+    ]
 
 
 def test_a_multirun_over_port_sets_writes_one_record_per_job(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
-    proc = subprocess.run([sys.executable, str(PROJECT_ROOT / "scripts" / "plan.py"), "-m", "plan=port", "plan.surface.n=3", "plan.grid.n=[2,1,1]",
-                           "figures=false", "plan.surface.center=[0.55,0,0.35],[0.50,0.05,0.35]", f"hydra.sweep.dir={tmp_path}"],
-                          capture_output=True, text=True, timeout=300, env=env, cwd=PROJECT_ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(PROJECT_ROOT / "scripts" / "plan.py"),
+            "-m",
+            "plan=port",
+            "plan.surface.n=3",
+            "plan.grid.n=[2,1,1]",
+            "figures=false",
+            "plan.surface.center=[0.55,0,0.35],[0.50,0.05,0.35]",
+            f"hydra.sweep.dir={tmp_path}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+        cwd=PROJECT_ROOT,
+    )
     assert proc.returncode == 0, proc.stderr
     # each job searched the disc its override names
     for job, centre in (("0", [0.55, 0.0, 0.35]), ("1", [0.50, 0.05, 0.35])):

@@ -28,8 +28,16 @@ def arm_model(kin, tool_mass=0.2, path="urdf/iiwa14.urdf", end_frame="iiwa_link_
 
 
 def plant_for(kin, **options):
-    return make_plant("mujoco", kinematics=kin, urdf="urdf/iiwa14.urdf", end_frame="iiwa_link_ee", rcm_point=RCM_POINT,
-                      incision_radius=0.005, dt=options.pop("dt", 0.01), **options)
+    return make_plant(
+        "mujoco",
+        kinematics=kin,
+        urdf="urdf/iiwa14.urdf",
+        end_frame="iiwa_link_ee",
+        rcm_point=RCM_POINT,
+        incision_radius=0.005,
+        dt=options.pop("dt", 0.01),
+        **options,
+    )
 
 
 def test_mujoco_fk_of_the_built_model_equals_the_kinematics(iiwa):
@@ -117,8 +125,12 @@ def test_ideal_servo_follows_the_commanded_joints_to_micrometres(iiwa_fused):
 
 def test_kinematic_plant_is_the_rollout_without_a_plant(iiwa_fused):
     circle = Circle()
-    runs = [UnrolledNetwork(paper(iiwa_fused, RCM, 2.5, seed=1), iterations_per_step=4, plant=plant)(
-        HOME.repeat(2, 1), circle.reference(RCM, 30), circle.start(RCM)) for plant in (None, KinematicPlant())]
+    runs = [
+        UnrolledNetwork(paper(iiwa_fused, RCM, 2.5, seed=1), iterations_per_step=4, plant=plant)(
+            HOME.repeat(2, 1), circle.reference(RCM, 30), circle.start(RCM)
+        )
+        for plant in (None, KinematicPlant())
+    ]
     assert runs[0].plant is None and runs[1].plant is None
     assert torch.equal(runs[0].theta, runs[1].theta) and torch.equal(runs[0].tracking_error, runs[1].tracking_error)
 
@@ -130,8 +142,9 @@ def test_closing_the_loop_removes_an_unknown_payloads_error(iiwa_fused):
     def run(feedback):
         plant = plant_for(iiwa_fused, payload_error=0.3)
         compensation = ServoCompensation.for_period(0.01, 0.015, 0.2) if feedback else None
-        net = UnrolledNetwork(baornn_plus(iiwa_fused, RCM, pairs=8, seed=0), iterations_per_step=4, plant=plant,
-                              compensation=compensation, hold_steps=100)
+        net = UnrolledNetwork(
+            baornn_plus(iiwa_fused, RCM, pairs=8, seed=0), iterations_per_step=4, plant=plant, compensation=compensation, hold_steps=100
+        )
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             out = net(HOME, circle.reference(RCM, steps), circle.start(RCM), lead_in=circle.lead_in(RCM, steps, 100))
@@ -157,24 +170,49 @@ def test_a_users_model_file_by_path(iiwa, tmp_path):
     assert arm_model(iiwa, path=renamed).joint_names == [f"j{i}" for i in range(1, 8)]
     # a model whose tool would not sit where the kinematics put it is refused
     with pytest.raises(ModelError, match="tool tip is up to .* mm from the kinematics'"):
-        make_plant("mujoco", kinematics=iiwa, urdf="urdf/iiwa14.urdf", end_frame="iiwa_link_7", rcm_point=RCM_POINT,
-                   incision_radius=0.005, dt=0.01)
+        make_plant(
+            "mujoco", kinematics=iiwa, urdf="urdf/iiwa14.urdf", end_frame="iiwa_link_7", rcm_point=RCM_POINT, incision_radius=0.005, dt=0.01
+        )
 
 
-@pytest.mark.parametrize("name, build, error, match", [
-    ("no inertials", lambda k: build_arm_model("urdf/ur5e.urdf", ["shoulder_pan_joint"], "flange", 0.2, (0, 0, 1), 0.2, RCM_POINT, 0.005, 0.001),
-     ModelError, r"ur5e.urdf has no <inertial> \(mass and inertia\) for moving link\(s\) .*physics needs them"),
-    ("missing file", lambda k: arm_model(k, path="nowhere.urdf"), ModelError, "plant model not found: 'nowhere.urdf'"),
-    ("malformed file", lambda k: arm_model(k, path=PROJECT_ROOT / "README.md"), ModelError, "malformed plant model"),
-    ("negative noise", lambda k: plant_for(k, sensor_noise=-1e-5), ConfigError, "plant.sensor_noise must be >= 0 rad, got -1e-05"),
-    ("negative latency", lambda k: plant_for(k, latency_cycles=-1), ConfigError, "plant.latency_cycles must be a whole number >= 0, got -1"),
-    ("dt not a multiple", lambda k: plant_for(k, dt=0.0125, timestep=0.001), ConfigError,
-     r"dt=0.0125 s must be a whole multiple of plant.timestep=0.001 s"),
-    ("torque limits of the wrong length", lambda k: plant_for(k, torque_limit=[320.0] * 6), ConfigError,
-     r"plant.torque_limit must be 7 finite numbers >= 0 \(one per joint\)"),
-    ("unknown plant", lambda k: make_plant("bullet", kinematics=k, urdf="", end_frame="", rcm_point=RCM_POINT, incision_radius=0.005, dt=0.01),
-     ConfigError, r"plant.name must be one of \['kinematic', 'mujoco'\], got 'bullet'"),
-])
+@pytest.mark.parametrize(
+    "name, build, error, match",
+    [
+        (
+            "no inertials",
+            lambda k: build_arm_model("urdf/ur5e.urdf", ["shoulder_pan_joint"], "flange", 0.2, (0, 0, 1), 0.2, RCM_POINT, 0.005, 0.001),
+            ModelError,
+            r"ur5e.urdf has no <inertial> \(mass and inertia\) for moving link\(s\) .*physics needs them",
+        ),
+        ("missing file", lambda k: arm_model(k, path="nowhere.urdf"), ModelError, "plant model not found: 'nowhere.urdf'"),
+        ("malformed file", lambda k: arm_model(k, path=PROJECT_ROOT / "README.md"), ModelError, "malformed plant model"),
+        ("negative noise", lambda k: plant_for(k, sensor_noise=-1e-5), ConfigError, "plant.sensor_noise must be >= 0 rad, got -1e-05"),
+        (
+            "negative latency",
+            lambda k: plant_for(k, latency_cycles=-1),
+            ConfigError,
+            "plant.latency_cycles must be a whole number >= 0, got -1",
+        ),
+        (
+            "dt not a multiple",
+            lambda k: plant_for(k, dt=0.0125, timestep=0.001),
+            ConfigError,
+            r"dt=0.0125 s must be a whole multiple of plant.timestep=0.001 s",
+        ),
+        (
+            "torque limits of the wrong length",
+            lambda k: plant_for(k, torque_limit=[320.0] * 6),
+            ConfigError,
+            r"plant.torque_limit must be 7 finite numbers >= 0 \(one per joint\)",
+        ),
+        (
+            "unknown plant",
+            lambda k: make_plant("bullet", kinematics=k, urdf="", end_frame="", rcm_point=RCM_POINT, incision_radius=0.005, dt=0.01),
+            ConfigError,
+            r"plant.name must be one of \['kinematic', 'mujoco'\], got 'bullet'",
+        ),
+    ],
+)
 def test_bad_plant_input_is_one_clear_line(iiwa, name, build, error, match):
     with pytest.raises(error, match=match) as info:
         build(iiwa)
@@ -184,27 +222,54 @@ def test_bad_plant_input_is_one_clear_line(iiwa, name, build, error, match):
 def test_mujoco_run_writes_the_plants_figures_and_arrays(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.run(
-        [sys.executable, str(PROJECT_ROOT / "scripts" / "run.py"), "plant=mujoco", "controller=rcm_jacobian", "steps=40", "plant.hold_s=0.1",
-         "plant.lead_in_s=0.1", "logging.tensorboard=false", f"hydra.run.dir={out}"],
-        capture_output=True, text=True, timeout=300, cwd=PROJECT_ROOT)
+        [
+            sys.executable,
+            str(PROJECT_ROOT / "scripts" / "run.py"),
+            "plant=mujoco",
+            "controller=rcm_jacobian",
+            "steps=40",
+            "plant.hold_s=0.1",
+            "plant.lead_in_s=0.1",
+            "logging.tensorboard=false",
+            f"hydra.run.dir={out}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=PROJECT_ROOT,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     import json
 
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["plant"] == "mujoco" and metrics["feedback"] == "compensate"
-    for key in ("peak_torque_fraction", "servo_lag_max_rad", "real_time_factor", "command_gap_max_mm", "torque_saturated_physics_steps",
-                "command_clamped_steps", "compensation_max_offset_rad"):
+    for key in (
+        "peak_torque_fraction",
+        "servo_lag_max_rad",
+        "real_time_factor",
+        "command_gap_max_mm",
+        "torque_saturated_physics_steps",
+        "command_clamped_steps",
+        "compensation_max_offset_rad",
+    ):
         assert key in metrics
     assert metrics["command_limit_violations"] == 0
-    assert 0 < metrics["peak_torque_fraction"] <= 1 and (metrics["peak_torque_fraction"] < 1) == (metrics["torque_saturated_physics_steps"] == 0)
+    assert 0 < metrics["peak_torque_fraction"] <= 1 and (metrics["peak_torque_fraction"] < 1) == (
+        metrics["torque_saturated_physics_steps"] == 0
+    )
     arrays = np.load(out / "rollout.npz")
     assert {"commanded", "measured", "torque", "servo_lag"} <= set(arrays) and arrays["torque"].shape == (40, 1, 7)
     assert len(list((out / "figures").glob("g_mujoco_step*.png"))) == 4 or "no offscreen rendering" in proc.stderr
 
 
 def test_cli_refuses_bad_plant_input_with_one_line(tmp_path):
-    proc = subprocess.run([sys.executable, str(PROJECT_ROOT / "scripts" / "run.py"), "plant=mujoco", "plant.latency_cycles=-2", f"hydra.run.dir={tmp_path}"],
-                          capture_output=True, text=True, timeout=120, cwd=PROJECT_ROOT)
+    proc = subprocess.run(
+        [sys.executable, str(PROJECT_ROOT / "scripts" / "run.py"), "plant=mujoco", "plant.latency_cycles=-2", f"hydra.run.dir={tmp_path}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=PROJECT_ROOT,
+    )
     assert proc.returncode == 2
     lines = [line for line in proc.stderr.splitlines() if line.startswith("baornn: error:")]
     assert lines == ["baornn: error: plant.latency_cycles must be a whole number >= 0, got -2"]
@@ -214,10 +279,25 @@ def test_a_seed_reproduces_a_noisy_closed_loop_run_exactly(iiwa_fused):
     circle, rcm = Circle(), f64(*RCM_POINT)
 
     def run(noise_seed):
-        plant = make_plant("mujoco", kinematics=iiwa_fused, urdf="urdf/iiwa14.urdf", end_frame="iiwa_link_ee", rcm_point=RCM_POINT,
-                           incision_radius=0.005, dt=0.01, sensor_noise=1e-5, latency_cycles=1, seed=noise_seed)
-        net = UnrolledNetwork(baornn_plus(iiwa_fused, rcm, pairs=8, seed=1), iterations_per_step=3, plant=plant,
-                              compensation=ServoCompensation.for_period(0.01, 0.015, 0.2, latency_cycles=1), hold_steps=20)
+        plant = make_plant(
+            "mujoco",
+            kinematics=iiwa_fused,
+            urdf="urdf/iiwa14.urdf",
+            end_frame="iiwa_link_ee",
+            rcm_point=RCM_POINT,
+            incision_radius=0.005,
+            dt=0.01,
+            sensor_noise=1e-5,
+            latency_cycles=1,
+            seed=noise_seed,
+        )
+        net = UnrolledNetwork(
+            baornn_plus(iiwa_fused, rcm, pairs=8, seed=1),
+            iterations_per_step=3,
+            plant=plant,
+            compensation=ServoCompensation.for_period(0.01, 0.015, 0.2, latency_cycles=1),
+            hold_steps=20,
+        )
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             return net(f64(*READY)[None], circle.reference(rcm, 300), circle.start(rcm), lead_in=circle.lead_in(rcm, 300, 100))

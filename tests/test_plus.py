@@ -22,6 +22,7 @@ X_REF = f64(0.58, 0.02, 0.24)
 
 def algorithm1(kin, theta, x_ref, rcm_weight, directions):
     """A direct transcription of Algorithm 1 (eq. 17-24), one trial at a time, for comparison."""
+
     def g_of(q):
         pose = kin(q[None])
         ev = evaluate(pose.flange[0], pose.tip[0], x_ref, RCM, rcm_weight)
@@ -59,9 +60,17 @@ def test_all_switches_off_is_the_papers_algorithm(iiwa):
         torch.testing.assert_close(state.g[trial], g, atol=1e-15, rtol=0)
 
 
-@pytest.mark.parametrize("switch", [dict(pairs=16), dict(adaptive_step=True), dict(predictive=True),
-                                    dict(predictive=True, self_motion_filter=True), dict(shaped_antennae=True),
-                                    dict(pairs=16, limit_avoidance=0.3, limit_band=0.5)])
+@pytest.mark.parametrize(
+    "switch",
+    [
+        dict(pairs=16),
+        dict(adaptive_step=True),
+        dict(predictive=True),
+        dict(predictive=True, self_motion_filter=True),
+        dict(shaped_antennae=True),
+        dict(pairs=16, limit_avoidance=0.3, limit_band=0.5),
+    ],
+)
 def test_each_switch_keeps_theorem1_and_limits(iiwa, switch):
     cell = compose(iiwa, RCM, rcm_weight=2.5, seed=5, **switch)
     gen = torch.Generator().manual_seed(2)
@@ -107,12 +116,14 @@ def rcm_on_the_tool(iiwa, theta, kappa=0.5):
 
 def task_jacobian(iiwa, theta, rcm):
     """(6, m): the tip's Jacobian over the Jacobian of P_rcm's offset from the tool's line, by autograd."""
+
     def task(q):
         pose = iiwa(q[None])
         flange, tip = pose.flange[0], pose.tip[0]
         axis = (tip - flange) / torch.linalg.vector_norm(tip - flange)
         offset = rcm - flange
         return torch.cat([tip, offset - (offset @ axis) * axis])
+
     return torch.autograd.functional.jacobian(task, theta)
 
 
@@ -282,14 +293,28 @@ def test_baornn_plus_resumes_from_a_checkpoint_bit_identically(iiwa_fused, tmp_p
     circle, steps = Circle(), 30
 
     def network():
-        cell = compose(iiwa_fused, RCM, rcm_weight=2.5, pairs=8, adaptive_step=True, predictive=True, self_motion_filter=True,
-                          shaped_antennae=True, seed=4)
+        cell = compose(
+            iiwa_fused,
+            RCM,
+            rcm_weight=2.5,
+            pairs=8,
+            adaptive_step=True,
+            predictive=True,
+            self_motion_filter=True,
+            shaped_antennae=True,
+            seed=4,
+        )
         return cell, UnrolledNetwork(cell, iterations_per_step=3)
 
     def prepared(net):
         recorder = Recorder()
-        state, _ = net.prepare(f64(*READY).repeat(2, 1), circle.reference(RCM, steps), circle.start(RCM), recorder=recorder,
-                               lead_in=circle.lead_in(RCM, steps, 5))
+        state, _ = net.prepare(
+            f64(*READY).repeat(2, 1),
+            circle.reference(RCM, steps),
+            circle.start(RCM),
+            recorder=recorder,
+            lead_in=circle.lead_in(RCM, steps, 5),
+        )
         return state, recorder
 
     full, part, resumed = checkpoint_round_trip(network, prepared, 12, steps, tmp_path / "checkpoint.pt")

@@ -15,17 +15,19 @@ KIN = {
 }
 PROPERTY = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
-cases = st.fixed_dictionaries({
-    "dtype": st.sampled_from([torch.float64, torch.float32]),
-    "seed": st.integers(0, 2**31 - 1),
-    "rcm_weight": st.floats(0.0, 5.0),
-    "pairs": st.integers(1, 4),
-    "step_gain": st.sampled_from([1.0, 0.5, 1.5]),
-    "adaptive": st.booleans(),
-    "shaped": st.booleans(),  # antennae shaped by g's probed curvature (BAORNN+)
-    "spread": st.floats(0.0, 0.6),  # how far the start pose is from the ready pose [rad]
-    "target": st.tuples(st.floats(-0.08, 0.08), st.floats(-0.08, 0.08), st.floats(-0.2, 0.0)),
-})
+cases = st.fixed_dictionaries(
+    {
+        "dtype": st.sampled_from([torch.float64, torch.float32]),
+        "seed": st.integers(0, 2**31 - 1),
+        "rcm_weight": st.floats(0.0, 5.0),
+        "pairs": st.integers(1, 4),
+        "step_gain": st.sampled_from([1.0, 0.5, 1.5]),
+        "adaptive": st.booleans(),
+        "shaped": st.booleans(),  # antennae shaped by g's probed curvature (BAORNN+)
+        "spread": st.floats(0.0, 0.6),  # how far the start pose is from the ready pose [rad]
+        "target": st.tuples(st.floats(-0.08, 0.08), st.floats(-0.08, 0.08), st.floats(-0.2, 0.0)),
+    }
+)
 
 
 def setup(case, batch=6):
@@ -35,8 +37,16 @@ def setup(case, batch=6):
     theta = kin.clamp(theta)
     rcm = torch.tensor(RCM_POINT, dtype=case["dtype"])
     x_ref = rcm + torch.tensor(case["target"], dtype=case["dtype"])
-    cell = compose(kin, rcm, rcm_weight=case["rcm_weight"], pairs=case["pairs"], step_gain=case["step_gain"],
-                      adaptive_step=case["adaptive"], shaped_antennae=case["shaped"], seed=case["seed"])
+    cell = compose(
+        kin,
+        rcm,
+        rcm_weight=case["rcm_weight"],
+        pairs=case["pairs"],
+        step_gain=case["step_gain"],
+        adaptive_step=case["adaptive"],
+        shaped_antennae=case["shaped"],
+        seed=case["seed"],
+    )
     return kin, cell, theta, x_ref
 
 

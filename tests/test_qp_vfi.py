@@ -37,6 +37,7 @@ def central(fn, theta, direction, h=1e-6):
 
 # --- the Jacobians -------------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("arm", ["iiwa", "iiwa_fused", "ur5e"])
 def test_every_point_jacobian_matches_finite_differences(arm, request):
     kin = request.getfixturevalue(arm)
@@ -61,8 +62,10 @@ def test_every_vfi_row_is_the_rate_of_its_distance(iiwa):
     """The incision's D = d⊥² and each zone's clearance (sphere, capsule, half-space, links with thickness and
     the tool), differentiated along random joint directions, against their rows' J."""
     theta, g = ready_linearization(iiwa)
-    keep_out = KeepOut([Sphere((0.3, 0.2, 0.8), 0.05), Capsule((0.55, 0.13, 0.35), (0.55, 0.17, 0.8), 0.005),
-                        HalfSpace((0.0, 0.0, 0.3), (0.0, 0.0, 1.0))], radii=[0.07] * 7 + [0.004])
+    keep_out = KeepOut(
+        [Sphere((0.3, 0.2, 0.8), 0.05), Capsule((0.55, 0.13, 0.35), (0.55, 0.17, 0.8), 0.005), HalfSpace((0.0, 0.0, 0.3), (0.0, 0.0, 1.0))],
+        radii=[0.07] * 7 + [0.004],
+    )
     incision, zones = IncisionVFI(0.001), ZoneVFI(keep_out)
     port = RCM.expand(theta.shape[0], 3)
     directions = incision.directions(linearize(iiwa, theta))  # the rows' n_i, held fixed as θ moves
@@ -79,18 +82,28 @@ def test_every_vfi_row_is_the_rate_of_its_distance(iiwa):
     assert float(along.abs().max()) > 1e-3  # the poses are off the port: the incision rows are not trivially zero
     # the polygon's normals are unit vectors across the tool
     tool = iiwa.tool_points(theta)[1] - iiwa.tool_points(theta)[0]
-    assert torch.allclose(directions.norm(dim=-1), torch.ones(3, 8, dtype=torch.float64)) and float((directions @ tool.unsqueeze(-1)).abs().max()) < 1e-12
+    assert (
+        torch.allclose(directions.norm(dim=-1), torch.ones(3, 8, dtype=torch.float64))
+        and float((directions @ tool.unsqueeze(-1)).abs().max()) < 1e-12
+    )
 
 
 # --- the QP's hard constraints -------------------------------------------------------------------------
+
 
 def controller(iiwa, keep_out=None, **options):
     return QPVFIController(iiwa, RCM, incision_bound=0.001, incision_radius=0.005, keep_out=keep_out, **options)
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(seed=st.integers(0, 10_000), radius=st.floats(0.02, 0.12), gap=st.floats(0.002, 0.03), reach=st.floats(0.0, 0.002),
-       offset=st.floats(0.0, 0.0009), solver=st.sampled_from(["daqp", "proxsuite", "osqp"]))
+@given(
+    seed=st.integers(0, 10_000),
+    radius=st.floats(0.02, 0.12),
+    gap=st.floats(0.002, 0.03),
+    reach=st.floats(0.0, 0.002),
+    offset=st.floats(0.0, 0.0009),
+    solver=st.sampled_from(["daqp", "proxsuite", "osqp"]),
+)
 def test_a_step_keeps_every_hard_constraint_over_random_zones_and_poses(iiwa, seed, radius, gap, reach, offset, solver):
     """A sphere placed ``gap`` beside a random link's midpoint and a capsule beside the wrist; the port up to 0.9 mm
     off the tool's line (the bound is 1 mm); the reference up to 2 mm away (ten times the default circle's step),
@@ -103,12 +116,19 @@ def test_a_step_keeps_every_hard_constraint_over_random_zones_and_poses(iiwa, se
     link = int(torch.randint(2, 7, (1,), generator=g))
     middle = 0.5 * (points[link] + points[link + 1])
     away = torch.randn(3, dtype=torch.float64, generator=g)
-    away = away - (away @ (points[link + 1] - points[link])) * (points[link + 1] - points[link]) / (points[link + 1] - points[link]).square().sum()
+    away = (
+        away
+        - (away @ (points[link + 1] - points[link])) * (points[link + 1] - points[link]) / (points[link + 1] - points[link]).square().sum()
+    )
     center = middle + away / away.norm() * (radius + gap + 0.001)
     wrist = points[6]
-    keep_out = KeepOut([Sphere(tuple(center.tolist()), radius, margin=0.001),
-                        Capsule(tuple((wrist + f64(0.0, 0.06, -0.1)).tolist()), tuple((wrist + f64(0.0, 0.06, 0.1)).tolist()), 0.01, margin=0.001)],
-                       radii=[0.0] * 7 + [0.004])
+    keep_out = KeepOut(
+        [
+            Sphere(tuple(center.tolist()), radius, margin=0.001),
+            Capsule(tuple((wrist + f64(0.0, 0.06, -0.1)).tolist()), tuple((wrist + f64(0.0, 0.06, 0.1)).tolist()), 0.01, margin=0.001),
+        ],
+        radii=[0.0] * 7 + [0.004],
+    )
     cell = controller(iiwa, keep_out, solver=solver)
     flange, tip = iiwa.tool_points(theta)
     across = torch.linalg.cross(tip - flange, torch.randn(1, 3, dtype=torch.float64, generator=g), dim=-1)
@@ -198,6 +218,7 @@ def test_a_qp_no_step_can_satisfy_holds_the_pose_is_counted_and_flagged(tmp_path
 
 # --- runs -----------------------------------------------------------------------------------------------
 
+
 def test_on_the_default_circle_it_meets_the_issues_targets(tmp_path):
     metrics = run(make(["controller=qp_vfi", "trials=2", "kinematics.backend=fused", *QUIET]), tmp_path)
     assert metrics["tracking_rms_mm"] <= 0.005 and metrics["rcm_max_mm"] <= 0.01
@@ -245,13 +266,17 @@ def test_its_run_resumes_from_a_checkpoint_bit_identically(iiwa, tmp_path):
 
 # --- bad input ------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize(("override", "message"), [
-    ("controller.gain=-1", "controller.gain must be in (0, 2], got -1.0"),
-    ("controller.incision_bound=0.006", "controller.incision_bound must be in (0, 0.005] m (the incision radius), got 0.006"),
-    ("controller.incision_bound=0", "controller.incision_bound must be in (0, 0.005] m (the incision radius), got 0.0"),
-    ("controller.zone_gain=1.5", "controller.zone_gain must be in (0, 1] (a VFI gain per control step), got 1.5"),
-    ("controller.solver=cvxopt", "controller.solver must be one of ['daqp', 'osqp', 'proxsuite'], got 'cvxopt'"),
-])
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("controller.gain=-1", "controller.gain must be in (0, 2], got -1.0"),
+        ("controller.incision_bound=0.006", "controller.incision_bound must be in (0, 0.005] m (the incision radius), got 0.006"),
+        ("controller.incision_bound=0", "controller.incision_bound must be in (0, 0.005] m (the incision radius), got 0.0"),
+        ("controller.zone_gain=1.5", "controller.zone_gain must be in (0, 1] (a VFI gain per control step), got 1.5"),
+        ("controller.solver=cvxopt", "controller.solver must be one of ['daqp', 'osqp', 'proxsuite'], got 'cvxopt'"),
+    ],
+)
 def test_bad_input_is_one_line(override, message):
     with pytest.raises(ConfigError) as info:
         build_experiment(make(["controller=qp_vfi", override]))
@@ -264,4 +289,7 @@ def test_a_solver_that_is_not_installed_says_which_package_installs_it(monkeypat
     monkeypatch.setattr(qpsolvers, "available_solvers", ["daqp"])
     with pytest.raises(ConfigError) as info:
         build_experiment(make(["controller=qp_vfi", "controller.solver=osqp"]))
-    assert str(info.value) == "controller.solver=osqp is not installed: pip install osqp (or the project's extra: pip install 'baornn_torch[qp]')"
+    assert (
+        str(info.value)
+        == "controller.solver=osqp is not installed: pip install osqp (or the project's extra: pip install 'baornn_torch[qp]')"
+    )

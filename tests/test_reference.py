@@ -31,7 +31,8 @@ pytestmark = pytest.mark.skipif(
 @pytest.fixture(scope="module")
 def kinematics():
     return record.build_kinematics("urdf/iiwa14.urdf", tool_length=0.30), record.build_kinematics(
-        "urdf/iiwa14.urdf", tool_length=0.30, backend="fused")
+        "urdf/iiwa14.urdf", tool_length=0.30, backend="fused"
+    )
 
 
 def assert_equal(fresh: dict, recorded: dict):

@@ -66,12 +66,26 @@ def test_warn_flags_without_changing_the_motion(iiwa_fused):
 
 def _cli(*args, **kw):
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
-    return subprocess.Popen([sys.executable, str(PROJECT_ROOT / "scripts" / "run.py"), *args], env=env, cwd=PROJECT_ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+    return subprocess.Popen(
+        [sys.executable, str(PROJECT_ROOT / "scripts" / "run.py"), *args],
+        env=env,
+        cwd=PROJECT_ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
 
 
-RUN = ["steps=2500", "controller.iterations_per_step=2", "controller.rcm_weight=2.5", "logging.figures=false",
-       "logging.tensorboard=false", "checkpoint_every=25", "seed=3"]
+RUN = [
+    "steps=2500",
+    "controller.iterations_per_step=2",
+    "controller.rcm_weight=2.5",
+    "logging.figures=false",
+    "logging.tensorboard=false",
+    "checkpoint_every=25",
+    "seed=3",
+]
 
 
 @pytest.mark.slow

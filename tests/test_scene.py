@@ -33,6 +33,7 @@ def make(overrides=()):
 
 # --- the port's motion and the spiral, worked out by hand ---------------------------------------------
 
+
 def test_a_breathing_port_rises_and_falls_along_its_direction():
     motion = PortMotion("breathing", amplitude=0.005, frequency=0.25, direction=(0, 0, 2))
     # a quarter breath (1 s at 0.25 Hz) is the top, half is the rest point, three quarters the bottom
@@ -67,25 +68,31 @@ def test_the_spiral_turns_about_the_port_axis_as_its_depth_changes():
     assert kappas == sorted(kappas, reverse=True)
 
 
-@pytest.mark.parametrize("make_motion, message", [
-    (lambda: PortMotion("breathing", amplitude=-0.001), "scene.port_motion.amplitude must be >= 0 m, got -0.001"),
-    (lambda: PortMotion("breathing", frequency=0.0), "scene.port_motion.frequency must be > 0 Hz, got 0.0"),
-    (lambda: PortMotion("breathing", direction=(0, 0, 0)), "scene.port_motion.direction must have a length > 0, got [0.0, 0.0, 0.0]"),
-    (lambda: PortMotion("sway"), "scene.port_motion.kind must be one of ['none', 'breathing'], got 'sway'"),
-    (lambda: Spiral(turns=0), "spiral turns must be finite and > 0, got 0"),
-    (lambda: Spiral(depth_end=-0.1), "spiral depth_end must be a depth > 0 m below the port, got -0.1"),
-])
+@pytest.mark.parametrize(
+    "make_motion, message",
+    [
+        (lambda: PortMotion("breathing", amplitude=-0.001), "scene.port_motion.amplitude must be >= 0 m, got -0.001"),
+        (lambda: PortMotion("breathing", frequency=0.0), "scene.port_motion.frequency must be > 0 Hz, got 0.0"),
+        (lambda: PortMotion("breathing", direction=(0, 0, 0)), "scene.port_motion.direction must have a length > 0, got [0.0, 0.0, 0.0]"),
+        (lambda: PortMotion("sway"), "scene.port_motion.kind must be one of ['none', 'breathing'], got 'sway'"),
+        (lambda: Spiral(turns=0), "spiral turns must be finite and > 0, got 0"),
+        (lambda: Spiral(depth_end=-0.1), "spiral depth_end must be a depth > 0 m below the port, got -0.1"),
+    ],
+)
 def test_bad_scene_input_is_one_clear_line(make_motion, message):
     with pytest.raises(ConfigError) as info:
         make_motion()
     assert message in str(info.value) and "\n" not in str(info.value)
 
 
-@pytest.mark.parametrize("overrides, message", [
-    (["trajectory=spiral", "trajectory.depth_end=0.35"], "the spiral reaches 0.3506 m from the port"),
-    (["scene.port_motion.kind=breathing"], "scene.port_motion.kind=breathing moves the port in seconds: set dt"),
-    (["scene.path_frame=world"], "scene.path_frame must be one of ['body', 'base'], got 'world'"),
-])
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["trajectory=spiral", "trajectory.depth_end=0.35"], "the spiral reaches 0.3506 m from the port"),
+        (["scene.port_motion.kind=breathing"], "scene.port_motion.kind=breathing moves the port in seconds: set dt"),
+        (["scene.path_frame=world"], "scene.path_frame must be one of ['body', 'base'], got 'world'"),
+    ],
+)
 def test_bad_scene_config_is_one_clear_line(overrides, message):
     with pytest.raises(ConfigError) as info:
         build_experiment(make(overrides))
@@ -94,11 +101,15 @@ def test_bad_scene_config_is_one_clear_line(overrides, message):
 
 # --- every controller follows the moving port -----------------------------------------------------
 
-@pytest.mark.parametrize("build", [
-    lambda kin, rcm: paper(kin, rcm, 2.5, seed=0),
-    lambda kin, rcm: ExtendedJacobianRCM(kin, rcm),
-    lambda kin, rcm: JacobianPseudoInverse(kin, rcm),
-])
+
+@pytest.mark.parametrize(
+    "build",
+    [
+        lambda kin, rcm: paper(kin, rcm, 2.5, seed=0),
+        lambda kin, rcm: ExtendedJacobianRCM(kin, rcm),
+        lambda kin, rcm: JacobianPseudoInverse(kin, rcm),
+    ],
+)
 def test_set_rcm_point_moves_the_port_without_touching_the_one_given(iiwa_fused, build):
     given = RCM.clone()
     controller = build(iiwa_fused, given)
@@ -151,7 +162,9 @@ def test_a_run_after_one_with_a_moving_port_starts_from_the_rest_point_again(iiw
 
 def test_a_still_port_given_as_a_path_is_the_run_without_one(iiwa_fused):
     circle, steps = Circle(), 40
-    plain = UnrolledNetwork(paper(iiwa_fused, RCM, 2.5, seed=3), iterations_per_step=3)(f64(*READY)[None], circle.reference(RCM, steps), circle.start(RCM))
+    plain = UnrolledNetwork(paper(iiwa_fused, RCM, 2.5, seed=3), iterations_per_step=3)(
+        f64(*READY)[None], circle.reference(RCM, steps), circle.start(RCM)
+    )
     net = UnrolledNetwork(paper(iiwa_fused, RCM, 2.5, seed=3), iterations_per_step=3)
     given = net(f64(*READY)[None], circle.reference(RCM, steps), circle.start(RCM), port=RCM.expand(steps, 3).clone())
     assert torch.equal(plain.theta, given.theta) and torch.equal(plain.d_perp, given.d_perp)
@@ -162,9 +175,19 @@ def test_a_still_port_given_as_a_path_is_the_run_without_one(iiwa_fused):
 
 # --- through the app: the presets, the feasibility check, the records ---------------------------------
 
+
 def test_the_breathing_preset_records_the_moving_port_and_checks_the_path_against_it(tmp_path):
-    cfg = make(["experiment=clinical_breathing", "controller.pairs=16", "controller.iterations_per_step=5", "steps=200",
-                "logging.tensorboard=false", "logging.figures=false", "kinematics.backend=fused"])
+    cfg = make(
+        [
+            "experiment=clinical_breathing",
+            "controller.pairs=16",
+            "controller.iterations_per_step=5",
+            "steps=200",
+            "logging.tensorboard=false",
+            "logging.figures=false",
+            "kinematics.backend=fused",
+        ]
+    )
     metrics = run(cfg, tmp_path)
     arrays = np.load(tmp_path / "rollout.npz")
     ports = arrays["rcm_point"][:, 0]
@@ -187,8 +210,18 @@ def test_the_replay_moves_the_incision_with_the_port_and_draws_the_capsules(tmp_
     from baornn_torch.viewer.app import select_arms
     from baornn_torch.viewer.scene import write_html
 
-    cfg = make(["experiment=clinical_all", "controller=rcm_jacobian", "steps=60", "scene.port_motion.frequency=2.0",
-                "logging.tensorboard=false", "logging.figures=false", "kinematics.backend=fused", "feasibility.check=off"])
+    cfg = make(
+        [
+            "experiment=clinical_all",
+            "controller=rcm_jacobian",
+            "steps=60",
+            "scene.port_motion.frequency=2.0",
+            "logging.tensorboard=false",
+            "logging.figures=false",
+            "kinematics.backend=fused",
+            "feasibility.check=off",
+        ]
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         run(cfg, tmp_path)
@@ -215,11 +248,20 @@ def test_a_run_through_a_breathing_port_resumes_from_its_checkpoint_bit_identica
 
     def prepared(net):
         recorder = Recorder()
-        state, _ = net.prepare(f64(*READY)[None], reference, circle.start(RCM), recorder=recorder, lead_in=lead_in,
-                               port=ports.steps, lead_in_port=ports.lead_in)
+        state, _ = net.prepare(
+            f64(*READY)[None],
+            reference,
+            circle.start(RCM),
+            recorder=recorder,
+            lead_in=lead_in,
+            port=ports.steps,
+            lead_in_port=ports.lead_in,
+        )
         return state, recorder
 
-    full, _, resumed = checkpoint_round_trip(network, prepared, 17, steps, tmp_path / "checkpoint.pt")  # resumed in a fresh controller, built at the port's rest point
+    full, _, resumed = checkpoint_round_trip(
+        network, prepared, 17, steps, tmp_path / "checkpoint.pt"
+    )  # resumed in a fresh controller, built at the port's rest point
     assert resumed.moving_port and torch.equal(resumed.buffers["rcm_point"], ports.steps)
     assert torch.equal(resumed.buffers["theta"], full.buffers["theta"]) and torch.equal(resumed.buffers["d_perp"], full.buffers["d_perp"])
 
@@ -232,13 +274,31 @@ def test_the_clinical_presets_run_from_the_cli_as_one_multirun(tmp_path):
 
     sweep = tmp_path / "sweep"
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
-    proc = subprocess.run([sys.executable, str(PROJECT_ROOT / "scripts" / "run.py"), "-m",
-                           "experiment=clinical_breathing,clinical_spiral,clinical_anatomy,clinical_fixture,clinical_all",
-                           "controller=rcm_jacobian", "steps=30", "logging.figures=false", "logging.tensorboard=false",
-                           "feasibility.check=off", f"hydra.sweep.dir={sweep}"], capture_output=True, text=True, timeout=600, env=env, cwd=PROJECT_ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(PROJECT_ROOT / "scripts" / "run.py"),
+            "-m",
+            "experiment=clinical_breathing,clinical_spiral,clinical_anatomy,clinical_fixture,clinical_all",
+            "controller=rcm_jacobian",
+            "steps=30",
+            "logging.figures=false",
+            "logging.tensorboard=false",
+            "feasibility.check=off",
+            f"hydra.sweep.dir={sweep}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+        cwd=PROJECT_ROOT,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     jobs = {json.loads((sweep / str(i) / "metrics.json").read_text())["experiment"] for i in range(5)}
     assert jobs == {"clinical_breathing", "clinical_spiral", "clinical_anatomy", "clinical_fixture", "clinical_all"}
-    fixture = next(json.loads((sweep / str(i) / "metrics.json").read_text()) for i in range(5)
-                   if json.loads((sweep / str(i) / "metrics.json").read_text())["experiment"] == "clinical_fixture")
+    fixture = next(
+        json.loads((sweep / str(i) / "metrics.json").read_text())
+        for i in range(5)
+        if json.loads((sweep / str(i) / "metrics.json").read_text())["experiment"] == "clinical_fixture"
+    )
     assert fixture["fixture_steps"] > 0 and "vessel" in fixture["zones"]

@@ -40,8 +40,12 @@ def iiwa_run(tmp_path_factory):
 @pytest.fixture(scope="module")
 def ur5e_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("ur5e_run")
-    run(make(["robot=ur5e", "scene.rcm_point=[0.45,0.1,0.3]", "scene.tip_length=0.2", "steps=20", "controller.iterations_per_step=5",
-              *QUIET]), out)
+    run(
+        make(
+            ["robot=ur5e", "scene.rcm_point=[0.45,0.1,0.3]", "scene.tip_length=0.2", "steps=20", "controller.iterations_per_step=5", *QUIET]
+        ),
+        out,
+    )
     return out
 
 
@@ -108,8 +112,13 @@ def test_bad_input_is_one_line(tmp_path, capsys):
 
 def test_frames_zero_exits_with_one_line(iiwa_run):
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
-    proc = subprocess.run([sys.executable, "-m", "baornn_torch.viewer.app", str(iiwa_run), "--html", "x.html", "--frames", "0"],
-                          capture_output=True, text=True, timeout=120, env=env)
+    proc = subprocess.run(
+        [sys.executable, "-m", "baornn_torch.viewer.app", str(iiwa_run), "--html", "x.html", "--frames", "0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines() == ["baornn-view: error: --frames must be an integer >= 1, got 0"]
 
@@ -152,8 +161,9 @@ def test_the_standalone_page_shows_the_arm_where_the_fk_puts_it(tmp_path, iiwa_r
     arms = select_arms(iiwa_run, 3, trials=[0])
     page_file = write_html(arms, tmp_path / "replay.html")
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=["--headless=new", "--no-sandbox", "--use-angle=swiftshader",
-                                                                    "--enable-unsafe-swiftshader"])
+        browser = p.chromium.launch(
+            executable_path=CHROMIUM, args=["--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+        )
         page = browser.new_page(viewport={"width": 1000, "height": 700})
         page.goto(page_file.as_uri())
         page.wait_for_selector("canvas", timeout=120_000)
@@ -176,7 +186,7 @@ def test_the_standalone_page_shows_the_arm_where_the_fk_puts_it(tmp_path, iiwa_r
     hits = 0
     for px, py in pixels:
         x, y = int(round(px)), int(round(py))
-        hits += bool(arm_like[max(0, y - 6): y + 7, max(0, x - 6): x + 7].any())
+        hits += bool(arm_like[max(0, y - 6) : y + 7, max(0, x - 6) : x + 7].any())
     assert hits >= len(pixels) - 1, f"arm colour found at {hits} of {len(pixels)} projected joints"
     # and not everywhere: the corners are background
     assert not arm_like[:40, -40:].any() and not arm_like[-80:-40, :40].any()
@@ -193,16 +203,22 @@ def test_the_live_server_serves_the_scene_and_its_controls(iiwa_run):
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
-    server = subprocess.Popen([sys.executable, "-m", "baornn_torch.viewer.app", str(iiwa_run), "--port", str(port), "--frames", "10"],
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    server = subprocess.Popen(
+        [sys.executable, "-m", "baornn_torch.viewer.app", str(iiwa_run), "--port", str(port), "--frames", "10"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
     try:
         deadline = time.time() + 120
         for line in server.stdout:
             if f"baornn-view: serving on http://localhost:{port}" in line or time.time() > deadline:
                 break
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=["--headless=new", "--no-sandbox", "--use-angle=swiftshader",
-                                                                        "--enable-unsafe-swiftshader"])
+            browser = p.chromium.launch(
+                executable_path=CHROMIUM, args=["--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+            )
             page = browser.new_page()
             page.goto(f"http://localhost:{port}")
             page.wait_for_selector("canvas", timeout=120_000)

@@ -56,15 +56,20 @@ def plan(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     """Run ``cfg.plan.mode`` and write reach.json or ports.json (and figures/) into ``output_dir``."""
     require(cfg.plan.mode in MODES, ConfigError, f"plan.mode must be one of {list(MODES)}, got {cfg.plan.mode!r}")
     check_numerics(cfg)
-    require(math.isfinite(cfg.scene.tip_length) and cfg.scene.tip_length > 0, ConfigError,
-            f"scene.tip_length must be a finite length > 0 m, got {cfg.scene.tip_length}")
+    require(
+        math.isfinite(cfg.scene.tip_length) and cfg.scene.tip_length > 0,
+        ConfigError,
+        f"scene.tip_length must be a finite length > 0 m, got {cfg.scene.tip_length}",
+    )
     output_dir = Path(output_dir) if output_dir is not None else hydra_output_dir()
     port = finite_vector("scene.rcm_point", cfg.scene.rcm_point)
     targets, grid_n = _targets(cfg, port)
-    ports, coords = (_ports(cfg, port) if cfg.plan.mode == "port" else ([port], None))
+    ports, coords = _ports(cfg, port) if cfg.plan.mode == "port" else ([port], None)
     kinematics = experiment_kinematics(cfg)
     home = cfg.scene.home if cfg.scene.home is not None else cfg.robot.home
-    home = torch.tensor(finite_vector("home pose", home, size=kinematics.n_joints), dtype=kinematics.lower.dtype, device=kinematics.lower.device)
+    home = torch.tensor(
+        finite_vector("home pose", home, size=kinematics.n_joints), dtype=kinematics.lower.dtype, device=kinematics.lower.device
+    )
     options = ReachOptions.from_config(cfg.plan.search)
     started = time.perf_counter()
     result = search_reach(kinematics, ports, targets, home, options)
@@ -85,8 +90,10 @@ def plan(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
 
             from .figures import port_map
 
-            _save({"port_map": port_map(coords, np.asarray(ports), np.asarray(record["reachable_fraction"]), record["best"]["index"])},
-                  output_dir)
+            _save(
+                {"port_map": port_map(coords, np.asarray(ports), np.asarray(record["reachable_fraction"]), record["best"]["index"])},
+                output_dir,
+            )
     return record
 
 
@@ -129,8 +136,12 @@ def _port_record(result: ReachResult, ports, targets, wall_s: float) -> dict:
         "reachable_fraction": fraction.tolist(),
         "mean_margin_rad": _finite_or_none(margin.tolist()),
         "proven_pairs": int(result.proven.sum()),
-        "best": {"index": best, "port": ports[best], "reachable_fraction": float(fraction[best]),
-                 "mean_margin_rad": _finite_or_none([float(margin[best])])[0]},
+        "best": {
+            "index": best,
+            "port": ports[best],
+            "reachable_fraction": float(fraction[best]),
+            "mean_margin_rad": _finite_or_none([float(margin[best])])[0],
+        },
         "starts": result.starts,
         "iterations": result.iterations,
         "wall_s": wall_s,
@@ -155,12 +166,16 @@ def main() -> None:
 def _plan_and_report(cfg: DictConfig) -> float:
     record = plan(cfg)
     if cfg.plan.mode == "reach":
-        print(f"reach: {record['reachable_count']} of {len(record['targets'])} targets reachable through "
-              f"({', '.join(f'{v:.3f}' for v in record['port'])}) m ({record['proven_count']} proven out), {record['starts']} starts | "
-              f"{record['wall_s']:.2f} s")
+        print(
+            f"reach: {record['reachable_count']} of {len(record['targets'])} targets reachable through "
+            f"({', '.join(f'{v:.3f}' for v in record['port'])}) m ({record['proven_count']} proven out), {record['starts']} starts | "
+            f"{record['wall_s']:.2f} s"
+        )
         return record["reachable_count"] / len(record["targets"])
     best = record["best"]
-    print(f"ports: best {best['index']} at ({', '.join(f'{v:.3f}' for v in best['port'])}) m reaches "
-          f"{best['reachable_fraction'] * 100:.1f}% of {len(record['targets'])} targets "
-          f"(of {len(record['ports'])} ports) | {record['wall_s']:.2f} s")
+    print(
+        f"ports: best {best['index']} at ({', '.join(f'{v:.3f}' for v in best['port'])}) m reaches "
+        f"{best['reachable_fraction'] * 100:.1f}% of {len(record['targets'])} targets "
+        f"(of {len(record['ports'])} ports) | {record['wall_s']:.2f} s"
+    )
     return best["reachable_fraction"]

@@ -29,6 +29,8 @@ from .search import _points
 
 
 class DrakeVerdict(NamedTuple):
+    """The Drake peer's answer: verdicts (N_p, N_t), the solver calls made, the solver's name and the wall time."""
+
     reachable: torch.Tensor  # (N_p, N_t) bool
     solves: int  # SNOPT/IPOPT calls made
     solver: str
@@ -44,8 +46,9 @@ def _require_drake():
         from pydrake.solvers import IpoptSolver, SnoptSolver
     except ImportError as error:  # pragma: no cover - the dev extra installs it
         raise ConfigError("the Drake peer needs pydrake: pip install drake (it is in the dev extra)") from error
-    return SimpleNamespace(InverseKinematics=InverseKinematics, Parser=Parser, MultibodyPlant=MultibodyPlant,
-                           IpoptSolver=IpoptSolver, SnoptSolver=SnoptSolver)
+    return SimpleNamespace(
+        InverseKinematics=InverseKinematics, Parser=Parser, MultibodyPlant=MultibodyPlant, IpoptSolver=IpoptSolver, SnoptSolver=SnoptSolver
+    )
 
 
 class DrakeReach:
@@ -60,8 +63,11 @@ class DrakeReach:
         drake.Parser(self.plant).AddModels(str(resolve_path(urdf)))
         self.plant.WeldFrames(self.plant.world_frame(), self.plant.GetFrameByName(kinematics.chain._root.name))
         self.plant.Finalize()
-        require(self.plant.num_positions() == kinematics.n_joints, ConfigError,
-                f"Drake's model of {urdf} has {self.plant.num_positions()} positions, the planner's {kinematics.n_joints}")
+        require(
+            self.plant.num_positions() == kinematics.n_joints,
+            ConfigError,
+            f"Drake's model of {urdf} has {self.plant.num_positions()} positions, the planner's {kinematics.n_joints}",
+        )
         self.end = self.plant.GetFrameByName(kinematics.end_link)
         self.tool_offset = kinematics.tool_offset.cpu().numpy()
         snopt = drake.SnoptSolver()
@@ -79,11 +85,14 @@ class DrakeReach:
         axis = self.tool_offset / length
         require(np.allclose(np.abs(axis), [0, 0, 1]), ConfigError, "the Drake peer supports a tool along the end link's ±z only")
         along = (0.0, length) if axis[2] > 0 else (-length, 0.0)
-        ik.AddPositionConstraint(self.plant.world_frame(), port, self.end, [-shaft_box, -shaft_box, along[0]], [shaft_box, shaft_box, along[1]])
+        ik.AddPositionConstraint(
+            self.plant.world_frame(), port, self.end, [-shaft_box, -shaft_box, along[0]], [shaft_box, shaft_box, along[1]]
+        )
         return ik
 
-    def solve(self, ports, targets, home: torch.Tensor | None = None, starts: int = 16, seed: int = 0,
-              pairs: list[tuple[int, int]] | None = None) -> DrakeVerdict:
+    def solve(
+        self, ports, targets, home: torch.Tensor | None = None, starts: int = 16, seed: int = 0, pairs: list[tuple[int, int]] | None = None
+    ) -> DrakeVerdict:
         """Decide ``pairs`` (port index, target index; default every port × target) → :class:`DrakeVerdict`
         (pairs not asked about are False)."""
         like = self.kinematics.lower
@@ -117,5 +126,8 @@ class DrakeReach:
             return False
         flange, tip = kin.tool_points(theta)
         geometry = evaluate(flange, tip, target[None], port[None], 0.0)
-        return (float(geometry.tracking_sq.sqrt()) <= self.tolerance and float(geometry.d_perp_sq.sqrt()) <= self.tolerance
-                and float(kappa_violation(geometry.kappa)) == 0.0)
+        return (
+            float(geometry.tracking_sq.sqrt()) <= self.tolerance
+            and float(geometry.d_perp_sq.sqrt()) <= self.tolerance
+            and float(kappa_violation(geometry.kappa)) == 0.0
+        )

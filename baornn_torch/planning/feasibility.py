@@ -39,27 +39,47 @@ class FeasibilityVerdict:
     fixture_points: int = 0  # path points whose exact following crosses a virtual fixture
 
     def record(self, check: str) -> dict:
-        return {"check": check, "feasible": self.feasible, "points": self.points, "checked": self.checked,
-                "unreachable": self.unreachable, "starts": self.starts, "wall_s": self.wall_s, "first_unreachable": self.first,
-                "fixture_points": self.fixture_points, "first_fixture_point": self.fixture}
+        """The verdict as metrics.json stores it under ``feasibility`` (``check``: refuse, warn or off)."""
+        return {
+            "check": check,
+            "feasible": self.feasible,
+            "points": self.points,
+            "checked": self.checked,
+            "unreachable": self.unreachable,
+            "starts": self.starts,
+            "wall_s": self.wall_s,
+            "first_unreachable": self.first,
+            "fixture_points": self.fixture_points,
+            "first_fixture_point": self.fixture,
+        }
 
     def fixture_reason(self) -> str:
+        """One line naming the first point whose exact following crosses a virtual fixture."""
         f = self.fixture
-        return (f"the path crosses virtual fixture {f['zone']!r}: {f['step_label']}, following it exactly puts the tool "
-                f"{-f['clearance_mm']:.3f} mm inside; {self.fixture_points} path points do")
+        return (
+            f"the path crosses virtual fixture {f['zone']!r}: {f['step_label']}, following it exactly puts the tool "
+            f"{-f['clearance_mm']:.3f} mm inside; {self.fixture_points} path points do"
+        )
 
     def reason(self) -> str:
         """One line naming the first unreachable point, how close the best pose got and what binds."""
         f = self.first
         if "zone" in f:
-            return (f"the path is not reachable outside the keep-out zones: {f['step_label']}, x_r = "
-                    f"({', '.join(f'{v:.4f}' for v in f['point'])}) m: following it exactly puts the tool {-f['clearance_mm']:.3f} mm "
-                    f"inside zone {f['zone']!r}; {self.unreachable} of {self.checked} checked points are unreachable")
+            return (
+                f"the path is not reachable outside the keep-out zones: {f['step_label']}, x_r = "
+                f"({', '.join(f'{v:.4f}' for v in f['point'])}) m: following it exactly puts the tool {-f['clearance_mm']:.3f} mm "
+                f"inside zone {f['zone']!r}; {self.unreachable} of {self.checked} checked points are unreachable"
+            )
         x = ", ".join(f"{v:.4f}" for v in f["point"])
-        closest = ("" if f["tip_error_mm"] is None or f["d_perp_mm"] is None else
-                   f"the best of {self.starts} starts left the tip {f['tip_error_mm']:.3f} mm and d⊥ {f['d_perp_mm']:.3f} mm off, ")
-        return (f"the path is not reachable through the incision: {f['step_label']}, x_r = ({x}) m: {closest}"
-                f"{f['binding']}; {self.unreachable} of {self.checked} checked points are unreachable")
+        closest = (
+            ""
+            if f["tip_error_mm"] is None or f["d_perp_mm"] is None
+            else f"the best of {self.starts} starts left the tip {f['tip_error_mm']:.3f} mm and d⊥ {f['d_perp_mm']:.3f} mm off, "
+        )
+        return (
+            f"the path is not reachable through the incision: {f['step_label']}, x_r = ({x}) m: {closest}"
+            f"{f['binding']}; {self.unreachable} of {self.checked} checked points are unreachable"
+        )
 
 
 def sample_path(points: torch.Tensor, spacing: float) -> torch.Tensor:
@@ -77,9 +97,17 @@ def sample_path(points: torch.Tensor, spacing: float) -> torch.Tensor:
     return torch.tensor(chosen, dtype=torch.long, device=points.device)
 
 
-def check_path(kinematics: Kinematics, rcm_point: torch.Tensor, path: torch.Tensor, home: torch.Tensor | None = None,
-               lead_steps: int = 0, spacing: float = 0.002, refine_margin: float = 0.05,
-               options: ReachOptions = ReachOptions(), keep_out=None) -> FeasibilityVerdict:
+def check_path(
+    kinematics: Kinematics,
+    rcm_point: torch.Tensor,
+    path: torch.Tensor,
+    home: torch.Tensor | None = None,
+    lead_steps: int = 0,
+    spacing: float = 0.002,
+    refine_margin: float = 0.05,
+    options: ReachOptions = ReachOptions(),
+    keep_out=None,
+) -> FeasibilityVerdict:
     """Check every point of ``path`` (N, 3): its first ``lead_steps`` are the lead-in's, the next the start x_r(0),
     the rest the run's recorded steps (``first["step"]`` counts those from 0; the lead-in's and the start's are < 0).
     ``rcm_point`` is the port, (3,), or one port per path point, (N, 3), for a port that moves.
@@ -88,8 +116,11 @@ def check_path(kinematics: Kinematics, rcm_point: torch.Tensor, path: torch.Tens
     line is fixed by the port and the tip, so a point that puts the tool into a zone cannot be followed
     (a virtual fixture's zone is reported as ``fixture`` instead, and does not make the path infeasible).
     The links are not checked against the zones: outside the body the self-motion may clear them."""
-    require(math.isfinite(refine_margin) and refine_margin >= 0, ConfigError,
-            f"feasibility.refine_margin must be >= 0 rad, got {refine_margin!r}")
+    require(
+        math.isfinite(refine_margin) and refine_margin >= 0,
+        ConfigError,
+        f"feasibility.refine_margin must be >= 0 rad, got {refine_margin!r}",
+    )
     started = time.perf_counter()
     n = path.shape[0]
     reachable = torch.ones(n, dtype=torch.bool)
@@ -111,7 +142,9 @@ def check_path(kinematics: Kinematics, rcm_point: torch.Tensor, path: torch.Tens
     ok = result.reachable[0].cpu()
     near = ok & (result.joint_margin[0].cpu().nan_to_num(0.0) < refine_margin)
     refine = (ok[:-1] != ok[1:]) | (ok[:-1] & ok[1:] & (near[:-1] | near[1:]))
-    between = [torch.arange(a + 1, b) for a, b, flag in zip(samples[:-1].tolist(), samples[1:].tolist(), refine.tolist(), strict=True) if flag]
+    between = [
+        torch.arange(a + 1, b) for a, b, flag in zip(samples[:-1].tolist(), samples[1:].tolist(), refine.tolist(), strict=True) if flag
+    ]
     between = torch.cat(between) if between else torch.zeros(0, dtype=torch.long)
     if between.numel():
         refined = search(between.to(path.device))
@@ -119,8 +152,13 @@ def check_path(kinematics: Kinematics, rcm_point: torch.Tensor, path: torch.Tens
     recorded = n - lead_steps - 1
 
     def label(k: int) -> str:
-        return (f"lead-in step {k + 1} of {lead_steps}" if k < lead_steps else "the start x_r(0)" if k == lead_steps
-                else f"step {k - lead_steps - 1} of {recorded}")
+        return (
+            f"lead-in step {k + 1} of {lead_steps}"
+            if k < lead_steps
+            else "the start x_r(0)"
+            if k == lead_steps
+            else f"step {k - lead_steps - 1} of {recorded}"
+        )
 
     fixture, fixture_points = None, 0
     if keep_out is not None:
@@ -131,23 +169,41 @@ def check_path(kinematics: Kinematics, rcm_point: torch.Tensor, path: torch.Tens
         for k in (hard.min(0).values < 0).nonzero().squeeze(-1).tolist():
             z = int(hard[:, k].argmin())
             checked[k], reachable[k] = True, False
-            found[k] = {"zone": keep_out.names[z], "clearance_mm": float(hard[z, k]) * 1e3, "tip_error_mm": None, "d_perp_mm": None,
-                        "binding": f"keep-out zone {keep_out.names[z]!r}"}
+            found[k] = {
+                "zone": keep_out.names[z],
+                "clearance_mm": float(hard[z, k]) * 1e3,
+                "tip_error_mm": None,
+                "d_perp_mm": None,
+                "binding": f"keep-out zone {keep_out.names[z]!r}",
+            }
         inside = soft.min(0).values < 0
         fixture_points = int(inside.sum())
         if fixture_points:
             k = int(inside.nonzero()[0])
             z = int(soft[:, k].argmin())
-            fixture = {"zone": keep_out.names[z], "clearance_mm": float(soft[z, k]) * 1e3, "step": k - lead_steps - 1,
-                       "point": path[k].tolist(), "step_label": label(k)}
+            fixture = {
+                "zone": keep_out.names[z],
+                "clearance_mm": float(soft[z, k]) * 1e3,
+                "step": k - lead_steps - 1,
+                "point": path[k].tolist(),
+                "step_label": label(k),
+            }
     bad = (~reachable).nonzero().squeeze(-1)
     first = None
     if bad.numel():
         k = int(bad[0])
         first = found[k] | {"step": k - lead_steps - 1, "point": path[k].tolist(), "step_label": label(k)}
-    return FeasibilityVerdict(feasible=first is None, points=n, checked=int(checked.sum()), unreachable=int(bad.numel()),
-                              starts=options.starts, wall_s=time.perf_counter() - started, first=first, fixture=fixture,
-                              fixture_points=fixture_points)
+    return FeasibilityVerdict(
+        feasible=first is None,
+        points=n,
+        checked=int(checked.sum()),
+        unreachable=int(bad.numel()),
+        starts=options.starts,
+        wall_s=time.perf_counter() - started,
+        first=first,
+        fixture=fixture,
+        fixture_points=fixture_points,
+    )
 
 
 def _collect(kinematics, result, indices: torch.Tensor, reachable, checked, found) -> None:
@@ -156,8 +212,11 @@ def _collect(kinematics, result, indices: torch.Tensor, reachable, checked, foun
     for j, k in enumerate(indices.tolist()):
         checked[k], reachable[k] = True, bool(verdicts[j])
         if not reachable[k]:
-            found[k] = {"tip_error_mm": _mm(result.tip_error[0, j]), "d_perp_mm": _mm(result.d_perp[0, j]),
-                        "binding": result.binding(0, j, kinematics)}
+            found[k] = {
+                "tip_error_mm": _mm(result.tip_error[0, j]),
+                "d_perp_mm": _mm(result.d_perp[0, j]),
+                "binding": result.binding(0, j, kinematics),
+            }
 
 
 def _mm(metres: torch.Tensor) -> float | None:

@@ -72,8 +72,15 @@ def port_map(coords: np.ndarray | None, ports: np.ndarray, fraction: np.ndarray,
     plane = coords if coords is not None else ports[:, :2]
     fig, ax = plt.subplots(figsize=(6.0, 5.0), constrained_layout=True)
     image = ax.scatter(plane[:, 0] * MM, plane[:, 1] * MM, c=fraction, cmap="viridis", vmin=0.0, vmax=1.0, s=70)
-    ax.scatter(plane[best, 0] * MM, plane[best, 1] * MM, facecolors="none", edgecolors="red", s=260, linewidths=2,
-               label=f"best: {fraction[best] * 100:.0f}% reachable")
+    ax.scatter(
+        plane[best, 0] * MM,
+        plane[best, 1] * MM,
+        facecolors="none",
+        edgecolors="red",
+        s=260,
+        linewidths=2,
+        label=f"best: {fraction[best] * 100:.0f}% reachable",
+    )
     ax.set_aspect("equal")
     ax.set_xlabel("u on the surface [mm]" if coords is not None else "x [mm]")
     ax.set_ylabel("v on the surface [mm]" if coords is not None else "y [mm]")

@@ -40,6 +40,7 @@ class ModelRobot:
         return torch.cat([tip - targets, self.rcm_scale * (flange + kappa * tool - ports)], dim=-1)
 
     def propose(self, theta, flange, tip, targets, ports, damping) -> torch.Tensor:
+        """The candidate (B, m): the damped minimiser of the linear model about ``theta``, joints pushed through a limit held there, clamped."""
         kin = self.kinematics
         batch, m = theta.shape
         probes = theta.unsqueeze(0) + self.offsets[:, None, :]  # (2m, B, m): virtual, never clamped

@@ -17,14 +17,26 @@ from .search import _points
 
 
 class PeerVerdict(NamedTuple):
+    """The extended-Jacobian peer's answer per target: verdict, and the best start's tip error and d⊥."""
+
     reachable: torch.Tensor  # (N_t,) bool
     tip_error: torch.Tensor  # (N_t,) [m] at the best start
     d_perp: torch.Tensor  # (N_t,) [m]
     starts: int
 
 
-def jacobian_reach(kinematics: Kinematics, port, targets, starts: int = 64, iterations: int = 200, tolerance: float = 1e-5,
-                   seed: int = 0, home: torch.Tensor | None = None, gain: float = 0.5, damping: float = 1e-6) -> PeerVerdict:
+def jacobian_reach(
+    kinematics: Kinematics,
+    port,
+    targets,
+    starts: int = 64,
+    iterations: int = 200,
+    tolerance: float = 1e-5,
+    seed: int = 0,
+    home: torch.Tensor | None = None,
+    gain: float = 0.5,
+    damping: float = 1e-6,
+) -> PeerVerdict:
     """Reachability of ``targets`` (N_t, 3) through ``port`` (3,) by damped-least-squares steps of the
     extended Jacobian (joints clamped to their limits) from ``starts`` poses per target: ``home`` first
     when given, the rest uniform in the limits."""
@@ -33,7 +45,9 @@ def jacobian_reach(kinematics: Kinematics, port, targets, starts: int = 64, iter
     port = _points("port", port, like)[0]
     n, m = targets.shape[0], kinematics.n_joints
     generator = torch.Generator(device=like.device).manual_seed(seed)
-    theta = kinematics.lower + torch.rand((n * starts, m), generator=generator, dtype=like.dtype, device=like.device) * (kinematics.upper - kinematics.lower)
+    theta = kinematics.lower + torch.rand((n * starts, m), generator=generator, dtype=like.dtype, device=like.device) * (
+        kinematics.upper - kinematics.lower
+    )
     if home is not None:
         theta.view(n, starts, m)[:, 0] = home.to(like)
     x = targets.repeat_interleave(starts, dim=0)

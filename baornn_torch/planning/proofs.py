@@ -65,7 +65,8 @@ class SphericalArm:
         like = kinematics.lower
         generator = torch.Generator(device=like.device).manual_seed(seed)
         q = kinematics.lower + torch.rand((poses, 7), generator=generator, dtype=like.dtype, device=like.device) * (
-            kinematics.upper - kinematics.lower)
+            kinematics.upper - kinematics.lower
+        )
         q[0] = 0.0
         origins, axes, flange, tool = kinematics.joint_axes(q)  # (B, 7, 3) each, (B, 3), (B, 3)
         shoulder, elbow, wrist = origins[:, 1], origins[:, 3], origins[:, 5]

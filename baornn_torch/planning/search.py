@@ -76,13 +76,26 @@ class ReachOptions:
         for name in ("antenna_iterations", "retry_starts"):
             value = getattr(self, name)
             require(int(value) == value and value >= 0, ConfigError, f"reach search: {name} must be an integer >= 0, got {value!r}")
-        require(math.isfinite(self.retry_within) and self.retry_within >= 0, ConfigError,
-                f"reach search: retry_within must be a finite length >= 0 m, got {self.retry_within!r}")
-        require(math.isfinite(self.damping) and self.damping > 0, ConfigError, f"reach search: damping must be finite and > 0, got {self.damping!r}")
-        require(math.isfinite(self.tolerance) and self.tolerance > 0, ConfigError,
-                f"reach search: tolerance must be a finite length > 0 m, got {self.tolerance!r}")
-        require(math.isfinite(self.rcm_weight) and self.rcm_weight > 0, ConfigError,
-                f"reach search: rcm_weight must be finite and > 0, got {self.rcm_weight!r}")
+        require(
+            math.isfinite(self.retry_within) and self.retry_within >= 0,
+            ConfigError,
+            f"reach search: retry_within must be a finite length >= 0 m, got {self.retry_within!r}",
+        )
+        require(
+            math.isfinite(self.damping) and self.damping > 0,
+            ConfigError,
+            f"reach search: damping must be finite and > 0, got {self.damping!r}",
+        )
+        require(
+            math.isfinite(self.tolerance) and self.tolerance > 0,
+            ConfigError,
+            f"reach search: tolerance must be a finite length > 0 m, got {self.tolerance!r}",
+        )
+        require(
+            math.isfinite(self.rcm_weight) and self.rcm_weight > 0,
+            ConfigError,
+            f"reach search: rcm_weight must be finite and > 0, got {self.rcm_weight!r}",
+        )
         require(0 < self.stall_ratio <= 1, ConfigError, f"reach search: stall_ratio must be in (0, 1], got {self.stall_ratio!r}")
 
     @classmethod
@@ -121,15 +134,19 @@ class ReachResult(NamedTuple):
         if bool(self.too_deep[port, target]):
             return f"the insertion depth exceeds the tool length by {float(self.tip_error[port, target]) * 1e3:.1f} mm"
         if bool(self.beyond_reach[port, target]):
-            return (f"the flange would have to be {float(self.flange_distance[port, target]):.3f} m from the first joint, "
-                    f"beyond the arm's reach of {self.arm_reach:.3f} m")
+            return (
+                f"the flange would have to be {float(self.flange_distance[port, target]):.3f} m from the first joint, "
+                f"beyond the arm's reach of {self.arm_reach:.3f} m"
+            )
         if bool(self.proven[port, target]):
             joint = int(self.proof_joint[port, target])
             angle = float(self.proof_angle[port, target])
             if not math.isfinite(angle):
                 return "the wrist would have to be farther from the shoulder than the upper arm and forearm reach"
             limit = max(abs(float(kinematics.lower[joint])), abs(float(kinematics.upper[joint])))
-            return f"joint {joint + 1} would need at least {math.degrees(angle):.2f}° in every pose (its limit is ±{math.degrees(limit):.2f}°)"
+            return (
+                f"joint {joint + 1} would need at least {math.degrees(angle):.2f}° in every pose (its limit is ±{math.degrees(limit):.2f}°)"
+            )
         joint = int(self.tightest_joint[port, target])
         if float(self.joint_margin[port, target]) <= AT_LIMIT:
             side, limits = ("upper", kinematics.upper) if bool(self.at_upper[port, target]) else ("lower", kinematics.lower)
@@ -271,10 +288,20 @@ class _Search:
         self.reached = torch.zeros(n, dtype=torch.bool, device=like.device)
         self.starts_used = torch.zeros(n, dtype=torch.long, device=like.device)
         inf = torch.full((n,), float("inf"), dtype=like.dtype, device=like.device)
-        self.best = _Best(torch.full((n, m), float("nan"), dtype=like.dtype, device=like.device), inf.clone(), inf.clone(), inf.clone(), inf)
+        self.best = _Best(
+            torch.full((n, m), float("nan"), dtype=like.dtype, device=like.device), inf.clone(), inf.clone(), inf.clone(), inf
+        )
         self.model = ModelRobot(kinematics, options.rcm_weight)
-        self.cell = presets.compose(kinematics, rcm_points[:1], options.rcm_weight, pairs=options.pairs, adaptive_step=True,
-                                    shaped_antennae=True, kappa_mode="penalty", seed=options.seed)
+        self.cell = presets.compose(
+            kinematics,
+            rcm_points[:1],
+            options.rcm_weight,
+            pairs=options.pairs,
+            adaptive_step=True,
+            shaped_antennae=True,
+            kappa_mode="penalty",
+            seed=options.seed,
+        )
 
     def _starting_poses(self, start: int, count: int) -> torch.Tensor:
         kin = self.kinematics
@@ -307,7 +334,11 @@ class _Search:
                     continue
                 self.starts_used[taken] = start + 1
                 fresh = self._initial(self._starting_poses(start, taken.numel()), taken)
-                state = fresh if state is None else CellState(*(None if a is None else torch.cat([a, b]) for a, b in zip(state, fresh, strict=True)))
+                state = (
+                    fresh
+                    if state is None
+                    else CellState(*(None if a is None else torch.cat([a, b]) for a, b in zip(state, fresh, strict=True)))
+                )
                 zeros = torch.zeros_like(taken)
                 pairs, age, slow = torch.cat([pairs, taken]), torch.cat([age, zeros]), torch.cat([slow, zeros])
                 damping = torch.cat([damping, torch.full(taken.shape, options.damping, dtype=damping.dtype, device=device)])
@@ -340,7 +371,9 @@ class _Search:
     def _initial(self, theta: torch.Tensor, pairs: torch.Tensor) -> CellState:
         self._point_cell(pairs)
         state = self.cell.initial_state(theta, self.targets[pairs])
-        return state._replace(antennae=torch.eye(theta.shape[1], dtype=theta.dtype, device=theta.device).expand(theta.shape[0], -1, -1).clone())
+        return state._replace(
+            antennae=torch.eye(theta.shape[1], dtype=theta.dtype, device=theta.device).expand(theta.shape[0], -1, -1).clone()
+        )
 
     def _record(self, state: CellState, pairs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Keep each pair's best pose so far; mark the jobs that reached their target → (reached, residual)."""
@@ -356,8 +389,13 @@ class _Search:
         better = (first < pairs.numel()).nonzero().squeeze(-1)
         if better.numel():
             chosen = first[better]
-            for field, value in (("theta", state.theta), ("tip_error", tip_error), ("d_perp", d_perp), ("kappa", geometry.kappa),
-                                 ("residual", residual)):
+            for field, value in (
+                ("theta", state.theta),
+                ("tip_error", tip_error),
+                ("d_perp", d_perp),
+                ("kappa", geometry.kappa),
+                ("residual", residual),
+            ):
                 getattr(self.best, field)[better] = value[chosen]
         self.reached |= torch.zeros_like(self.reached).index_fill(0, pairs[reached], True)
         return reached, residual

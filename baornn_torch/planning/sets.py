@@ -19,10 +19,15 @@ def target_grid(center, size, n, dtype=torch.float64, device="cpu") -> torch.Ten
     size = finite_vector("plan.grid.size", size)
     require(all(s >= 0 for s in size), ConfigError, f"plan.grid.size must be >= 0 m per axis, got {size}")
     counts = list(n) if not isinstance(n, int) else [n] * 3
-    require(len(counts) == 3 and all(int(c) == c and c >= 1 for c in counts), ConfigError,
-            f"plan.grid.n must be three integers >= 1 (points per axis), got {list(counts)}")
-    axes = [torch.linspace(c - s / 2, c + s / 2, int(k), dtype=dtype) if k > 1 else torch.tensor([c], dtype=dtype)
-            for c, s, k in zip(center, size, counts, strict=True)]
+    require(
+        len(counts) == 3 and all(int(c) == c and c >= 1 for c in counts),
+        ConfigError,
+        f"plan.grid.n must be three integers >= 1 (points per axis), got {list(counts)}",
+    )
+    axes = [
+        torch.linspace(c - s / 2, c + s / 2, int(k), dtype=dtype) if k > 1 else torch.tensor([c], dtype=dtype)
+        for c, s, k in zip(center, size, counts, strict=True)
+    ]
     return torch.cartesian_prod(*axes).reshape(-1, 3).to(device)
 
 

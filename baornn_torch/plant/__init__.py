@@ -72,15 +72,19 @@ class KinematicPlant(Plant):
         self._theta: torch.Tensor | None = None
 
     def reset(self, theta: torch.Tensor) -> None:
+        """Start at ``theta`` (B, m)."""
         self._theta = theta
 
     def measure(self) -> torch.Tensor:
+        """The joints, exactly as last commanded."""
         return self._theta
 
     def command(self, theta: torch.Tensor) -> None:
+        """Take the command: the ideal plant is where it is told to be."""
         self._theta = theta
 
     def advance(self) -> dict[str, torch.Tensor]:
+        """One control period → {"theta": the joints}."""
         return {"theta": self._theta}
 
 
@@ -89,9 +93,29 @@ PLANTS = ("kinematic", "mujoco")
 __all__ = ["PLANTS", "CommandLimits", "CommandPath", "KinematicPlant", "Plant", "ServoCompensation", "make_plant"]
 
 
-def make_plant(name: str, *, kinematics, urdf, end_frame: str, rcm_point, incision_radius: float, dt, model=None, timestep=0.001,
-               tool_mass=0.2, payload_error=0.0, kp=None, kd=None, ki=None, torque_limit=None, sensor_noise=0.0, latency_cycles=0,
-               seed=0, contacts=False, faults=None) -> Plant | None:
+def make_plant(
+    name: str,
+    *,
+    kinematics,
+    urdf,
+    end_frame: str,
+    rcm_point,
+    incision_radius: float,
+    dt,
+    model=None,
+    timestep=0.001,
+    tool_mass=0.2,
+    payload_error=0.0,
+    kp=None,
+    kd=None,
+    ki=None,
+    torque_limit=None,
+    sensor_noise=0.0,
+    latency_cycles=0,
+    seed=0,
+    contacts=False,
+    faults=None,
+) -> Plant | None:
     """The plant ``name`` for ``kinematics``: None for ``kinematic`` (the rollout's own ideal plant), or a
     :class:`~baornn_torch.plant.mujoco_plant.MuJoCoPlant` built from ``model`` (default: ``urdf``).
 
@@ -101,30 +125,58 @@ def make_plant(name: str, *, kinematics, urdf, end_frame: str, rcm_point, incisi
     the events to inject (:mod:`~baornn_torch.plant.faults`); refused on the kinematic plant."""
     require(name in PLANTS, ConfigError, f"plant.name must be one of {list(PLANTS)}, got {name!r}")
     if name == "kinematic":
-        require(not faults, ConfigError, "plant.faults need a physics plant (plant=mujoco): the kinematic plant has no servo, encoder or brake to fail")
+        require(
+            not faults,
+            ConfigError,
+            "plant.faults need a physics plant (plant=mujoco): the kinematic plant has no servo, encoder or brake to fail",
+        )
         return None
     from .faults import parse_faults
     from .model import TOOL_BODY, build_arm_model
     from .mujoco_plant import IIWA14_POSITION_GAINS, IIWA14_TORQUE_LIMITS, MuJoCoPlant
 
     require(math.isfinite(timestep) and timestep > 0, ConfigError, f"plant.timestep must be > 0 s, got {timestep!r}")
-    require(math.isfinite(payload_error) and tool_mass + payload_error > 0, ConfigError,
-            f"plant.payload_error must leave the simulated tool a mass > 0 kg, got tool_mass {tool_mass!r} + payload_error {payload_error!r}")
+    require(
+        math.isfinite(payload_error) and tool_mass + payload_error > 0,
+        ConfigError,
+        f"plant.payload_error must leave the simulated tool a mass > 0 kg, got tool_mass {tool_mass!r} + payload_error {payload_error!r}",
+    )
     m = kinematics.n_joints
     if kp is None or torque_limit is None:
         require(m == 7, ConfigError, f"plant.kp and plant.torque_limit default to the iiwa 14's 7 joints; give {m} values for this arm")
     build = lambda mass: build_arm_model(  # noqa: E731
-        model or urdf, kinematics.joint_names, end_frame, kinematics.tool_length, kinematics.tool_offset.tolist(), mass,
-        [float(v) for v in rcm_point], incision_radius, timestep, contacts=contacts)
+        model or urdf,
+        kinematics.joint_names,
+        end_frame,
+        kinematics.tool_length,
+        kinematics.tool_offset.tolist(),
+        mass,
+        [float(v) for v in rcm_point],
+        incision_radius,
+        timestep,
+        contacts=contacts,
+    )
     arm = build(tool_mass + payload_error)
     _check_matches(arm, kinematics, model or urdf)
     servo = build(tool_mass) if payload_error != 0 else arm
     links = [arm.model.body(i).name for i in range(1, arm.model.nbody) if arm.model.body(i).name != TOOL_BODY]
     injected = parse_faults(faults, m, links)
     like = kinematics.lower
-    return MuJoCoPlant(arm, servo, dt, IIWA14_POSITION_GAINS if kp is None else kp, kd, ki,
-                       IIWA14_TORQUE_LIMITS if torque_limit is None else torque_limit, sensor_noise, latency_cycles, seed,
-                       dtype=like.dtype, device=like.device, faults=injected)
+    return MuJoCoPlant(
+        arm,
+        servo,
+        dt,
+        IIWA14_POSITION_GAINS if kp is None else kp,
+        kd,
+        ki,
+        IIWA14_TORQUE_LIMITS if torque_limit is None else torque_limit,
+        sensor_noise,
+        latency_cycles,
+        seed,
+        dtype=like.dtype,
+        device=like.device,
+        faults=injected,
+    )
 
 
 def _check_matches(arm, kinematics, path, tolerance: float = 1e-4) -> None:
@@ -144,5 +196,7 @@ def _check_matches(arm, kinematics, path, tolerance: float = 1e-4) -> None:
         mujoco.mj_kinematics(arm.model, data)
         worst = max(worst, float(np.linalg.norm(data.site_xpos[arm.tip_site] - tip)))
     if worst > tolerance:
-        raise ModelError(f"plant model {path}: its tool tip is up to {worst * 1e3:.3f} mm from the kinematics' (joints "
-                         f"{', '.join(arm.joint_names)}); the model, its joint mapping or plant.end_frame does not match the robot")
+        raise ModelError(
+            f"plant model {path}: its tool tip is up to {worst * 1e3:.3f} mm from the kinematics' (joints "
+            f"{', '.join(arm.joint_names)}); the model, its joint mapping or plant.end_frame does not match the robot"
+        )

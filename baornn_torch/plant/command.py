@@ -45,10 +45,13 @@ class ServoCompensation:
     joint 6 commanded at 5.15 rad against a ±2.09 rad limit).
     """
 
-    def __init__(self, gain: float = 1.0, latency_cycles: int = 0, window: int = 0, max_offset: float = 0.1, anti_windup: bool = True) -> None:
+    def __init__(
+        self, gain: float = 1.0, latency_cycles: int = 0, window: int = 0, max_offset: float = 0.1, anti_windup: bool = True
+    ) -> None:
         require(0.0 <= gain <= 1.0, ConfigError, f"the servo compensation's gain γ must be in [0, 1], got {gain!r}")
-        require(math.isfinite(max_offset) and max_offset > 0, ConfigError,
-                f"plant.compensation_max_offset must be > 0 rad, got {max_offset!r}")
+        require(
+            math.isfinite(max_offset) and max_offset > 0, ConfigError, f"plant.compensation_max_offset must be > 0 rad, got {max_offset!r}"
+        )
         self.gain, self.latency, self.window = float(gain), int(latency_cycles), int(window)
         # anti_windup=False: neither frozen nor bounded, as before issue 20 (an ablation, for tests and studies)
         self.anti_windup = bool(anti_windup)
@@ -58,16 +61,21 @@ class ServoCompensation:
         self.largest_offset = 0.0  # [rad] the largest |offset| it has commanded (metrics.json)
 
     @classmethod
-    def for_period(cls, dt: float, tau: float, window_s: float, latency_cycles: int = 0, max_offset: float = 0.1,
-                   anti_windup: bool = True) -> ServoCompensation:
+    def for_period(
+        cls, dt: float, tau: float, window_s: float, latency_cycles: int = 0, max_offset: float = 0.1, anti_windup: bool = True
+    ) -> ServoCompensation:
         """The compensation for control period ``dt`` with its level's time constant ``tau`` [s] (0: off;
         γ = 1 − exp(−dt/τ)) and its drift measured over ``window_s`` [s] (0: none)."""
-        require(math.isfinite(tau) and tau >= 0 and math.isfinite(window_s) and window_s >= 0, ConfigError,
-                f"plant.compensation_tau and plant.compensation_window_s must be >= 0 s, got {tau!r}, {window_s!r}")
+        require(
+            math.isfinite(tau) and tau >= 0 and math.isfinite(window_s) and window_s >= 0,
+            ConfigError,
+            f"plant.compensation_tau and plant.compensation_window_s must be >= 0 s, got {tau!r}, {window_s!r}",
+        )
         gain = 1 - math.exp(-dt / tau) if tau > 0 else 0.0
         return cls(gain, latency_cycles, round(window_s / dt) if gain > 0 else 0, max_offset, anti_windup)
 
     def reset(self, theta: torch.Tensor) -> None:
+        """Forget what was learnt and start at ``theta``."""
         self._level = torch.zeros_like(theta)
         self._levels = []
         self.largest_offset = 0.0
@@ -91,7 +99,7 @@ class ServoCompensation:
         self._level = level.clamp(-self.max_offset, self.max_offset)
         offset = self._level
         if self.window:
-            self._levels = (self._levels + [self._level])[-(self.window + 1):]
+            self._levels = (self._levels + [self._level])[-(self.window + 1) :]
             if len(self._levels) > self.window:
                 lead = (self._levels[-1] - self._levels[0]) / self.window * (1 / self.gain + self.latency)
                 offset = offset + (lead if frozen is None else torch.where(frozen, 0.0, lead))
@@ -100,9 +108,11 @@ class ServoCompensation:
         return offset
 
     def state(self) -> dict:
+        """What a checkpoint keeps: the level, its history and the largest offset sent."""
         return {"level": self._level, "levels": list(self._levels), "largest_offset": self.largest_offset}
 
     def load_state(self, state: dict) -> None:
+        """Restore what :meth:`state` saved."""
         self._level, self._levels, self.largest_offset = state["level"], list(state["levels"]), float(state["largest_offset"])
 
 
@@ -116,9 +126,13 @@ class CommandLimits(NamedTuple):
 
     @classmethod
     def of(cls, kinematics, dt: float | None, margin: float = 0.01) -> CommandLimits:
+        """The limits of ``kinematics`` less ``margin`` [rad], and θ̇_max·dt per command where ``dt`` is given; a margin of half a range or more is one line."""
         half_range = float((kinematics.upper - kinematics.lower).min()) / 2
-        require(math.isfinite(margin) and 0 <= margin < half_range, ConfigError,
-                f"plant.command_margin must be >= 0 rad and below half the narrowest joint range ({half_range:.4g} rad), got {margin!r}")
+        require(
+            math.isfinite(margin) and 0 <= margin < half_range,
+            ConfigError,
+            f"plant.command_margin must be >= 0 rad and below half the narrowest joint range ({half_range:.4g} rad), got {margin!r}",
+        )
         reach = None if dt is None else kinematics.velocity_limit.to(kinematics.lower) * dt
         return cls(kinematics.lower + margin, kinematics.upper - margin, reach)
 
@@ -218,8 +232,8 @@ class CommandPath:
         self._frozen = clamped
         if count:
             self.clamped_steps += int(clamped.any(-1).sum())
-        self._sent = (self._sent + [sent])[-(self.latency + 1):]
-        self._wanted = (self._wanted + [wanted])[-(self.latency + 1):]
+        self._sent = (self._sent + [sent])[-(self.latency + 1) :]
+        self._wanted = (self._wanted + [wanted])[-(self.latency + 1) :]
         return Command(sent, clamped, error, offset, self._aim(sent, offset, free))
 
     def withdraw(self, command: Command, pose: torch.Tensor, rows: torch.Tensor) -> Command:
@@ -253,11 +267,19 @@ class CommandPath:
         self._sent = [torch.where(rows2, kept, sent) if i == 0 else sent for i, sent in enumerate(self._sent)]
 
     def state(self) -> dict:
-        return {"sent": list(self._sent), "wanted": list(self._wanted), "previous": self._previous, "frozen": self._frozen,
-                "clamped_steps": self.clamped_steps, "compensation": None if self.compensation is None else self.compensation.state(),
-                "law": None if self.law is None else self.law.state()}
+        """What a checkpoint keeps: the commands in flight, the last one sent, the held flags and the counters."""
+        return {
+            "sent": list(self._sent),
+            "wanted": list(self._wanted),
+            "previous": self._previous,
+            "frozen": self._frozen,
+            "clamped_steps": self.clamped_steps,
+            "compensation": None if self.compensation is None else self.compensation.state(),
+            "law": None if self.law is None else self.law.state(),
+        }
 
     def load_state(self, state: dict) -> None:
+        """Restore what :meth:`state` saved."""
         self._sent, self._previous, self._frozen = list(state["sent"]), state["previous"], state["frozen"]
         self._wanted = list(state.get("wanted", self._sent))
         self.clamped_steps = int(state["clamped_steps"])
@@ -268,4 +290,5 @@ class CommandPath:
 
     @property
     def largest_offset(self) -> float:
+        """The largest compensation offset sent so far [rad] (0 without compensation)."""
         return 0.0 if self.compensation is None else self.compensation.largest_offset

@@ -30,8 +30,14 @@ from ..errors import ConfigError, require
 
 FAULT_KINDS = ("push", "encoder_stale", "encoder_spike", "command_loss", "joint_lock", "torque_drop")
 #: per kind, the keys it takes besides kind, at and duration
-_KEYS = {"push": ("link", "force"), "encoder_stale": (), "encoder_spike": ("joint", "value"), "command_loss": (),
-         "joint_lock": ("joint",), "torque_drop": ("joint", "fraction")}
+_KEYS = {
+    "push": ("link", "force"),
+    "encoder_stale": (),
+    "encoder_spike": ("joint", "value"),
+    "command_loss": (),
+    "joint_lock": ("joint",),
+    "torque_drop": ("joint", "fraction"),
+}
 
 
 @dataclass
@@ -44,10 +50,12 @@ class Fault:
 
     @property
     def end(self) -> float:
+        """When the fault ends [s from the path's start]; a duration of 0 lasts to the end of the run."""
         return math.inf if self.duration == 0 else self.at + self.duration
 
     def active(self, t: float) -> bool:
         # times are sums of periods: a nanosecond's slack keeps 0.1 + 0.05 from counting one period more
+        """Whether the fault acts at time ``t`` [s from the path's start]."""
         return self.at - 1e-9 <= t < self.end - 1e-9
 
     def record(self) -> dict:
@@ -80,31 +88,40 @@ class Fault:
         return {}
 
     def load_state(self, state: dict) -> None:
+        """Restore what :meth:`state` saved (nothing, for a fault with no memory)."""
         pass
 
 
 @dataclass
 class Push(Fault):
+    """A force [N] on a link's centre of mass, in the base frame, for ``duration`` s."""
+
     link: str = ""
     force: tuple[float, float, float] = (0.0, 0.0, 0.0)
     body: int = -1  # the link's body id in the plant model
 
     def record(self) -> dict:
+        """The fault's record in metrics.json, with the link and the force."""
         return {**super().record(), "link": self.link, "force_n": list(self.force)}
 
     def describe(self) -> str:
+        """The fault in words, for messages and TensorBoard."""
         return f"push {math.hypot(*self.force):g} N on {self.link} " + super().describe().split(" ", 1)[1]
 
     def physics(self, t, plant, b, data) -> None:
         # xfrc_applied acts at the body's centre of mass, in world (base) coordinates; the plant clears
         # it before each physics step, so pushes on one link add up
+        """While active, add the force to the link's body before each physics step."""
         if self.active(t):
             data.xfrc_applied[self.body, :3] += self.force
 
 
 @dataclass
 class EncoderStale(Fault):
+    """Every joint's reading repeats the last one while active."""
+
     def measure(self, t, reading, last):
+        """The last reading while active, else the reading."""
         return last.copy() if self.active(t) and last is not None else reading
 
 
@@ -125,17 +142,22 @@ class _JointFault(Fault):
 
 @dataclass
 class EncoderSpike(_JointFault):
+    """One joint's reading jumps by ``value`` [rad], for one reading."""
+
     value: float = 0.0  # [rad]
     _spent: bool = False  # the one reading it corrupts was delivered
 
     def record(self) -> dict:
+        """The fault's record in metrics.json, with the jump."""
         return {**super().record(), "value_rad": self.value}
 
     @property
     def end(self) -> float:
+        """The spike's end: the one reading it corrupts."""
         return self.at  # one reading: over as soon as it is read
 
     def measure(self, t, reading, last):
+        """The first reading at or after ``at`` with the jump added to its joint; every other reading unchanged."""
         if self._spent or t < self.at - 1e-9:
             return reading
         self._spent = True
@@ -144,15 +166,20 @@ class EncoderSpike(_JointFault):
         return reading
 
     def state(self) -> dict:
+        """What a checkpoint keeps: whether the spike was delivered."""
         return {"spent": self._spent}
 
     def load_state(self, state) -> None:
+        """Restore what :meth:`state` saved."""
         self._spent = bool(state["spent"])
 
 
 @dataclass
 class CommandLoss(Fault):
+    """The servo receives no new command while active and keeps the last one."""
+
     def loses(self, t) -> bool:
+        """Whether a command sent at ``t`` is lost."""
         return self.active(t)
 
 
@@ -165,6 +192,7 @@ class JointLock(_JointFault):
     _angles: dict | None = None  # per trial, the angle the brake holds
 
     def physics(self, t, plant, b, data) -> None:
+        """While active, apply the torque that brings the joint to rest at the angle it locked at (an ideal brake)."""
         if not self.active(t):
             return
         mj, model = plant._mj, plant.arm.model
@@ -182,20 +210,26 @@ class JointLock(_JointFault):
         data.qfrc_applied[dof] += (wanted - float(data.qacc[dof])) / response[dof]
 
     def state(self) -> dict:
+        """What a checkpoint keeps: the angles the joint locked at, per trial."""
         return {"angles": None if self._angles is None else dict(self._angles)}
 
     def load_state(self, state) -> None:
+        """Restore what :meth:`state` saved."""
         self._angles = None if state["angles"] is None else {int(k): float(v) for k, v in state["angles"].items()}
 
 
 @dataclass
 class TorqueDrop(_JointFault):
+    """One joint's torque limit falls to ``fraction`` of its value while active."""
+
     fraction: float = 1.0
 
     def record(self) -> dict:
+        """The fault's record in metrics.json, with the fraction."""
         return {**super().record(), "fraction": self.fraction}
 
     def torque_limit(self, t, limit):
+        """The torque limits (m,) at ``t``: the joint's scaled by ``fraction`` while active."""
         if not self.active(t):
             return limit
         limit = limit.copy()
@@ -203,8 +237,14 @@ class TorqueDrop(_JointFault):
         return limit
 
 
-_CLASSES = {"push": Push, "encoder_stale": EncoderStale, "encoder_spike": EncoderSpike, "command_loss": CommandLoss,
-            "joint_lock": JointLock, "torque_drop": TorqueDrop}
+_CLASSES = {
+    "push": Push,
+    "encoder_stale": EncoderStale,
+    "encoder_spike": EncoderSpike,
+    "command_loss": CommandLoss,
+    "joint_lock": JointLock,
+    "torque_drop": TorqueDrop,
+}
 
 
 def _number(where: str, key: str, value) -> float:
@@ -241,8 +281,11 @@ def parse_faults(entries, joint_count: int, links: list[str]) -> list[Fault]:
         args = {"kind": kind, "at": at, "duration": duration}
         if "joint" in _KEYS[kind]:
             joint = entry["joint"]
-            require(isinstance(joint, int) and not isinstance(joint, bool) and 1 <= joint <= joint_count, ConfigError,
-                    f"{where}.joint must be a joint number 1..{joint_count}, got {joint!r}")
+            require(
+                isinstance(joint, int) and not isinstance(joint, bool) and 1 <= joint <= joint_count,
+                ConfigError,
+                f"{where}.joint must be a joint number 1..{joint_count}, got {joint!r}",
+            )
             args["joint"] = joint
         if kind == "push":
             link = entry["link"]
@@ -252,8 +295,11 @@ def parse_faults(entries, joint_count: int, links: list[str]) -> list[Fault]:
                 values = [float(v) for v in force] if not isinstance(force, (str, bytes)) else None
             except (TypeError, ValueError):
                 values = None
-            require(values is not None and len(values) == 3 and all(math.isfinite(v) for v in values), ConfigError,
-                    f"{where}.force must be three numbers [N] (x, y, z in the base frame), got {force!r}")
+            require(
+                values is not None and len(values) == 3 and all(math.isfinite(v) for v in values),
+                ConfigError,
+                f"{where}.force must be three numbers [N] (x, y, z in the base frame), got {force!r}",
+            )
             args.update(link=link, force=tuple(values))
         if kind == "encoder_spike":
             args["value"] = _number(where, "value", entry["value"])
@@ -267,9 +313,11 @@ def parse_faults(entries, joint_count: int, links: list[str]) -> list[Fault]:
 
 
 def fault_state(faults: list[Fault]) -> list[dict]:
+    """Each fault's checkpoint state, in order."""
     return [fault.state() for fault in faults]
 
 
 def load_fault_state(faults: list[Fault], states: list[dict]) -> None:
+    """Restore each fault's checkpoint state, in order."""
     for fault, state in zip(faults, states, strict=True):
         fault.load_state(state)

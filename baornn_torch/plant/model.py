@@ -78,8 +78,11 @@ def _urdf_with_meshes_found(path: Path, root) -> str:
                 else:
                     mesh.set("filename", str(found.resolve()))
     if missing:
-        warnings.warn(f"plant model {path.name}: {len(missing)} mesh(es) not found ({', '.join(sorted(set(missing))[:3])}"
-                      f"{', ...' if len(set(missing)) > 3 else ''}); those links are drawn as capsules", stacklevel=3)
+        warnings.warn(
+            f"plant model {path.name}: {len(missing)} mesh(es) not found ({', '.join(sorted(set(missing))[:3])}"
+            f"{', ...' if len(set(missing)) > 3 else ''}); those links are drawn as capsules",
+            stacklevel=3,
+        )
     return ET.tostring(root, encoding="unicode")
 
 
@@ -96,9 +99,12 @@ def _load_spec(given):
         except ET.ParseError as exc:
             raise ModelError(f"malformed plant model {str(path)!r}: {exc}") from None
         missing = _urdf_links_without_inertia(root)
-        require(not missing, ModelError,
-                f"plant model {path.name} has no <inertial> (mass and inertia) for moving link(s) {', '.join(missing)}: "
-                "physics needs them; add them to the URDF or give plant.model=<an MJCF or URDF with inertials>")
+        require(
+            not missing,
+            ModelError,
+            f"plant model {path.name} has no <inertial> (mass and inertia) for moving link(s) {', '.join(missing)}: "
+            "physics needs them; add them to the URDF or give plant.model=<an MJCF or URDF with inertials>",
+        )
         text = _urdf_with_meshes_found(path, root)
     try:
         spec = mujoco.MjSpec.from_string(text) if is_urdf else mujoco.MjSpec.from_file(str(path))
@@ -117,9 +123,12 @@ def _map_joints(spec, names: list[str]) -> list[str]:
     hinges = [j.name for j in spec.joints if j.type == mujoco.mjtJoint.mjJNT_HINGE]
     if all(name in hinges for name in names):
         return list(names)
-    require(len(hinges) == len(names), ModelError,
-            f"plant model has {len(hinges)} hinge joint(s) ({', '.join(hinges)}), the robot has {len(names)} "
-            f"({', '.join(names)}); joints are mapped by name, or by order when the counts agree")
+    require(
+        len(hinges) == len(names),
+        ModelError,
+        f"plant model has {len(hinges)} hinge joint(s) ({', '.join(hinges)}), the robot has {len(names)} "
+        f"({', '.join(names)}); joints are mapped by name, or by order when the counts agree",
+    )
     return hinges
 
 
@@ -135,8 +144,19 @@ def _end_frame(spec, end_frame: str):
     raise ModelError(f"plant.end_frame {end_frame!r} is neither a body nor a site of the plant model; it has: {', '.join(names)}")
 
 
-def build_arm_model(path, joint_names: list[str], end_frame: str, tool_length: float, tool_axis, tool_mass: float,
-                    rcm_point, incision_radius: float, timestep: float, link_radius: float = 0.03, contacts: bool = False) -> ArmModel:
+def build_arm_model(
+    path,
+    joint_names: list[str],
+    end_frame: str,
+    tool_length: float,
+    tool_axis,
+    tool_mass: float,
+    rcm_point,
+    incision_radius: float,
+    timestep: float,
+    link_radius: float = 0.03,
+    contacts: bool = False,
+) -> ArmModel:
     """Compile the plant: the model at ``path`` plus the tool (``tool_mass`` kg) and the incision marker.
 
     Args:
@@ -181,17 +201,32 @@ def build_arm_model(path, joint_names: list[str], end_frame: str, tool_length: f
     tool.mass = tool_mass
     tool.fullinertia = [inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]]
     half = axis * tool_length / 2
-    tool.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[*(-half), *half], size=[TOOL_RADIUS, 0, 0],
-                  contype=0, conaffinity=0, rgba=[0.85, 0.85, 0.9, 1], mass=0)
+    tool.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        fromto=[*(-half), *half],
+        size=[TOOL_RADIUS, 0, 0],
+        contype=0,
+        conaffinity=0,
+        rgba=[0.85, 0.85, 0.9, 1],
+        mass=0,
+    )
     tool.add_site(name=TOOL_TIP, pos=half.tolist(), size=[0.002, 0, 0])
     body.add_site(name="baornn_flange", pos=flange_pos.tolist(), size=[0.002, 0, 0])
-    disc = spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, name=INCISION, pos=list(map(float, rcm_point)),
-                                   size=[incision_radius, 0.0005, 0], contype=0, conaffinity=0, rgba=[0.2, 0.4, 1.0, 0.6])
+    disc = spec.worldbody.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        name=INCISION,
+        pos=list(map(float, rcm_point)),
+        size=[incision_radius, 0.0005, 0],
+        contype=0,
+        conaffinity=0,
+        rgba=[0.2, 0.4, 1.0, 0.6],
+    )
     disc.mass = 0
     # for the pictures only: a light and a ground plate (no collision, no mass)
     spec.worldbody.add_light(pos=[0.3, -0.6, 2.5], dir=[0, 0.2, -1], diffuse=[0.8, 0.8, 0.8])
-    ground = spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1.5, 1.5, 0.01], contype=0, conaffinity=0,
-                                     rgba=[0.82, 0.84, 0.86, 1])
+    ground = spec.worldbody.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1.5, 1.5, 0.01], contype=0, conaffinity=0, rgba=[0.82, 0.84, 0.86, 1]
+    )
     ground.mass = 0
     _add_link_capsules(spec, link_radius)
     try:
@@ -216,6 +251,12 @@ def _add_link_capsules(spec, radius: float) -> None:
             end = np.array(child.pos, dtype=float)
             if np.linalg.norm(end) < 1e-6:
                 continue
-            geom = body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[0, 0, 0, *end], size=[radius, 0, 0],
-                                 contype=0, conaffinity=0, rgba=[1.0, 0.42, 0.04, 1.0])
+            geom = body.add_geom(
+                type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                fromto=[0, 0, 0, *end],
+                size=[radius, 0, 0],
+                contype=0,
+                conaffinity=0,
+                rgba=[1.0, 0.42, 0.04, 1.0],
+            )
             geom.mass = 0

@@ -68,8 +68,16 @@ class Episode:
     peak_rad: float = 0.0  # the largest |r|
 
     def record(self, dt: float) -> dict:
-        return {"trial": self.trial, "at_s": round(self.start * dt, 9), "end_s": None if self.end is None else round(self.end * dt, 9),
-                "kind": self.kind, "joints": sorted(self.joints), "readings_flagged": self.flagged, "peak_residual_rad": self.peak_rad}
+        """The episode as metrics.json's ``fault_detections`` stores it (times in s)."""
+        return {
+            "trial": self.trial,
+            "at_s": round(self.start * dt, 9),
+            "end_s": None if self.end is None else round(self.end * dt, 9),
+            "kind": self.kind,
+            "joints": sorted(self.joints),
+            "readings_flagged": self.flagged,
+            "peak_residual_rad": self.peak_rad,
+        }
 
 
 class Observation:
@@ -87,15 +95,23 @@ class Observation:
 
     def __init__(self, accepted, residual, flagged, confirmed, started, held, locked, lost=None, kept=None, catching_up=None) -> None:
         self.accepted, self.residual, self.flagged, self.confirmed, self.started, self.held, self.locked = (
-            accepted, residual, flagged, confirmed, started, held, locked)
+            accepted,
+            residual,
+            flagged,
+            confirmed,
+            started,
+            held,
+            locked,
+        )
         self.lost, self.kept, self.catching_up = lost, kept, catching_up
 
 
 class FaultMonitor:
     """The residual monitor of the module docstring, for a :class:`~baornn_torch.plant.mujoco_plant.MuJoCoPlant`."""
 
-    def __init__(self, plant, sigmas: float = 6.0, floor: float = 1e-6, bias_tau: float = 0.1, clear_periods: int = 10,
-                 lock_periods: int = 3) -> None:
+    def __init__(
+        self, plant, sigmas: float = 6.0, floor: float = 1e-6, bias_tau: float = 0.1, clear_periods: int = 10, lock_periods: int = 3
+    ) -> None:
         require(math.isfinite(sigmas) and sigmas > 0, ConfigError, f"plant.monitor.sigmas must be > 0, got {sigmas!r}")
         require(math.isfinite(floor) and floor > 0, ConfigError, f"plant.monitor.floor must be > 0 rad, got {floor!r}")
         require(math.isfinite(bias_tau) and bias_tau > 0, ConfigError, f"plant.monitor.bias_tau must be > 0 s, got {bias_tau!r}")
@@ -239,18 +255,38 @@ class FaultMonitor:
         return Observation(accepted, residual, flagged, confirmed, started, held, locked, lost, self.law.previous.copy(), lost_episode)
 
     def _level(self) -> None:
-        self.levels = (self.levels + [self.bias.copy()])[-(self.window + 1):]
+        self.levels = (self.levels + [self.bias.copy()])[-(self.window + 1) :]
 
     def _remember(self, y: np.ndarray) -> None:
         self.last, self.last_q = y.copy(), self.law.q.copy()
 
     # -- checkpoints -------------------------------------------------------------------------------
     def state(self) -> dict:
-        return {"law": self.law.state()} | {name: getattr(self, name) for name in ("kept", "kept_target", "bias", "levels", "mismatch", "last", "last_q", "clean",
-                                                       "still", "locked", "episodes", "effect")} | {
-            "open": [None if e is None else self.episodes.index(e) for e in self.open]}
+        """What a checkpoint keeps: the servo law's state, the residual's statistics, the episodes and the locks."""
+        return (
+            {"law": self.law.state()}
+            | {
+                name: getattr(self, name)
+                for name in (
+                    "kept",
+                    "kept_target",
+                    "bias",
+                    "levels",
+                    "mismatch",
+                    "last",
+                    "last_q",
+                    "clean",
+                    "still",
+                    "locked",
+                    "episodes",
+                    "effect",
+                )
+            }
+            | {"open": [None if e is None else self.episodes.index(e) for e in self.open]}
+        )
 
     def load_state(self, state: dict) -> None:
+        """Restore what :meth:`state` saved."""
         import copy
 
         state = copy.deepcopy(state)

@@ -39,8 +39,11 @@ IIWA14_POSITION_GAINS = (2000.0, 1500.0, 1500.0, 1500.0, 1500.0, 500.0, 500.0)
 
 def _gains(name: str, values, m: int) -> np.ndarray:
     array = np.asarray(values, dtype=float)
-    require(array.shape == (m,) and bool(np.all(np.isfinite(array))) and bool(np.all(array >= 0)), ConfigError,
-            f"plant.{name} must be {m} finite numbers >= 0 (one per joint), got {list(np.atleast_1d(array))}")
+    require(
+        array.shape == (m,) and bool(np.all(np.isfinite(array))) and bool(np.all(array >= 0)),
+        ConfigError,
+        f"plant.{name} must be {m} finite numbers >= 0 (one per joint), got {list(np.atleast_1d(array))}",
+    )
     return array
 
 
@@ -61,9 +64,22 @@ class MuJoCoPlant(Plant):
 
     name = "mujoco"
 
-    def __init__(self, arm: ArmModel, servo_arm: ArmModel, dt: float, kp, kd=None, ki=None, torque_limit=IIWA14_TORQUE_LIMITS,
-                 sensor_noise: float = 0.0, latency_cycles: int = 0, seed: int = 0, dtype=torch.float64, device="cpu",
-                 faults=()) -> None:
+    def __init__(
+        self,
+        arm: ArmModel,
+        servo_arm: ArmModel,
+        dt: float,
+        kp,
+        kd=None,
+        ki=None,
+        torque_limit=IIWA14_TORQUE_LIMITS,
+        sensor_noise: float = 0.0,
+        latency_cycles: int = 0,
+        seed: int = 0,
+        dtype=torch.float64,
+        device="cpu",
+        faults=(),
+    ) -> None:
         import mujoco
 
         self._mj = mujoco
@@ -71,11 +87,19 @@ class MuJoCoPlant(Plant):
         timestep = float(arm.model.opt.timestep)
         require(dt is not None and math.isfinite(dt) and dt > 0, ConfigError, f"plant=mujoco needs a control period dt > 0 s, got {dt!r}")
         substeps = dt / timestep
-        require(abs(substeps - round(substeps)) < 1e-9 * max(1.0, substeps) and round(substeps) >= 1, ConfigError,
-                f"dt={dt!r} s must be a whole multiple of plant.timestep={timestep!r} s")
-        require(math.isfinite(sensor_noise) and sensor_noise >= 0, ConfigError, f"plant.sensor_noise must be >= 0 rad, got {sensor_noise!r}")
-        require(int(latency_cycles) == latency_cycles and latency_cycles >= 0, ConfigError,
-                f"plant.latency_cycles must be a whole number >= 0, got {latency_cycles!r}")
+        require(
+            abs(substeps - round(substeps)) < 1e-9 * max(1.0, substeps) and round(substeps) >= 1,
+            ConfigError,
+            f"dt={dt!r} s must be a whole multiple of plant.timestep={timestep!r} s",
+        )
+        require(
+            math.isfinite(sensor_noise) and sensor_noise >= 0, ConfigError, f"plant.sensor_noise must be >= 0 rad, got {sensor_noise!r}"
+        )
+        require(
+            int(latency_cycles) == latency_cycles and latency_cycles >= 0,
+            ConfigError,
+            f"plant.latency_cycles must be a whole number >= 0, got {latency_cycles!r}",
+        )
         self.arm, self.servo_arm = arm, servo_arm
         self.dt, self.substeps = float(dt), int(round(substeps))
         self.kp = _gains("kp", kp, m)
@@ -108,6 +132,7 @@ class MuJoCoPlant(Plant):
 
     # -- the interface ---------------------------------------------------------------------------
     def reset(self, theta: torch.Tensor) -> None:
+        """Start every trial's arm (and the servo's model) at rest at ``theta`` (B, m)."""
         mj = self._mj
         q = theta.detach().cpu().numpy().astype(float)
         self._data = [mj.MjData(self.arm.model) for _ in q]
@@ -126,6 +151,7 @@ class MuJoCoPlant(Plant):
         return np.stack([data.qpos[self.arm.qpos] for data in self._data])
 
     def measure(self) -> torch.Tensor:
+        """The encoders' reading (B, m): the true joints plus noise, through the faults' reading hooks."""
         true = self.joints()
         fresh = true + self._rng.normal(0.0, self.sensor_noise, size=true.shape) if self.sensor_noise > 0 else true
         t = self.clock()
@@ -137,6 +163,7 @@ class MuJoCoPlant(Plant):
         return torch.as_tensor(q, dtype=self._dtype, device=self._device)
 
     def command(self, theta: torch.Tensor) -> None:
+        """Send ``theta`` (B, m) to the servo; it takes effect ``latency_cycles`` periods later (a lost command is counted and dropped)."""
         t = self.clock()
         if any(fault.loses(t) for fault in self.faults):  # the packet is lost: the servo keeps the last one
             self.lost_commands += 1
@@ -145,6 +172,7 @@ class MuJoCoPlant(Plant):
         self._queue.append(theta.detach().cpu().numpy().astype(float))
 
     def advance(self) -> dict[str, torch.Tensor]:
+        """One control period of physics: the servo tracks the interpolated command at each 1 ms step → the period's records."""
         mj, arm, servo = self._mj, self.arm, self.servo_arm
         target = self._queue[0]  # the command sent `latency_cycles` periods ago takes effect now
         start = self._previous
@@ -187,13 +215,21 @@ class MuJoCoPlant(Plant):
         self._previous = target
         self.period += 1
         as_tensor = lambda a: torch.as_tensor(a, dtype=self._dtype, device=self._device)  # noqa: E731
-        return {"theta": as_tensor(self.joints()), "torque": as_tensor(peak), "servo_lag": as_tensor(lag),
-                "torque_fraction": as_tensor((peak / self.torque_limit).max(-1)),
-                "saturated": torch.as_tensor(clipped, device=self._device)}
+        return {
+            "theta": as_tensor(self.joints()),
+            "torque": as_tensor(peak),
+            "servo_lag": as_tensor(lag),
+            "torque_fraction": as_tensor((peak / self.torque_limit).max(-1)),
+            "saturated": torch.as_tensor(clipped, device=self._device),
+        }
 
     def summary(self) -> dict:
-        summary = {"torque_saturated_physics_steps": int(self.torque_saturated_steps), "physics_timestep_s": float(self.arm.model.opt.timestep),
-                   "substeps_per_control_step": self.substeps}
+        """What metrics.json keeps of the plant: saturation, timestep, real-time factor, lost commands, the model's facts."""
+        summary = {
+            "torque_saturated_physics_steps": int(self.torque_saturated_steps),
+            "physics_timestep_s": float(self.arm.model.opt.timestep),
+            "substeps_per_control_step": self.substeps,
+        }
         if self.faults:
             summary["lost_commands"] = int(self.lost_commands)
         return summary
@@ -210,11 +246,20 @@ class MuJoCoPlant(Plant):
                 mj.mj_getState(model, data, row, spec)
             return states
 
-        return {"arms": physics(self.arm.model, self._data), "servo_models": physics(self.servo_arm.model, self._servo),
-                "queue": np.stack(list(self._queue)), "previous": self._previous.copy(), "integral": self._integral.copy(),
-                "reading": None if self._reading is None else self._reading.copy(), "rng": self._rng.bit_generator.state,
-                "period": self.period, "origin": self.origin, "torque_saturated_steps": self.torque_saturated_steps,
-                "lost_commands": self.lost_commands, "faults": [fault.state() for fault in self.faults]}
+        return {
+            "arms": physics(self.arm.model, self._data),
+            "servo_models": physics(self.servo_arm.model, self._servo),
+            "queue": np.stack(list(self._queue)),
+            "previous": self._previous.copy(),
+            "integral": self._integral.copy(),
+            "reading": None if self._reading is None else self._reading.copy(),
+            "rng": self._rng.bit_generator.state,
+            "period": self.period,
+            "origin": self.origin,
+            "torque_saturated_steps": self.torque_saturated_steps,
+            "lost_commands": self.lost_commands,
+            "faults": [fault.state() for fault in self.faults],
+        }
 
     def load_state(self, state: dict) -> None:
         """Continue from :meth:`state`: as if the run had never stopped."""
@@ -234,4 +279,3 @@ class MuJoCoPlant(Plant):
         self.torque_saturated_steps, self.lost_commands = int(state["torque_saturated_steps"]), int(state["lost_commands"])
         for fault, saved in zip(self.faults, state["faults"], strict=True):
             fault.load_state(saved)
-

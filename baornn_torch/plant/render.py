@@ -24,8 +24,10 @@ def _renderer(model, height: int, width: int):
     try:
         return mujoco.Renderer(model, height, width)
     except Exception as exc:  # no GL context on this machine
-        warnings.warn(f"no offscreen rendering here ({type(exc).__name__}: {str(exc).splitlines()[0][:120]}); "
-                      "skipping the MuJoCo pictures", stacklevel=3)
+        warnings.warn(
+            f"no offscreen rendering here ({type(exc).__name__}: {str(exc).splitlines()[0][:120]}); skipping the MuJoCo pictures",
+            stacklevel=3,
+        )
         return None
 
 
@@ -35,8 +37,14 @@ def _add_points(scene, points: np.ndarray, radius: float, rgba: np.ndarray) -> N
     for point in points:
         if scene.ngeom >= scene.maxgeom:
             return
-        mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE, np.array([radius, 0, 0]),
-                            np.asarray(point, dtype=np.float64), np.eye(3).flatten(), rgba)
+        mujoco.mjv_initGeom(
+            scene.geoms[scene.ngeom],
+            mujoco.mjtGeom.mjGEOM_SPHERE,
+            np.array([radius, 0, 0]),
+            np.asarray(point, dtype=np.float64),
+            np.eye(3).flatten(),
+            rgba,
+        )
         scene.ngeom += 1
 
 
@@ -49,8 +57,17 @@ def _camera(rcm_point):
     return camera
 
 
-def render_instants(arm: ArmModel, theta: np.ndarray, reference: np.ndarray, tip: np.ndarray, rcm_point, steps,
-                    height: int = 480, width: int = 640, port: np.ndarray | None = None) -> list[np.ndarray] | None:
+def render_instants(
+    arm: ArmModel,
+    theta: np.ndarray,
+    reference: np.ndarray,
+    tip: np.ndarray,
+    rcm_point,
+    steps,
+    height: int = 480,
+    width: int = 640,
+    port: np.ndarray | None = None,
+) -> list[np.ndarray] | None:
     """RGB images (H, W, 3) of trial 0 at control ``steps``: θ (T, m), reference and tip (T, 3); ``port`` (T, 3),
     where the incision disc is at each step when the port moves (default: where the model has it)."""
     import mujoco

@@ -45,8 +45,13 @@ class ServoLaw:
         self.dt, self.substeps, self.latency = float(dt), int(substeps), int(latency)
         # the law is linear: q at a period's end = a·q + b·v + c·∫ + d·start + e·target, per joint
         zero, one = np.zeros_like(self.kp), np.ones_like(self.kp)
-        terms = [(one, zero, zero, zero, zero), (zero, one, zero, zero, zero), (zero, zero, one, zero, zero),
-                 (zero, zero, zero, one, zero), (zero, zero, zero, zero, one)]
+        terms = [
+            (one, zero, zero, zero, zero),
+            (zero, one, zero, zero, zero),
+            (zero, zero, one, zero, zero),
+            (zero, zero, zero, one, zero),
+            (zero, zero, zero, zero, one),
+        ]
         self.coefficients = [self._period(target, start, q, v, i)[0] for q, v, i, start, target in terms]
 
     def _period(self, target, start, q, v, integral):
@@ -93,8 +98,10 @@ class ServoLaw:
         self.previous = target
 
     def state(self) -> dict:
+        """What a checkpoint keeps: the law's joints, velocities, integrators, interpolation start and queue."""
         return {"q": self.q, "v": self.v, "integral": self.integral, "previous": self.previous, "queue": list(self.queue)}
 
     def load_state(self, state: dict) -> None:
+        """Restore what :meth:`state` saved."""
         self.q, self.v, self.integral = state["q"].copy(), state["v"].copy(), state["integral"].copy()
         self.previous, self.queue = state["previous"].copy(), [q.copy() for q in state["queue"]]

@@ -15,6 +15,15 @@ from .selection import BestStep, LimitAwareStep
 from .step_size import AdaptiveStepSize, PaperStepSize
 
 __all__ = [
-    "ANTENNA_CONDITION_CAP", "AdaptiveStepSize", "BestStep", "CurvatureProbe", "LimitAwareStep", "PaperStepSize",
-    "PerStepLayer", "PerStepPart", "PredictiveRobot", "SelfMotionFilter", "ShapedAntennae",
+    "ANTENNA_CONDITION_CAP",
+    "AdaptiveStepSize",
+    "BestStep",
+    "CurvatureProbe",
+    "LimitAwareStep",
+    "PaperStepSize",
+    "PerStepLayer",
+    "PerStepPart",
+    "PredictiveRobot",
+    "SelfMotionFilter",
+    "ShapedAntennae",
 ]

@@ -47,6 +47,7 @@ class CurvatureProbe(nn.Module):
         self.register_buffer("pairs", torch.stack([upper_i, upper_j]), persistent=False)
 
     def forward(self, cell, state: CellState) -> torch.Tensor:
+        """H (B, m, m) at ``state``'s pose, from values of g at the probe robots (see the class)."""
         theta = state.theta
         m = theta.shape[1]
         rho = torch.finfo(theta.dtype).eps ** 0.25
@@ -125,6 +126,7 @@ class PerStepPart(nn.Module):
     remembers_motion = False
 
     def forward(self, cell, step: ControlStep, curvature: Curvature) -> ControlStep:
+        """The part's change to this control step (the base leaves it as it is)."""
         return step
 
 
@@ -142,9 +144,11 @@ class PerStepLayer(nn.Module):
 
     @property
     def remembers_motion(self) -> bool:
+        """Whether some part reads the motion between control steps (``state.last_theta``)."""
         return any(part.remembers_motion for part in self.parts)
 
     def forward(self, cell, step: ControlStep) -> ControlStep:
+        """Run the parts in order on this control step, sharing one curvature probe."""
         curvature = Curvature(self.probe, cell, step.state, step.bounds)
         for part in self.parts:
             step = part(cell, step, curvature)
@@ -162,6 +166,7 @@ class ShapedAntennae(PerStepPart):
     """
 
     def forward(self, cell, step: ControlStep, curvature: Curvature) -> ControlStep:
+        """Set the antennae's shape to g's probed curvature (a locked joint's row zero)."""
         shape = antenna_shape(*curvature.eigen)
         if step.bounds is not None:  # a joint whose box is closed (a locked joint) gets no antenna component
             shape = shape * (step.bounds[1] > step.bounds[0]).to(shape).unsqueeze(-1)
@@ -178,6 +183,7 @@ class SelfMotionFilter(PerStepPart):
     """
 
     def forward(self, cell, step: ControlStep, curvature: Curvature) -> ControlStep:
+        """Remove the motion's part along g's flat directions."""
         if step.velocity is None:
             return step
         _, vectors, flat = curvature.eigen
@@ -202,6 +208,7 @@ class PredictiveRobot(PerStepPart):
     remembers_motion = True
 
     def forward(self, cell, step: ControlStep, curvature: Curvature) -> ControlStep:
+        """Offer θ_k + v to the if-gate and remember θ_k for the next step's motion."""
         start = step.state.theta
         state, accepted = step.state, None
         if step.velocity is not None:

@@ -37,12 +37,16 @@ class LimitAwareStep(BestStep):
     """
 
     def __init__(self, kinematics, tolerance: float = 0.3, band: float = 0.85) -> None:
-        require(math.isfinite(tolerance) and 0.0 < tolerance < 1.0, ConfigError,
-                f"limit_avoidance (τ) must be in (0, 1) for limit-aware selection, got {tolerance!r}")
+        require(
+            math.isfinite(tolerance) and 0.0 < tolerance < 1.0,
+            ConfigError,
+            f"limit_avoidance (τ) must be in (0, 1) for limit-aware selection, got {tolerance!r}",
+        )
         require(math.isfinite(band) and 0.0 < band < 1.0, ConfigError, f"limit_band must be in (0, 1), got {band!r}")
         self.kinematics, self.tolerance, self.band = kinematics, float(tolerance), float(band)
 
     def select(self, steps: torch.Tensor, packing: Packing, g_k: torch.Tensor) -> torch.Tensor:
+        """Among the pairs' steps within τ of the best improvement, the one least deep in the joints' outer bands → (1, B)."""
         best = super().select(steps, packing, g_k)
         g = steps[..., packing.g]  # (P, B)
         g_best = g.gather(0, best)  # (1, B)

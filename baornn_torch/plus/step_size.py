@@ -50,8 +50,15 @@ class AdaptiveStepSize(PaperStepSize):
     limit) where √g is far too long, and lengthen them again on open ground.
     """
 
-    def __init__(self, antenna_gain: float = 1.0, step_gain: float = 1.0, expand: float = 1.5, shrink: float = 0.85,
-                 minimum: float = 1e-6, maximum: float = 4.0) -> None:
+    def __init__(
+        self,
+        antenna_gain: float = 1.0,
+        step_gain: float = 1.0,
+        expand: float = 1.5,
+        shrink: float = 0.85,
+        minimum: float = 1e-6,
+        maximum: float = 4.0,
+    ) -> None:
         super().__init__(antenna_gain, step_gain)
         require(
             expand >= 1.0 and 0.0 < shrink <= 1.0 and 0.0 < minimum <= 1.0 <= maximum,
@@ -63,4 +70,5 @@ class AdaptiveStepSize(PaperStepSize):
         self.minimum, self.maximum = float(minimum), float(maximum)
 
     def next_scale(self, scale: torch.Tensor, accepted: torch.Tensor) -> torch.Tensor:
+        """s_{k+1}: grown by ``expand`` where the gate took the step, shrunk by ``shrink`` where not, within [min, max]."""
         return (scale * torch.where(accepted, self.expand, self.shrink)).clamp(self.minimum, self.maximum)

@@ -13,6 +13,15 @@ from .solvers import QP_SOLVERS, QPSolver
 from .tasks import ArmLinearization, RCMTask, TipTask, linearize
 
 __all__ = [
-    "ArmLinearization", "IncisionVFI", "JointLimitVFI", "QPInfo", "QPSolver", "QPVFIController", "QP_SOLVERS",
-    "RCMTask", "TipTask", "ZoneVFI", "linearize",
+    "ArmLinearization",
+    "IncisionVFI",
+    "JointLimitVFI",
+    "QPInfo",
+    "QPSolver",
+    "QPVFIController",
+    "QP_SOLVERS",
+    "RCMTask",
+    "TipTask",
+    "ZoneVFI",
+    "linearize",
 ]

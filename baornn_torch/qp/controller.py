@@ -23,6 +23,8 @@ from .tasks import RCMTask, TipTask, linearize
 
 
 class QPInfo(NamedTuple):
+    """Readings of one QP step, each (B,): the StepInfo fields plus whether the QP was infeasible."""
+
     accepted: torch.Tensor  # (B,) the QP was solved and its step taken
     kappa: torch.Tensor
     d_perp: torch.Tensor
@@ -45,9 +47,23 @@ class QPVFIController(JacobianController):
         solver, tolerance: the :class:`~baornn_torch.qp.solvers.QPSolver`.
     """
 
-    def __init__(self, kinematics, rcm_point, rcm_weight=0.0, gain: float = 1.0, damping: float = 1e-6, rcm_task_weight: float = 1.0,
-                 incision_bound: float = 0.001, incision_radius: float | None = None, incision_gain: float = 0.5, zone_gain: float = 0.5,
-                 joint_gain: float = 0.5, keep_out=None, solver: str = "daqp", tolerance: float = 1e-9) -> None:
+    def __init__(
+        self,
+        kinematics,
+        rcm_point,
+        rcm_weight=0.0,
+        gain: float = 1.0,
+        damping: float = 1e-6,
+        rcm_task_weight: float = 1.0,
+        incision_bound: float = 0.001,
+        incision_radius: float | None = None,
+        incision_gain: float = 0.5,
+        zone_gain: float = 0.5,
+        joint_gain: float = 0.5,
+        keep_out=None,
+        solver: str = "daqp",
+        tolerance: float = 1e-9,
+    ) -> None:
         super().__init__(kinematics, rcm_point, rcm_weight, gain, damping)
         self.tasks = [TipTask(gain), RCMTask(gain, rcm_task_weight)]
         self.incision = IncisionVFI(incision_bound, incision_gain, incision_radius)
@@ -85,8 +101,12 @@ class QPVFIController(JacobianController):
             active = np.isfinite(h_b)  # rows a zone exempts (h = +inf) bind nothing
             G_b, h_b = G_b[active], h_b[active]
             x = self.solver.solve(P_b, q_b, G_b, h_b, lb_b, ub_b)
-            if x is None or (G_b @ x - h_b).max(initial=0.0) > slack * max(1.0, np.abs(h_b).max(initial=0.0)) \
-                    or (lb_b - x).max() > slack or (x - ub_b).max() > slack:
+            if (
+                x is None
+                or (G_b @ x - h_b).max(initial=0.0) > slack * max(1.0, np.abs(h_b).max(initial=0.0))
+                or (lb_b - x).max() > slack
+                or (x - ub_b).max() > slack
+            ):
                 unsolved[b] = True
             else:
                 steps[b] = x
@@ -94,11 +114,15 @@ class QPVFIController(JacobianController):
         return torch.as_tensor(steps, dtype=like.dtype, device=like.device), torch.as_tensor(unsolved, device=like.device)
 
     def forward(self, state, x_ref: torch.Tensor, bounds=None):
+        """Solve this step's QP and take its step, within ``bounds`` → (state, info)."""
         step, unsolved = self.solve(*self.problem(state.theta, x_ref, bounds))
         new, info = self._state(self._clamp(state.theta + step, bounds), x_ref)
-        return new, QPInfo(accepted=~unsolved, kappa=info.kappa, d_perp=info.d_perp, tracking_error=info.tracking_error, infeasible=unsolved)
+        return new, QPInfo(
+            accepted=~unsolved, kappa=info.kappa, d_perp=info.d_perp, tracking_error=info.tracking_error, infeasible=unsolved
+        )
 
     def unsolved(self, info: QPInfo) -> torch.Tensor:
+        """Which trials' QP had no solution this step (the rollout counts them)."""
         return info.infeasible
 
     def summary(self, rollout) -> dict:

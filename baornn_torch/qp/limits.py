@@ -18,6 +18,7 @@ from .tasks import ArmLinearization
 
 
 def vfi_gain(name: str, value: float) -> float:
+    """A VFI gain η per control step, in (0, 1]; anything else is one line."""
     require(math.isfinite(value) and 0 < value <= 1, ConfigError, f"{name} must be in (0, 1] (a VFI gain per control step), got {value!r}")
     return float(value)
 
@@ -41,8 +42,11 @@ class IncisionVFI:
 
     def __init__(self, bound: float, gain: float = 0.5, incision_radius: float | None = None, sides: int = 8) -> None:
         top = incision_radius if incision_radius is not None else math.inf
-        require(math.isfinite(bound) and 0 < bound <= top, ConfigError,
-                f"controller.incision_bound must be in (0, {top:g}] m (the incision radius), got {bound!r}")
+        require(
+            math.isfinite(bound) and 0 < bound <= top,
+            ConfigError,
+            f"controller.incision_bound must be in (0, {top:g}] m (the incision radius), got {bound!r}",
+        )
         require(int(sides) == sides and sides >= 3, ConfigError, f"incision polygon sides must be a whole number >= 3, got {sides!r}")
         self.bound, self.gain, self.sides = float(bound), vfi_gain("controller.incision_gain", gain), int(sides)
 
@@ -65,6 +69,7 @@ class IncisionVFI:
         return (n * gap.unsqueeze(1)).sum(-1), -(n @ j_foot)
 
     def rows(self, lin: ArmLinearization, port: torch.Tensor):
+        """The incision's inequality rows (J, bound): d⊥ stays under the bound, approached at rate η."""
         along, jac = self.distance(lin, port)
         return jac, self.gain * (self.bound * math.cos(math.pi / self.sides) - along)
 
@@ -92,6 +97,7 @@ class ZoneVFI:
         return c.permute(1, 0, 2).reshape(batch, zones * segments), j_c.permute(1, 0, 2, 3).reshape(batch, zones * segments, -1)
 
     def rows(self, lin: ArmLinearization, port: torch.Tensor):
+        """Each zone's inequality rows (J, bound): every segment's clearance stays above its margin, approached at rate η."""
         c, jac = self.distance(lin)
         margins = torch.tensor([z.margin for z in self.keep_out.zones], dtype=c.dtype, device=c.device)
         margins = margins.repeat_interleave(c.shape[1] // margins.numel())

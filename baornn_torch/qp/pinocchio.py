@@ -35,9 +35,23 @@ def tool_jacobians(model, data, frame: int, tool: np.ndarray, q: np.ndarray):
 class PinocchioQPVFI:
     """One arm's QP step on Pinocchio: ``step(q, x_ref, bounds)`` → (Δθ, solved)."""
 
-    def __init__(self, urdf, flange: str, tool_length: float, rcm_point, gain: float = 1.0, damping: float = 1e-6,
-                 rcm_task_weight: float = 1.0, incision_bound: float = 0.001, incision_gain: float = 0.5, joint_gain: float = 0.5,
-                 sides: int = 8, solver: str = "daqp", tolerance: float = 1e-9, tool_axis=(0.0, 0.0, 1.0)) -> None:
+    def __init__(
+        self,
+        urdf,
+        flange: str,
+        tool_length: float,
+        rcm_point,
+        gain: float = 1.0,
+        damping: float = 1e-6,
+        rcm_task_weight: float = 1.0,
+        incision_bound: float = 0.001,
+        incision_gain: float = 0.5,
+        joint_gain: float = 0.5,
+        sides: int = 8,
+        solver: str = "daqp",
+        tolerance: float = 1e-9,
+        tool_axis=(0.0, 0.0, 1.0),
+    ) -> None:
         import pinocchio as pin
 
         self.pin = pin
@@ -67,7 +81,9 @@ class PinocchioQPVFI:
         for j in range(rot.shape[0]):
             self.model.jointPlacements[j + 1] = pin.SE3(rot[j], trans[j])
         parent = self.model.frames[self.frame].parentJoint
-        self.model.frames[self.frame].placement = pin.SE3(kinematics._fused_end_rot.cpu().numpy(), kinematics._fused_end_trans.cpu().numpy())
+        self.model.frames[self.frame].placement = pin.SE3(
+            kinematics._fused_end_rot.cpu().numpy(), kinematics._fused_end_trans.cpu().numpy()
+        )
         self.data = self.model.createData()
         q = 0.5 * (self.lower + self.upper) + 0.3
         pin.framesForwardKinematics(self.model, self.data, q)

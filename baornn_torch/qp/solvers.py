@@ -26,16 +26,22 @@ class QPSolver:
 
     def __init__(self, name: str = "daqp", tolerance: float = 1e-9) -> None:
         require(name in QP_SOLVERS, ConfigError, f"controller.solver must be one of {sorted(QP_SOLVERS)}, got {name!r}")
-        require(math.isfinite(tolerance) and 0 < tolerance < 1e-2, ConfigError,
-                f"controller.solver_tolerance must be in (0, 0.01), got {tolerance!r}")
+        require(
+            math.isfinite(tolerance) and 0 < tolerance < 1e-2,
+            ConfigError,
+            f"controller.solver_tolerance must be in (0, 0.01), got {tolerance!r}",
+        )
         self.name, self.tolerance = name, float(tolerance)
         backend, package, options = QP_SOLVERS[name]
         try:
             import qpsolvers
         except ImportError:
             raise ConfigError("controller=qp_vfi needs qpsolvers and a QP solver: pip install 'baornn_torch[qp]'") from None
-        require(backend in qpsolvers.available_solvers, ConfigError,
-                f"controller.solver={name} is not installed: pip install {package} (or the project's extra: pip install 'baornn_torch[qp]')")
+        require(
+            backend in qpsolvers.available_solvers,
+            ConfigError,
+            f"controller.solver={name} is not installed: pip install {package} (or the project's extra: pip install 'baornn_torch[qp]')",
+        )
         self._solve_qp, self._backend, self._options = qpsolvers.solve_qp, backend, options(self.tolerance)
         self._sparse = None
         if name == "osqp":  # OSQP takes sparse matrices; qpsolvers would convert them, with a warning each call
@@ -44,6 +50,7 @@ class QPSolver:
             self._sparse = sparse.csc_matrix
 
     def solve(self, P: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray | None:
+        """min ½xᵀPx + qᵀx s.t. Gx ≤ h, lb ≤ x ≤ ub → x, or None where the solver found no solution."""
         if self._sparse is not None:
             P, G = self._sparse(P), self._sparse(G)
         with warnings.catch_warnings():

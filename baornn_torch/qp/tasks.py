@@ -25,10 +25,12 @@ class ArmLinearization(NamedTuple):
 
     @property
     def flange(self) -> torch.Tensor:
+        """The flange (B, 3)."""
         return self.points[:, -2]
 
     @property
     def tip(self) -> torch.Tensor:
+        """The tool tip (B, 3)."""
         return self.points[:, -1]
 
     @property
@@ -81,6 +83,7 @@ class RCMTask:
         self.gain, self.weight = _positive("controller.gain", gain), _positive("controller.rcm_task_weight", weight)
 
     def residual(self, lin: ArmLinearization, x_ref: torch.Tensor, port: torch.Tensor):
+        """The shaft-on-port task: the foot of the perpendicular's miss across the tool and its Jacobian."""
         _, gap, j_foot = lin.rcm_foot(port)
         u = lin.tool_direction
         across = torch.eye(3, dtype=u.dtype, device=u.device) - u.unsqueeze(-1) * u.unsqueeze(-2)

@@ -16,7 +16,22 @@ from .schedule import RCMWeightSchedule
 from .settle import SettleOptions, settle
 
 __all__ = [
-    "HELD", "INCISION", "LIMIT_PROXIMITY", "LOST_TRACKING", "PLANT_FIELDS", "STACKED_FIELDS", "ClosedLoop", "Observer",
-    "RCMWeightSchedule", "Recorder", "Rollout", "SafetyMonitor", "SettleOptions", "SettleReport", "StepRecord",
-    "UnrolledNetwork", "_trial_list", "settle",
+    "HELD",
+    "INCISION",
+    "LIMIT_PROXIMITY",
+    "LOST_TRACKING",
+    "PLANT_FIELDS",
+    "STACKED_FIELDS",
+    "ClosedLoop",
+    "Observer",
+    "RCMWeightSchedule",
+    "Recorder",
+    "Rollout",
+    "SafetyMonitor",
+    "SettleOptions",
+    "SettleReport",
+    "StepRecord",
+    "UnrolledNetwork",
+    "_trial_list",
+    "settle",
 ]

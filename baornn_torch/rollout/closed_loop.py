@@ -37,8 +37,9 @@ class ClosedLoop:
             (``plant.feedback=invert``), or None.
     """
 
-    def __init__(self, plant, limits: CommandLimits, rebase: bool = False, compensation=None, hold_steps: int = 0, monitor=None,
-                 servo_law=None) -> None:
+    def __init__(
+        self, plant, limits: CommandLimits, rebase: bool = False, compensation=None, hold_steps: int = 0, monitor=None, servo_law=None
+    ) -> None:
         self.plant = plant
         self.faults = None if monitor is None else FaultReaction(plant, monitor)
         self.rebase = bool(rebase)
@@ -51,6 +52,7 @@ class ClosedLoop:
 
     @property
     def compensation(self):
+        """The command path's servo compensation, or None."""
         return self.commands.compensation
 
     def summary(self) -> dict:
@@ -113,7 +115,12 @@ class ClosedLoop:
             self.wall_s += time.perf_counter() - started
             flange, tip = kin.tool_points(out["theta"])
             geom = evaluate(flange, tip, x_ref, port, weight)
-            for name, value in (("commanded", command.sent), ("measured", measured), ("torque", out["torque"]), ("servo_lag", out["servo_lag"])):
+            for name, value in (
+                ("commanded", command.sent),
+                ("measured", measured),
+                ("torque", out["torque"]),
+                ("servo_lag", out["servo_lag"]),
+            ):
                 recorder.buffers[name][k] = value
             if obs is not None:
                 recorder.buffers["residual"][k] = torch.as_tensor(obs.residual, dtype=measured.dtype, device=measured.device)
@@ -123,11 +130,14 @@ class ClosedLoop:
                 "command_gap_mm": torch.linalg.vector_norm(kin.tool_points(command.sent)[1] - tip, dim=-1) * 1e3,
                 "compensation_offset_rad": command.offset.abs().amax(-1),
             }
-            network.record_step(k, (out["theta"], tip, flange), geom, weight, x_ref, acceptance, recorder, observers, state, flags, readings)
+            network.record_step(
+                k, (out["theta"], tip, flange), geom, weight, x_ref, acceptance, recorder, observers, state, flags, readings
+            )
         return state
 
-    def judge_command(self, command: Command, pose: torch.Tensor, flags: torch.Tensor, x_aim: torch.Tensor, network, k: int
-                      ) -> tuple[Command, torch.Tensor]:
+    def judge_command(
+        self, command: Command, pose: torch.Tensor, flags: torch.Tensor, x_aim: torch.Tensor, network, k: int
+    ) -> tuple[Command, torch.Tensor]:
         """The safety monitor on the command actually sent for the (judged) controller ``pose`` → (the
         command: under ``hold``, where it violates, the pose itself without the compensation's offset; the
         flags with the command's bits).
@@ -181,11 +191,17 @@ class ClosedLoop:
     def checkpoint_state(self) -> dict:
         """What the loop must keep across a checkpoint: the plant's state, the command path's, the fault
         monitor's, and its own memories (the last period's saturation, the divergence count, the warnings)."""
-        return {"plant": self.plant.state(), "commands": self.commands.state(), "saturated": self._saturated,
-                "guard": None if self._guard is None else self._guard.state(), "events": dict(self._events),
-                "faults": None if self.faults is None else self.faults.state()}
+        return {
+            "plant": self.plant.state(),
+            "commands": self.commands.state(),
+            "saturated": self._saturated,
+            "guard": None if self._guard is None else self._guard.state(),
+            "events": dict(self._events),
+            "faults": None if self.faults is None else self.faults.state(),
+        }
 
     def load_checkpoint_state(self, state: dict, network) -> None:
+        """Restore the plant, the command path, the counters and the fault reaction from a checkpoint."""
         self.plant.load_state(state["plant"])
         self.commands.load_state(state["commands"])
         self._saturated, self._events = state["saturated"], dict(state["events"])

@@ -48,6 +48,7 @@ class FaultReaction:
         self.resume: torch.Tensor | None = None  # (B,) bool: the hold ended: re-base the controller next step
 
     def reset(self, theta: torch.Tensor) -> None:
+        """Start the monitor and the reaction at ``theta`` (B, m), with no lock and nothing held."""
         self.monitor.reset(theta.detach().cpu().numpy())
         self.held = theta.clone()
         self.lock_mask, self.lock_angle = torch.zeros_like(theta, dtype=torch.bool), theta.clone()
@@ -60,8 +61,9 @@ class FaultReaction:
         reading = self.plant.measure()
         if record:
             self._announce(k, observers)
-        obs = self.monitor.observe(reading.detach().cpu().numpy(), k if record else None, getattr(self.plant, "truth", None) if record else None,
-                                   holding)
+        obs = self.monitor.observe(
+            reading.detach().cpu().numpy(), k if record else None, getattr(self.plant, "truth", None) if record else None, holding
+        )
         accepted = torch.as_tensor(obs.accepted, dtype=reading.dtype, device=reading.device)
         return accepted, obs
 
@@ -117,8 +119,11 @@ class FaultReaction:
                 for observer in observers:
                     observer.on_fault({"event": "detected", "step": k, "trial": trial, "joints": sorted(episode.joints)})
                 if safety is not None and safety.on_violation != "stop":  # stop raises once the fault is confirmed
-                    warnings.warn(f"step {k}: a fault detected for trial {trial}: joint(s) {sorted(episode.joints) or 'all'} read off the "
-                                  f"servo model's prediction by more than τ ({self.monitor.threshold:.3g} rad and the model's drift)", stacklevel=3)
+                    warnings.warn(
+                        f"step {k}: a fault detected for trial {trial}: joint(s) {sorted(episode.joints) or 'all'} read off the "
+                        f"servo model's prediction by more than τ ({self.monitor.threshold:.3g} rad and the model's drift)",
+                        stacklevel=3,
+                    )
         confirmed = torch.as_tensor(obs.confirmed, device=sent.device)
         if flags is not None:
             flags = flags | confirmed.int() * FAULT
@@ -139,14 +144,23 @@ class FaultReaction:
         self.monitor.command(command.detach().cpu().numpy())
 
     def state(self) -> dict:
-        return {"monitor": self.monitor.state(), "held": self.held, "lock_mask": self.lock_mask, "lock_angle": self.lock_angle,
-                "locks": list(self.locks), "announced": sorted(self.announced), "holding": self.holding, "resume": self.resume}
+        """What a checkpoint keeps: the monitor, the held command, the locks and the warnings given."""
+        return {
+            "monitor": self.monitor.state(),
+            "held": self.held,
+            "lock_mask": self.lock_mask,
+            "lock_angle": self.lock_angle,
+            "locks": list(self.locks),
+            "announced": sorted(self.announced),
+            "holding": self.holding,
+            "resume": self.resume,
+        }
 
     def load_state(self, state: dict, network) -> None:
+        """Restore what :meth:`state` saved, re-closing the locked joints' bounds on ``network``."""
         self.monitor.load_state(state["monitor"])
         self.held, self.lock_mask, self.lock_angle = state["held"], state["lock_mask"], state["lock_angle"]
         self.locks, self.announced = list(state["locks"]), set(state["announced"])
         self.holding, self.resume = state["holding"], state["resume"]
         if bool(self.lock_mask.any()):
             network.lock_joints(self.lock_mask, self.lock_angle)
-

@@ -116,6 +116,7 @@ class UnrolledNetwork(nn.Module):
         return 0.0 if self.closed_loop is None else self.closed_loop.wall_s
 
     def allocate(self, reference: torch.Tensor, m: int, port: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The run's (T, B, ...) record arrays for ``reference`` (T, B, 3), NaN until written."""
         steps, batch = reference.shape[:2]
         like = reference
         empty = lambda *shape: torch.full(shape, float("nan"), dtype=like.dtype, device=like.device)  # noqa: E731
@@ -212,15 +213,36 @@ class UnrolledNetwork(nn.Module):
         if self.rcm_schedule is not None:
             self.cell.set_rcm_weight(self.rcm_schedule.update(weight.expand_as(geom.g), geom.d_perp_sq.sqrt()))
 
-    def record_step(self, k: int, pose, geom, weight, x_ref, acceptance, recorder: Recorder, observers: Sequence[Observer],
-                state, flags=None, plant_readings=None) -> None:
+    def record_step(
+        self,
+        k: int,
+        pose,
+        geom,
+        weight,
+        x_ref,
+        acceptance,
+        recorder: Recorder,
+        observers: Sequence[Observer],
+        state,
+        flags=None,
+        plant_readings=None,
+    ) -> None:
         """Buffers and observers of recorded step k, for the executed ``pose`` (θ, tip, flange) with its
         ``geom``; ``state`` is the controller's, which a checkpoint keeps."""
         buffers = recorder.buffers
         theta, tip, flange = pose
         step_record = StepRecord(
-            step=k, theta=theta, tip=tip, reference=x_ref, tracking_error=geom.tracking_sq.sqrt(),
-            d_perp=geom.d_perp_sq.sqrt(), kappa=geom.kappa, g=geom.g, acceptance=acceptance, flags=flags, plant=plant_readings,
+            step=k,
+            theta=theta,
+            tip=tip,
+            reference=x_ref,
+            tracking_error=geom.tracking_sq.sqrt(),
+            d_perp=geom.d_perp_sq.sqrt(),
+            kappa=geom.kappa,
+            g=geom.g,
+            acceptance=acceptance,
+            flags=flags,
+            plant=plant_readings,
         )
         buffers["theta"][k], buffers["tip"][k], buffers["flange"][k] = theta, tip, flange
         for name in ("tracking_error", "d_perp", "kappa", "g", "acceptance"):
@@ -250,8 +272,11 @@ class UnrolledNetwork(nn.Module):
             flags = flags + self.unsolved.int() * UNSOLVED
             entering = self.unsolved & ~recorder.unsolved if recorder.unsolved is not None else self.unsolved
             if bool(entering.any()) and safety.on_violation != "stop":
-                warnings.warn(f"step {k}: {_trial_list(entering)}: no step meets the controller's hard constraints "
-                              "(an infeasible QP); the pose is held", stacklevel=3)
+                warnings.warn(
+                    f"step {k}: {_trial_list(entering)}: no step meets the controller's hard constraints "
+                    "(an infeasible QP); the pose is held",
+                    stacklevel=3,
+                )
             recorder.unsolved = self.unsolved
         executed = (state.theta, state.tip, state.flange)
         if safety.on_violation == "hold":
@@ -264,8 +289,9 @@ class UnrolledNetwork(nn.Module):
         elif safety.on_violation == "warn":
             entering = incision & ~recorder.violating if recorder.violating is not None else incision
             if bool(entering.any()):
-                warnings.warn(f"step {k}: {_trial_list(entering)} left the incision "
-                              f"(d_perp > {safety.incision_radius * 1e3:g} mm)", stacklevel=3)
+                warnings.warn(
+                    f"step {k}: {_trial_list(entering)} left the incision (d_perp > {safety.incision_radius * 1e3:g} mm)", stacklevel=3
+                )
         recorder.violating = incision
         return executed, flags
 
@@ -273,8 +299,7 @@ class UnrolledNetwork(nn.Module):
         flange, tip = self.cell.kinematics.tool_points(theta)
         return tip, flange
 
-    def prepare(self, theta_home, reference, start_reference=None, observers=(), recorder=None, lead_in=None, port=None,
-                lead_in_port=None):
+    def prepare(self, theta_home, reference, start_reference=None, observers=(), recorder=None, lead_in=None, port=None, lead_in_port=None):
         """Validate, settle and lead in: → (the state to start the recorded steps from, reference (T, B, 3)).
 
         Fills ``recorder`` (settle report, settled pose, motion so far, allocated buffers).
@@ -290,8 +315,11 @@ class UnrolledNetwork(nn.Module):
         if reference.dim() == 2:
             reference = reference.unsqueeze(1).expand(-1, batch, 3)
         require(reference.shape[1] == batch, ShapeError, f"reference has {reference.shape[1]} trials, theta_home has {batch}")
-        require(bool(torch.isfinite(reference).all()), NonFiniteError,
-                f"reference contains NaN or infinite values at {torch.nonzero(~torch.isfinite(reference))[:3].tolist()} (step, trial, axis); it must be finite")
+        require(
+            bool(torch.isfinite(reference).all()),
+            NonFiniteError,
+            f"reference contains NaN or infinite values at {torch.nonzero(~torch.isfinite(reference))[:3].tolist()} (step, trial, axis); it must be finite",
+        )
         start = reference[0] if start_reference is None else start_reference
         rest = self.rest_port.expand(batch, 3)  # P_rcm(0): the port the controller was built at
         port = _per_trial("port", port, reference.shape[0], batch)
@@ -303,7 +331,9 @@ class UnrolledNetwork(nn.Module):
             target = lead_in[0]
             if port is not None:
                 lead_in_port = _per_trial("lead_in_port", lead_in_port, lead_in.shape[0], batch)
-                require(lead_in_port is not None, ShapeError, "a moving port with a lead-in needs lead_in_port, the port at each lead-in point")
+                require(
+                    lead_in_port is not None, ShapeError, "a moving port with a lead-in needs lead_in_port, the port at each lead-in point"
+                )
                 recorder.lead_in_port = torch.cat([lead_in_port[1:], rest.unsqueeze(0)])
                 settle_port = lead_in_port[0]
         else:
@@ -362,8 +392,11 @@ def _per_trial(name: str, points, steps: int, batch: int):
     """``points`` (N, 3) or (N, B, 3) as (N, B, 3), checked; None stays None."""
     if points is None:
         return None
-    require(isinstance(points, torch.Tensor) and points.dim() in (2, 3) and points.shape[0] == steps and points.shape[-1] == 3,
-            ShapeError, f"{name} must have shape ({steps}, 3) or ({steps}, {batch}, 3), got {tuple(getattr(points, 'shape', ()))}")
+    require(
+        isinstance(points, torch.Tensor) and points.dim() in (2, 3) and points.shape[0] == steps and points.shape[-1] == 3,
+        ShapeError,
+        f"{name} must have shape ({steps}, 3) or ({steps}, {batch}, 3), got {tuple(getattr(points, 'shape', ()))}",
+    )
     points = points.unsqueeze(1).expand(-1, batch, 3) if points.dim() == 2 else points
     require(points.shape[1] == batch, ShapeError, f"{name} has {points.shape[1]} trials, theta_home has {batch}")
     require(bool(torch.isfinite(points).all()), NonFiniteError, f"{name} contains NaN or infinite values; it must be finite")

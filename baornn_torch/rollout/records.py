@@ -73,8 +73,19 @@ class Rollout(NamedTuple):
 
 #: The (T, B, ...) fields of a Rollout: the recorder's buffers and the arrays of rollout.npz.
 STACKED_FIELDS = (
-    "theta", "tip", "flange", "reference", "tracking_error", "d_perp", "kappa", "g", "acceptance",
-    "rcm_weight", "safety_flags", "clearance", "rcm_point",
+    "theta",
+    "tip",
+    "flange",
+    "reference",
+    "tracking_error",
+    "d_perp",
+    "kappa",
+    "g",
+    "acceptance",
+    "rcm_weight",
+    "safety_flags",
+    "clearance",
+    "rcm_point",
 )
 #: The (T, B, m) records of a physics plant: the command sent (after servo compensation), the joints
 #: as measured (encoder noise included), the peak |τ| of the period [N m] and the servo's peak
@@ -87,18 +98,20 @@ class Observer:
     """Receives the rollout as it runs. Override what you need; every hook is optional."""
 
     def on_settled(self, report: SettleReport) -> None:
+        """After the insertion phase (the base does nothing)."""
         pass
 
     def on_step(self, record: StepRecord) -> None:
+        """After each control step (the base does nothing)."""
         pass
 
     def on_end(self, rollout: Rollout) -> None:
+        """After the run (the base does nothing)."""
         pass
 
     def on_fault(self, event: dict) -> None:
         """A fault event of a physics plant's loop, with its recorded ``step``: ``injected`` (a fault
         of ``plant.faults`` begins), ``detected`` (the monitor's episode begins) or ``joint_locked``."""
-
 
 
 def _trial_list(mask: torch.Tensor, show: int = 10) -> str:
@@ -137,5 +150,3 @@ class Recorder:
         stacked = {name: self.buffers[name] for name in STACKED_FIELDS}
         plant = {name: self.buffers[name] for name in PLANT_FIELDS if name in self.buffers} or None
         return Rollout(**stacked, settle=self.settle, theta_settled=self.theta_settled, steps_done=self.steps_done, plant=plant)
-
-

@@ -48,25 +48,41 @@ class SafetyMonitor:
     divergence_periods: int = 5  # control periods apart in a row that make a divergence
 
     def __post_init__(self) -> None:
-        require(self.on_violation in ("hold", "warn", "stop"), ConfigError,
-                f"safety.on_violation must be hold, warn or stop, got {self.on_violation!r}")
-        require(self.incision_radius > 0 and self.limit_margin >= 0 and self.lost_tracking > 0, ConfigError,
-                f"safety thresholds must be positive, got {self}")
-        require(math.isfinite(self.divergence_rad) and self.divergence_rad > 0, ConfigError,
-                f"safety.divergence_rad must be > 0 rad, got {self.divergence_rad!r}")
-        require(int(self.divergence_periods) == self.divergence_periods and self.divergence_periods >= 1, ConfigError,
-                f"safety.divergence_periods must be a whole number >= 1, got {self.divergence_periods!r}")
+        require(
+            self.on_violation in ("hold", "warn", "stop"),
+            ConfigError,
+            f"safety.on_violation must be hold, warn or stop, got {self.on_violation!r}",
+        )
+        require(
+            self.incision_radius > 0 and self.limit_margin >= 0 and self.lost_tracking > 0,
+            ConfigError,
+            f"safety thresholds must be positive, got {self}",
+        )
+        require(
+            math.isfinite(self.divergence_rad) and self.divergence_rad > 0,
+            ConfigError,
+            f"safety.divergence_rad must be > 0 rad, got {self.divergence_rad!r}",
+        )
+        require(
+            int(self.divergence_periods) == self.divergence_periods and self.divergence_periods >= 1,
+            ConfigError,
+            f"safety.divergence_periods must be a whole number >= 1, got {self.divergence_periods!r}",
+        )
 
     def describe(self, flags: torch.Tensor, bits: int = VIOLATIONS) -> str:
         """One line naming each violation among ``bits`` set in ``flags`` (B,) and the trials it hit."""
         texts = {
             INCISION: f"d_perp above the incision radius {self.incision_radius * 1e3:g} mm",
             COMMAND_INCISION: f"the command sent would take the tool's line outside the {self.incision_radius * 1e3:g} mm incision",
-            DIVERGED: (f"the arm does not follow its command (a joint more than {self.divergence_rad:g} rad from it for "
-                       f"{self.divergence_periods} control periods)"),
+            DIVERGED: (
+                f"the arm does not follow its command (a joint more than {self.divergence_rad:g} rad from it for "
+                f"{self.divergence_periods} control periods)"
+            ),
             FAULT: "a fault detected (a reading off the servo model's prediction)",
         }
-        return "; ".join(f"{text} for {_trial_list((flags & bit) > 0)}" for bit, text in texts.items() if bits & bit and bool((flags & bit).any()))
+        return "; ".join(
+            f"{text} for {_trial_list((flags & bit) > 0)}" for bit, text in texts.items() if bits & bit and bool((flags & bit).any())
+        )
 
 
 class DivergenceGuard:
@@ -85,7 +101,9 @@ class DivergenceGuard:
         return self._count >= self.periods
 
     def state(self) -> dict:
+        """What a checkpoint keeps: the count of diverging periods."""
         return {"count": self._count}
 
     def load_state(self, state: dict) -> None:
+        """Restore what :meth:`state` saved."""
         self._count = state["count"]

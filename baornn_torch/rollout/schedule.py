@@ -29,7 +29,9 @@ class RCMWeightSchedule:
 
     def __post_init__(self) -> None:
         require(
-            0 <= self.minimum <= self.initial <= self.maximum and self.raise_factor >= 1 and 0 < self.relax_factor <= 1
+            0 <= self.minimum <= self.initial <= self.maximum
+            and self.raise_factor >= 1
+            and 0 < self.relax_factor <= 1
             and 0 <= self.relax_at < self.raise_at,
             ConfigError,
             f"adaptive Λ needs 0 <= minimum <= initial <= maximum, raise_factor >= 1, 0 < relax_factor <= 1 and "
@@ -37,7 +39,9 @@ class RCMWeightSchedule:
         )
 
     def update(self, weight: torch.Tensor, d_perp: torch.Tensor) -> torch.Tensor:
+        """Λ per trial after a control step: raised where d⊥ is above its target band, relaxed where below."""
         up = (weight * self.raise_factor).clamp(max=self.maximum)
         down = (weight * self.relax_factor).clamp(min=self.minimum)
-        return torch.where(d_perp > self.raise_at * self.incision_radius, up, torch.where(d_perp < self.relax_at * self.incision_radius, down, weight))
-
+        return torch.where(
+            d_perp > self.raise_at * self.incision_radius, up, torch.where(d_perp < self.relax_at * self.incision_radius, down, weight)
+        )

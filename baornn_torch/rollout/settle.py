@@ -105,4 +105,3 @@ def settle(
     if not bool(ok.all()):
         warnings.warn(f"{_trial_list(~ok)} did not settle within {options.max_iterations} iterations; they run on unsettled", stacklevel=2)
     return state, report
-

@@ -1,10 +1,10 @@
 """``baornn-view RUN_DIR``: a run (or a multirun's jobs) in the browser.
 
-    baornn-view outputs/DATE/TIME                        # serve it live (viser), http://localhost:8080
-    baornn-view outputs/DATE/TIME --html replay.html     # one standalone page that plays offline
-    baornn-view multirun/DATE/TIME --job 3               # one job of a multirun
-    baornn-view multirun/DATE/TIME --jobs 0,1,2          # jobs side by side (each job's trials too)
-    baornn-view RUN --trials 0,2 --frames 200            # some trials, 200 frames spread over the run
+baornn-view outputs/DATE/TIME                        # serve it live (viser), http://localhost:8080
+baornn-view outputs/DATE/TIME --html replay.html     # one standalone page that plays offline
+baornn-view multirun/DATE/TIME --job 3               # one job of a multirun
+baornn-view multirun/DATE/TIME --jobs 0,1,2          # jobs side by side (each job's trials too)
+baornn-view RUN --trials 0,2 --frames 200            # some trials, 200 frames spread over the run
 """
 
 from __future__ import annotations
@@ -27,11 +27,15 @@ def _indices(text: str | None, name: str) -> list[int] | None:
         values = [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
         values = []
-    require(bool(values) and all(v >= 0 for v in values), ViewerError, f"{name} must be a comma-separated list of integers >= 0, got {text!r}")
+    require(
+        bool(values) and all(v >= 0 for v in values), ViewerError, f"{name} must be a comma-separated list of integers >= 0, got {text!r}"
+    )
     return values
 
 
-def select_arms(path: str | Path, frames: int | None, job: int | None = None, jobs: list[int] | None = None, trials: list[int] | None = None):
+def select_arms(
+    path: str | Path, frames: int | None, job: int | None = None, jobs: list[int] | None = None, trials: list[int] | None = None
+):
     """The arms to show: the run's trials, or the chosen jobs of a multirun, laid side by side."""
     from .scene import arms_side_by_side
 
@@ -47,10 +51,13 @@ def select_arms(path: str | Path, frames: int | None, job: int | None = None, jo
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``baornn-view``'s command line → exit code."""
     parser = argparse.ArgumentParser(prog="baornn-view", description="Replay a baornn run in the browser (viser).")
     parser.add_argument("run_dir", help="a baornn run directory (or a multirun directory)")
     parser.add_argument("--html", type=Path, default=None, help="write one standalone HTML page here instead of serving")
-    parser.add_argument("--frames", type=int, default=None, help=f"subsample to this many frames (default: every step live, {HTML_FRAMES} in a page)")
+    parser.add_argument(
+        "--frames", type=int, default=None, help=f"subsample to this many frames (default: every step live, {HTML_FRAMES} in a page)"
+    )
     parser.add_argument("--job", type=int, default=None, help="a multirun's job to show (default: its first)")
     parser.add_argument("--jobs", default=None, help="a multirun's jobs to show side by side, e.g. 0,1,2")
     parser.add_argument("--trials", default=None, help="the trials to show, e.g. 0,2 (default: all)")
@@ -73,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def console() -> None:
+    """The console script: ``main`` with its exit code."""
     sys.exit(main())
 
 

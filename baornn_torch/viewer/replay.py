@@ -32,6 +32,8 @@ class Visual(NamedTuple):
 
 
 class Run(NamedTuple):
+    """A loaded run directory: its path, config, rollout arrays and metrics."""
+
     path: Path
     cfg: object  # the run's OmegaConf config, as saved at its start
     arrays: dict
@@ -75,8 +77,12 @@ def run_dirs(path: str | Path) -> list[Path]:
         return [path]
     metrics = path / "metrics.json"
     if metrics.is_file() and json.loads(metrics.read_text()).get("refused"):
-        raise ViewerError(f"{str(path)!r} is a run the pre-flight check refused (its metrics.json says why): nothing ran, nothing to replay")
-    jobs = sorted((p for p in path.iterdir() if p.is_dir() and p.name.isdigit() and (p / "config.yaml").is_file()), key=lambda p: int(p.name))
+        raise ViewerError(
+            f"{str(path)!r} is a run the pre-flight check refused (its metrics.json says why): nothing ran, nothing to replay"
+        )
+    jobs = sorted(
+        (p for p in path.iterdir() if p.is_dir() and p.name.isdigit() and (p / "config.yaml").is_file()), key=lambda p: int(p.name)
+    )
     require(bool(jobs), ViewerError, f"{str(path)!r} is not a baornn run directory: no config.yaml there (nor numbered multirun jobs)")
     return jobs
 
@@ -85,8 +91,11 @@ def load_run(path: str | Path) -> Run:
     """A run directory's config, rollout.npz and metrics.json."""
     path = Path(path)
     require((path / "config.yaml").is_file(), ViewerError, f"{str(path)!r} is not a baornn run directory: no config.yaml there")
-    require((path / "rollout.npz").is_file(), ViewerError,
-            f"{str(path)!r} has no rollout.npz: the run was refused or failed before its first step, so there is nothing to replay")
+    require(
+        (path / "rollout.npz").is_file(),
+        ViewerError,
+        f"{str(path)!r} has no rollout.npz: the run was refused or failed before its first step, so there is nothing to replay",
+    )
     cfg = OmegaConf.load(path / "config.yaml")
     with np.load(path / "rollout.npz") as data:
         arrays = {key: data[key] for key in data.files}
@@ -97,9 +106,13 @@ def load_run(path: str | Path) -> Run:
 
 def _rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 def urdf_visuals(urdf: str | Path) -> dict:
@@ -178,8 +191,13 @@ def build_replay(run: Run, frames: int | None = None, trials: list[int] | None =
     trials = list(range(n_trials)) if trials is None else list(trials)
     for t in trials:
         require(0 <= t < n_trials, ViewerError, f"trial {t} is not in this run: it has trials 0..{n_trials - 1}")
-    kinematics = build_kinematics(cfg.robot.urdf, end_link=cfg.robot.end_link, tool_length=cfg.scene.tip_length,
-                                  tool_axis=tuple(cfg.robot.tool_axis), dtype=torch.float64)
+    kinematics = build_kinematics(
+        cfg.robot.urdf,
+        end_link=cfg.robot.end_link,
+        tool_length=cfg.scene.tip_length,
+        tool_axis=tuple(cfg.robot.tool_axis),
+        dtype=torch.float64,
+    )
     chain_names = [name for name in kinematics.chain.forward_kinematics(kinematics.lower[None], end_only=False)]
     steps = frame_steps(done, frames)
     theta = arrays["theta"][steps][:, trials]  # (F, B, m)
@@ -216,16 +234,32 @@ def build_replay(run: Run, frames: int | None = None, trials: list[int] | None =
             break
     dt = cfg.get("dt") or 0.01
     return Replay(
-        steps=steps, trials=trials, link_names=chain_names, link_poses=poses, ghost_poses=ghost, visuals=shown,
-        tip=arrays["tip"][steps][:, trials], flange=arrays["flange"][steps][:, trials],
+        steps=steps,
+        trials=trials,
+        link_names=chain_names,
+        link_poses=poses,
+        ghost_poses=ghost,
+        visuals=shown,
+        tip=arrays["tip"][steps][:, trials],
+        flange=arrays["flange"][steps][:, trials],
         reference=arrays["reference"][steps][:, trials],
-        tracking_mm=arrays["tracking_error"][steps][:, trials] * 1e3, d_perp_mm=d_perp * 1e3, kappa=arrays["kappa"][steps][:, trials],
+        tracking_mm=arrays["tracking_error"][steps][:, trials] * 1e3,
+        d_perp_mm=d_perp * 1e3,
+        kappa=arrays["kappa"][steps][:, trials],
         events=(d_perp > radius) | near_limit,
-        reference_path=arrays["reference"][:done, trials[0]], tip_path=arrays["tip"][:done][:, trials],
+        reference_path=arrays["reference"][:done, trials[0]],
+        tip_path=arrays["tip"][:done][:, trials],
         rcm_point=np.asarray(scene.rcm_point, dtype=float),
-        rcm_path=(arrays["rcm_point"][steps][:, trials] if "rcm_point" in arrays  # written before the port could move: it stood still
-                  else np.broadcast_to(np.asarray(scene.rcm_point, dtype=float), (len(steps), len(trials), 3)).copy()),
-        incision_radius=radius, surface_normal=normal, keep_out=zones,
-        tool_length=float(scene.tip_length), tool_axis=np.asarray(cfg.robot.tool_axis, dtype=float),
-        end_link=kinematics.end_link, dt=float(dt),
+        rcm_path=(
+            arrays["rcm_point"][steps][:, trials]
+            if "rcm_point" in arrays  # written before the port could move: it stood still
+            else np.broadcast_to(np.asarray(scene.rcm_point, dtype=float), (len(steps), len(trials), 3)).copy()
+        ),
+        incision_radius=radius,
+        surface_normal=normal,
+        keep_out=zones,
+        tool_length=float(scene.tip_length),
+        tool_axis=np.asarray(cfg.robot.tool_axis, dtype=float),
+        end_link=kinematics.end_link,
+        dt=float(dt),
     )

@@ -67,8 +67,12 @@ def cylinder_mesh(radius: float, length: float, segments: int = 24) -> tuple[np.
     faces = []
     for i in range(segments):
         j = (i + 1) % segments
-        faces += [[i, j, segments + j], [i, segments + j, segments + i],  # side
-                  [2 * segments, j, i], [2 * segments + 1, segments + i, segments + j]]  # caps
+        faces += [
+            [i, j, segments + j],
+            [i, segments + j, segments + i],  # side
+            [2 * segments, j, i],
+            [2 * segments + 1, segments + i, segments + j],
+        ]  # caps
     return vertices.astype(np.float32), np.asarray(faces, dtype=np.uint32)
 
 
@@ -85,8 +89,14 @@ def _add_visual(scene, name: str, visual, color, opacity) -> None:
         import trimesh  # viser's own dependency
 
         mesh = trimesh.load(visual.mesh, force="mesh")
-        scene.add_mesh_simple(name, np.asarray(mesh.vertices, dtype=np.float32) * np.asarray(visual.size, dtype=np.float32),
-                              np.asarray(mesh.faces, dtype=np.uint32), color=color, opacity=opacity, **pose)
+        scene.add_mesh_simple(
+            name,
+            np.asarray(mesh.vertices, dtype=np.float32) * np.asarray(visual.size, dtype=np.float32),
+            np.asarray(mesh.faces, dtype=np.uint32),
+            color=color,
+            opacity=opacity,
+            **pose,
+        )
 
 
 class ReplayScene:
@@ -112,23 +122,48 @@ class ReplayScene:
         replay, offset = arm.replay, arm.offset
         # the incision: a thin disc of the incision radius, normal to the body surface
         vertices, faces = cylinder_mesh(replay.incision_radius, 0.002, 48)
-        disc = scene.add_mesh_simple(f"{root}/incision", vertices, faces, color=INCISION_COLOR, opacity=0.8,
-                                     wxyz=_wxyz(frame_along(replay.surface_normal)), position=replay.rcm_path[0, arm.column] + offset)
+        disc = scene.add_mesh_simple(
+            f"{root}/incision",
+            vertices,
+            faces,
+            color=INCISION_COLOR,
+            opacity=0.8,
+            wxyz=_wxyz(frame_along(replay.surface_normal)),
+            position=replay.rcm_path[0, arm.column] + offset,
+        )
         path = replay.reference_path + offset
         scene.add_line_segments(f"{root}/reference", np.stack([path[:-1], path[1:]], axis=1), PATH_COLOR, thickness=0.002)
         for z, zone in enumerate(replay.keep_out):
             if zone.get("kind") == "sphere":
-                scene.add_icosphere(f"{root}/keep_out_{z}", radius=zone["radius"], color=(200, 0, 0), opacity=0.25,
-                                    position=np.asarray(zone["center"]) + offset)
+                scene.add_icosphere(
+                    f"{root}/keep_out_{z}",
+                    radius=zone["radius"],
+                    color=(200, 0, 0),
+                    opacity=0.25,
+                    position=np.asarray(zone["center"]) + offset,
+                )
             elif zone.get("kind") == "halfspace":
-                scene.add_box(f"{root}/keep_out_{z}", dimensions=(0.6, 0.6, 0.001), color=(200, 0, 0), opacity=0.15,
-                              wxyz=_wxyz(frame_along(zone["normal"])), position=np.asarray(zone["point"]) + offset)
+                scene.add_box(
+                    f"{root}/keep_out_{z}",
+                    dimensions=(0.6, 0.6, 0.001),
+                    color=(200, 0, 0),
+                    opacity=0.15,
+                    wxyz=_wxyz(frame_along(zone["normal"])),
+                    position=np.asarray(zone["point"]) + offset,
+                )
             elif zone.get("kind") == "capsule":
                 start, end = np.asarray(zone["start"], dtype=float), np.asarray(zone["end"], dtype=float)
-                _add_visual(scene, f"{root}/keep_out_{z}", stick_visual(start + offset, end + offset, float(zone["radius"])), (200, 0, 0), 0.25)
+                _add_visual(
+                    scene, f"{root}/keep_out_{z}", stick_visual(start + offset, end + offset, float(zone["radius"])), (200, 0, 0), 0.25
+                )
                 for e, point in enumerate((start, end)):
-                    scene.add_icosphere(f"{root}/keep_out_{z}_end{e}", radius=float(zone["radius"]), color=(200, 0, 0), opacity=0.25,
-                                        position=point + offset)
+                    scene.add_icosphere(
+                        f"{root}/keep_out_{z}_end{e}",
+                        radius=float(zone["radius"]),
+                        color=(200, 0, 0),
+                        opacity=0.25,
+                        position=point + offset,
+                    )
         return disc
 
     def _arm(self, scene, root: str, replay: Replay, color, opacity) -> list:
@@ -158,8 +193,9 @@ class ReplayScene:
             trail = replay.tip_path[: step + 1, column]
             trail = trail[:: max(1, len(trail) // TRAIL_SEGMENTS)]
             if len(trail) >= 2:
-                self.server.scene.add_line_segments(f"/arm{a}/trail", np.stack([trail[:-1], trail[1:]], axis=1) + arm.offset,
-                                                    TRAIL_COLOR, thickness=0.002)
+                self.server.scene.add_line_segments(
+                    f"/arm{a}/trail", np.stack([trail[:-1], trail[1:]], axis=1) + arm.offset, TRAIL_COLOR, thickness=0.002
+                )
             self.labels[a].text = readout(arm, k)
         self.frame = k
 
@@ -168,8 +204,10 @@ def readout(arm: Arm, k: int) -> str:
     """The frame's figures against the incision radius; a safety event is flagged."""
     r, c = arm.replay, arm.column
     flag = "  ⚠ safety event" if bool(r.events[k, c]) else ""
-    return (f"{arm.label} · step {int(r.steps[k])}: tracking {r.tracking_mm[k, c]:.3f} mm · d⊥ {r.d_perp_mm[k, c]:.3f} mm "
-            f"(radius {r.incision_radius * 1e3:g} mm) · κ {r.kappa[k, c]:.3f}{flag}")
+    return (
+        f"{arm.label} · step {int(r.steps[k])}: tracking {r.tracking_mm[k, c]:.3f} mm · d⊥ {r.d_perp_mm[k, c]:.3f} mm "
+        f"(radius {r.incision_radius * 1e3:g} mm) · κ {r.kappa[k, c]:.3f}{flag}"
+    )
 
 
 def _camera(server, arms: list[Arm]) -> None:
@@ -233,9 +271,14 @@ def _timeline(gui, arms: list[Arm]) -> None:
     events = np.stack([arm.replay.events[:, arm.column] for arm in arms]).any(0)
     data.append(events.astype(float))
     series.append({"label": "safety event", "stroke": "#ff7f0e", "fill": "rgba(255,127,14,0.25)", "width": 1, "scale": "event"})
-    gui.add_uplot(tuple(data), tuple(series), title="timeline: d⊥ over the run", aspect=1.6,
-                  scales={"x": {"time": False}, "mm": {"auto": True}, "event": {"range": [0.0, 4.0]}},
-                  axes=({"label": "control step"}, {"scale": "mm", "label": "mm"}))
+    gui.add_uplot(
+        tuple(data),
+        tuple(series),
+        title="timeline: d⊥ over the run",
+        aspect=1.6,
+        scales={"x": {"time": False}, "mm": {"auto": True}, "event": {"range": [0.0, 4.0]}},
+        axes=({"label": "control step"}, {"scale": "mm", "label": "mm"}),
+    )
 
 
 def serve(arms: list[Arm], port: int = 8080) -> None:

@@ -89,8 +89,9 @@ def checkpoint(kin, directory: Path):
     def prepared():
         cell, net = checkpoint_network(kin)
         recorder = Recorder()
-        state, _ = net.prepare(READY.repeat(2, 1), circle.reference(RCM, steps), circle.start(RCM), recorder=recorder,
-                               lead_in=circle.lead_in(RCM, steps, 5))
+        state, _ = net.prepare(
+            READY.repeat(2, 1), circle.reference(RCM, steps), circle.start(RCM), recorder=recorder, lead_in=circle.lead_in(RCM, steps, 5)
+        )
         return cell, net, state, recorder
 
     _, net, state, full = prepared()
