@@ -54,7 +54,7 @@ the test suite). The JSON's parts, a stable format read by people's own tooling:
   seeds 0–7 (``cell_seed``; the settling cell seeded alike) of 8 trials each, on every scene and
   path, at P=64 K=10 and at the tick-sized P=16 K=5, since the accuracy table's maxima are tail
   figures of one seed. The Markdown copy adds the worst seed's figures against the targets.
-* ``machine`` {cpu, cores, torch, threads} and ``date``.
+* ``machine`` {cpu, cores, torch, threads}, ``date`` and ``commit`` (the short hash, ``+dirty`` where the tree differs from it).
 
 Timings are medians of repeats after warm-up. The sides that are compared run interleaved, so the
 noisy machine treats them alike. A Markdown copy goes to outputs/bench/.
@@ -91,6 +91,20 @@ PAPER_WEIGHT = {"circle": 2.5, "line": 3.0}
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
+def commit() -> str:
+    """The code's commit, with ``+dirty`` where the working tree differs from it (the docs show it beside each table)."""
+    import subprocess
+
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT, check=True).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=ROOT
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
 def machine() -> dict:
     cpu = platform.processor() or "unknown"
     try:
@@ -100,7 +114,13 @@ def machine() -> dict:
                 break
     except OSError:
         pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "threads": torch.get_num_threads(), "python": platform.python_version()}
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "python": platform.python_version(),
+    }
 
 
 def _cell(kin, pairs=1, seed=0, compiled=False, rng="generator", plus=False):
@@ -153,12 +173,24 @@ def speed_table(backends, dtypes, batches, repeats, compiled_batches) -> list[di
                             fk_call(poses)
                         fk_t.append((time.perf_counter() - t) / n)
                     us, fk = statistics.median(cell_t) * 1e6, statistics.median(fk_t) * 1e6
-                    rows.append({
-                        "backend": backend, "compiled": compiled, "dtype": dname, "batch": batch,
-                        "us_per_iteration": us, "trial_iterations_per_s": batch / us * 1e6,
-                        "fk_us": fk, "overhead_ratio": us / fk, "fk_compiled": compiled, "rng": rng,
-                    })
-                    print(f"speed {backend:5s} compiled={compiled!s:5s} {dname} B={batch:5d}: {us:9.1f} us/it, fk {fk:9.1f} us, x{us / fk:.2f}", flush=True)
+                    rows.append(
+                        {
+                            "backend": backend,
+                            "compiled": compiled,
+                            "dtype": dname,
+                            "batch": batch,
+                            "us_per_iteration": us,
+                            "trial_iterations_per_s": batch / us * 1e6,
+                            "fk_us": fk,
+                            "overhead_ratio": us / fk,
+                            "fk_compiled": compiled,
+                            "rng": rng,
+                        }
+                    )
+                    print(
+                        f"speed {backend:5s} compiled={compiled!s:5s} {dname} B={batch:5d}: {us:9.1f} us/it, fk {fk:9.1f} us, x{us / fk:.2f}",
+                        flush=True,
+                    )
     return rows
 
 
@@ -192,15 +224,27 @@ def tick_table(backends, pairs_list, ticks, iterations=5, compiled_options=(Fals
             for config, out in zip(configs, per_round, strict=True):
                 lat = config["run"](ticks)
                 lat.sort()
-                out.append((lat[len(lat) // 2], lat[min(len(lat) - 1, int(0.99 * len(lat)))], dt.datetime.now().isoformat(timespec="seconds")))
+                out.append(
+                    (lat[len(lat) // 2], lat[min(len(lat) - 1, int(0.99 * len(lat)))], dt.datetime.now().isoformat(timespec="seconds"))
+                )
         rows = []
         for config, out in zip(configs, per_round, strict=True):
             p50s, p99s = [r[0] for r in out], [r[1] for r in out]
-            row = {**config["row"], "p50_us": statistics.median(p50s), "p99_us": max(p99s), "p99_median_us": statistics.median(p99s),
-                   "rounds": [{"p50_us": a, "p99_us": b, "time": t} for a, b, t in out], "ticks": ticks, "time": out[-1][2]}
+            row = {
+                **config["row"],
+                "p50_us": statistics.median(p50s),
+                "p99_us": max(p99s),
+                "p99_median_us": statistics.median(p99s),
+                "rounds": [{"p50_us": a, "p99_us": b, "time": t} for a, b, t in out],
+                "ticks": ticks,
+                "time": out[-1][2],
+            }
             rows.append(row)
-            print(f"tick  {row['cell']:22s} {row['backend']:9s} compiled={row['compiled']!s:5s} P={row['pairs']:3d} K={row['iterations']}: "
-                  f"p50 {row['p50_us']:8.1f} us, p99 worst {row['p99_us']:8.1f} (median {row['p99_median_us']:.1f}) us", flush=True)
+            print(
+                f"tick  {row['cell']:22s} {row['backend']:9s} compiled={row['compiled']!s:5s} P={row['pairs']:3d} K={row['iterations']}: "
+                f"p50 {row['p50_us']:8.1f} us, p99 worst {row['p99_us']:8.1f} (median {row['p99_median_us']:.1f}) us",
+                flush=True,
+            )
         return rows
     finally:
         torch.set_num_threads(threads)
@@ -227,8 +271,18 @@ def _tick_config(kin, backend, pairs, iterations, compiled, plus) -> dict:
         return lat
 
     name = "baornn_plus" if plus else "baornn"
-    return {"row": {"cell": name, "backend": backend, "compiled": compiled, "iterations": iterations, "pairs": pairs, "rng": rng,
-                    "warmup_s": round(warmup_s, 2)}, "run": run}
+    return {
+        "row": {
+            "cell": name,
+            "backend": backend,
+            "compiled": compiled,
+            "iterations": iterations,
+            "pairs": pairs,
+            "rng": rng,
+            "warmup_s": round(warmup_s, 2),
+        },
+        "run": run,
+    }
 
 
 class PinocchioRCMJacobian:
@@ -288,8 +342,10 @@ def _pinocchio_tick() -> dict | None:
         return lat
 
     run(20)
-    return {"row": {"cell": "pinocchio_rcm_jacobian", "backend": "pinocchio", "compiled": False, "iterations": 1, "pairs": 0, "rng": ""},
-            "run": run}
+    return {
+        "row": {"cell": "pinocchio_rcm_jacobian", "backend": "pinocchio", "compiled": False, "iterations": 1, "pairs": 0, "rng": ""},
+        "run": run,
+    }
 
 
 def _qp_tick(kin) -> dict:
@@ -340,8 +396,10 @@ def _pinocchio_qp_tick(kin) -> dict | None:
         return lat
 
     run(20)
-    return {"row": {"cell": "pinocchio_qp_vfi", "backend": "pinocchio+daqp", "compiled": False, "iterations": 1, "pairs": 0, "rng": ""},
-            "run": run}
+    return {
+        "row": {"cell": "pinocchio_qp_vfi", "backend": "pinocchio+daqp", "compiled": False, "iterations": 1, "pairs": 0, "rng": ""},
+        "run": run,
+    }
 
 
 def pinocchio_accuracy(steps: int, trajectory: str = "circle") -> dict:
@@ -374,12 +432,27 @@ def pinocchio_accuracy(steps: int, trajectory: str = "circle") -> dict:
         dperp.append(float(ev.d_perp_sq.sqrt()))
     wall = time.perf_counter() - t
     track, dperp = np.array(track), np.array(dperp)
-    return {"controller": "pinocchio_rcm_jacobian", "variant": "", "scene": "default", "trajectory": trajectory, "rcm_weight": 0.0,
-            "iterations_per_step": 1, "pairs": 0, "seeds": 1, "steps": steps, "cell_seed": 0, "limit_avoidance": 0.0,
-            "tracking_rms_mm": float(np.sqrt((track**2).mean())) * 1e3, "tracking_max_mm": float(track.max()) * 1e3,
-            "rcm_rms_mm": float(np.sqrt((dperp**2).mean())) * 1e3, "rcm_max_mm": float(dperp.max()) * 1e3,
-            "incision_violation_steps": int((dperp > 0.005).sum()), "us_per_step": wall / steps * 1e6, "settled_trials": 1,
-            "time": dt.datetime.now().isoformat(timespec="seconds")}
+    return {
+        "controller": "pinocchio_rcm_jacobian",
+        "variant": "",
+        "scene": "default",
+        "trajectory": trajectory,
+        "rcm_weight": 0.0,
+        "iterations_per_step": 1,
+        "pairs": 0,
+        "seeds": 1,
+        "steps": steps,
+        "cell_seed": 0,
+        "limit_avoidance": 0.0,
+        "tracking_rms_mm": float(np.sqrt((track**2).mean())) * 1e3,
+        "tracking_max_mm": float(track.max()) * 1e3,
+        "rcm_rms_mm": float(np.sqrt((dperp**2).mean())) * 1e3,
+        "rcm_max_mm": float(dperp.max()) * 1e3,
+        "incision_violation_steps": int((dperp > 0.005).sum()),
+        "us_per_step": wall / steps * 1e6,
+        "settled_trials": 1,
+        "time": dt.datetime.now().isoformat(timespec="seconds"),
+    }
 
 
 #: Scenes besides the default: (name, P_rcm, tool length, circle radius, line half-extent scale).
@@ -390,8 +463,12 @@ OTHER_SCENES = [
     ("rcm(0.50,-0.10,0.30) tool 0.35 r 0.04", (0.50, -0.10, 0.30), 0.35, 0.04, 1.25),
 ]
 #: BAORNN+ as a spec: the preset's switches (keywords of presets.compose) and its budget
-PLUS = dict(**presets.PLUS_SWITCHES, iterations=presets.PLUS_BUDGET["iterations_per_step"], lead_in=presets.PLUS_BUDGET["lead_in_steps"],
-            lead_in_profile=presets.PLUS_BUDGET["lead_in_profile"])
+PLUS = dict(
+    **presets.PLUS_SWITCHES,
+    iterations=presets.PLUS_BUDGET["iterations_per_step"],
+    lead_in=presets.PLUS_BUDGET["lead_in_steps"],
+    lead_in_profile=presets.PLUS_BUDGET["lead_in_profile"],
+)
 #: the switches turned off one at a time on the default and on the hard scene
 PER_STEP_VARIANTS = (
     {"self_motion_filter": False, "variant": "self_motion_filter off"},
@@ -474,13 +551,23 @@ def _run_spec(spec: dict, steps: int, seeds: int) -> dict:
     wall = time.perf_counter() - t
     track, dperp = recorder.buffers["tracking_error"], recorder.buffers["d_perp"]
     return {
-        "controller": name, "variant": spec.get("variant", ""), "scene": spec.get("scene", "default"),
-        "trajectory": spec["trajectory"], "rcm_weight": spec.get("rcm_weight", 0.0), "iterations_per_step": spec["iterations"],
-        "pairs": spec.get("pairs", 1), "seeds": seeds, "steps": steps, "cell_seed": spec.get("seed", 0),
+        "controller": name,
+        "variant": spec.get("variant", ""),
+        "scene": spec.get("scene", "default"),
+        "trajectory": spec["trajectory"],
+        "rcm_weight": spec.get("rcm_weight", 0.0),
+        "iterations_per_step": spec["iterations"],
+        "pairs": spec.get("pairs", 1),
+        "seeds": seeds,
+        "steps": steps,
+        "cell_seed": spec.get("seed", 0),
         "limit_avoidance": spec.get("limit_avoidance", 0.0),
-        "tracking_rms_mm": float(track.square().mean().sqrt()) * 1e3, "tracking_max_mm": float(track.max()) * 1e3,
-        "rcm_rms_mm": float(dperp.square().mean().sqrt()) * 1e3, "rcm_max_mm": float(dperp.max()) * 1e3,
-        "incision_violation_steps": int((dperp > 0.005).sum()), "us_per_step": wall / steps * 1e6,
+        "tracking_rms_mm": float(track.square().mean().sqrt()) * 1e3,
+        "tracking_max_mm": float(track.max()) * 1e3,
+        "rcm_rms_mm": float(dperp.square().mean().sqrt()) * 1e3,
+        "rcm_max_mm": float(dperp.max()) * 1e3,
+        "incision_violation_steps": int((dperp > 0.005).sum()),
+        "us_per_step": wall / steps * 1e6,
         "settled_trials": int(recorder.settle.settled.sum()),
     }
 
@@ -503,12 +590,21 @@ def seed_study(cell_seeds=range(8), trials: int = 8, budgets=SEED_STUDY_BUDGETS)
         for scene in scenes:
             for trajectory in ("circle", "line"):
                 for seed in cell_seeds:
-                    spec = dict(controller="baornn_plus", trajectory=trajectory, rcm_weight=2.5,
-                                **{**PLUS, "pairs": pairs, "iterations": k}, **scene, seed=seed)
+                    spec = dict(
+                        controller="baornn_plus",
+                        trajectory=trajectory,
+                        rcm_weight=2.5,
+                        **{**PLUS, "pairs": pairs, "iterations": k},
+                        **scene,
+                        seed=seed,
+                    )
                     row = _run_spec(spec, 1000, trials)
                     rows.append(row)
-                    print(f"seed  P={pairs} K={k} {scene['scene'][:14]:14s} {trajectory:6s} seed={seed}: track rms {row['tracking_rms_mm']:.4f}"
-                          f" max {row['tracking_max_mm']:.4f} | rcm max {row['rcm_max_mm']:.4f} mm", flush=True)
+                    print(
+                        f"seed  P={pairs} K={k} {scene['scene'][:14]:14s} {trajectory:6s} seed={seed}: track rms {row['tracking_rms_mm']:.4f}"
+                        f" max {row['tracking_max_mm']:.4f} | rcm max {row['rcm_max_mm']:.4f} mm",
+                        flush=True,
+                    )
     return rows
 
 
@@ -520,8 +616,18 @@ def seed_summary(rows: list[dict]) -> list[dict]:
     out = []
     for (scene, trajectory, pairs, k), group in groups.items():
         worst = {key: max(r[key] for r in group) for key in TARGETS_MM}
-        out.append({"scene": scene, "trajectory": trajectory, "pairs": pairs, "iterations_per_step": k, "cell_seeds": len(group),
-                    "trials": sum(r["seeds"] for r in group), **worst, "meets_targets": all(worst[key] <= TARGETS_MM[key] for key in TARGETS_MM)})
+        out.append(
+            {
+                "scene": scene,
+                "trajectory": trajectory,
+                "pairs": pairs,
+                "iterations_per_step": k,
+                "cell_seeds": len(group),
+                "trials": sum(r["seeds"] for r in group),
+                **worst,
+                "meets_targets": all(worst[key] <= TARGETS_MM[key] for key in TARGETS_MM),
+            }
+        )
     return out
 
 
@@ -542,8 +648,11 @@ def accuracy_table(steps, seeds, baornn_iterations, quick=False, tiny=False, plu
         for trajectory in ("circle", "line") if _wanted("pinocchio_rcm_jacobian") else ():
             rows.append(pinocchio_accuracy(steps if tiny else 1000, trajectory))
             r = rows[-1]
-            print(f"acc   pinocchio_rcm_jacobian {trajectory:6s}: track rms {r['tracking_rms_mm']:.4f} max {r['tracking_max_mm']:.4f} | "
-                  f"rcm max {r['rcm_max_mm']:.4f} mm | {r['us_per_step']:.0f} us/step", flush=True)
+            print(
+                f"acc   pinocchio_rcm_jacobian {trajectory:6s}: track rms {r['tracking_rms_mm']:.4f} max {r['tracking_max_mm']:.4f} | "
+                f"rcm max {r['rcm_max_mm']:.4f} mm | {r['us_per_step']:.0f} us/step",
+                flush=True,
+            )
     except ImportError:
         print("acc   pinocchio_rcm_jacobian: skipped (pip install pin)", flush=True)
     for spec in (spec for spec in _specs(quick, tiny, baornn_iterations) if _wanted(spec["controller"])):
@@ -553,15 +662,25 @@ def accuracy_table(steps, seeds, baornn_iterations, quick=False, tiny=False, plu
             row = _run_spec(spec, plus_steps if spec["controller"] == "baornn_plus" else steps, n)
         except BAORNNError as exc:  # record the failure and go on: a benchmark keeps its other rows
             print(f"acc   {spec['controller']} {spec.get('scene', 'default')} {spec['trajectory']}: FAILED: {exc}", flush=True)
-            rows.append({"controller": spec["controller"], "variant": spec.get("variant", ""), "scene": spec.get("scene", "default"),
-                         "trajectory": spec["trajectory"], "error": str(exc)})
+            rows.append(
+                {
+                    "controller": spec["controller"],
+                    "variant": spec.get("variant", ""),
+                    "scene": spec.get("scene", "default"),
+                    "trajectory": spec["trajectory"],
+                    "error": str(exc),
+                }
+            )
             continue
         row["time"] = dt.datetime.now().isoformat(timespec="seconds")
         rows.append(row)
         label = f"{row['controller']}{'[' + row['variant'] + ']' if row['variant'] else ''}"
-        print(f"acc   {label:32s} {row['scene'][:14]:14s} {row['trajectory']:6s} L={row['rcm_weight']:3.1f} K={row['iterations_per_step']:2d}: "
-              f"track rms {row['tracking_rms_mm']:.4f} max {row['tracking_max_mm']:.4f} | rcm rms {row['rcm_rms_mm']:.4f} max {row['rcm_max_mm']:.4f} mm | "
-              f"{row['us_per_step']:.0f} us/step", flush=True)
+        print(
+            f"acc   {label:32s} {row['scene'][:14]:14s} {row['trajectory']:6s} L={row['rcm_weight']:3.1f} K={row['iterations_per_step']:2d}: "
+            f"track rms {row['tracking_rms_mm']:.4f} max {row['tracking_max_mm']:.4f} | rcm rms {row['rcm_rms_mm']:.4f} max {row['rcm_max_mm']:.4f} mm | "
+            f"{row['us_per_step']:.0f} us/step",
+            flush=True,
+        )
     return rows
 
 
@@ -581,12 +700,21 @@ PLANT_CONTROLLERS = {
 def _plant_specs(quick: bool, tiny: bool) -> list[tuple[str, str, list[str]]]:
     """(controller label, case, overrides) of the plant rows."""
     if tiny:
-        return [("rcm_jacobian", "closed loop", ["controller=rcm_jacobian", "plant=mujoco", "steps=20", "plant.hold_s=0.05", "plant.lead_in_s=0.05"])]
+        return [
+            (
+                "rcm_jacobian",
+                "closed loop",
+                ["controller=rcm_jacobian", "plant=mujoco", "steps=20", "plant.hold_s=0.05", "plant.lead_in_s=0.05"],
+            )
+        ]
     if quick:
         tick = PLANT_CONTROLLERS["baornn_plus P=16 K=5"] + ["plant=mujoco"]
-        return [("baornn_plus P=16 K=5", "closed loop", tick), ("baornn_plus P=16 K=5", "open-loop replay", tick + ["plant.feedback=none"]),
-                ("rcm_jacobian", "closed loop", PLANT_CONTROLLERS["rcm_jacobian"] + ["plant=mujoco"]),
-                ("qp_vfi", "closed loop", PLANT_CONTROLLERS["qp_vfi"] + ["plant=mujoco"])]
+        return [
+            ("baornn_plus P=16 K=5", "closed loop", tick),
+            ("baornn_plus P=16 K=5", "open-loop replay", tick + ["plant.feedback=none"]),
+            ("rcm_jacobian", "closed loop", PLANT_CONTROLLERS["rcm_jacobian"] + ["plant=mujoco"]),
+            ("qp_vfi", "closed loop", PLANT_CONTROLLERS["qp_vfi"] + ["plant=mujoco"]),
+        ]
     specs = []
     paths = ("circle", "line")
     names = tuple(PLANT_CONTROLLERS)
@@ -599,15 +727,27 @@ def _plant_specs(quick: bool, tiny: bool) -> list[tuple[str, str, list[str]]]:
                 specs.append((name, "closed loop, feedback=invert", base + ["plant=mujoco", "plant.feedback=invert"]))
                 specs.append((name, "open-loop replay", base + ["plant=mujoco", "plant.feedback=none"]))
                 specs.append((name, "payload error 0.3 kg", base + ["plant=mujoco", "plant.payload_error=0.3"]))
-                specs.append((name, "payload error 0.3 kg, open loop", base + ["plant=mujoco", "plant.payload_error=0.3", "plant.feedback=none"]))
-                specs.append((name, "payload error 0.3 kg, feedback=invert", base + ["plant=mujoco", "plant.payload_error=0.3", "plant.feedback=invert"]))
+                specs.append(
+                    (name, "payload error 0.3 kg, open loop", base + ["plant=mujoco", "plant.payload_error=0.3", "plant.feedback=none"])
+                )
+                specs.append(
+                    (
+                        name,
+                        "payload error 0.3 kg, feedback=invert",
+                        base + ["plant=mujoco", "plant.payload_error=0.3", "plant.feedback=invert"],
+                    )
+                )
     for name in ("baornn_plus", "rcm_jacobian"):
         base = PLANT_CONTROLLERS[name] + ["plant=mujoco"]
         specs += [
             (name, "dt=0.002 (94 mm/s)", base + ["dt=0.002"]),
             (name, "dt=0.002 (94 mm/s), open loop", base + ["dt=0.002", "plant.feedback=none"]),
             (name, "noise 1e-5 rad, latency 2", base + ["plant.sensor_noise=1e-5", "plant.latency_cycles=2"]),
-            (name, "noise 1e-5 rad, latency 2, feedback=invert", base + ["plant.sensor_noise=1e-5", "plant.latency_cycles=2", "plant.feedback=invert"]),
+            (
+                name,
+                "noise 1e-5 rad, latency 2, feedback=invert",
+                base + ["plant.sensor_noise=1e-5", "plant.latency_cycles=2", "plant.feedback=invert"],
+            ),
             (name, "dt=0.002 (94 mm/s), feedback=invert", base + ["dt=0.002", "plant.feedback=invert"]),
             (name, "feedback=rebase", base + ["plant.feedback=rebase"]),
         ]
@@ -616,7 +756,11 @@ def _plant_specs(quick: bool, tiny: bool) -> list[tuple[str, str, list[str]]]:
     specs += [
         ("baornn_plus P=16 K=5", "feedback=rebase", tick + ["plant.feedback=rebase"]),
         ("baornn_plus P=16 K=5", "1 kHz loop (dt=0.001, 10000 steps, 19 mm/s)", tick + ["dt=0.001", "steps=10000"]),
-        ("rcm_jacobian", "1 kHz loop (dt=0.001, 10000 steps, 19 mm/s)", PLANT_CONTROLLERS["rcm_jacobian"] + ["plant=mujoco", "dt=0.001", "steps=10000"]),
+        (
+            "rcm_jacobian",
+            "1 kHz loop (dt=0.001, 10000 steps, 19 mm/s)",
+            PLANT_CONTROLLERS["rcm_jacobian"] + ["plant=mujoco", "dt=0.001", "steps=10000"],
+        ),
     ]
     return specs
 
@@ -629,20 +773,43 @@ def _third_party_specs() -> list[tuple[str, str, list[str]]]:
     except ImportError:
         print("plant: pybullet_data is not installed (pip install pybullet): the third-party arm rows are left out", flush=True)
         return []
-    arm = [f"robot.urdf={pybullet_data.getDataPath()}/kuka_iiwa/model.urdf", "robot.end_link=lbr_iiwa_link_7", "scene.tip_length=0.345",
-           "trajectory=line", "steps=500", "trials=2", "seed=6", "plant=mujoco"]
+    arm = [
+        f"robot.urdf={pybullet_data.getDataPath()}/kuka_iiwa/model.urdf",
+        "robot.end_link=lbr_iiwa_link_7",
+        "scene.tip_length=0.345",
+        "trajectory=line",
+        "steps=500",
+        "trials=2",
+        "seed=6",
+        "plant=mujoco",
+    ]
     specs = []
     for name in ("rcm_jacobian", "baornn_plus"):
         base = PLANT_CONTROLLERS[name] + arm
-        specs += [(name, "pybullet_data iiwa, 2 trials, seed 6", base),
-                  (name, "pybullet_data iiwa, 2 trials, seed 6, contacts on", base + ["plant.contacts=true"]),
-                  (name, "pybullet_data iiwa, 2 trials, seed 6, open loop", base + ["plant.feedback=none"])]
+        specs += [
+            (name, "pybullet_data iiwa, 2 trials, seed 6", base),
+            (name, "pybullet_data iiwa, 2 trials, seed 6, contacts on", base + ["plant.contacts=true"]),
+            (name, "pybullet_data iiwa, 2 trials, seed 6, open loop", base + ["plant.feedback=none"]),
+        ]
     return specs
 
 
-PLANT_KEYS = ("tracking_rms_mm", "tracking_max_mm", "rcm_rms_mm", "rcm_max_mm", "incision_violation_steps", "peak_torque_fraction",
-              "torque_saturated_physics_steps", "servo_lag_max_rad", "command_gap_max_mm", "real_time_factor", "command_clamped_steps",
-              "compensation_max_offset_rad", "command_limit_violations", "wall_s")
+PLANT_KEYS = (
+    "tracking_rms_mm",
+    "tracking_max_mm",
+    "rcm_rms_mm",
+    "rcm_max_mm",
+    "incision_violation_steps",
+    "peak_torque_fraction",
+    "torque_saturated_physics_steps",
+    "servo_lag_max_rad",
+    "command_gap_max_mm",
+    "real_time_factor",
+    "command_clamped_steps",
+    "compensation_max_offset_rad",
+    "command_limit_violations",
+    "wall_s",
+)
 
 
 def _run_app(overrides: list[str]):
@@ -676,25 +843,53 @@ def plant_table(quick: bool = False, tiny: bool = False) -> list[dict]:
             rows.append({"plant": cfg.plant.name, "controller": name, "case": case, "error": metrics})
             print(f"plant {name} {case}: FAILED: {metrics}", flush=True)
             continue
-        row = {"plant": metrics["plant"], "controller": name, "case": case, "trajectory": cfg.trajectory.kind, "dt": cfg.dt,
-               "steps": int(cfg.steps), "trials": int(cfg.trials), "feedback": metrics.get("feedback", ""), "payload_error": cfg.plant.payload_error,
-               "sensor_noise": cfg.plant.sensor_noise, "latency_cycles": cfg.plant.latency_cycles, "pairs": int(cfg.controller.pairs),
-               "iterations_per_step": int(cfg.controller.iterations_per_step), "overrides": overrides,
-               "time": dt.datetime.now().isoformat(timespec="seconds"), **{k: metrics.get(k) for k in PLANT_KEYS}}
+        row = {
+            "plant": metrics["plant"],
+            "controller": name,
+            "case": case,
+            "trajectory": cfg.trajectory.kind,
+            "dt": cfg.dt,
+            "steps": int(cfg.steps),
+            "trials": int(cfg.trials),
+            "feedback": metrics.get("feedback", ""),
+            "payload_error": cfg.plant.payload_error,
+            "sensor_noise": cfg.plant.sensor_noise,
+            "latency_cycles": cfg.plant.latency_cycles,
+            "pairs": int(cfg.controller.pairs),
+            "iterations_per_step": int(cfg.controller.iterations_per_step),
+            "overrides": overrides,
+            "time": dt.datetime.now().isoformat(timespec="seconds"),
+            **{k: metrics.get(k) for k in PLANT_KEYS},
+        }
         rows.append(row)
         rtf = row["real_time_factor"]
-        print(f"plant {name:28s} {case:44s} {row['trajectory']:6s}: track rms {row['tracking_rms_mm']:.4f} max {row['tracking_max_mm']:.4f} | "
-              f"rcm max {row['rcm_max_mm']:.4f} mm | torque {row['peak_torque_fraction'] or 0:.2f} | rtf {rtf if rtf is None else round(rtf, 2)}",
-              flush=True)
+        print(
+            f"plant {name:28s} {case:44s} {row['trajectory']:6s}: track rms {row['tracking_rms_mm']:.4f} max {row['tracking_max_mm']:.4f} | "
+            f"rcm max {row['rcm_max_mm']:.4f} mm | torque {row['peak_torque_fraction'] or 0:.2f} | rtf {rtf if rtf is None else round(rtf, 2)}",
+            flush=True,
+        )
     return rows
 
 
 #: scenario rows (issue 21): every clinical preset × these controllers × both plants
 SCENARIOS = ("clinical_spiral", "clinical_breathing", "clinical_anatomy", "clinical_fixture", "clinical_all")
 SCENARIO_CONTROLLERS = ("baornn_plus", "baornn_plus P=16 K=5", "baornn (paper, Λ=2.5, K=30)", "rcm_jacobian", "qp_vfi")
-SCENARIO_KEYS = ("tracking_rms_mm", "tracking_max_mm", "rcm_max_mm", "incision_violation_steps", "clearance_violation_steps",
-                 "min_clearance_mm", "fixture_steps", "tracking_rms_outside_fixture_mm", "tracking_max_outside_fixture_mm",
-                 "peak_torque_fraction", "joint_second_difference_rms", "command_limit_violations", "qp_infeasible_steps", "wall_s")
+SCENARIO_KEYS = (
+    "tracking_rms_mm",
+    "tracking_max_mm",
+    "rcm_max_mm",
+    "incision_violation_steps",
+    "clearance_violation_steps",
+    "min_clearance_mm",
+    "fixture_steps",
+    "tracking_rms_outside_fixture_mm",
+    "tracking_max_outside_fixture_mm",
+    "peak_torque_fraction",
+    "joint_second_difference_rms",
+    "command_limit_violations",
+    "qp_infeasible_steps",
+    "wall_s",
+)
 
 
 def scenario_table(quick: bool = False, tiny: bool = False) -> list[dict]:
@@ -702,27 +897,50 @@ def scenario_table(quick: bool = False, tiny: bool = False) -> list[dict]:
     if tiny:
         specs = [("clinical_fixture", "rcm_jacobian", "kinematic", ["steps=40"])]
     elif quick:
-        specs = [(preset, name, "kinematic", []) for preset in ("clinical_breathing", "clinical_fixture")
-                 for name in ("baornn_plus P=16 K=5", "rcm_jacobian", "qp_vfi")]
+        specs = [
+            (preset, name, "kinematic", [])
+            for preset in ("clinical_breathing", "clinical_fixture")
+            for name in ("baornn_plus P=16 K=5", "rcm_jacobian", "qp_vfi")
+        ]
     else:
         specs = [(preset, name, plant, []) for preset in SCENARIOS for name in SCENARIO_CONTROLLERS for plant in ("kinematic", "mujoco")]
         specs += [(preset, name, "mujoco, feedback=invert", []) for preset in SCENARIOS for name in ("baornn_plus", "rcm_jacobian")]
     rows = []
     for preset, name, plant, extra in (spec for spec in specs if _wanted(spec[1], spec[2])):
         feedback = ["plant.feedback=invert"] if plant.endswith("invert") else []
-        overrides = [f"experiment={preset}", *PLANT_CONTROLLERS[name], f"plant={plant.split(',')[0]}", "dt=0.01", "kinematics.backend=fused",
-                     "logging.tensorboard=false", "logging.figures=false", "logging.progress=false", *feedback, *extra]
+        overrides = [
+            f"experiment={preset}",
+            *PLANT_CONTROLLERS[name],
+            f"plant={plant.split(',')[0]}",
+            "dt=0.01",
+            "kinematics.backend=fused",
+            "logging.tensorboard=false",
+            "logging.figures=false",
+            "logging.progress=false",
+            *feedback,
+            *extra,
+        ]
         cfg, metrics = _run_app(overrides)
         if isinstance(metrics, str):
             rows.append({"scenario": preset, "controller": name, "plant": plant, "error": metrics})
             print(f"scenario {preset} {name} {plant}: FAILED: {metrics}", flush=True)
             continue
-        row = {"scenario": preset, "controller": name, "plant": plant, "steps": int(cfg.steps), "overrides": overrides,
-               "time": dt.datetime.now().isoformat(timespec="seconds"), **{k: metrics.get(k) for k in SCENARIO_KEYS},
-               "zones": metrics.get("zones")}
+        row = {
+            "scenario": preset,
+            "controller": name,
+            "plant": plant,
+            "steps": int(cfg.steps),
+            "overrides": overrides,
+            "time": dt.datetime.now().isoformat(timespec="seconds"),
+            **{k: metrics.get(k) for k in SCENARIO_KEYS},
+            "zones": metrics.get("zones"),
+        }
         rows.append(row)
-        print(f"scenario {preset:18s} {name:28s} {plant:9s}: track max {row['tracking_max_mm']:.4f} | rcm max {row['rcm_max_mm']:.4f} mm | "
-              f"clearance violations {row['clearance_violation_steps']} | {row['wall_s']:.1f} s", flush=True)
+        print(
+            f"scenario {preset:18s} {name:28s} {plant:9s}: track max {row['tracking_max_mm']:.4f} | rcm max {row['rcm_max_mm']:.4f} mm | "
+            f"clearance violations {row['clearance_violation_steps']} | {row['wall_s']:.1f} s",
+            flush=True,
+        )
     return rows
 
 
@@ -739,8 +957,19 @@ FAULT_CASES = {
     "joint 7 locked": "{kind:joint_lock,at:3.0,joint:7}",
 }
 FAULT_CONTROLLERS = ("baornn_plus", "rcm_jacobian", "qp_vfi")
-FAULT_KEYS = ("observable", "observable_at_s", "detected", "latency_ms", "classified_as", "d_perp_max_mm", "tracking_max_mm", "recovery_s",
-              "recovered", "tracking_rms_before_mm", "tracking_rms_during_mm")
+FAULT_KEYS = (
+    "observable",
+    "observable_at_s",
+    "detected",
+    "latency_ms",
+    "classified_as",
+    "d_perp_max_mm",
+    "tracking_max_mm",
+    "recovery_s",
+    "recovered",
+    "tracking_rms_before_mm",
+    "tracking_rms_during_mm",
+)
 
 
 def fault_table(quick: bool = False, tiny: bool = False) -> list[dict]:
@@ -753,8 +982,16 @@ def fault_table(quick: bool = False, tiny: bool = False) -> list[dict]:
         specs = [(name, case, fault, []) for name in FAULT_CONTROLLERS for case, fault in FAULT_CASES.items()]
     rows = []
     for name, case, fault, extra in (spec for spec in specs if _wanted(spec[0], spec[1])):
-        overrides = [*PLANT_CONTROLLERS[name], "plant=mujoco", f"plant.faults=[{fault}]", "kinematics.backend=fused", "logging.tensorboard=false",
-                     "logging.figures=false", "logging.progress=false", *extra]
+        overrides = [
+            *PLANT_CONTROLLERS[name],
+            "plant=mujoco",
+            f"plant.faults=[{fault}]",
+            "kinematics.backend=fused",
+            "logging.tensorboard=false",
+            "logging.figures=false",
+            "logging.progress=false",
+            *extra,
+        ]
         cfg, metrics = _run_app(overrides)
         if isinstance(metrics, str):
             rows.append({"controller": name, "fault": case, "error": metrics})
@@ -762,13 +999,26 @@ def fault_table(quick: bool = False, tiny: bool = False) -> list[dict]:
             continue
         (record,) = metrics["faults"]
         locks = metrics.get("joints_locked") or []
-        row = {"controller": name, "fault": case, "spec": fault, "steps": int(cfg.steps), "overrides": overrides,
-               "time": dt.datetime.now().isoformat(timespec="seconds"), **{k: record.get(k) for k in FAULT_KEYS},
-               "incision_violation_steps": metrics["incision_violation_steps"], "false_alarms": metrics["fault_false_alarms"],
-               "tracking_rms_mm": metrics["tracking_rms_mm"], "rest_feasible": [lock.get("rest_feasible") for lock in locks], "wall_s": metrics["wall_s"]}
+        row = {
+            "controller": name,
+            "fault": case,
+            "spec": fault,
+            "steps": int(cfg.steps),
+            "overrides": overrides,
+            "time": dt.datetime.now().isoformat(timespec="seconds"),
+            **{k: record.get(k) for k in FAULT_KEYS},
+            "incision_violation_steps": metrics["incision_violation_steps"],
+            "false_alarms": metrics["fault_false_alarms"],
+            "tracking_rms_mm": metrics["tracking_rms_mm"],
+            "rest_feasible": [lock.get("rest_feasible") for lock in locks],
+            "wall_s": metrics["wall_s"],
+        }
         rows.append(row)
-        print(f"fault {name:14s} {case:42s}: detected {row['detected']} ({_number(row['latency_ms'], '.0f')} ms, {row['classified_as']}) | "
-              f"d_perp max {row['d_perp_max_mm']:.3f} mm | recovered {row['recovered']} ({row['recovery_s']}) | {row['wall_s']:.1f} s", flush=True)
+        print(
+            f"fault {name:14s} {case:42s}: detected {row['detected']} ({_number(row['latency_ms'], '.0f')} ms, {row['classified_as']}) | "
+            f"d_perp max {row['d_perp_max_mm']:.3f} mm | recovered {row['recovered']} ({row['recovery_s']}) | {row['wall_s']:.1f} s",
+            flush=True,
+        )
     return rows
 
 
@@ -780,8 +1030,10 @@ INFEASIBLE = ["scene.rcm_point=[0.60,-0.10,0.40]", "scene.tip_length=0.35", "tra
 
 
 def _scene_overrides(rcm, tool, radius, line_scale) -> dict:
-    line = [f"trajectory.start_offset=[{-0.04 * line_scale},{-0.03 * line_scale},-0.10]",
-            f"trajectory.end_offset=[{0.04 * line_scale},{0.03 * line_scale},-0.10]"]
+    line = [
+        f"trajectory.start_offset=[{-0.04 * line_scale},{-0.03 * line_scale},-0.10]",
+        f"trajectory.end_offset=[{0.04 * line_scale},{0.03 * line_scale},-0.10]",
+    ]
     base = [f"scene.rcm_point=[{rcm[0]},{rcm[1]},{rcm[2]}]", f"scene.tip_length={tool}"]
     return {"circle": base + [f"trajectory.radius={radius}"], "line": base + ["trajectory=line", *line]}
 
@@ -827,44 +1079,90 @@ def plan_table(quick: bool = False, tiny: bool = False, device: str = "cpu") -> 
     if drake is not None:
         drake_reach = drake.solve(rcm, targets, home, starts=options.starts)
         drake_ports = drake.solve(ports, port_targets, home, starts=options.starts, pairs=sample_pairs)
-        print(f"plan Drake ({drake.solver_name}): reach map {drake_reach.wall_s:.3f} s, {len(sample_pairs)} port-map pairs "
-              f"{drake_ports.wall_s:.2f} s", flush=True)
+        print(
+            f"plan Drake ({drake.solver_name}): reach map {drake_reach.wall_s:.3f} s, {len(sample_pairs)} port-map pairs "
+            f"{drake_ports.wall_s:.2f} s",
+            flush=True,
+        )
     # each change measured in the same run: the model robot without the S-R-S proofs, then with them
     for variant, variant_options in (("model robot, no proofs", ReachOptions(proofs=False)), ("model robot + S-R-S proofs", options)):
         t = time.perf_counter()
         reach = search_reach(kin, rcm, targets, home, variant_options)
         wall = time.perf_counter() - t
-        row = {"kind": "reach_map", "variant": variant, "device": device, "ports": 1, "targets": len(targets), "starts": variant_options.starts,
-               "iterations": variant_options.iterations, "reachable": int(reach.reachable.sum()), "proven": int(reach.proven.sum()),
-               "wall_s": wall, "target_s": 0.2}
+        row = {
+            "kind": "reach_map",
+            "variant": variant,
+            "device": device,
+            "ports": 1,
+            "targets": len(targets),
+            "starts": variant_options.starts,
+            "iterations": variant_options.iterations,
+            "reachable": int(reach.reachable.sum()),
+            "proven": int(reach.proven.sum()),
+            "wall_s": wall,
+            "target_s": 0.2,
+        }
         if drake is not None:
-            row.update(drake_solver=drake_reach.solver, drake_starts=options.starts, drake_wall_s=drake_reach.wall_s,
-                       drake_reachable=int(drake_reach.reachable.sum()),
-                       drake_agreement=float((drake_reach.reachable == reach.reachable.cpu()).double().mean()),
-                       speedup=drake_reach.wall_s / wall, target_speedup=5)
+            row.update(
+                drake_solver=drake_reach.solver,
+                drake_starts=options.starts,
+                drake_wall_s=drake_reach.wall_s,
+                drake_reachable=int(drake_reach.reachable.sum()),
+                drake_agreement=float((drake_reach.reachable == reach.reachable.cpu()).double().mean()),
+                speedup=drake_reach.wall_s / wall,
+                target_speedup=5,
+            )
         rows.append(row)
-        print(f"plan reach map ({variant}): {row['reachable']}/{len(targets)} reachable ({row['proven']} proven no) in {wall:.3f} s"
-              + (f"; Drake {row['drake_wall_s']:.3f} s, agreement {row['drake_agreement']:.3f}" if "drake_wall_s" in row else ""), flush=True)
+        print(
+            f"plan reach map ({variant}): {row['reachable']}/{len(targets)} reachable ({row['proven']} proven no) in {wall:.3f} s"
+            + (f"; Drake {row['drake_wall_s']:.3f} s, agreement {row['drake_agreement']:.3f}" if "drake_wall_s" in row else ""),
+            flush=True,
+        )
         t = time.perf_counter()
         port_map = search_reach(kin, ports, port_targets, home, variant_options)
         wall = time.perf_counter() - t
         fraction = port_map.reachable.to(dtype).mean(1)
-        row = {"kind": "port_map", "variant": variant, "device": device, "ports": n_ports, "targets": len(port_targets),
-               "starts": variant_options.starts, "iterations": variant_options.iterations, "reachable": int(port_map.reachable.sum()),
-               "proven": int(port_map.proven.sum()), "best_fraction": float(fraction.max()), "worst_fraction": float(fraction.min()),
-               "wall_s": wall, "target_s": 30 if n_ports == 1024 else None}
+        row = {
+            "kind": "port_map",
+            "variant": variant,
+            "device": device,
+            "ports": n_ports,
+            "targets": len(port_targets),
+            "starts": variant_options.starts,
+            "iterations": variant_options.iterations,
+            "reachable": int(port_map.reachable.sum()),
+            "proven": int(port_map.proven.sum()),
+            "best_fraction": float(fraction.max()),
+            "worst_fraction": float(fraction.min()),
+            "wall_s": wall,
+            "target_s": 30 if n_ports == 1024 else None,
+        }
         if drake is not None:
             agree = sum(bool(drake_ports.reachable[i, j]) == bool(port_map.reachable[i, j]) for i, j in sample_pairs)
             scaled = drake_ports.wall_s * n_pairs / len(sample_pairs)
-            row.update(drake_solver=drake_ports.solver, drake_starts=options.starts, drake_sample_pairs=len(sample_pairs),
-                       drake_sample_wall_s=drake_ports.wall_s,
-                       drake_sample_reachable=int(sum(bool(drake_ports.reachable[i, j]) for i, j in sample_pairs)),
-                       ours_sample_reachable=int(sum(bool(port_map.reachable[i, j]) for i, j in sample_pairs)),
-                       drake_scaled_wall_s=scaled, drake_agreement=agree / len(sample_pairs), speedup=scaled / wall, target_speedup=10)
+            row.update(
+                drake_solver=drake_ports.solver,
+                drake_starts=options.starts,
+                drake_sample_pairs=len(sample_pairs),
+                drake_sample_wall_s=drake_ports.wall_s,
+                drake_sample_reachable=int(sum(bool(drake_ports.reachable[i, j]) for i, j in sample_pairs)),
+                ours_sample_reachable=int(sum(bool(port_map.reachable[i, j]) for i, j in sample_pairs)),
+                drake_scaled_wall_s=scaled,
+                drake_agreement=agree / len(sample_pairs),
+                speedup=scaled / wall,
+                target_speedup=10,
+            )
         rows.append(row)
-        print(f"plan port map ({variant}): {n_ports} ports × {len(port_targets)} targets in {wall:.2f} s"
-              + (f"; Drake {row['drake_sample_wall_s']:.2f} s on {row['drake_sample_pairs']} pairs (scaled {row['drake_scaled_wall_s']:.1f} s), "
-                 f"agreement {row['drake_agreement']:.3f}" if "drake_scaled_wall_s" in row else ""), flush=True)
+        print(
+            f"plan port map ({variant}): {n_ports} ports × {len(port_targets)} targets in {wall:.2f} s"
+            + (
+                f"; Drake {row['drake_sample_wall_s']:.2f} s on {row['drake_sample_pairs']} pairs (scaled {row['drake_scaled_wall_s']:.1f} s), "
+                f"agreement {row['drake_agreement']:.3f}"
+                if "drake_scaled_wall_s" in row
+                else ""
+            ),
+            flush=True,
+        )
 
     # the same pairs decided by the peer and by a 4× larger search of our own
     n_check = 1 if tiny or quick else 8
@@ -884,22 +1182,54 @@ def plan_table(quick: bool = False, tiny: bool = False, device: str = "cpu") -> 
             a, b = bool(ours.reachable[i, j]), bool(peer.reachable[j])
             agree += a == b
             if a != b:
-                disagreements.append({"port": port.tolist(), "target": targets[j].tolist(), "baornn": a, "jacobian": b,
-                                      "baornn_tip_mm": float(ours.tip_error[i, j]) * 1e3, "baornn_d_perp_mm": float(ours.d_perp[i, j]) * 1e3,
-                                      "jacobian_tip_mm": float(peer.tip_error[j]) * 1e3, "jacobian_d_perp_mm": float(peer.d_perp[j]) * 1e3})
+                disagreements.append(
+                    {
+                        "port": port.tolist(),
+                        "target": targets[j].tolist(),
+                        "baornn": a,
+                        "jacobian": b,
+                        "baornn_tip_mm": float(ours.tip_error[i, j]) * 1e3,
+                        "baornn_d_perp_mm": float(ours.d_perp[i, j]) * 1e3,
+                        "jacobian_tip_mm": float(peer.tip_error[j]) * 1e3,
+                        "jacobian_d_perp_mm": float(peer.d_perp[j]) * 1e3,
+                    }
+                )
             if larger is not None and not a and bool(larger.reachable[i, j]):
                 overturned.append({"port": port.tolist(), "target": targets[j].tolist(), "tip_mm": float(ours.tip_error[i, j]) * 1e3})
     pairs = len(check_ports) * len(targets)
-    rows.append({"kind": "agreement", "peer": "rcm_jacobian (extended Jacobian, DLS, gain 0.5, 200 iterations)", "peer_starts": peer_starts,
-                 "starts": options.starts, "pairs": pairs, "agree": agree, "agreement": agree / pairs, "disagreements": disagreements,
-                 "peer_wall_s": time.perf_counter() - t})
+    rows.append(
+        {
+            "kind": "agreement",
+            "peer": "rcm_jacobian (extended Jacobian, DLS, gain 0.5, 200 iterations)",
+            "peer_starts": peer_starts,
+            "starts": options.starts,
+            "pairs": pairs,
+            "agree": agree,
+            "agreement": agree / pairs,
+            "disagreements": disagreements,
+            "peer_wall_s": time.perf_counter() - t,
+        }
+    )
     no = int((~ours.reachable).sum())
     if larger is not None:
-        rows.append({"kind": "no_check", "pairs": pairs, "no": no, "proven": int(ours.proven.sum()), "larger_starts": larger_options.starts,
-                     "larger_iterations": larger_options.iterations, "larger_proofs": False, "overturned": len(overturned),
-                     "overturned_pairs": overturned})
-    print(f"plan agreement with the Jacobian peer: {agree}/{pairs}; 'no's overturned by a 4x search: "
-          f"{'not run' if larger is None else f'{len(overturned)}/{no}'}", flush=True)
+        rows.append(
+            {
+                "kind": "no_check",
+                "pairs": pairs,
+                "no": no,
+                "proven": int(ours.proven.sum()),
+                "larger_starts": larger_options.starts,
+                "larger_iterations": larger_options.iterations,
+                "larger_proofs": False,
+                "overturned": len(overturned),
+                "overturned_pairs": overturned,
+            }
+        )
+    print(
+        f"plan agreement with the Jacobian peer: {agree}/{pairs}; 'no's overturned by a 4x search: "
+        f"{'not run' if larger is None else f'{len(overturned)}/{no}'}",
+        flush=True,
+    )
 
     # the pre-flight check of each bench scene, as a run does it, and the CLI's refusal of the infeasible scene
     from hydra import compose, initialize_config_dir
@@ -919,17 +1249,42 @@ def plan_table(quick: bool = False, tiny: bool = False, device: str = "cpu") -> 
             cfg = compose(config_name="config", overrides=[*overrides, "steps=100" if tiny else "steps=1000"])
         t = time.perf_counter()
         record = preflight(cfg, build_experiment(cfg))
-        rows.append({"kind": "feasibility", "scene": name, "trajectory": path, "feasible": record["feasible"], "checked": record["checked"],
-                     "points": record["points"], "wall_s": time.perf_counter() - t, "reason": record.get("reason", "")})
-        print(f"plan feasibility {name} {path}: {'feasible' if record['feasible'] else 'refused'} in {rows[-1]['wall_s']:.3f} s", flush=True)
+        rows.append(
+            {
+                "kind": "feasibility",
+                "scene": name,
+                "trajectory": path,
+                "feasible": record["feasible"],
+                "checked": record["checked"],
+                "points": record["points"],
+                "wall_s": time.perf_counter() - t,
+                "reason": record.get("reason", ""),
+            }
+        )
+        print(
+            f"plan feasibility {name} {path}: {'feasible' if record['feasible'] else 'refused'} in {rows[-1]['wall_s']:.3f} s", flush=True
+        )
     if not (tiny or quick):
         env = dict(os.environ, PYTHONPATH=str(ROOT))
         t = time.perf_counter()
-        proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "run.py"), *INFEASIBLE, "hydra.run.dir=outputs/bench/refused"],
-                              capture_output=True, text=True, env=env, cwd=ROOT)
+        proc = subprocess.run(
+            [sys.executable, str(ROOT / "scripts" / "run.py"), *INFEASIBLE, "hydra.run.dir=outputs/bench/refused"],
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=ROOT,
+        )
         line = next((x for x in proc.stderr.splitlines() if x.startswith("baornn: error:")), proc.stderr.strip()[-300:])
-        rows.append({"kind": "refusal_cli", "scene": cases[-1][0], "exit_code": proc.returncode, "line": line,
-                     "wall_s": time.perf_counter() - t, "target_s": 10})
+        rows.append(
+            {
+                "kind": "refusal_cli",
+                "scene": cases[-1][0],
+                "exit_code": proc.returncode,
+                "line": line,
+                "wall_s": time.perf_counter() - t,
+                "target_s": 10,
+            }
+        )
         print(f"plan refusal through the CLI: exit {proc.returncode} in {rows[-1]['wall_s']:.1f} s", flush=True)
     return rows
 
@@ -941,119 +1296,199 @@ def _number(value, spec: str) -> str:
 
 def markdown(result: dict) -> str:
     m = result["machine"]
-    out = [f"# baornn_torch benchmark, {result['date']}", "", f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, quick={result['quick']}", ""]
-    out += ["## Accuracy (mm)", "", "| controller | variant | scene | path | Λ | K | P | seeds | steps | tracking RMS | tracking max | RCM RMS | RCM max | incision viol. | µs/step |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    out = [
+        f"# baornn_torch benchmark, {result['date']}",
+        "",
+        f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, quick={result['quick']}",
+        "",
+    ]
+    out += [
+        "## Accuracy (mm)",
+        "",
+        "| controller | variant | scene | path | Λ | K | P | seeds | steps | tracking RMS | tracking max | RCM RMS | RCM max | incision viol. | µs/step |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in result["accuracy"]:
         if "error" in r:
             out.append(f"| {r['controller']} | {r['variant']} | {r['scene']} | {r['trajectory']} | failed: {r['error']} |")
             continue
-        out.append(f"| {r['controller']} | {r['variant']} | {r['scene']} | {r['trajectory']} | {r['rcm_weight']:g} | {r['iterations_per_step']} | {r['pairs']} | {r['seeds']} | {r['steps']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {r['us_per_step']:.0f} |")
+        out.append(
+            f"| {r['controller']} | {r['variant']} | {r['scene']} | {r['trajectory']} | {r['rcm_weight']:g} | {r['iterations_per_step']} | {r['pairs']} | {r['seeds']} | {r['steps']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {r['us_per_step']:.0f} |"
+        )
     if result.get("seed_study"):
-        out += ["", "## BAORNN+ over cell seeds (8 trials each; the worst seed's figures, mm)", "",
-                "| scene | path | P | K | cell seeds | trials | tracking RMS | tracking max | RCM max | targets met |", "|---|---|---|---|---|---|---|---|---|---|"]
+        out += [
+            "",
+            "## BAORNN+ over cell seeds (8 trials each; the worst seed's figures, mm)",
+            "",
+            "| scene | path | P | K | cell seeds | trials | tracking RMS | tracking max | RCM max | targets met |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
         for r in seed_summary(result["seed_study"]):
-            out.append(f"| {r['scene']} | {r['trajectory']} | {r['pairs']} | {r['iterations_per_step']} | {r['cell_seeds']} | {r['trials']} | "
-                       f"{r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_max_mm']:.4f} | {'yes' if r['meets_targets'] else 'no'} |")
-        out += ["", "Per seed:", "", "| scene | path | P | K | cell seed | tracking RMS | tracking max | RCM max |", "|---|---|---|---|---|---|---|---|"]
+            out.append(
+                f"| {r['scene']} | {r['trajectory']} | {r['pairs']} | {r['iterations_per_step']} | {r['cell_seeds']} | {r['trials']} | "
+                f"{r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_max_mm']:.4f} | {'yes' if r['meets_targets'] else 'no'} |"
+            )
+        out += [
+            "",
+            "Per seed:",
+            "",
+            "| scene | path | P | K | cell seed | tracking RMS | tracking max | RCM max |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for r in result["seed_study"]:
-            out.append(f"| {r['scene']} | {r['trajectory']} | {r['pairs']} | {r['iterations_per_step']} | {r['cell_seed']} | "
-                       f"{r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_max_mm']:.4f} |")
+            out.append(
+                f"| {r['scene']} | {r['trajectory']} | {r['pairs']} | {r['iterations_per_step']} | {r['cell_seed']} | "
+                f"{r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_max_mm']:.4f} |"
+            )
     if result.get("plant"):
-        out += ["", "## Physics in the loop (MuJoCo plant; errors of the simulated arm, mm)", "",
-                "| controller | case | path | dt | tracking RMS | tracking max | RCM RMS | RCM max | peak torque / limit | saturated steps | servo lag max rad | "
-                "clamped commands | largest offset rad | commands past the limits | real-time factor |",
-                "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        out += [
+            "",
+            "## Physics in the loop (MuJoCo plant; errors of the simulated arm, mm)",
+            "",
+            "| controller | case | path | dt | tracking RMS | tracking max | RCM RMS | RCM max | peak torque / limit | saturated steps | servo lag max rad | "
+            "clamped commands | largest offset rad | commands past the limits | real-time factor |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
         for r in result["plant"]:
             if "error" in r:
                 out.append(f"| {r['controller']} | {r['case']} | failed: {r['error']} |")
                 continue
-            out.append(f"| {r['controller']} | {r['case']} | {r['trajectory']} | {r['dt']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | "
-                       f"{r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {_number(r['peak_torque_fraction'], '.3f')} | "
-                       f"{_number(r['torque_saturated_physics_steps'], 'd')} | {_number(r['servo_lag_max_rad'], '.2e')} | "
-                       f"{_number(r.get('command_clamped_steps'), 'd')} | {_number(r.get('compensation_max_offset_rad'), '.2e')} | "
-                       f"{_number(r.get('command_limit_violations'), 'd')} | {_number(r['real_time_factor'], '.2f')} |")
+            out.append(
+                f"| {r['controller']} | {r['case']} | {r['trajectory']} | {r['dt']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | "
+                f"{r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {_number(r['peak_torque_fraction'], '.3f')} | "
+                f"{_number(r['torque_saturated_physics_steps'], 'd')} | {_number(r['servo_lag_max_rad'], '.2e')} | "
+                f"{_number(r.get('command_clamped_steps'), 'd')} | {_number(r.get('compensation_max_offset_rad'), '.2e')} | "
+                f"{_number(r.get('command_limit_violations'), 'd')} | {_number(r['real_time_factor'], '.2f')} |"
+            )
     if result.get("scenario"):
-        out += ["", "## Clinical scenarios (issue 21; errors in mm; clearance of the executed arm, zones by name)", "",
-                "| scenario | controller | plant | tracking RMS | tracking max | RCM max | incision viol. | clearance viol. | min clearance per zone | "
-                "fixture steps | tracking max outside fixture | peak τ / limit | joint 2nd diff RMS |",
-                "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        out += [
+            "",
+            "## Clinical scenarios (issue 21; errors in mm; clearance of the executed arm, zones by name)",
+            "",
+            "| scenario | controller | plant | tracking RMS | tracking max | RCM max | incision viol. | clearance viol. | min clearance per zone | "
+            "fixture steps | tracking max outside fixture | peak τ / limit | joint 2nd diff RMS |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
         for r in result["scenario"]:
             if "error" in r:
                 out.append(f"| {r['scenario']} | {r['controller']} | {r['plant']} | failed: {r['error']} |")
                 continue
             zones = ", ".join(f"{k} {v['min_clearance_mm']:.1f}" for k, v in (r.get("zones") or {}).items()) or "–"
-            out.append(f"| {r['scenario']} | {r['controller']} | {r['plant']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | "
-                       f"{r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {_number(r['clearance_violation_steps'], 'd')} | {zones} | "
-                       f"{_number(r['fixture_steps'], 'd')} | {_number(r['tracking_max_outside_fixture_mm'], '.4f')} | "
-                       f"{_number(r['peak_torque_fraction'], '.2f')} | {_number(r['joint_second_difference_rms'], '.2e')} |")
+            out.append(
+                f"| {r['scenario']} | {r['controller']} | {r['plant']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | "
+                f"{r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {_number(r['clearance_violation_steps'], 'd')} | {zones} | "
+                f"{_number(r['fixture_steps'], 'd')} | {_number(r['tracking_max_outside_fixture_mm'], '.4f')} | "
+                f"{_number(r['peak_torque_fraction'], '.2f')} | {_number(r['joint_second_difference_rms'], '.2e')} |"
+            )
     if result.get("fault"):
-        out += ["", "## Faults in the loop (issue 23; default circle, MuJoCo plant, closed loop, dt = 0.01 s, the fault at t = 3 s; mm)", "",
-                "| controller | fault | observable | detected | latency ms | classified as | d⊥ max (fault + 1 s) | tracking max (fault) | "
-                "recovered ≤ 0.03 mm after | tracking RMS before / during | incision viol. | false alarms |",
-                "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        out += [
+            "",
+            "## Faults in the loop (issue 23; default circle, MuJoCo plant, closed loop, dt = 0.01 s, the fault at t = 3 s; mm)",
+            "",
+            "| controller | fault | observable | detected | latency ms | classified as | d⊥ max (fault + 1 s) | tracking max (fault) | "
+            "recovered ≤ 0.03 mm after | tracking RMS before / during | incision viol. | false alarms |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
         for r in result["fault"]:
             if "error" in r:
                 out.append(f"| {r['controller']} | {r['fault']} | failed: {r['error']} |")
                 continue
-            recovered = ("to the end" if r["recovered"] is None else f"{r['recovery_s']:.2f} s" if r["recovered"] else "no (> 1 s)")
-            degrade = "–" if r["tracking_rms_during_mm"] is None else f"{r['tracking_rms_before_mm']:.4f} / {r['tracking_rms_during_mm']:.4f}"
+            recovered = "to the end" if r["recovered"] is None else f"{r['recovery_s']:.2f} s" if r["recovered"] else "no (> 1 s)"
+            degrade = (
+                "–" if r["tracking_rms_during_mm"] is None else f"{r['tracking_rms_before_mm']:.4f} / {r['tracking_rms_during_mm']:.4f}"
+            )
             observable, latency = "yes" if r["observable"] else "no", _number(r["latency_ms"], ".0f")
             shown = r.get("observable_at_s")
             if r["observable"] and shown is not None and shown > 3.01 + 1e-9:  # it showed later than the next reading
                 observable += f" (from {shown:.2f} s)"
                 if r["latency_ms"] is not None:
                     latency += f" ({int(round(r['latency_ms'] - (shown - 3.0) * 1e3))} after it showed)"
-            out.append(f"| {r['controller']} | {r['fault']} | {observable} | {'yes' if r['detected'] else 'no'} | {latency} | "
-                       f"{r['classified_as'] or '–'} | {r['d_perp_max_mm']:.3f} | {r['tracking_max_mm']:.4f} | {recovered} | {degrade} | "
-                       f"{r['incision_violation_steps']} | {r['false_alarms']} |")
+            out.append(
+                f"| {r['controller']} | {r['fault']} | {observable} | {'yes' if r['detected'] else 'no'} | {latency} | "
+                f"{r['classified_as'] or '–'} | {r['d_perp_max_mm']:.3f} | {r['tracking_max_mm']:.4f} | {recovered} | {degrade} | "
+                f"{r['incision_violation_steps']} | {r['false_alarms']} |"
+            )
     if result.get("plan"):
         out += ["", "## Planning (reachability through the incision; 16 starts per pair unless stated)", ""]
         for r in result["plan"]:
             kind = r["kind"]
             if kind in ("reach_map", "port_map"):
-                extra = (f"{r['reachable']} reachable" if kind == "reach_map" else
-                         f"best port {r['best_fraction'] * 100:.1f}%, worst {r['worst_fraction'] * 100:.1f}%")
+                extra = (
+                    f"{r['reachable']} reachable"
+                    if kind == "reach_map"
+                    else f"best port {r['best_fraction'] * 100:.1f}%, worst {r['worst_fraction'] * 100:.1f}%"
+                )
                 extra += f", {r.get('proven', 0)} pairs proven unreachable before any search"
                 target = f" (target ≤ {r['target_s']} s)" if r.get("target_s") else ""
                 variant = f" [{r['variant']}]" if r.get("variant") else ""
-                out.append(f"- {kind.replace('_', ' ')}{variant}: {r['ports']} port(s) × {r['targets']} targets on {r['device']}: "
-                           f"{r['wall_s']:.3f} s{target}; {extra}")
+                out.append(
+                    f"- {kind.replace('_', ' ')}{variant}: {r['ports']} port(s) × {r['targets']} targets on {r['device']}: "
+                    f"{r['wall_s']:.3f} s{target}; {extra}"
+                )
                 if "drake_wall_s" in r:
-                    out.append(f"  - Drake's IK ({r['drake_solver']}, {r['drake_starts']} starts) on the same targets: {r['drake_wall_s']:.3f} s, "
-                               f"{r['drake_reachable']} reachable; agreement {r['drake_agreement'] * 100:.1f}%; "
-                               f"baornn {r['speedup']:.1f}× faster (target ≥ {r['target_speedup']}×)")
+                    out.append(
+                        f"  - Drake's IK ({r['drake_solver']}, {r['drake_starts']} starts) on the same targets: {r['drake_wall_s']:.3f} s, "
+                        f"{r['drake_reachable']} reachable; agreement {r['drake_agreement'] * 100:.1f}%; "
+                        f"baornn {r['speedup']:.1f}× faster (target ≥ {r['target_speedup']}×)"
+                    )
                 if "drake_scaled_wall_s" in r:
-                    out.append(f"  - Drake's IK ({r['drake_solver']}, {r['drake_starts']} starts) on a fixed random sample of {r['drake_sample_pairs']} "
-                               f"pairs: {r['drake_sample_wall_s']:.2f} s ({r['drake_sample_reachable']} reachable; baornn says "
-                               f"{r['ours_sample_reachable']}), scaled to all pairs {r['drake_scaled_wall_s']:.0f} s; agreement "
-                               f"{r['drake_agreement'] * 100:.1f}%; baornn {r['speedup']:.0f}× faster (target ≥ {r['target_speedup']}×)")
+                    out.append(
+                        f"  - Drake's IK ({r['drake_solver']}, {r['drake_starts']} starts) on a fixed random sample of {r['drake_sample_pairs']} "
+                        f"pairs: {r['drake_sample_wall_s']:.2f} s ({r['drake_sample_reachable']} reachable; baornn says "
+                        f"{r['ours_sample_reachable']}), scaled to all pairs {r['drake_scaled_wall_s']:.0f} s; agreement "
+                        f"{r['drake_agreement'] * 100:.1f}%; baornn {r['speedup']:.0f}× faster (target ≥ {r['target_speedup']}×)"
+                    )
             elif kind == "agreement":
-                out.append(f"- agreement with {r['peer']} from {r['peer_starts']} starts: {r['agree']} of {r['pairs']} pairs "
-                           f"({r['agreement'] * 100:.1f}%)")
+                out.append(
+                    f"- agreement with {r['peer']} from {r['peer_starts']} starts: {r['agree']} of {r['pairs']} pairs "
+                    f"({r['agreement'] * 100:.1f}%)"
+                )
                 for d in r["disagreements"]:
-                    out.append(f"  - port {d['port']}, target {d['target']}: baornn {d['baornn']} (tip {d['baornn_tip_mm']:.4f} mm, "
-                               f"d⊥ {d['baornn_d_perp_mm']:.4f} mm), jacobian {d['jacobian']} (tip {d['jacobian_tip_mm']:.4f} mm, "
-                               f"d⊥ {d['jacobian_d_perp_mm']:.4f} mm)")
+                    out.append(
+                        f"  - port {d['port']}, target {d['target']}: baornn {d['baornn']} (tip {d['baornn_tip_mm']:.4f} mm, "
+                        f"d⊥ {d['baornn_d_perp_mm']:.4f} mm), jacobian {d['jacobian']} (tip {d['jacobian_tip_mm']:.4f} mm, "
+                        f"d⊥ {d['jacobian_d_perp_mm']:.4f} mm)"
+                    )
             elif kind == "no_check":
-                out.append(f"- 'no' verdicts overturned by a search with {r['larger_starts']} starts × {r['larger_iterations']} iterations"
-                           f"{' and no proofs' if r.get('larger_proofs') is False else ''}: {r['overturned']} of {r['no']}"
-                           + (f" ({r['proven']} of them proven)" if "proven" in r else ""))
+                out.append(
+                    f"- 'no' verdicts overturned by a search with {r['larger_starts']} starts × {r['larger_iterations']} iterations"
+                    f"{' and no proofs' if r.get('larger_proofs') is False else ''}: {r['overturned']} of {r['no']}"
+                    + (f" ({r['proven']} of them proven)" if "proven" in r else "")
+                )
             elif kind == "feasibility":
                 verdict = "feasible" if r["feasible"] else f"refused: {r['reason']}"
-                out.append(f"- pre-flight check, {r['scene']} {r['trajectory']}: {verdict} ({r['checked']} of {r['points']} points checked, {r['wall_s']:.3f} s)")
+                out.append(
+                    f"- pre-flight check, {r['scene']} {r['trajectory']}: {verdict} ({r['checked']} of {r['points']} points checked, {r['wall_s']:.3f} s)"
+                )
             elif kind == "refusal_cli":
-                out.append(f"- the CLI on the infeasible scene: exit {r['exit_code']} in {r['wall_s']:.1f} s (target ≤ {r['target_s']} s, "
-                           f"process start included)")
-    out += ["", "## Speed of one BAORNN iteration (paper mode)", "", "| backend | compiled | rng | dtype | batch | µs/iteration | trial-iterations/s | FK µs | FK compiled | overhead |", "|---|---|---|---|---|---|---|---|---|---|"]
+                out.append(
+                    f"- the CLI on the infeasible scene: exit {r['exit_code']} in {r['wall_s']:.1f} s (target ≤ {r['target_s']} s, "
+                    f"process start included)"
+                )
+    out += [
+        "",
+        "## Speed of one BAORNN iteration (paper mode)",
+        "",
+        "| backend | compiled | rng | dtype | batch | µs/iteration | trial-iterations/s | FK µs | FK compiled | overhead |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in result["speed"]:
-        out.append(f"| {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['dtype']} | {r['batch']} | {r['us_per_iteration']:.1f} | {r['trial_iterations_per_s']:.3g} | {r['fk_us']:.1f} | {r.get('fk_compiled', False)} | {r['overhead_ratio']:.2f} |")
-    out += ["", "## Control tick latency (one arm, batch 1, one thread; rounds interleaved: median p50, worst round's p99)", "",
-            "| cell | backend | compiled | rng | K | pairs | p50 µs | p99 µs (worst round) | p99 µs (median round) | warm-up s |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+        out.append(
+            f"| {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['dtype']} | {r['batch']} | {r['us_per_iteration']:.1f} | {r['trial_iterations_per_s']:.3g} | {r['fk_us']:.1f} | {r.get('fk_compiled', False)} | {r['overhead_ratio']:.2f} |"
+        )
+    out += [
+        "",
+        "## Control tick latency (one arm, batch 1, one thread; rounds interleaved: median p50, worst round's p99)",
+        "",
+        "| cell | backend | compiled | rng | K | pairs | p50 µs | p99 µs (worst round) | p99 µs (median round) | warm-up s |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in result["tick"]:
         warmup = "" if r.get("warmup_s") is None else f"{r['warmup_s']:.1f}"
-        out.append(f"| {r.get('cell', 'baornn')} | {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['iterations']} | {r['pairs']} | "
-                   f"{r['p50_us']:.0f} | {r['p99_us']:.0f} | {r.get('p99_median_us', r['p99_us']):.0f} | {warmup} |")
+        out.append(
+            f"| {r.get('cell', 'baornn')} | {r['backend']} | {r['compiled']} | {r.get('rng', 'generator')} | {r['iterations']} | {r['pairs']} | "
+            f"{r['p50_us']:.0f} | {r['p99_us']:.0f} | {r.get('p99_median_us', r['p99_us']):.0f} | {warmup} |"
+        )
     return "\n".join(out) + "\n"
 
 
@@ -1063,33 +1498,89 @@ def main(argv=None) -> int:
     parser.add_argument("--tiny", action="store_true", help="minimal sizes, for the test suite")
     parser.add_argument("--out", type=Path, default=None, help="write every figure as JSON here")
     parser.add_argument("--device", default="cpu", help="where the plan rows' batches run (cpu or cuda)")
-    parser.add_argument("--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick", "seeds", "plant", "plan", "scenario", "fault"])
-    parser.add_argument("--controllers", nargs="*", default=None,
-                        help="only these controllers' accuracy, plant and scenario rows (e.g. qp_vfi); default: all")
-    parser.add_argument("--cases", nargs="*", default=None,
-                        help="only the plant, scenario and fault rows whose case (or plant) contains one of these words (e.g. invert)")
+    parser.add_argument(
+        "--skip", nargs="*", default=[], choices=["accuracy", "speed", "tick", "seeds", "plant", "plan", "scenario", "fault"]
+    )
+    parser.add_argument(
+        "--controllers",
+        nargs="*",
+        default=None,
+        help="only these controllers' accuracy, plant and scenario rows (e.g. qp_vfi); default: all",
+    )
+    parser.add_argument(
+        "--cases",
+        nargs="*",
+        default=None,
+        help="only the plant, scenario and fault rows whose case (or plant) contains one of these words (e.g. invert)",
+    )
     args = parser.parse_args(argv)
     global CONTROLLERS, CASES
     CONTROLLERS = None if args.controllers is None else set(args.controllers)
     CASES = None if args.cases is None else list(args.cases)
     os.chdir(ROOT)
     if args.tiny:
-        sizes = dict(batches=(1, 4), repeats=2, dtypes=("float64",), compiled_batches=(), ticks=20, pairs=(1, 8), tick_compiled=(False,), steps=8, seeds=2, ks=(2,))
+        sizes = dict(
+            batches=(1, 4),
+            repeats=2,
+            dtypes=("float64",),
+            compiled_batches=(),
+            ticks=20,
+            pairs=(1, 8),
+            tick_compiled=(False,),
+            steps=8,
+            seeds=2,
+            ks=(2,),
+        )
     elif args.quick:
         # two compiled ticks (paper P=1 K=5, BAORNN+ P=16 K=5) beside the peer, fewer speed batches, three plant rows
-        sizes = dict(batches=(1, 1024), repeats=3, dtypes=("float64",), compiled_batches=(), ticks=300, pairs=(1,), tick_compiled=(False, True), steps=200, seeds=2, ks=(5,), tick_extra=((16, 5),))
+        sizes = dict(
+            batches=(1, 1024),
+            repeats=3,
+            dtypes=("float64",),
+            compiled_batches=(),
+            ticks=300,
+            pairs=(1,),
+            tick_compiled=(False, True),
+            steps=200,
+            seeds=2,
+            ks=(5,),
+            tick_extra=((16, 5),),
+        )
     else:
-        sizes = dict(batches=(1, 64, 1024, 4096), repeats=5, dtypes=("float32", "float64"), compiled_batches=(1, 1024, 4096), ticks=2000, pairs=(1, 8, 64), tick_compiled=(False, True), steps=1000, seeds=4, ks=(5, 20, 30), plus_seeds=8, tick_extra=((64, 10), (16, 5), (8, 5)))
+        sizes = dict(
+            batches=(1, 64, 1024, 4096),
+            repeats=5,
+            dtypes=("float32", "float64"),
+            compiled_batches=(1, 1024, 4096),
+            ticks=2000,
+            pairs=(1, 8, 64),
+            tick_compiled=(False, True),
+            steps=1000,
+            seeds=4,
+            ks=(5, 20, 30),
+            plus_seeds=8,
+            tick_extra=((64, 10), (16, 5), (8, 5)),
+        )
     started = time.perf_counter()
-    result = {"date": dt.datetime.now().isoformat(timespec="seconds"), "quick": bool(args.quick or args.tiny), "machine": machine(), "accuracy": [], "speed": [], "tick": []}
+    result = {
+        "date": dt.datetime.now().isoformat(timespec="seconds"),
+        "quick": bool(args.quick or args.tiny),
+        "machine": machine(),
+        "commit": commit(),
+        "accuracy": [],
+        "speed": [],
+        "tick": [],
+    }
     if "speed" not in args.skip:
         result["speed"] = speed_table(("pk", "fused"), sizes["dtypes"], sizes["batches"], sizes["repeats"], sizes["compiled_batches"])
     if "tick" not in args.skip:
-        result["tick"] = tick_table(("pk", "fused"), sizes["pairs"], sizes["ticks"], compiled_options=sizes["tick_compiled"],
-                                    extra=sizes.get("tick_extra", ()))
+        result["tick"] = tick_table(
+            ("pk", "fused"), sizes["pairs"], sizes["ticks"], compiled_options=sizes["tick_compiled"], extra=sizes.get("tick_extra", ())
+        )
     if "accuracy" not in args.skip:
-        result["accuracy"] = accuracy_table(sizes["steps"], sizes["seeds"], sizes["ks"], quick=args.quick, tiny=args.tiny,
-                                            plus_seeds=sizes.get("plus_seeds"))
+        result["accuracy"] = accuracy_table(
+            sizes["steps"], sizes["seeds"], sizes["ks"], quick=args.quick, tiny=args.tiny, plus_seeds=sizes.get("plus_seeds")
+        )
     if "plant" not in args.skip:
         result["plant"] = plant_table(quick=args.quick, tiny=args.tiny)
     if "scenario" not in args.skip:

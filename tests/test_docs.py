@@ -1,0 +1,134 @@
+"""The documentation: every public name documented, no result table typed by hand, the generated pages
+complete, and every output a page quotes reproduced by running its command (so a quoted line that
+drifts fails here)."""
+
+import ast
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PAGES = sorted((ROOT / "docs").glob("*.md")) + [ROOT / "README.md"]
+#: the tables a page may type: what is in the box and how the parts map, never a measurement
+STRUCTURAL_TABLES = {
+    "| part (`baornn_torch.plus`) | plugs in as | switch |",
+    "| `controller=` | what it is | Jacobian? |",
+    "| kind | what happens (`baornn_torch/plant/faults.py`) | its keys |",
+    "| Figure 3 | eq. | class | what it does |",
+    "| what | where | page |",
+}
+#: a quoted output: a marker naming the command, then a fenced block of lines its output must contain
+QUOTED = re.compile(r"<!-- output: (?P<command>.+?) -->\s*```[a-z]*\n(?P<lines>.*?)```", re.DOTALL)
+#: a duration varies from run to run ("| 16.9 s", "in 2.7 s"): compared as a placeholder
+DURATION = re.compile(r"\d+(\.\d+)? s\b")
+
+
+def _public_without_docstring(path: Path) -> list[str]:
+    tree = ast.parse(path.read_text())
+    missing = [] if ast.get_docstring(tree) else ["<module>"]
+
+    def walk(node, prefix=""):
+        for child in node.body:
+            if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef) and not child.name.startswith("_"):
+                if not ast.get_docstring(child):
+                    missing.append(prefix + child.name)
+                if isinstance(child, ast.ClassDef):
+                    walk(child, prefix + child.name + ".")
+
+    walk(tree)
+    return missing
+
+
+def test_every_public_class_and_function_has_a_docstring():
+    missing = {
+        str(p.relative_to(ROOT)): names for p in sorted((ROOT / "baornn_torch").rglob("*.py")) if (names := _public_without_docstring(p))
+    }
+    assert missing == {}
+
+
+def test_the_docstring_check_can_fail(tmp_path):
+    module = tmp_path / "bare.py"
+    module.write_text('"""A module."""\n\ndef shown():\n    return 1\n\ndef _hidden():\n    return 2\n')
+    assert _public_without_docstring(module) == ["shown"]
+
+
+def test_no_page_types_a_result_table():
+    typed = {}
+    for page in PAGES:
+        lines = page.read_text().splitlines()
+        for i, line in enumerate(lines):
+            starts = line.startswith("|") and (i == 0 or not lines[i - 1].startswith("|"))
+            if starts and line.strip() not in STRUCTURAL_TABLES:
+                typed.setdefault(page.name, []).append(line.strip())
+    assert typed == {}  # a result table comes from benchmarks/*.json through docs/generated/
+
+
+def test_the_generated_pages_cover_every_kind_of_run_and_every_config_key():
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import docs_generate
+
+    written = {p.name for p in docs_generate.generate()}
+    kinds = docs_generate.benchmark_files()
+    assert {f"bench-{kind}.md" for kind in kinds} <= written and {"config.md", "benchmarks.md"} <= written
+    plan = (docs_generate.OUT / "bench-plan.md").read_text()
+    latest = kinds["plan"][-1].name
+    assert f"Run `{latest}`" in plan and "commit " in plan and "torch " in plan  # where the table came from
+    assert "Drake's IK" in plan  # the table itself, as bench.py writes it
+    config = (docs_generate.OUT / "config.md").read_text()
+    for key in (
+        "`plant.faults`",
+        "`feasibility.search.proofs`",
+        "`plan.search.retry_starts`",
+        "`controller.rcm_weight`",
+        "`scene.port_motion.kind`",
+    ):
+        assert key in config
+    # every include a page names exists after generation
+    for page in PAGES:
+        for included in re.findall(r'--8<-- "([^"]+)"', page.read_text()):
+            assert (ROOT / included).is_file(), f"{page.name} includes {included}, which is not generated"
+
+
+def quoted_outputs():
+    """One case per command, with the lines every page quotes from it (README and index quote the same)."""
+    quoted: dict[str, list[str]] = {}
+    for page in PAGES:
+        for match in QUOTED.finditer(page.read_text()):
+            lines = [line for line in match.group("lines").splitlines() if line.strip() and not line.startswith("$ ")]
+            quoted.setdefault(match.group("command"), []).extend(
+                line for line in lines if line not in quoted.get(match.group("command"), [])
+            )
+    return [pytest.param(command, lines, id=command[:70]) for command, lines in quoted.items()]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command, lines", quoted_outputs())
+def test_a_quoted_output_is_what_its_command_prints(command, lines, tmp_path):
+    argv = shlex.split(command.replace("{tmp}", str(tmp_path / "run")))
+    assert argv[0] == "python"
+    proc = subprocess.run(
+        [sys.executable, *argv[1:]],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+        env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT), "HOME": str(tmp_path), "MPLBACKEND": "Agg"},
+    )
+    printed = {DURATION.sub("<s>", line.strip()) for line in (proc.stdout + proc.stderr).splitlines()}
+    for line in lines:
+        assert DURATION.sub("<s>", line.strip()) in printed, f"{command!r} no longer prints {line!r}"
+
+
+def test_the_readme_shows_the_example_that_runs():
+    readme, example = (ROOT / "README.md").read_text(), (ROOT / "docs" / "examples" / "ten_lines.py").read_text()
+    assert example.strip() in readme  # the ten lines the README shows are the ones the quoted-output test runs
+    assert len(readme.splitlines()) <= 200
+
+
+def test_every_quoted_command_is_found():
+    commands = [p.values[0] for p in quoted_outputs()]
+    assert len(commands) >= 5 and any("docs/examples/ten_lines.py" in c for c in commands)
