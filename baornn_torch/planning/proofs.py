@@ -115,13 +115,14 @@ class SphericalArm:
             angles = torch.stack([torch.arccos(((near * near + D.square() - far * far) / (2 * near * D)).clamp(-1.0, 1.0)) for D in spans])
             return angles.amin(0), angles.amax(0)
 
-        def least_bend(cone_axis_angle: torch.Tensor, cone: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+        def least_bend(cone_axis_angle: torch.Tensor, cone: tuple[torch.Tensor, torch.Tensor], slack: torch.Tensor) -> torch.Tensor:
             """min |α − γ| over α within the slack of the cone axis's angle and γ over the cone's span."""
-            alpha_low, alpha_high = cone_axis_angle - slack_axis, cone_axis_angle + slack_axis
+            alpha_low, alpha_high = cone_axis_angle - slack, cone_axis_angle + slack
             return torch.maximum(torch.maximum(alpha_low - cone[1], cone[0] - alpha_high), torch.zeros_like(alpha_low))
 
-        wrist_bend = least_bend(_angle(axis, u), triangle_angle(b, a))
-        shoulder_bend = least_bend(_angle(axis, self.axis_1.expand_as(axis)), triangle_angle(a, b))
+        # the forearm's cone is measured against u, which turns too; the upper arm's against joint 1's fixed axis
+        wrist_bend = least_bend(_angle(axis, u), triangle_angle(b, a), slack_axis + slack_u)
+        shoulder_bend = least_bend(_angle(axis, self.axis_1.expand_as(axis)), triangle_angle(a, b), slack_axis)
         needed = torch.stack([shoulder_bend, elbow, wrist_bend], dim=-1)  # joints 2, 4, 6
         limits = torch.tensor([self.limit_2, self.limit_4, self.limit_6], dtype=needed.dtype, device=needed.device)
         excess = needed - limits
