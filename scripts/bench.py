@@ -92,7 +92,7 @@ DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
 def commit() -> str:
-    """The code's commit, with ``+dirty`` where the working tree differs from it (the docs show it beside each table)."""
+    """The code's commit, with ``+dirty`` where the working tree's code differs from it (the docs show it beside each table)."""
     import subprocess
 
     try:
@@ -1299,7 +1299,7 @@ def markdown(result: dict) -> str:
     out = [
         f"# baornn_torch benchmark, {result['date']}",
         "",
-        f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, quick={result['quick']}",
+        f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, quick={result['quick']}, commit {result.get('commit', 'not recorded')}",
         "",
     ]
     out += [
