@@ -315,7 +315,7 @@ class _Search:
         device = self.reached.device
         pairs = torch.zeros(0, dtype=torch.long, device=device)  # the pair of each active job
         age = torch.zeros(0, dtype=torch.long, device=device)
-        slow = torch.zeros(0, dtype=torch.long, device=device)  # windows in a row without real progress
+        slow = torch.zeros(0, dtype=torch.long, device=device)  # iterations in a row without progress
         damping = torch.zeros(0, dtype=self.kinematics.lower.dtype, device=device)
         state: CellState | None = None
         queue = list(queue)
