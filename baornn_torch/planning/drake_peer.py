@@ -24,8 +24,7 @@ import torch
 
 from ..errors import ConfigError, require
 from ..kinematics import Kinematics, resolve_path
-from ..objective import evaluate, kappa_violation
-from .search import _points
+from .search import _points, pose_verdict
 
 
 class DrakeVerdict(NamedTuple):
@@ -125,9 +124,4 @@ class DrakeReach:
         if not bool(kin.within_limits(theta)):
             return False
         flange, tip = kin.tool_points(theta)
-        geometry = evaluate(flange, tip, target[None], port[None], 0.0)
-        return (
-            float(geometry.tracking_sq.sqrt()) <= self.tolerance
-            and float(geometry.d_perp_sq.sqrt()) <= self.tolerance
-            and float(kappa_violation(geometry.kappa)) == 0.0
-        )
+        return bool(pose_verdict(flange, tip, target[None], port[None], self.tolerance, kin.tool_length).reached[0])

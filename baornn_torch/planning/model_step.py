@@ -18,6 +18,7 @@ import math
 import torch
 
 from ..kinematics import Kinematics
+from ..objective import rcm_geometry
 
 #: the damping's range, relative to the model's stiffest curvature
 DAMPING_MIN, DAMPING_MAX = 1e-12, 1e6
@@ -35,9 +36,8 @@ class ModelRobot:
 
     def residual(self, flange: torch.Tensor, tip: torch.Tensor, targets: torch.Tensor, ports: torch.Tensor) -> torch.Tensor:
         """r (..., 6): the tip's miss and √Λ times the foot of the perpendicular's miss."""
-        tool = tip - flange
-        kappa = ((ports - flange) * tool).sum(-1, keepdim=True) / tool.square().sum(-1, keepdim=True)
-        return torch.cat([tip - targets, self.rcm_scale * (flange + kappa * tool - ports)], dim=-1)
+        kappa = rcm_geometry(flange, tip, ports).kappa.unsqueeze(-1)  # the foot of the perpendicular (eq. 11, corrected)
+        return torch.cat([tip - targets, self.rcm_scale * (flange + kappa * (tip - flange) - ports)], dim=-1)
 
     def propose(self, theta, flange, tip, targets, ports, damping) -> torch.Tensor:
         """The candidate (B, m): the damped minimiser of the linear model about ``theta``, joints pushed through a limit held there, clamped."""

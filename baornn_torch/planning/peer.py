@@ -12,8 +12,7 @@ import torch
 
 from ..baselines import ExtendedJacobianRCM
 from ..kinematics import Kinematics
-from ..objective import evaluate, kappa_violation
-from .search import _points
+from .search import _points, pose_verdict
 
 
 class PeerVerdict(NamedTuple):
@@ -55,9 +54,7 @@ def jacobian_reach(
     state = controller.initial_state(theta, x)
     for _ in range(iterations):
         state, _ = controller(state, x)
-    geometry = evaluate(state.flange, state.tip, x, port, 0.0)
-    tip_error, d_perp = geometry.tracking_sq.sqrt(), geometry.d_perp_sq.sqrt()
-    ok = (tip_error <= tolerance) & (d_perp <= tolerance) & (kappa_violation(geometry.kappa) == 0) & kinematics.within_limits(state.theta)
-    residual = torch.maximum(tip_error, d_perp) + kinematics.tool_length * kappa_violation(geometry.kappa)
-    best = residual.view(n, starts).argmin(-1) + torch.arange(n, device=like.device) * starts
-    return PeerVerdict(ok.view(n, starts).any(-1), tip_error[best], d_perp[best], starts)
+    verdict = pose_verdict(state.flange, state.tip, x, port, tolerance, kinematics.tool_length)
+    ok = verdict.reached & kinematics.within_limits(state.theta)
+    best = verdict.residual.view(n, starts).argmin(-1) + torch.arange(n, device=like.device) * starts
+    return PeerVerdict(ok.view(n, starts).any(-1), verdict.tip_error[best], verdict.d_perp[best], starts)

@@ -154,6 +154,25 @@ class ReachResult(NamedTuple):
         return "no joint at a limit: the arm cannot place the tool there (out of its workspace)"
 
 
+class PoseVerdict(NamedTuple):
+    """How far a tool pose is from reaching its target through its port, each (N,)."""
+
+    reached: torch.Tensor  # bool: tip error ≤ tolerance, d⊥ ≤ tolerance and κ ∈ [0, 1]
+    tip_error: torch.Tensor  # [m]
+    d_perp: torch.Tensor  # [m]
+    kappa: torch.Tensor
+    residual: torch.Tensor  # [m] max(tip error, d⊥) + L·dist(κ, [0, 1]): how far from a valid pose
+
+
+def pose_verdict(flange, tip, targets, ports, tolerance: float, tool_length: float) -> PoseVerdict:
+    """The definition of "reachable" that the search, the Jacobian peer and the Drake peer all apply."""
+    geometry = evaluate(flange, tip, targets, ports, 0.0)
+    tip_error, d_perp = geometry.tracking_sq.sqrt(), geometry.d_perp_sq.sqrt()
+    outside = kappa_violation(geometry.kappa)
+    reached = (tip_error <= tolerance) & (d_perp <= tolerance) & (outside == 0)
+    return PoseVerdict(reached, tip_error, d_perp, geometry.kappa, torch.maximum(tip_error, d_perp) + tool_length * outside)
+
+
 def _points(name: str, value, like: torch.Tensor) -> torch.Tensor:
     points = torch.as_tensor(value, dtype=like.dtype, device=like.device)
     if points.dim() == 1:
@@ -377,10 +396,10 @@ class _Search:
 
     def _record(self, state: CellState, pairs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Keep each pair's best pose so far; mark the jobs that reached their target → (reached, residual)."""
-        geometry = evaluate(state.flange, state.tip, self.targets[pairs], self.rcm_points[pairs], 0.0)
-        tip_error, d_perp = geometry.tracking_sq.sqrt(), geometry.d_perp_sq.sqrt()
-        residual = torch.maximum(tip_error, d_perp) + self.kinematics.tool_length * kappa_violation(geometry.kappa)
-        reached = (tip_error <= self.options.tolerance) & (d_perp <= self.options.tolerance) & (kappa_violation(geometry.kappa) == 0)
+        verdict = pose_verdict(
+            state.flange, state.tip, self.targets[pairs], self.rcm_points[pairs], self.options.tolerance, self.kinematics.tool_length
+        )
+        reached, tip_error, d_perp, residual = verdict.reached, verdict.tip_error, verdict.d_perp, verdict.residual
         # each pair's best among its active jobs (ties: the first job), where it beats the best so far
         n, rows = self.reached.numel(), torch.arange(pairs.numel(), device=pairs.device)
         smallest = self.best.residual.scatter_reduce(0, pairs, residual, "amin")
@@ -393,7 +412,7 @@ class _Search:
                 ("theta", state.theta),
                 ("tip_error", tip_error),
                 ("d_perp", d_perp),
-                ("kappa", geometry.kappa),
+                ("kappa", verdict.kappa),
                 ("residual", residual),
             ):
                 getattr(self.best, field)[better] = value[chosen]
