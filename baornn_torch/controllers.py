@@ -41,6 +41,7 @@ def _baornn(cfg, kinematics, rcm_point, seed, keep_out=None):
         shaped_antennae=cfg.shaped_antennae,
         predictive=cfg.predictive,
         self_motion_filter=cfg.self_motion_filter,
+        zone_self_motion=cfg.zone_self_motion,
         limit_avoidance=cfg.limit_avoidance,
         limit_band=cfg.limit_band,
         antenna_gain=cfg.antenna_gain,

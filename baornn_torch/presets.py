@@ -19,17 +19,32 @@ from .errors import ConfigError, require
 from .plus.per_step import PerStepLayer, PredictiveRobot, SelfMotionFilter, ShapedAntennae
 from .plus.selection import BestStep, LimitAwareStep
 from .plus.step_size import AdaptiveStepSize, PaperStepSize
+from .plus.zone_motion import ZoneSelfMotion
 
 #: BAORNN+'s switches as the preset sets them; each is an ablation keyword of :func:`baornn_plus`
 PLUS_SWITCHES = dict(
-    pairs=64, adaptive_step=True, shaped_antennae=True, predictive=True, self_motion_filter=True, limit_avoidance=0.3, limit_band=0.85
+    pairs=64,
+    adaptive_step=True,
+    shaped_antennae=True,
+    predictive=True,
+    self_motion_filter=True,
+    zone_self_motion=True,
+    limit_avoidance=0.3,
+    limit_band=0.85,
 )
 #: the budget BAORNN+'s figures use: K iterations per control step and a lead-in on the path before its start
 #: (the unrolled network's settings, not the cell's)
 PLUS_BUDGET = dict(iterations_per_step=10, lead_in_steps=50, lead_in_profile="ramp")
 #: the switches' values in the paper's cell
 PAPER_SWITCHES = dict(
-    pairs=1, adaptive_step=False, shaped_antennae=False, predictive=False, self_motion_filter=False, limit_avoidance=0.0, limit_band=0.85
+    pairs=1,
+    adaptive_step=False,
+    shaped_antennae=False,
+    predictive=False,
+    self_motion_filter=False,
+    zone_self_motion=False,
+    limit_avoidance=0.0,
+    limit_band=0.85,
 )
 
 
@@ -43,6 +58,7 @@ def compose(
     shaped_antennae: bool = False,
     predictive: bool = False,
     self_motion_filter: bool = False,
+    zone_self_motion: bool = False,
     limit_avoidance: float = 0.0,
     limit_band: float = 0.85,
     antenna_gain: float = 1.0,
@@ -67,6 +83,9 @@ def compose(
         predictive: :class:`~baornn_torch.plus.per_step.PredictiveRobot`.
         self_motion_filter: :class:`~baornn_torch.plus.per_step.SelfMotionFilter`, before the predictive robot
             (it filters what that robot extrapolates, so it needs ``predictive``).
+        zone_self_motion: :class:`~baornn_torch.plus.zone_motion.ZoneSelfMotion`, after the filter and before
+            the predictive robot (it steers what that robot extrapolates, so it needs ``predictive``); it acts
+            only where ``keep_out`` zones are set.
         limit_avoidance: τ > 0 selects among the pairs with
             :class:`~baornn_torch.plus.selection.LimitAwareStep` (``limit_band``); 0 takes the best step.
         antenna_gain, step_gain: c_λ and c_δ of the step-size rule (paper: 1, 1).
@@ -76,6 +95,11 @@ def compose(
         not self_motion_filter or predictive,
         ConfigError,
         "self_motion_filter=True needs predictive=True (it filters the predictive robot's extrapolated motion)",
+    )
+    require(
+        not zone_self_motion or predictive,
+        ConfigError,
+        "zone_self_motion=True needs predictive=True (it steers the predictive robot's extrapolated motion)",
     )
     if adaptive_step:
         step_size = AdaptiveStepSize(antenna_gain, step_gain, step_expand, step_shrink, scale_min, scale_max)
@@ -90,7 +114,12 @@ def compose(
     selector = LimitAwareStep(kinematics, limit_avoidance, limit_band) if limit_avoidance > 0 else BestStep()
     parts = [
         part
-        for on, part in ((shaped_antennae, ShapedAntennae), (self_motion_filter, SelfMotionFilter), (predictive, PredictiveRobot))
+        for on, part in (
+            (shaped_antennae, ShapedAntennae),
+            (self_motion_filter, SelfMotionFilter),
+            (zone_self_motion, ZoneSelfMotion),
+            (predictive, PredictiveRobot),
+        )
         if on
     ]
     per_step = PerStepLayer([part() for part in parts], kinematics.n_joints) if parts else None

@@ -1,5 +1,5 @@
 """BAORNN+ as small parts, one idea each, plugged into :class:`~baornn_torch.cell.BAORNNCell` where the
-algorithm uses it: step-size rules, step selection among the pairs, and the per-step layer.
+algorithm uses it: step-size rules, step selection among the pairs, and the per-step layer (its zone-aware self-motion among its parts).
 :mod:`baornn_torch.presets` composes them."""
 
 from .per_step import (
@@ -13,6 +13,7 @@ from .per_step import (
 )
 from .selection import BestStep, LimitAwareStep
 from .step_size import AdaptiveStepSize, PaperStepSize
+from .zone_motion import ZoneSelfMotion
 
 __all__ = [
     "ANTENNA_CONDITION_CAP",
@@ -26,4 +27,5 @@ __all__ = [
     "PredictiveRobot",
     "SelfMotionFilter",
     "ShapedAntennae",
+    "ZoneSelfMotion",
 ]

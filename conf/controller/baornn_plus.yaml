@@ -7,6 +7,8 @@
 #   self_motion_filter: the prediction keeps only the task-relevant part of that motion; the arm's
 #     self-motion (g's flat directions, from a curvature probe of g) is dropped, so search noise
 #     along it is not carried on from step to step
+#   zone_self_motion: with keep-out zones, that motion gains the self-motion (elbow swing, roll about
+#     the tool) that keeps each near zone's clearance on a VFI-like approach law, looked ahead
 #   shaped_antennae: the antennae's random directions are shaped by that probed curvature (H^-1/2
 #     on its curved directions), so g's narrow valleys look round to the beetle
 #   limit_avoidance: among the steps within 30% of the best improvement of g, offer the gate the one
@@ -20,6 +22,7 @@ pairs: 64
 adaptive_step: true
 predictive: true
 self_motion_filter: true
+zone_self_motion: true
 shaped_antennae: true
 lead_in_steps: 50
 lead_in_profile: ramp
