@@ -129,16 +129,21 @@ def test_it_does_nothing_without_zones_without_motion_or_far_from_every_zone(iiw
     assert torch.equal(ZoneSelfMotion().correction(cell, step, curvature), torch.zeros_like(theta))
 
 
-def test_a_zone_by_the_tool_is_left_to_g_self_motion_cannot_move_the_tool(iiwa):
+@pytest.mark.parametrize("margin", [0.0, 0.008])
+def test_a_zone_by_the_tool_is_left_to_g_self_motion_cannot_move_the_tool(iiwa, margin):
     theta, port, x_ref, velocity, _ = approaching(iiwa)
-    # a vessel 5 mm beside the tool's tip: the port and the tip fix the tool, so its clearance's rates are ~0
+    # a vessel 5 mm beside the tool's tip: the port and the tip fix the tool, so its clearance's rates are ~0;
+    # with an 8 mm margin the tool is inside it, and the penalty (weight 1e4) bends g's curvature both ways
     side = torch.linalg.cross(x_ref - port, f64(0.0, 0.0, 1.0))
-    vessel = Sphere(tuple((x_ref + side / side.norm() * 0.015).tolist()), 0.01)
-    cell = cell_with(iiwa, port, [vessel])
+    vessel = Sphere(tuple((x_ref + side / side.norm() * 0.015).tolist()), 0.01, margin=margin)
+    cell = compose(iiwa, port, 2.5, predictive=True, zone_self_motion=True, keep_out=KeepOut([vessel], weight=1e4))
     step, curvature = the_step(cell, theta, x_ref, velocity)
+    assert (float(step.state.penalty) > 0) == (margin > 0)
     vectors, selected = ZoneSelfMotion.directions(cell, step, curvature)
     rho = 1e-5
     probes = theta + rho * vectors[0, :, :2].T  # the two self-motion directions
+    tip_rates = (iiwa(probes).tip - iiwa(theta).tip).norm(dim=-1) / rho
+    assert float(tip_rates.max()) < 1e-3
     rates = (ZoneSelfMotion.slack(cell, probes[:, None]) - ZoneSelfMotion.slack(cell, theta[None])) / rho
     assert float(rates.abs().max()) < MIN_RATE
     assert torch.equal(ZoneSelfMotion().correction(cell, step, curvature), torch.zeros_like(theta))

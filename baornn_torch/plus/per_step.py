@@ -46,8 +46,9 @@ class CurvatureProbe(nn.Module):
         self.register_buffer("directions", torch.cat([eye, (eye[upper_i] + eye[upper_j]) / math.sqrt(2)]), persistent=False)
         self.register_buffer("pairs", torch.stack([upper_i, upper_j]), persistent=False)
 
-    def forward(self, cell, state: CellState) -> torch.Tensor:
-        """H (B, m, m) at ``state``'s pose, from values of g at the probe robots (see the class)."""
+    def forward(self, cell, state: CellState, task_only: bool = False) -> torch.Tensor:
+        """H (B, m, m) at ``state``'s pose, from values of g at the probe robots (see the class); with
+        ``task_only``, of g without the keep-out penalty (the tip's and the line's curvature alone)."""
         theta = state.theta
         m = theta.shape[1]
         rho = torch.finfo(theta.dtype).eps ** 0.25
@@ -55,8 +56,10 @@ class CurvatureProbe(nn.Module):
         n = u.shape[0]
         probes = torch.cat([theta + rho * u[:, None], theta - rho * u[:, None]])  # (2n, B, m)
         flange, tip, penalty = cell.virtual_robots(probes)
-        g = cell.objective(flange, tip, state.tip).g + penalty  # (2n, B)
-        g_k = cell.objective(state.flange, state.tip, state.tip).g + state.penalty
+        g = cell.objective(flange, tip, state.tip).g  # (2n, B)
+        g_k = cell.objective(state.flange, state.tip, state.tip).g
+        if not task_only:
+            g, g_k = g + penalty, g_k + state.penalty
         along = ((g[:n] + g[n:] - 2 * g_k) / rho**2).T  # (B, n): uᵀ H u
         diagonal = along[:, :m]
         i, j = self.pairs
@@ -66,7 +69,7 @@ class CurvatureProbe(nn.Module):
         curvature[:, j, i] = off
         return curvature
 
-    def eigen(self, cell, state: CellState, closed: torch.Tensor | None = None):
+    def eigen(self, cell, state: CellState, closed: torch.Tensor | None = None, task_only: bool = False):
         """Eigenvalues (B, m), eigenvectors (B, m, m) of the probed H, and which are flat (B, m).
 
         ``closed`` (B, m) bool: joints whose box is closed (a locked joint). Their rows and columns of H
@@ -76,9 +79,10 @@ class CurvatureProbe(nn.Module):
         Flat: an eigenvalue below ``max(1e-6, 100 √ε)`` of the largest in size, far below any task
         direction's short of a singularity (for the iiwa along the benchmark's paths the weakest task
         curvature is about 1e-4 of the largest, the self-motion's about 1e-12). In float32 the
-        threshold is 3.5e-2, so weak task directions may count as flat too.
+        threshold is 3.5e-2, so weak task directions may count as flat too. ``task_only``: of g without
+        the keep-out penalty (see :meth:`forward`).
         """
-        curvature = self(cell, state)
+        curvature = self(cell, state, task_only=True) if task_only else self(cell, state)
         if closed is not None:
             free = (~closed).to(curvature)
             stiff = curvature.diagonal(dim1=-2, dim2=-1).abs().amax(-1, keepdim=True) * closed.to(curvature)
@@ -95,7 +99,7 @@ class Curvature:
     def __init__(self, probe: CurvatureProbe, cell, state: CellState, bounds=None) -> None:
         self._probe, self._cell, self._state = probe, cell, state
         self._closed = None if bounds is None else bounds[1] <= bounds[0]  # locked joints (see CurvatureProbe.eigen)
-        self._eigen = None
+        self._eigen = self._task_eigen = None
 
     @property
     def eigen(self):
@@ -103,6 +107,19 @@ class Curvature:
         if self._eigen is None:
             self._eigen = self._probe.eigen(self._cell, self._state, self._closed)
         return self._eigen
+
+    @property
+    def task_eigen(self):
+        """As :attr:`eigen`, of g without the keep-out penalty; the same as :attr:`eigen` without zones.
+
+        Inside a zone's margin the penalty adds curvature of either sign, so H's small eigenvalues can mix
+        task directions; the tip's and the line's curvature alone keeps the self-motion's eigenvalues at zero.
+        """
+        if self._cell.keep_out is None:
+            return self.eigen
+        if self._task_eigen is None:
+            self._task_eigen = self._probe.eigen(self._cell, self._state, self._closed, task_only=True)
+        return self._task_eigen
 
 
 def along(vectors: torch.Tensor, selected: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:

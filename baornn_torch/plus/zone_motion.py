@@ -12,9 +12,9 @@ vector-field inequality (Marinho et al., IEEE T-RO 2019):
 
 so a zone can be approached by at most the fraction η of the remaining slack per control step, and a
 link inside the buffer is pushed out. The law is linearised in Δ = V a, with V the self-motion
-directions: the m − r eigenvectors of g's probed curvature with the smallest eigenvalues. Here
-r = 3 + 2·(Λ > 0) is the task's rank (the tip, then the line's two directions across the port), less
-any locked joint. The rates G = ∂c/∂a come from central differences of clearance between virtual
+directions: the m − r eigenvectors with the smallest eigenvalues of the task's probed curvature (g without
+the keep-out penalty). Here r = 3 + 2·(Λ > 0) is the task's rank (the tip, then the line's two directions
+across the port), less any locked joint. The rates G = ∂c/∂a come from central differences of clearance between virtual
 robots at θ_k + v ± ρ V e_i. As everywhere in BAORNN+, they are values from virtual robots and not a
 Jacobian. Then a = Gᵀ (G Gᵀ + μ² I)⁻¹ n, the least-norm step that closes each zone's shortfall n. It is
 damped by μ (``MIN_RATE``) and capped at ``MAX_STEP``.
@@ -61,19 +61,22 @@ class ZoneSelfMotion(PerStepPart):
 
     @staticmethod
     def directions(cell, step: ControlStep, curvature: Curvature) -> tuple[torch.Tensor, torch.Tensor]:
-        """The candidate self-motion directions (B, m, n), the eigenvectors of g's probed curvature with the
-        n = m − 3 smallest eigenvalues, and which of them are self-motion per trial (B, n): the first
-        m − rank, with rank 3 + 2·(Λ > 0) less the locked joints."""
-        _, vectors, _ = curvature.eigen
+        """The candidate self-motion directions (B, m, n), the eigenvectors of the task's probed curvature
+        (g without the keep-out penalty) with the n = m − 3 smallest eigenvalues, and which of them are
+        self-motion per trial (B, n): the first m − rank, with rank 3 + 2·(Λ > 0) less the locked joints.
+
+        Without the penalty: inside a zone's margin it adds curvature of either sign (the tool held at a
+        virtual fixture gives eigenvalues of −400), and H's small eigenvalues then mix task directions."""
+        _, vectors, _ = curvature.task_eigen
         batch, m = step.state.theta.shape
+        vectors = vectors[:, :, : m - TIP_RANK]
         free = torch.full((batch,), m, dtype=torch.long, device=vectors.device)
         if step.bounds is not None:
             free = free - (step.bounds[1] <= step.bounds[0]).sum(-1)
         weight = torch.as_tensor(cell.rcm_weight, device=vectors.device).expand(batch)
         rank = TIP_RANK + LINE_RANK * (weight > 0).long()
-        n = m - TIP_RANK
-        selected = torch.arange(n, device=vectors.device) < (free - rank).clamp_min(0).unsqueeze(-1)
-        return vectors[:, :, :n], selected
+        selected = torch.arange(m - TIP_RANK, device=vectors.device) < (free - rank).clamp_min(0).unsqueeze(-1)
+        return vectors, selected
 
     @staticmethod
     def slack(cell, thetas: torch.Tensor) -> torch.Tensor:
