@@ -874,6 +874,8 @@ def plant_table(quick: bool = False, tiny: bool = False) -> list[dict]:
 #: scenario rows (issue 21): every clinical preset × these controllers × both plants
 SCENARIOS = ("clinical_spiral", "clinical_breathing", "clinical_anatomy", "clinical_fixture", "clinical_all")
 SCENARIO_CONTROLLERS = ("baornn_plus", "baornn_plus P=16 K=5", "baornn (paper, Λ=2.5, K=30)", "rcm_jacobian", "qp_vfi")
+#: scenario-only rows: BAORNN+ with one part off, where that part acts
+SCENARIO_VARIANTS = {"baornn_plus zone_self_motion off": ["controller=baornn_plus", "controller.zone_self_motion=false"]}
 SCENARIO_KEYS = (
     "tracking_rms_mm",
     "tracking_max_mm",
@@ -905,12 +907,18 @@ def scenario_table(quick: bool = False, tiny: bool = False) -> list[dict]:
     else:
         specs = [(preset, name, plant, []) for preset in SCENARIOS for name in SCENARIO_CONTROLLERS for plant in ("kinematic", "mujoco")]
         specs += [(preset, name, "mujoco, feedback=invert", []) for preset in SCENARIOS for name in ("baornn_plus", "rcm_jacobian")]
+        # what the zone-aware self-motion buys where there are zones outside the body
+        specs += [
+            (preset, "baornn_plus zone_self_motion off", plant, [])
+            for preset in ("clinical_anatomy", "clinical_all")
+            for plant in ("kinematic", "mujoco")
+        ]
     rows = []
-    for preset, name, plant, extra in (spec for spec in specs if _wanted(spec[1], spec[2])):
+    for preset, name, plant, extra in (spec for spec in specs if _wanted(spec[1], f"{spec[0]} {spec[2]}")):
         feedback = ["plant.feedback=invert"] if plant.endswith("invert") else []
         overrides = [
             f"experiment={preset}",
-            *PLANT_CONTROLLERS[name],
+            *{**PLANT_CONTROLLERS, **SCENARIO_VARIANTS}[name],
             f"plant={plant.split(',')[0]}",
             "dt=0.01",
             "kinematics.backend=fused",
@@ -1511,7 +1519,7 @@ def main(argv=None) -> int:
         "--cases",
         nargs="*",
         default=None,
-        help="only the plant, scenario and fault rows whose case (or plant) contains one of these words (e.g. invert)",
+        help="only the plant, scenario and fault rows whose case contains one of these words (a scenario row's case is its preset and plant: invert, clinical_anatomy)",
     )
     args = parser.parse_args(argv)
     global CONTROLLERS, CASES

@@ -12,3 +12,8 @@ dt: 0.01
 scene:
   port_motion:
     kind: breathing
+# a 1 s lead-in (100 steps), as the physics plant gives every run (plant.lead_in_s): the helix runs at
+# 38 mm/s, twice the circle's speed, and with BAORNN+'s 0.5 s ramp clinical_all's kinematic row began 0.011 mm
+# off the path, its maximum, decaying over 30 steps (a one-off on 2026-12-17 at commit b7313c1)
+controller:
+  lead_in_steps: 100

@@ -8,3 +8,8 @@ defaults:
 experiment_name: clinical_spiral
 steps: 1000
 dt: 0.01
+# a 1 s lead-in (100 steps), as the physics plant gives every run (plant.lead_in_s): the helix runs at
+# 38 mm/s, twice the circle's speed, and with BAORNN+'s 0.5 s ramp clinical_all's kinematic row began 0.011 mm
+# off the path, its maximum, decaying over 30 steps (a one-off on 2026-12-17 at commit b7313c1)
+controller:
+  lead_in_steps: 100
