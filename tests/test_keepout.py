@@ -137,3 +137,6 @@ def test_in_the_anatomy_scene_an_arm_that_ignores_the_zones_enters_them_and_baor
     assert jacobian["zones"]["second instrument"]["violation_steps"] > 0
     assert all(zone["violation_steps"] == 0 for zone in plus["zones"].values())
     assert plus["clearance_violation_steps"] == 0 and plus["incision_violation_steps"] == 0
+    # and keeps out while it tracks: its zone-aware self-motion clears the zones ahead (0.0029 mm at this
+    # budget in the 2026-12-17 bench row; 0.61 mm on 2026-12-16, when only g's penalty kept it out)
+    assert plus["tracking_max_mm"] < 0.02

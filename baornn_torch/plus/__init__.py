@@ -1,6 +1,6 @@
 """BAORNN+ as small parts, one idea each, plugged into :class:`~baornn_torch.cell.BAORNNCell` where the
-algorithm uses it: step-size rules, step selection among the pairs, and the per-step layer (its zone-aware self-motion among its parts).
-:mod:`baornn_torch.presets` composes them."""
+algorithm uses it: step-size rules, step selection among the pairs, and the per-step layer (the
+zone-aware self-motion among its parts). :mod:`baornn_torch.presets` composes them."""
 
 from .per_step import (
     ANTENNA_CONDITION_CAP,

@@ -3,8 +3,8 @@
 Outside the body, the self-motion is what avoids things: the elbow's swing and the roll about the tool.
 These directions move neither the tip nor the tool's line past P_rcm. The keep-out penalty in g sees a
 zone only once a link is inside its margin. Its pull there competes with tracking, so a link that
-approaches a zone at speed costs millimetres of tip error before the if-gate stops it. This part looks
-ahead. Before the predictive robot is offered to the gate, it adds a self-motion Δ to the motion v that
+approaches a zone costs tip error before the if-gate stops it: 0.23 mm on clinical_anatomy and 0.90 mm
+on clinical_all without this part (the scenario bench rows of 2026-12-17). This part looks ahead. Before the predictive robot is offered to the gate, it adds a self-motion Δ to the motion v that
 the robot extrapolates. Each zone near the arm then keeps a clearance c that obeys an approach law like a
 vector-field inequality (Marinho et al., IEEE T-RO 2019):
 
@@ -14,10 +14,10 @@ so a zone can be approached by at most the fraction η of the remaining slack pe
 link inside the buffer is pushed out. The law is linearised in Δ = V a, with V the self-motion
 directions: the m − r eigenvectors with the smallest eigenvalues of the task's probed curvature (g without
 the keep-out penalty). Here r = 3 + 2·(Λ > 0) is the task's rank (the tip, then the line's two directions
-across the port), less any locked joint. The rates G = ∂c/∂a come from central differences of clearance between virtual
-robots at θ_k + v ± ρ V e_i. As everywhere in BAORNN+, they are values from virtual robots and not a
-Jacobian. Then a = Gᵀ (G Gᵀ + μ² I)⁻¹ n, the least-norm step that closes each zone's shortfall n. It is
-damped by μ (``MIN_RATE``) and capped at ``MAX_STEP``.
+across the port), less any locked joint. The rates G = ∂c/∂a come from central differences of clearance
+between virtual robots at θ_k + v ± ρ V e_i. As everywhere in BAORNN+, they are values from virtual
+robots and not a Jacobian. Then a = Gᵀ (G Gᵀ + μ² I)⁻¹ n, the least-norm step that closes each zone's
+shortfall n. It is damped by μ (``MIN_RATE``) and capped at ``MAX_STEP``.
 
 Δ leaves the tip and the line fixed to first order, and the prediction still passes the if-gate, so
 Theorem 1 and the limits hold. A zone that self-motion cannot move away from (a virtual fixture inside
