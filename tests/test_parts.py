@@ -78,8 +78,8 @@ def test_limit_aware_step_takes_the_nearly_best_step_clear_of_the_bands(iiwa):
 def test_per_step_layer_probes_g_once_per_control_step(iiwa, monkeypatch):
     cell = compose(iiwa, RCM, rcm_weight=2.5, shaped_antennae=True, predictive=True, self_motion_filter=True)
     calls = []
-    real = CurvatureProbe.forward
-    monkeypatch.setattr(CurvatureProbe, "forward", lambda self, c, s: calls.append(1) or real(self, c, s))
+    real = CurvatureProbe.curvatures
+    monkeypatch.setattr(CurvatureProbe, "curvatures", lambda self, c, s, with_task=False: calls.append(1) or real(self, c, s, with_task))
     state = cell.initial_state(f64(*READY).repeat(2, 1), X_REF)
     state, accepted = cell.begin_control_step(state, X_REF)  # first step: no motion yet, antennae shaped
     assert len(calls) == 1 and accepted is None and state.antennae is not None

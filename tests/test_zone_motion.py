@@ -157,3 +157,18 @@ def test_the_switch_is_an_ablation_keyword_and_needs_the_predictive_robot(iiwa):
     assert not any(isinstance(p, ZoneSelfMotion) for p in off.per_step.parts)
     with pytest.raises(ConfigError, match="zone_self_motion=True needs predictive=True"):
         compose(iiwa, port, 2.5, zone_self_motion=True)
+
+
+def test_with_zones_one_batch_of_probe_robots_gives_both_curvatures(iiwa, monkeypatch):
+    theta, port, x_ref, velocity, zone = approaching(iiwa)
+    cell = cell_with(iiwa, port, [zone])
+    step, curvature = the_step(cell, theta, x_ref, velocity)
+    calls = []
+    real = CurvatureProbe.curvatures
+    monkeypatch.setattr(
+        CurvatureProbe, "curvatures", lambda self, c, s, with_task=False: calls.append(with_task) or real(self, c, s, with_task)
+    )
+    assert curvature.task_eigen is not None and curvature.eigen is not None and calls == [True]
+    probe = CurvatureProbe(7)
+    # the task's H is g's without the penalty: the same as g's where no link is inside a margin (here)
+    torch.testing.assert_close(probe(cell, step.state, task_only=True), probe(cell, step.state), rtol=0, atol=0)

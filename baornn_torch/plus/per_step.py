@@ -49,17 +49,26 @@ class CurvatureProbe(nn.Module):
     def forward(self, cell, state: CellState, task_only: bool = False) -> torch.Tensor:
         """H (B, m, m) at ``state``'s pose, from values of g at the probe robots (see the class); with
         ``task_only``, of g without the keep-out penalty (the tip's and the line's curvature alone)."""
+        full, task = self.curvatures(cell, state, with_task=task_only)
+        return task if task_only else full
+
+    def curvatures(self, cell, state: CellState, with_task: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """H of g, and (``with_task``) H of g without the keep-out penalty, else None: both (B, m, m), from one
+        batch of probe robots."""
         theta = state.theta
-        m = theta.shape[1]
         rho = torch.finfo(theta.dtype).eps ** 0.25
         u = self.directions.to(theta)  # (n, m)
-        n = u.shape[0]
         probes = torch.cat([theta + rho * u[:, None], theta - rho * u[:, None]])  # (2n, B, m)
         flange, tip, penalty = cell.virtual_robots(probes)
-        g = cell.objective(flange, tip, state.tip).g  # (2n, B)
+        g = cell.objective(flange, tip, state.tip).g  # (2n, B), the task's terms
         g_k = cell.objective(state.flange, state.tip, state.tip).g
-        if not task_only:
-            g, g_k = g + penalty, g_k + state.penalty
+        full = self._assemble(g + penalty, g_k + state.penalty, rho)
+        return full, (self._assemble(g, g_k, rho) if with_task else None)
+
+    def _assemble(self, g: torch.Tensor, g_k: torch.Tensor, rho: float) -> torch.Tensor:
+        """H (B, m, m) from g at the 2n probe robots (2n, B) and at θ_k (B,)."""
+        n = g.shape[0] // 2
+        m = self.directions.shape[1]
         along = ((g[:n] + g[n:] - 2 * g_k) / rho**2).T  # (B, n): uᵀ H u
         diagonal = along[:, :m]
         i, j = self.pairs
@@ -70,43 +79,55 @@ class CurvatureProbe(nn.Module):
         return curvature
 
     def eigen(self, cell, state: CellState, closed: torch.Tensor | None = None, task_only: bool = False):
-        """Eigenvalues (B, m), eigenvectors (B, m, m) of the probed H, and which are flat (B, m).
+        """Eigenvalues (B, m), eigenvectors (B, m, m) of the probed H, and which are flat (B, m)
+        (:func:`decompose`); ``task_only``: of g without the keep-out penalty (see :meth:`forward`)."""
+        return decompose(self(cell, state, task_only=True) if task_only else self(cell, state), closed)
 
-        ``closed`` (B, m) bool: joints whose box is closed (a locked joint). Their rows and columns of H
-        are replaced by the largest diagonal entry on the diagonal: a locked joint is no flat direction
-        (the self-motion is that of the joints left) and its antenna weight is the smallest.
 
-        Flat: an eigenvalue below ``max(1e-6, 100 √ε)`` of the largest in size, far below any task
-        direction's short of a singularity (for the iiwa along the benchmark's paths the weakest task
-        curvature is about 1e-4 of the largest, the self-motion's about 1e-12). In float32 the
-        threshold is 3.5e-2, so weak task directions may count as flat too. ``task_only``: of g without
-        the keep-out penalty (see :meth:`forward`).
-        """
-        curvature = self(cell, state, task_only=True) if task_only else self(cell, state)
-        if closed is not None:
-            free = (~closed).to(curvature)
-            stiff = curvature.diagonal(dim1=-2, dim2=-1).abs().amax(-1, keepdim=True) * closed.to(curvature)
-            curvature = curvature * free.unsqueeze(-1) * free.unsqueeze(-2) + torch.diag_embed(stiff)
-        values, vectors = torch.linalg.eigh(curvature)
-        largest = values.abs().amax(-1, keepdim=True)
-        threshold = max(1e-6, 100 * torch.finfo(values.dtype).eps ** 0.5)
-        return values, vectors, (values.abs() <= threshold * largest) & (largest > 0)
+def decompose(curvature: torch.Tensor, closed: torch.Tensor | None = None):
+    """Eigenvalues (B, m), eigenvectors (B, m, m) of a probed H (B, m, m), and which are flat (B, m).
+
+    ``closed`` (B, m) bool: joints whose box is closed (a locked joint). Their rows and columns of H
+    are replaced by the largest diagonal entry on the diagonal: a locked joint is no flat direction
+    (the self-motion is that of the joints left) and its antenna weight is the smallest.
+
+    Flat: an eigenvalue below ``max(1e-6, 100 √ε)`` of the largest in size, far below any task
+    direction's short of a singularity (for the iiwa along the benchmark's paths the weakest task
+    curvature is about 1e-4 of the largest, the self-motion's about 1e-12). In float32 the
+    threshold is 3.5e-2, so weak task directions may count as flat too.
+    """
+    if closed is not None:
+        free = (~closed).to(curvature)
+        stiff = curvature.diagonal(dim1=-2, dim2=-1).abs().amax(-1, keepdim=True) * closed.to(curvature)
+        curvature = curvature * free.unsqueeze(-1) * free.unsqueeze(-2) + torch.diag_embed(stiff)
+    values, vectors = torch.linalg.eigh(curvature)
+    largest = values.abs().amax(-1, keepdim=True)
+    threshold = max(1e-6, 100 * torch.finfo(values.dtype).eps ** 0.5)
+    return values, vectors, (values.abs() <= threshold * largest) & (largest > 0)
 
 
 class Curvature:
-    """One control step's curvature of g at θ_k: probed on first use, then shared by the parts."""
+    """One control step's curvature of g at θ_k: probed on first use, then shared by the parts.
+
+    With keep-out zones the one batch of probe robots gives the task's curvature too (g without the
+    penalty), which :attr:`task_eigen` decomposes when a part asks for it.
+    """
 
     def __init__(self, probe: CurvatureProbe, cell, state: CellState, bounds=None) -> None:
         self._probe, self._cell, self._state = probe, cell, state
-        self._closed = None if bounds is None else bounds[1] <= bounds[0]  # locked joints (see CurvatureProbe.eigen)
-        self._eigen = self._task_eigen = None
+        self._closed = None if bounds is None else bounds[1] <= bounds[0]  # locked joints (see decompose)
+        self._eigen = self._task_eigen = self._task = None
 
     @property
     def eigen(self):
-        """(values, vectors, flat) of :meth:`CurvatureProbe.eigen`."""
+        """(values, vectors, flat) of :func:`decompose` of the probed H."""
         if self._eigen is None:
-            self._eigen = self._probe.eigen(self._cell, self._state, self._closed)
+            self._probe_once()
         return self._eigen
+
+    def _probe_once(self) -> None:
+        full, self._task = self._probe.curvatures(self._cell, self._state, with_task=self._cell.keep_out is not None)
+        self._eigen = decompose(full, self._closed)
 
     @property
     def task_eigen(self):
@@ -118,7 +139,9 @@ class Curvature:
         if self._cell.keep_out is None:
             return self.eigen
         if self._task_eigen is None:
-            self._task_eigen = self._probe.eigen(self._cell, self._state, self._closed, task_only=True)
+            if self._eigen is None:
+                self._probe_once()
+            self._task_eigen = decompose(self._task, self._closed)
         return self._task_eigen
 
 
