@@ -201,6 +201,13 @@ class KeepOut(nn.Module):
             found.append(c)
         return torch.stack(found)
 
+    def slack(self, points: torch.Tensor) -> torch.Tensor:
+        """points (..., n, 3) → each zone's slack (Z, ...) [m]: its least clearance over the segments less its
+        margin (negative: inside the margin)."""
+        least = self.clearances(points).amin(-1)  # (Z, ...)
+        margins = torch.tensor([z.margin for z in self.zones], dtype=points.dtype, device=points.device)
+        return least - margins.reshape((-1,) + (1,) * (least.dim() - 1))
+
     def witnesses(self, points: torch.Tensor):
         """As :meth:`clearances`, with where each is attained: → clearance (Z, ..., S) [m] (+inf where a zone
         exempts the tool), s (Z, ..., S) along each segment, unit normal (Z, ..., S, 3) from the zone. A

@@ -4,8 +4,9 @@ Outside the body, the self-motion is what avoids things: the elbow's swing and t
 These directions move neither the tip nor the tool's line past P_rcm. The keep-out penalty in g sees a
 zone only once a link is inside its margin. Its pull there competes with tracking, so a link that
 approaches a zone costs tip error before the if-gate stops it: 0.23 mm on clinical_anatomy and 0.90 mm
-on clinical_all without this part (the scenario bench rows of 2026-12-17). This part looks ahead. Before the predictive robot is offered to the gate, it adds a self-motion Δ to the motion v that
-the robot extrapolates. Each zone near the arm then keeps a clearance c that obeys an approach law like a
+on clinical_all without this part (the scenario bench rows of 2026-12-17). This part looks ahead. Before
+the predictive robot is offered to the gate, it adds a self-motion Δ to the motion v that the robot
+extrapolates. Each zone near the arm then keeps a clearance c that obeys an approach law like a
 vector-field inequality (Marinho et al., IEEE T-RO 2019):
 
     c(θ_k + v + Δ) ≥ (1 − η) c(θ_k) + η c_buffer,
@@ -84,10 +85,7 @@ class ZoneSelfMotion(PerStepPart):
         one FK batch of the arm's link points."""
         n, batch, m = thetas.shape
         points = cell.kinematics.link_points(thetas.reshape(n * batch, m))
-        keep_out = cell.keep_out
-        margins = torch.tensor([zone.margin for zone in keep_out.zones], dtype=thetas.dtype, device=thetas.device)
-        slack = keep_out.clearances(points).amin(-1) - margins.unsqueeze(-1)  # (Z, N·B)
-        return slack.reshape(-1, n, batch)
+        return cell.keep_out.slack(points).reshape(-1, n, batch)
 
     def correction(self, cell, step: ControlStep, curvature: Curvature) -> torch.Tensor:
         """Δ (B, m): the least-norm self-motion that meets every near zone's approach law (see the module)."""
