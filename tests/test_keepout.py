@@ -64,9 +64,7 @@ def test_a_zones_slack_is_its_least_clearance_over_the_segments_less_its_margin(
     zones = KeepOut([Sphere((0.0, 0.0, 0.0), 0.1, margin=0.02), Sphere((0.0, 0.0, 1.0), 0.05)])
     # two poses of a two-segment polyline: the first passes 0.3 m from the origin (a segment along y at x = 0.3),
     # the second 0.15 m (at x = 0.15); both are 1 m below the second sphere's centre, less 0.2 at their top end
-    points = torch.stack(
-        [f64(0.3, -1, 0, 0.3, 0, 0, 0.3, 0, 0.8).reshape(3, 3), f64(0.15, -1, 0, 0.15, 0, 0, 0.15, 0, 0.8).reshape(3, 3)]
-    )
+    points = torch.stack([f64(0.3, -1, 0, 0.3, 0, 0, 0.3, 0, 0.8).reshape(3, 3), f64(0.15, -1, 0, 0.15, 0, 0, 0.15, 0, 0.8).reshape(3, 3)])
     slack = zones.slack(points)
     assert slack.shape == (2, 2)
     torch.testing.assert_close(slack[0], f64(0.3 - 0.1 - 0.02, 0.15 - 0.1 - 0.02))
