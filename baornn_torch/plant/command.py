@@ -185,6 +185,7 @@ class CommandPath:
         self._sent: list[torch.Tensor] = []
         self._previous: torch.Tensor | None = None
         self._frozen: torch.Tensor | None = None
+        self._offset: torch.Tensor | None = None  # the offset of the command being sent (set before each commit)
         self.clamped_steps = 0  # control periods × trials with a clamped joint (metrics.json: command_clamped_steps)
 
     def reset(self, theta: torch.Tensor) -> None:
@@ -192,31 +193,38 @@ class CommandPath:
         self._sent = [theta] * (self.latency + 1)
         self._wanted = [theta] * (self.latency + 1)
         self._frozen = torch.zeros_like(theta, dtype=torch.bool)
+        self._offset = torch.zeros_like(theta)
         if self.compensation is not None:
             self.compensation.reset(theta)
         if self.law is not None:
             self.law.reset(theta.detach().cpu().numpy())
 
-    def _command(self, wanted: torch.Tensor, free) -> torch.Tensor:
-        """What to send for the pose ``wanted``: itself, or the servo law's inverse of it (``free``: the law's
-        free response this period)."""
+    def _command(self, pose: torch.Tensor, offset: torch.Tensor, free) -> torch.Tensor:
+        """What to send for the controller's ``pose`` and the compensation's ``offset``: their sum, or the
+        servo law's inverse of the pose plus the offset (``free``: the law's free response this period).
+
+        The offset stays outside the inverse: it counters a slow error the law does not model (a payload's
+        sag), so it must reach the servo as the slow signal it is. Inverted, each change of it would be led
+        dead-beat, and the compensation's own drift lead on top overshoots: 0.055 mm on the default circle
+        with 0.3 kg of unknown tool (the 2026-12-17 invert rows), against 0.013 mm with ``compensate``."""
         if self.law is None:
-            return wanted
-        return torch.as_tensor(self.law.invert(wanted.detach().cpu().numpy(), free)).to(wanted)
+            return pose + offset
+        return torch.as_tensor(self.law.invert(pose.detach().cpu().numpy(), free)).to(pose) + offset
 
     def _aim(self, sent: torch.Tensor, offset: torch.Tensor, free) -> torch.Tensor | None:
         if self.law is None:
             return None
-        return torch.as_tensor(self.law.reach(sent.detach().cpu().numpy(), free)).to(sent) - offset
+        return torch.as_tensor(self.law.reach((sent - offset).detach().cpu().numpy(), free)).to(sent)
 
     def _free(self):
         """The servo law's free response this period (None without a law): one pass for the inverse and its forward."""
         return None if self.law is None else self.law.free_response()
 
     def commit(self, sent: torch.Tensor) -> None:
-        """The command that left this period (after any reaction): the servo law runs the period with it."""
+        """The command that left this period (after any reaction): the servo law runs the period with it,
+        less the compensation's offset (the law models the commands it inverts)."""
         if self.law is not None:
-            self.law.send(sent.detach().cpu().numpy())
+            self.law.send((sent - self._offset).detach().cpu().numpy())
 
     def __call__(self, pose: torch.Tensor, measured: torch.Tensor, saturated: torch.Tensor | None = None, count: bool = True) -> Command:
         """The command for the controller's ``pose`` given this period's ``measured`` joints; ``saturated``
@@ -228,7 +236,8 @@ class CommandPath:
         self._previous = self._sent[-1]
         wanted = pose + offset
         free = self._free()
-        sent, clamped = self.limits.clamp(self._command(wanted, free), self._previous)
+        sent, clamped = self.limits.clamp(self._command(pose, offset, free), self._previous)
+        self._offset = offset
         self._frozen = clamped
         if count:
             self.clamped_steps += int(clamped.any(-1).sum())
@@ -241,7 +250,7 @@ class CommandPath:
         offset (clamped all the same); their compensation starts again from nothing, so an offset that led
         the command astray is not resumed."""
         free = self._free()
-        bare, clamped = self.limits.clamp(self._command(pose, free), self._previous)
+        bare, clamped = self.limits.clamp(self._command(pose, torch.zeros_like(pose), free), self._previous)
         rows2 = rows.unsqueeze(-1)
         sent, clamped = torch.where(rows2, bare, command.sent), torch.where(rows2, clamped, command.clamped)
         self._sent[-1], self._frozen = sent, clamped
@@ -249,6 +258,7 @@ class CommandPath:
         if self.compensation is not None:
             self.compensation.restart(rows)
         offset = torch.where(rows2, 0.0, command.offset)
+        self._offset = offset
         return command._replace(sent=sent, clamped=clamped, offset=offset, aim=self._aim(sent, offset, free))
 
     def replace(self, command: Command, sent: torch.Tensor) -> Command:
