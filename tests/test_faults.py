@@ -350,19 +350,29 @@ def test_the_servo_law_is_the_plants_and_its_inverse_reaches_the_pose():
 
 def test_inverted_commands_lead_the_servo_lag_on_the_spiral(tmp_path):
     plain = _run(
-        tmp_path / "compensate", "experiment=clinical_spiral", "controller=rcm_jacobian", "plant=mujoco", "kinematics.backend=fused"
-    )
-    led = _run(
-        tmp_path / "invert",
+        tmp_path / "compensate",
         "experiment=clinical_spiral",
         "controller=rcm_jacobian",
         "plant=mujoco",
         "kinematics.backend=fused",
-        "plant.feedback=invert",
+        "plant.feedback=compensate",
     )
+    led = _run(tmp_path / "invert", "experiment=clinical_spiral", "controller=rcm_jacobian", "plant=mujoco", "kinematics.backend=fused")
+    assert led["feedback"] == "invert"  # the spiral presets' own
     kinematic = _run(
         tmp_path / "kinematic", "experiment=clinical_spiral", "controller=rcm_jacobian", "plant=kinematic", "kinematics.backend=fused"
     )
     # the servo lag (0.05 mm) is gone: the physics run tracks as the kinematic one does (0.025 mm)
     assert plain["tracking_max_mm"] > 0.04 and led["tracking_max_mm"] <= kinematic["tracking_max_mm"]
     assert led["command_limit_violations"] == 0 and led["fault_detections"] == []
+
+
+def test_with_tool_mass_the_servo_does_not_know_the_inverse_leads_without_overshoot(tmp_path):
+    # the compensation's offset counters a slow error the law leaves out (the payload's sag): sent outside
+    # the inverse, as the slow signal it is. Led dead-beat through it, this row overshot to 0.055 mm with 830
+    # clamped commands (the 2026-12-17 invert rows), against compensate's 0.014 mm
+    common = ("controller=rcm_jacobian", "plant=mujoco", "plant.payload_error=0.3", "kinematics.backend=fused", "logging.figures=false")
+    plain = _run(tmp_path / "compensate", *common)
+    led = _run(tmp_path / "invert", *common, "plant.feedback=invert")
+    assert led["tracking_max_mm"] <= plain["tracking_max_mm"] and led["rcm_max_mm"] <= plain["rcm_max_mm"]
+    assert led["command_clamped_steps"] == 0 and led["compensation_max_offset_rad"] > 0.01  # the sag, countered
