@@ -114,6 +114,7 @@ class ControllerConfig:
     predictive: bool = False  # BAORNN+: extrapolate the joint motion at each new control step
     self_motion_filter: bool = False  # extrapolate only its task-relevant part (g's flat directions dropped)
     zone_self_motion: bool = False  # add the self-motion that keeps the links clear of keep-out zones (ZoneSelfMotion)
+    model_robot: bool = False  # offer the tool's local linear model's minimiser to the if-gate each control step (ModelRobotStep)
     shaped_antennae: bool = False  # draw antenna directions shaped by g's probed curvature (H^-1/2)
     lead_in_steps: int = 0  # unrecorded control steps on the path just before its start (arm starts in motion)
     lead_in_profile: str = "ramp"  # ramp (accelerate smoothly from rest) | constant (full path speed at once)

@@ -42,6 +42,7 @@ def _baornn(cfg, kinematics, rcm_point, seed, keep_out=None):
         predictive=cfg.predictive,
         self_motion_filter=cfg.self_motion_filter,
         zone_self_motion=cfg.zone_self_motion,
+        model_robot=cfg.model_robot,
         limit_avoidance=cfg.limit_avoidance,
         limit_band=cfg.limit_band,
         antenna_gain=cfg.antenna_gain,

@@ -16,6 +16,7 @@ import math
 
 from .cell import BAORNNCell
 from .errors import ConfigError, require
+from .plus.model_robot import ModelRobotStep
 from .plus.per_step import PerStepLayer, PredictiveRobot, SelfMotionFilter, ShapedAntennae
 from .plus.selection import BestStep, LimitAwareStep
 from .plus.step_size import AdaptiveStepSize, PaperStepSize
@@ -29,6 +30,7 @@ PLUS_SWITCHES = dict(
     predictive=True,
     self_motion_filter=True,
     zone_self_motion=True,
+    model_robot=False,
     limit_avoidance=0.3,
     limit_band=0.85,
 )
@@ -43,6 +45,7 @@ PAPER_SWITCHES = dict(
     predictive=False,
     self_motion_filter=False,
     zone_self_motion=False,
+    model_robot=False,
     limit_avoidance=0.0,
     limit_band=0.85,
 )
@@ -59,6 +62,7 @@ def compose(
     predictive: bool = False,
     self_motion_filter: bool = False,
     zone_self_motion: bool = False,
+    model_robot: bool = False,
     limit_avoidance: float = 0.0,
     limit_band: float = 0.85,
     antenna_gain: float = 1.0,
@@ -86,6 +90,9 @@ def compose(
         zone_self_motion: :class:`~baornn_torch.plus.zone_motion.ZoneSelfMotion`, after the filter and before
             the predictive robot (it steers what that robot extrapolates, so it needs ``predictive``); it acts
             only where ``keep_out`` zones are set.
+        model_robot: :class:`~baornn_torch.plus.model_robot.ModelRobotStep`, last in the per-step layer
+            (after the predictive robot, where there is one). Off in the BAORNN+ preset so far (its figures
+            predate it); the clinical presets turn it on (``controller.model_robot``).
         limit_avoidance: τ > 0 selects among the pairs with
             :class:`~baornn_torch.plus.selection.LimitAwareStep` (``limit_band``); 0 takes the best step.
         antenna_gain, step_gain: c_λ and c_δ of the step-size rule (paper: 1, 1).
@@ -119,6 +126,7 @@ def compose(
             (self_motion_filter, SelfMotionFilter),
             (zone_self_motion, ZoneSelfMotion),
             (predictive, PredictiveRobot),
+            (model_robot, lambda: ModelRobotStep(kinematics)),
         )
         if on
     ]

@@ -10,9 +10,9 @@ import torch
 
 from baornn_torch import build_kinematics, presets
 from baornn_torch.planning import ReachOptions, search_reach
-from baornn_torch.planning.model_step import ModelRobot
 from baornn_torch.planning.proofs import SphericalArm
 from baornn_torch.planning.sets import target_grid
+from baornn_torch.plus.model_robot import ModelRobot
 
 from .conftest import RCM_POINT, READY, f64
 

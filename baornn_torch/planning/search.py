@@ -20,7 +20,7 @@ The search runs jobs (one port–target pair from one starting pose) in a pool o
 trials. Every pair first tries its first start (the home pose when given); the pairs that did not reach
 their target then try the other starts, and a pair's remaining jobs end as soon as one of them gets
 there. Each iteration offers a job's cell one candidate, the minimiser of the tool's local linear model
-fitted by 2m virtual robots (:class:`~baornn_torch.planning.model_step.ModelRobot`, damped as in
+fitted by 2m virtual robots (:class:`~baornn_torch.plus.model_robot.ModelRobot`, damped as in
 Levenberg–Marquardt: less after an accepted step, more after a rejected one), then runs
 ``antenna_iterations`` BAORNN iterations with antennae shaped by g's probed curvature. A job ends when
 it reaches the target (checked every iteration, so the pool refills at once), when it stalls (g fell by
@@ -42,8 +42,8 @@ from .. import presets
 from ..errors import ConfigError, NonFiniteError, ShapeError, require
 from ..kinematics import Kinematics
 from ..objective import evaluate, kappa_violation
+from ..plus.model_robot import DAMPING_MAX, DAMPING_MIN, ModelRobot
 from ..state import CellState
-from .model_step import DAMPING_MAX, DAMPING_MIN, ModelRobot
 from .proofs import SphericalArm
 
 #: a joint this close to a limit [rad] at the best pose found is named as what binds
