@@ -873,9 +873,21 @@ def plant_table(quick: bool = False, tiny: bool = False) -> list[dict]:
 
 #: scenario rows (issue 21): every clinical preset × these controllers × both plants
 SCENARIOS = ("clinical_spiral", "clinical_breathing", "clinical_anatomy", "clinical_fixture", "clinical_all")
-SCENARIO_CONTROLLERS = ("baornn_plus", "baornn_plus P=16 K=5", "baornn (paper, Λ=2.5, K=30)", "rcm_jacobian", "qp_vfi")
-#: scenario-only rows: BAORNN+ with one part off, where that part acts
-SCENARIO_VARIANTS = {"baornn_plus zone_self_motion off": ["controller=baornn_plus", "controller.zone_self_motion=false"]}
+SCENARIO_CONTROLLERS = (
+    "baornn_plus + model robot",
+    "baornn_plus + model robot P=16 K=5",
+    "baornn (paper, Λ=2.5, K=30)",
+    "rcm_jacobian",
+    "qp_vfi",
+)
+#: scenario-only controllers: BAORNN+ as the clinical presets run it (with its model robot), and with one part off
+SCENARIO_VARIANTS = {
+    "baornn_plus + model robot": ["controller=baornn_plus_model_robot"],
+    "baornn_plus + model robot P=16 K=5": ["controller=baornn_plus_model_robot", "controller.pairs=16", "controller.iterations_per_step=5"],
+    "baornn_plus zone_self_motion off": ["controller=baornn_plus_model_robot", "controller.zone_self_motion=false"],
+}
+#: the other feedback of each preset's own (plant.feedback: invert in the presets but the fixture's, whose rejoin saturates)
+SCENARIO_OTHER_FEEDBACK = {"clinical_fixture": "invert"}
 SCENARIO_KEYS = (
     "tracking_rms_mm",
     "tracking_max_mm",
@@ -902,12 +914,18 @@ def scenario_table(quick: bool = False, tiny: bool = False) -> list[dict]:
         specs = [
             (preset, name, "kinematic", [])
             for preset in ("clinical_breathing", "clinical_fixture")
-            for name in ("baornn_plus P=16 K=5", "rcm_jacobian", "qp_vfi")
+            for name in ("baornn_plus + model robot P=16 K=5", "rcm_jacobian", "qp_vfi")
         ]
     else:
         specs = [(preset, name, plant, []) for preset in SCENARIOS for name in SCENARIO_CONTROLLERS for plant in ("kinematic", "mujoco")]
-        specs += [(preset, name, "mujoco, feedback=invert", []) for preset in SCENARIOS for name in ("baornn_plus", "rcm_jacobian")]
-        # what the zone-aware self-motion buys where there are zones outside the body
+        specs += [
+            (preset, name, f"mujoco, feedback={SCENARIO_OTHER_FEEDBACK.get(preset, 'compensate')}", [])
+            for preset in SCENARIOS
+            for name in ("baornn_plus + model robot", "rcm_jacobian")
+        ]
+        # what the model robot buys (BAORNN+'s own preset, without it), and the zone-aware self-motion where
+        # there are zones outside the body
+        specs += [(preset, "baornn_plus", plant, []) for preset in SCENARIOS for plant in ("kinematic", "mujoco")]
         specs += [
             (preset, "baornn_plus zone_self_motion off", plant, [])
             for preset in ("clinical_anatomy", "clinical_all")
@@ -915,7 +933,7 @@ def scenario_table(quick: bool = False, tiny: bool = False) -> list[dict]:
         ]
     rows = []
     for preset, name, plant, extra in (spec for spec in specs if _wanted(spec[1], f"{spec[0]} {spec[2]}")):
-        feedback = ["plant.feedback=invert"] if plant.endswith("invert") else []
+        feedback = [f"plant.{plant.split(', ')[1]}"] if ", feedback=" in plant else []
         overrides = [
             f"experiment={preset}",
             *{**PLANT_CONTROLLERS, **SCENARIO_VARIANTS}[name],

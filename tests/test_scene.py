@@ -215,7 +215,6 @@ def test_the_replay_moves_the_incision_with_the_port_and_draws_the_capsules(tmp_
             "experiment=clinical_all",
             "controller=rcm_jacobian",
             "steps=60",
-            "controller.lead_in_steps=0",  # rcm_jacobian's own; the preset's 100 would reach back 5/6 of this short helix
             "scene.port_motion.frequency=2.0",
             "logging.tensorboard=false",
             "logging.figures=false",
@@ -283,7 +282,6 @@ def test_the_clinical_presets_run_from_the_cli_as_one_multirun(tmp_path):
             "experiment=clinical_breathing,clinical_spiral,clinical_anatomy,clinical_fixture,clinical_all",
             "controller=rcm_jacobian",
             "steps=30",
-            "controller.lead_in_steps=10",  # the spiral presets' 100 reach back past this short helix's top (see them)
             "logging.figures=false",
             "logging.tensorboard=false",
             "feasibility.check=off",

@@ -8,7 +8,7 @@
 # fixture: the pre-flight check warns and runs.
 defaults:
   - override /trajectory: circle
-  - override /controller: baornn_plus
+  - override /controller: baornn_plus_model_robot  # BAORNN+ with its model robot
 
 experiment_name: clinical_fixture
 steps: 1000
@@ -17,3 +17,6 @@ scene:
   keep_out_weight: 10000.0
   keep_out:
     - {kind: sphere, name: vessel, center: [0.55, 0.023, 0.30], radius: 0.005, margin: 0.002, fixture: true}
+# the physics plant keeps its default feedback, compensate: the servo law's inverse (plant.feedback=invert,
+# the other clinical presets') does not hold where the rejoin after the shadow asks for more torque than a
+# joint has (the scenario rows give both: docs/scenarios.md)
