@@ -1320,6 +1320,13 @@ def _number(value, spec: str) -> str:
     return "–" if value is None else format(value, spec)
 
 
+def _mm(value) -> str:
+    """An error in mm: four decimals, or two significant figures where those would show 0.0000."""
+    if value is None:
+        return "–"
+    return format(value, ".4f") if value == 0 or abs(value) >= 5e-5 else format(value, ".1e")
+
+
 def markdown(result: dict) -> str:
     m = result["machine"]
     out = [
@@ -1401,9 +1408,9 @@ def markdown(result: dict) -> str:
                 continue
             zones = ", ".join(f"{k} {v['min_clearance_mm']:.1f}" for k, v in (r.get("zones") or {}).items()) or "–"
             out.append(
-                f"| {r['scenario']} | {r['controller']} | {r['plant']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | "
-                f"{r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {_number(r['clearance_violation_steps'], 'd')} | {zones} | "
-                f"{_number(r['fixture_steps'], 'd')} | {_number(r['tracking_max_outside_fixture_mm'], '.4f')} | "
+                f"| {r['scenario']} | {r['controller']} | {r['plant']} | {_mm(r['tracking_rms_mm'])} | {_mm(r['tracking_max_mm'])} | "
+                f"{_mm(r['rcm_max_mm'])} | {r['incision_violation_steps']} | {_number(r['clearance_violation_steps'], 'd')} | {zones} | "
+                f"{_number(r['fixture_steps'], 'd')} | {_mm(r['tracking_max_outside_fixture_mm'])} | "
                 f"{_number(r['peak_torque_fraction'], '.2f')} | {_number(r['joint_second_difference_rms'], '.2e')} |"
             )
     if result.get("fault"):
