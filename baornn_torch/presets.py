@@ -92,7 +92,7 @@ def compose(
             only where ``keep_out`` zones are set.
         model_robot: :class:`~baornn_torch.plus.model_robot.ModelRobotStep`, last in the per-step layer
             (after the predictive robot, where there is one). Off in the BAORNN+ preset so far (its figures
-            predate it); the clinical presets turn it on (``controller.model_robot``).
+            predate it); the clinical presets run it (``controller=baornn_plus_model_robot``).
         limit_avoidance: τ > 0 selects among the pairs with
             :class:`~baornn_torch.plus.selection.LimitAwareStep` (``limit_band``); 0 takes the best step.
         antenna_gain, step_gain: c_λ and c_δ of the step-size rule (paper: 1, 1).

@@ -205,8 +205,9 @@ class CommandPath:
 
         The offset stays outside the inverse: it counters a slow error the law does not model (a payload's
         sag), so it must reach the servo as the slow signal it is. Inverted, each change of it would be led
-        dead-beat, and the compensation's own drift lead on top overshoots: 0.055 mm on the default circle
-        with 0.3 kg of unknown tool (the 2026-12-17 invert rows), against 0.013 mm with ``compensate``."""
+        dead-beat, and the compensation's own drift lead on top overshot: 0.055 mm on the default circle
+        with 0.3 kg of unknown tool and 830 clamped commands (``benchmarks/2026-12-17-invert-before.json``),
+        against 0.011 mm and none with the offset outside, 0.013 mm with ``compensate``."""
         if self.law is None:
             return pose + offset
         return torch.as_tensor(self.law.invert(pose.detach().cpu().numpy(), free)).to(pose) + offset

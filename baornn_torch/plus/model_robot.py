@@ -104,8 +104,8 @@ class ModelRobotStep(PerStepPart):
 
     The antennae search along random directions, so after a kink in the reference or in g they need
     several control steps to find the path again: BAORNN+'s rejoin after a virtual fixture's shadow
-    left 0.053 mm at the first step out (the 2026-12-17 scenario rows, P = 64, K = 10), and the
-    spiral's changing depth 0.0067 mm. The model robot's step lands on the path in one control step
+    left 0.053 mm at the first step out, and the spiral's changing depth 0.0067 mm (P = 64, K = 10;
+    ``benchmarks/2026-12-17-scenario-zone-motion.json``). The model robot's step lands on the path in one control step
     where the tool's local linear model holds. It starts from the pose the predictive robot left,
     against this step's reference, with the current Λ and P_rcm(t); it is clamped to the step's joint
     box (velocity limits, a locked joint) and passes the projection and the if-gate as an antenna does,
@@ -114,8 +114,8 @@ class ModelRobotStep(PerStepPart):
     allows is shortened as a whole, not joint by joint, so it keeps the model's direction of descent.
     The K antenna iterations then search from wherever the gate left θ.
 
-    Its cost: 2m virtual robots and one m × m solve per trial and control step, against the P·K·3
-    virtual robots of the iterations.
+    Its cost: 2m virtual robots and two m × m solves per trial and control step, against the 2·P·K
+    antennae of the iterations (1280 at P = 64, K = 10).
     """
 
     def __init__(self, kinematics: Kinematics) -> None:
