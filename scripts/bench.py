@@ -886,8 +886,8 @@ SCENARIO_VARIANTS = {
     "baornn_plus + model robot P=16 K=5": ["controller=baornn_plus_model_robot", "controller.pairs=16", "controller.iterations_per_step=5"],
     "baornn_plus zone_self_motion off": ["controller=baornn_plus_model_robot", "controller.zone_self_motion=false"],
 }
-#: the other feedback of each preset's own (plant.feedback: invert in the presets but the fixture's, whose rejoin saturates)
-SCENARIO_OTHER_FEEDBACK = {"clinical_fixture": "invert"}
+#: the other feedback than each preset's own (plant.feedback=invert in every clinical preset)
+SCENARIO_OTHER_FEEDBACK: dict[str, str] = {}
 SCENARIO_KEYS = (
     "tracking_rms_mm",
     "tracking_max_mm",

@@ -3,7 +3,7 @@
 # below the port, near the tool's line to the circle's point at a quarter turn (its shadow on the circle's
 # plane, 2.2 cm across for the tool's 4 mm and a 2 mm margin, is crossed along a chord: 79 of 1000 steps). Inside the body the tool's line
 # is fixed by the port and the tip, so no controller can follow the path there and keep the tool out of the
-# vessel: the tool must keep out (the penalty's weight makes the zone near-hard), give way on tracking while
+# vessel: the tool must keep out (the penalty's weight holds it at the zone's margin), give way on tracking while
 # the path is in the vessel's shadow (metrics' fixture_steps), and rejoin the path after. The zone is marked
 # fixture: the pre-flight check warns and runs.
 defaults:
@@ -14,9 +14,15 @@ experiment_name: clinical_fixture
 steps: 1000
 dt: 0.01
 scene:
-  keep_out_weight: 10000.0
+  # 1e3 per m²: the tool rides the 2 mm margin 9 µm deep at most (kinematic). At 1e4 the wall was so stiff that
+  # the motion along it jittered (joint second differences of 7.8e-3 rad against 3.1e-3 at 1e3) and on the
+  # physics plant the rejoin after the shadow rang, 0.51 mm with compensate, 0.56 with the inverse at 100 %
+  # of a torque limit (one-off and bench rows of 2026-12-17: docs/scenarios.md)
+  keep_out_weight: 1000.0
   keep_out:
     - {kind: sphere, name: vessel, center: [0.55, 0.023, 0.30], radius: 0.005, margin: 0.002, fixture: true}
-# the physics plant keeps its default feedback, compensate: the servo law's inverse (plant.feedback=invert,
-# the other clinical presets') does not hold where the rejoin after the shadow asks for more torque than a
-# joint has (the scenario rows give both: docs/scenarios.md)
+# on the physics plant each command is the servo law's inverse of the pose wanted, so it leads the servo's
+# lag (plant.feedback=invert); compensate, the plant's default, lags the rejoin after the shadow: the scenario
+# rows give both (docs/scenarios.md)
+plant:
+  feedback: invert
