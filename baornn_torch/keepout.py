@@ -205,8 +205,17 @@ class KeepOut(nn.Module):
         """points (..., n, 3) → each zone's slack (Z, ...) [m]: its least clearance over the segments less its
         margin (negative: inside the margin)."""
         least = self.clearances(points).amin(-1)  # (Z, ...)
-        margins = torch.tensor([z.margin for z in self.zones], dtype=points.dtype, device=points.device)
-        return least - margins.reshape((-1,) + (1,) * (least.dim() - 1))
+        return least - self._margins(least)
+
+    def _margins(self, per_zone: torch.Tensor) -> torch.Tensor:
+        """Each zone's margin, shaped (Z, 1, ..., 1) to broadcast against ``per_zone`` (Z, ...)."""
+        margins = torch.tensor([z.margin for z in self.zones], dtype=per_zone.dtype, device=per_zone.device)
+        return margins.reshape((-1,) + (1,) * (per_zone.dim() - 1))
+
+    def depths(self, clearances: torch.Tensor) -> torch.Tensor:
+        """How deep each segment is inside each zone's margin (Z, ..., S) [m], 0 outside it, from
+        :meth:`clearances`: the penalty in g is ``weight`` times the sum of their squares."""
+        return torch.relu(self._margins(clearances) - clearances)
 
     def witnesses(self, points: torch.Tensor):
         """As :meth:`clearances`, with where each is attained: → clearance (Z, ..., S) [m] (+inf where a zone
@@ -246,6 +255,5 @@ class KeepOut(nn.Module):
     def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """points (..., n, 3) (joint origins, flange, tip) → penalty (...,), min clearance (...,) [m]."""
         c = self.clearances(points)  # (Z, ..., S)
-        margins = torch.tensor([z.margin for z in self.zones], dtype=points.dtype, device=points.device)
-        penalty = torch.relu(margins.reshape((-1,) + (1,) * (c.dim() - 1)) - c).square().sum(-1).sum(0)
+        penalty = self.depths(c).square().sum(-1).sum(0)
         return self.weight * penalty, c.amin(dim=(0, -1))

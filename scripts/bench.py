@@ -886,8 +886,6 @@ SCENARIO_VARIANTS = {
     "baornn_plus + model robot P=16 K=5": ["controller=baornn_plus_model_robot", "controller.pairs=16", "controller.iterations_per_step=5"],
     "baornn_plus zone_self_motion off": ["controller=baornn_plus_model_robot", "controller.zone_self_motion=false"],
 }
-#: the other feedback than each preset's own (plant.feedback=invert in every clinical preset)
-SCENARIO_OTHER_FEEDBACK: dict[str, str] = {}
 SCENARIO_KEYS = (
     "tracking_rms_mm",
     "tracking_max_mm",
@@ -919,7 +917,7 @@ def scenario_table(quick: bool = False, tiny: bool = False) -> list[dict]:
     else:
         specs = [(preset, name, plant, []) for preset in SCENARIOS for name in SCENARIO_CONTROLLERS for plant in ("kinematic", "mujoco")]
         specs += [
-            (preset, name, f"mujoco, feedback={SCENARIO_OTHER_FEEDBACK.get(preset, 'compensate')}", [])
+            (preset, name, "mujoco, feedback=compensate", [])  # the plant's default; the presets' own is invert
             for preset in SCENARIOS
             for name in ("baornn_plus + model robot", "rcm_jacobian")
         ]

@@ -93,9 +93,7 @@ class ModelRobot:
 def zone_residual(keep_out, points: torch.Tensor) -> torch.Tensor:
     """The keep-out penalty as residuals (..., Z·S): √w·relu(margin − clearance) per zone and segment of the
     arm's polylines ``points`` (..., n, 3), so that their squares sum to the penalty in g."""
-    clearance = keep_out.clearances(points)  # (Z, ..., S); +inf where a zone exempts the tool
-    margins = torch.tensor([zone.margin for zone in keep_out.zones], dtype=points.dtype, device=points.device)
-    depth = torch.relu(margins.reshape((-1,) + (1,) * (clearance.dim() - 1)) - clearance)
+    depth = keep_out.depths(keep_out.clearances(points))  # (Z, ..., S); 0 where a zone exempts the tool
     return math.sqrt(keep_out.weight) * depth.movedim(0, -2).flatten(-2)
 
 
