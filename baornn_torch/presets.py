@@ -30,7 +30,7 @@ PLUS_SWITCHES = dict(
     predictive=True,
     self_motion_filter=True,
     zone_self_motion=True,
-    model_robot=False,
+    model_robot=True,
     limit_avoidance=0.3,
     limit_band=0.85,
 )
@@ -91,8 +91,7 @@ def compose(
             the predictive robot (it steers what that robot extrapolates, so it needs ``predictive``); it acts
             only where ``keep_out`` zones are set.
         model_robot: :class:`~baornn_torch.plus.model_robot.ModelRobotStep`, last in the per-step layer
-            (after the predictive robot, where there is one). Off in the BAORNN+ preset so far (its figures
-            predate it); the clinical presets run it (``controller=baornn_plus_model_robot``).
+            (after the predictive robot, where there is one).
         limit_avoidance: τ > 0 selects among the pairs with
             :class:`~baornn_torch.plus.selection.LimitAwareStep` (``limit_band``); 0 takes the best step.
         antenna_gain, step_gain: c_λ and c_δ of the step-size rule (paper: 1, 1).

@@ -11,6 +11,7 @@ from baornn_torch.config import register_configs
 from baornn_torch.errors import ConfigError, ModelError
 from baornn_torch.kinematics import PROJECT_ROOT
 from baornn_torch.plus import AdaptiveStepSize, LimitAwareStep, PredictiveRobot, SelfMotionFilter, ShapedAntennae, ZoneSelfMotion
+from baornn_torch.plus.model_robot import ModelRobotStep
 from baornn_torch.presets import PAPER_SWITCHES, PLUS_BUDGET, PLUS_SWITCHES
 
 CONF = str(PROJECT_ROOT / "conf")
@@ -73,7 +74,7 @@ def test_baornn_plus_preset_turns_every_part_on():
     kin, net, home, reference, start, rcm, lead_in, _ = build_experiment(cfg)
     cell = net.cell
     assert cell.pairs == 64 and isinstance(cell.step_size, AdaptiveStepSize) and isinstance(cell.selector, LimitAwareStep)
-    assert [type(p) for p in cell.per_step.parts] == [ShapedAntennae, SelfMotionFilter, ZoneSelfMotion, PredictiveRobot]
+    assert [type(p) for p in cell.per_step.parts] == [ShapedAntennae, SelfMotionFilter, ZoneSelfMotion, PredictiveRobot, ModelRobotStep]
     assert net.iterations_per_step == 10 and lead_in.shape == (50, cfg.trials, 3)
     # the ramp lead-in ends one slow step (u_L < 1 path step) before x_r(0) and starts from rest
     first_step = torch.linalg.vector_norm(reference[1, 0] - reference[0, 0])

@@ -67,17 +67,23 @@ def test_no_page_types_a_result_table():
     assert typed == {}  # a result table comes from benchmarks/*.json through docs/generated/
 
 
-def test_the_generated_pages_cover_every_kind_of_run_and_every_config_key():
+def test_the_generated_pages_show_every_section_from_one_commit_and_every_config_key():
     sys.path.insert(0, str(ROOT / "scripts"))
     import docs_generate
 
+    from baornn_torch.bench import SECTIONS
+
     written = {p.name for p in docs_generate.generate()}
-    kinds = docs_generate.benchmark_files()
-    assert {f"bench-{kind}.md" for kind in kinds} <= written and {"config.md", "benchmarks.md"} <= written
-    plan = (docs_generate.OUT / "bench-plan.md").read_text()
-    latest = kinds["plan"][-1].name
-    assert f"Run `{latest}`" in plan and "commit " in plan and "torch " in plan  # where the table came from
-    assert "Drake's IK" in plan  # the table itself, as bench.py writes it
+    shown = docs_generate.shown_runs(docs_generate.benchmark_runs())
+    assert {f"section-{name}.md" for name in SECTIONS} <= written and {"config.md", "benchmarks.md"} <= written
+    commits = {run["commit"] for _, run in shown.values()}
+    assert len(commits) == 1 and not next(iter(commits)).endswith("+dirty"), commits  # every table of the site at one commit
+    assert all(run.get("mode", "full") == "full" for _, run in shown.values())  # and at full sizes
+    plan = (docs_generate.OUT / "section-plan.md").read_text()
+    assert f"Run `{shown['plan'][0].name}`" in plan and f"commit {next(iter(commits))}" in plan and "torch " in plan  # where it came from
+    assert "Drake's IK" in plan  # the table itself, as the section writes it
+    archive = (docs_generate.OUT / "benchmarks.md").read_text()
+    assert all(f"`{path.name}`" in archive for path in (ROOT / "benchmarks").glob("*.json"))  # every file listed
     config = (docs_generate.OUT / "config.md").read_text()
     for key in (
         "`plant.faults`",
@@ -118,9 +124,32 @@ def test_a_quoted_output_is_what_its_command_prints(command, lines, tmp_path):
         timeout=600,
         env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT), "HOME": str(tmp_path), "MPLBACKEND": "Agg"},
     )
-    printed = {DURATION.sub("<s>", line.strip()) for line in (proc.stdout + proc.stderr).splitlines()}
+    printed = [DURATION.sub("<s>", line.strip()) for line in (proc.stdout + proc.stderr).splitlines()]
+    factor = CHAOTIC_OUTPUTS.get(command)
     for line in lines:
-        assert DURATION.sub("<s>", line.strip()) in printed, f"{command!r} no longer prints {line!r}"
+        quoted = DURATION.sub("<s>", line.strip())
+        assert any(same_output(quoted, out, factor) for out in printed), f"{command!r} no longer prints {line!r}"
+
+
+#: commands whose figures come from BAORNN+'s search, whose if-gate turns a last-bit difference between CPUs
+#: into another path: their quoted numbers must hold within this factor (the text around them exactly)
+CHAOTIC_OUTPUTS = {"python docs/examples/plus.py": 3.0}
+NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
+
+
+def same_output(quoted: str, printed: str, factor: float | None) -> bool:
+    """The line as quoted; with a ``factor``, its numbers may differ by up to that factor either way."""
+    if factor is None:
+        return quoted == printed
+    if NUMBER.sub("#", quoted) != NUMBER.sub("#", printed):
+        return False
+    pairs = zip(map(float, NUMBER.findall(quoted)), map(float, NUMBER.findall(printed)), strict=True)
+    return all(a == b or (a * b > 0 and max(a / b, b / a) <= factor) for a, b in pairs)
+
+
+def test_a_chaotic_output_is_matched_within_its_factor_and_no_further():
+    assert same_output("RMS 4.6e-08 mm", "RMS 5.1e-08 mm", 3.0) and not same_output("RMS 4.6e-08 mm", "RMS 1.6e-07 mm", 3.0)
+    assert not same_output("RMS 4.6e-08 mm", "d 4.6e-08 mm", 3.0) and not same_output("RMS 4.6e-08 mm", "RMS 5.1e-08 mm", None)
 
 
 def test_the_readme_shows_the_example_that_runs():

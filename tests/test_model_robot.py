@@ -94,11 +94,11 @@ def test_a_weight_per_trial_is_the_model_built_with_that_weight(iiwa_fused):
         torch.testing.assert_close(passed, fixed, rtol=0, atol=1e-15)
 
 
-def test_the_switch_puts_the_part_last_and_the_plus_preset_leaves_it_off(iiwa_fused):
+def test_the_switch_puts_the_part_last_and_the_plus_preset_turns_it_on(iiwa_fused):
     _, port, _ = on_the_path(iiwa_fused)
-    parts = [type(part) for part in baornn_plus(iiwa_fused, port, 2.5, model_robot=True).per_step.parts]
+    parts = [type(part) for part in baornn_plus(iiwa_fused, port, 2.5).per_step.parts]
     assert parts[-2:] == [PredictiveRobot, ModelRobotStep]
-    assert ModelRobotStep not in [type(part) for part in baornn_plus(iiwa_fused, port, 2.5).per_step.parts]
+    assert ModelRobotStep not in [type(part) for part in baornn_plus(iiwa_fused, port, 2.5, model_robot=False).per_step.parts]
     alone = compose(iiwa_fused, port, 2.5, model_robot=True).per_step.parts  # without the other parts
     assert [type(part) for part in alone] == [ModelRobotStep]
 

@@ -6,6 +6,7 @@ import torch
 
 from baornn_torch.errors import ConfigError
 from baornn_torch.layers import Packing
+from baornn_torch.plus.model_robot import ModelRobotStep
 from baornn_torch.plus.per_step import CurvatureProbe, PerStepLayer, PredictiveRobot, SelfMotionFilter, ShapedAntennae
 from baornn_torch.plus.selection import BestStep, LimitAwareStep
 from baornn_torch.plus.step_size import AdaptiveStepSize, PaperStepSize
@@ -118,8 +119,8 @@ def test_presets_compose_the_parts_their_switches_name(iiwa):
     plus = baornn_plus(iiwa, RCM)
     assert plus.pairs == 64 and float(plus.rcm_weight) == 2.5 and isinstance(plus.step_size, AdaptiveStepSize)
     assert isinstance(plus.selector, LimitAwareStep) and (plus.selector.tolerance, plus.selector.band) == (0.3, 0.85)
-    assert [type(p) for p in plus.per_step.parts] == [ShapedAntennae, SelfMotionFilter, ZoneSelfMotion, PredictiveRobot]
-    ablated = baornn_plus(iiwa, RCM, shaped_antennae=False, limit_avoidance=0.0, pairs=16)
+    assert [type(p) for p in plus.per_step.parts] == [ShapedAntennae, SelfMotionFilter, ZoneSelfMotion, PredictiveRobot, ModelRobotStep]
+    ablated = baornn_plus(iiwa, RCM, shaped_antennae=False, model_robot=False, limit_avoidance=0.0, pairs=16)
     assert [type(p) for p in ablated.per_step.parts] == [SelfMotionFilter, ZoneSelfMotion, PredictiveRobot]
     assert type(ablated.selector) is BestStep and ablated.pairs == 16
     everything_off = baornn_plus(iiwa, RCM, **PAPER_SWITCHES)

@@ -69,6 +69,8 @@ def test_all_switches_off_is_the_papers_algorithm(iiwa):
         dict(predictive=True, self_motion_filter=True),
         dict(shaped_antennae=True),
         dict(pairs=16, limit_avoidance=0.3, limit_band=0.5),
+        dict(model_robot=True),
+        dict(predictive=True, model_robot=True),
     ],
 )
 def test_each_switch_keeps_theorem1_and_limits(iiwa, switch):

@@ -10,8 +10,8 @@
 #   zone_self_motion: with keep-out zones, that motion gains the self-motion (elbow swing, roll about
 #     the tool) that keeps each near zone's clearance on a VFI-like approach law, looked ahead
 #   model_robot: each control step, a virtual robot at the minimiser of the tool's local linear model
-#     (fitted from 2m virtual robots by central differences) is offered to the if-gate; off here, on in
-#     the clinical presets (conf/experiment/clinical_*.yaml), whose figures were measured with it
+#     (fitted from 2m virtual robots by central differences, no Jacobian) is offered to the if-gate, so
+#     the search lands on the path in one control step where the antennae alone need several
 #   shaped_antennae: the antennae's random directions are shaped by that probed curvature (H^-1/2
 #     on its curved directions), so g's narrow valleys look round to the beetle
 #   limit_avoidance: among the steps within 30% of the best improvement of g, offer the gate the one
@@ -26,7 +26,7 @@ adaptive_step: true
 predictive: true
 self_motion_filter: true
 zone_self_motion: true
-model_robot: false
+model_robot: true
 shaped_antennae: true
 lead_in_steps: 50
 lead_in_profile: ramp

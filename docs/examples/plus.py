@@ -8,4 +8,4 @@ path = Circle(radius=0.03)
 cell = presets.baornn_plus(kin, rcm, seed=0)                              # every part on, Λ = 2.5, 64 pairs
 net = UnrolledNetwork(cell, iterations_per_step=10)                       # BAORNN+'s budget: K = 10 ...
 out = net(home, path.reference(rcm, 1000), start_reference=path.start(rcm), lead_in=path.lead_in(rcm, 1000, 50))  # ... and a lead-in
-print(f"tracking RMS {out.tracking_error.square().mean().sqrt() * 1e3:.4f} mm, d_perp max {out.d_perp.max() * 1e3:.4f} mm")
+print(f"tracking RMS {out.tracking_error.square().mean().sqrt() * 1e3:.1e} mm, d_perp max {out.d_perp.max() * 1e3:.1e} mm")
