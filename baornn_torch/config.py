@@ -198,10 +198,11 @@ class PlantConfig:
     torque_limit: list[float] = field(default_factory=lambda: [320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0])  # [N m]
     sensor_noise: float = 0.0  # σ of the encoders [rad]
     latency_cycles: int = 0  # whole control periods between a measurement and its command taking effect
-    # how the measured joints close the loop: compensate (they drive the servo-error compensation),
-    # rebase (the controller's state is also re-based on them each step), invert (compensate, and each
-    # command is the servo law's inverse of the pose wanted: it leads the servo's lag), none (open-loop replay)
-    feedback: str = "compensate"
+    # how the measured joints close the loop: invert (they drive the servo-error compensation, and each
+    # command is the servo law's inverse of the pose wanted: it leads the servo's lag), compensate (the
+    # compensation alone), rebase (compensate, and the controller's state is re-based on them each step),
+    # none (open-loop replay)
+    feedback: str = "invert"
     compensation_window_s: float = 0.2  # the span over which the compensation's drift is measured [s] (0: none)
     hold_s: float = 1.0  # the arm holds its start pose this long before the run (compensation settles)
     lead_in_s: float = 1.0  # every controller's lead-in lasts at least this long (a servo lags a sudden start)

@@ -358,7 +358,7 @@ def test_inverted_commands_lead_the_servo_lag_on_the_spiral(tmp_path):
         "plant.feedback=compensate",
     )
     led = _run(tmp_path / "invert", "experiment=clinical_spiral", "controller=rcm_jacobian", "plant=mujoco", "kinematics.backend=fused")
-    assert led["feedback"] == "invert"  # the spiral presets' own
+    assert led["feedback"] == "invert"  # the plant's default
     kinematic = _run(
         tmp_path / "kinematic", "experiment=clinical_spiral", "controller=rcm_jacobian", "plant=kinematic", "kinematics.backend=fused"
     )
@@ -372,7 +372,7 @@ def test_with_tool_mass_the_servo_does_not_know_the_inverse_leads_without_oversh
     # the inverse, as the slow signal it is. Led dead-beat through it, this row overshot to 0.055 mm with 830
     # clamped commands (the 2026-12-17 invert rows), against compensate's 0.014 mm
     common = ("controller=rcm_jacobian", "plant=mujoco", "plant.payload_error=0.3", "kinematics.backend=fused", "logging.figures=false")
-    plain = _run(tmp_path / "compensate", *common)
-    led = _run(tmp_path / "invert", *common, "plant.feedback=invert")
+    plain = _run(tmp_path / "compensate", *common, "plant.feedback=compensate")
+    led = _run(tmp_path / "invert", *common)  # the plant's default
     assert led["tracking_max_mm"] <= plain["tracking_max_mm"] and led["rcm_max_mm"] <= plain["rcm_max_mm"]
     assert led["command_clamped_steps"] == 0 and led["compensation_max_offset_rad"] > 0.01  # the sag, countered

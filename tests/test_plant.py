@@ -242,7 +242,7 @@ def test_mujoco_run_writes_the_plants_figures_and_arrays(tmp_path):
     import json
 
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["plant"] == "mujoco" and metrics["feedback"] == "compensate"
+    assert metrics["plant"] == "mujoco" and metrics["feedback"] == "invert"  # the plant's default
     for key in (
         "peak_torque_fraction",
         "servo_lag_max_rad",

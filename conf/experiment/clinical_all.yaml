@@ -4,7 +4,7 @@
 defaults:
   - override /scene: anatomy
   - override /trajectory: spiral
-  - override /controller: baornn_plus_model_robot  # BAORNN+ with its model robot
+  - override /controller: baornn_plus
 
 experiment_name: clinical_all
 steps: 1000
@@ -12,8 +12,3 @@ dt: 0.01
 scene:
   port_motion:
     kind: breathing
-# on the physics plant each command is the servo law's inverse of the pose wanted, so it leads the servo's
-# lag (plant.feedback=invert); compensate, the plant's default, lags the joint motion of these scenes:
-# the scenario rows give both (docs/scenarios.md)
-plant:
-  feedback: invert

@@ -4,7 +4,7 @@
 # The path moves with the tissue (scene.path_frame=body); scene.port_motion.amplitude=0.008 etc. on top.
 defaults:
   - override /trajectory: circle
-  - override /controller: baornn_plus_model_robot  # BAORNN+ with its model robot
+  - override /controller: baornn_plus
 
 experiment_name: clinical_breathing
 steps: 1000
@@ -12,8 +12,3 @@ dt: 0.01
 scene:
   port_motion:
     kind: breathing
-# on the physics plant each command is the servo law's inverse of the pose wanted, so it leads the servo's
-# lag (plant.feedback=invert); compensate, the plant's default, lags the joint motion of these scenes:
-# the scenario rows give both (docs/scenarios.md)
-plant:
-  feedback: invert

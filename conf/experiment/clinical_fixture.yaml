@@ -8,7 +8,7 @@
 # fixture: the pre-flight check warns and runs.
 defaults:
   - override /trajectory: circle
-  - override /controller: baornn_plus_model_robot  # BAORNN+ with its model robot
+  - override /controller: baornn_plus
 
 experiment_name: clinical_fixture
 steps: 1000
@@ -21,8 +21,3 @@ scene:
   keep_out_weight: 1000.0
   keep_out:
     - {kind: sphere, name: vessel, center: [0.55, 0.023, 0.30], radius: 0.005, margin: 0.002, fixture: true}
-# on the physics plant each command is the servo law's inverse of the pose wanted, so it leads the servo's
-# lag (plant.feedback=invert); compensate, the plant's default, lags the rejoin after the shadow: the scenario
-# rows give both (docs/scenarios.md)
-plant:
-  feedback: invert

@@ -3,13 +3,8 @@
 # below the port, over 10 s (dt = 0.01 s); κ, the port's place along the tool, falls along it.
 defaults:
   - override /trajectory: spiral
-  - override /controller: baornn_plus_model_robot  # BAORNN+ with its model robot
+  - override /controller: baornn_plus
 
 experiment_name: clinical_spiral
 steps: 1000
 dt: 0.01
-# on the physics plant each command is the servo law's inverse of the pose wanted, so it leads the servo's
-# lag (plant.feedback=invert); compensate, the plant's default, lags the joint motion of these scenes:
-# the scenario rows give both (docs/scenarios.md)
-plant:
-  feedback: invert

@@ -12,7 +12,7 @@ plant:
   torque_limit: [320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0]
   sensor_noise: 0.0
   latency_cycles: 0
-  feedback: compensate
+  feedback: invert  # the servo law's inverse leads its lag; compensate, rebase, none (see plant.feedback)
   compensation_tau: 0.015
   compensation_window_s: 0.2
   hold_s: 1.0
