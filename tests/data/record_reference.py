@@ -1,4 +1,4 @@
-"""Record the reference outputs that tests/test_reference.py compares with ``torch.equal``.
+"""Record the reference outputs that tests/test_reference.py judges (to rounding, or by what must hold).
 
 Written before issue 12's move of BAORNN+ into parts (commit a87d051) and run once with that code, so
 the move can be checked bit for bit: the paper's cell, the BAORNN+ preset in the unrolled network
@@ -6,7 +6,7 @@ the move can be checked bit for bit: the paper's cell, the BAORNN+ preset in the
 baselines, and a checkpoint in the format written before the move. The builders below have since
 been rewritten for the presets (the old code spelled the same cells as ``BAORNNCell(..., pairs=64,
 adaptive_step=True, ...)`` and passed the predictive robot's velocity by hand); the recorded file is
-the old code's.
+the old code's. BAORNN+ gained its model robot since: its cases here turn it off, as the old code had it.
 
     .venv/bin/python tests/data/record_reference.py   # rewrites tests/data/reference.pt
 """
@@ -64,7 +64,7 @@ def compiled_tick(kin):
     # Inductor's default code generation, as recorded: the one-arm options a tick is built with now
     # (compiled.TICK_INDUCTOR_OPTIONS: scalar loops, no concatenation buffers) round differently, θ by
     # up to 7e-7 rad after these 6 ticks; test_baselines compares that tick with the eager one
-    cell = baornn_plus(kin, RCM, 2.5, pairs=8, seed=6, rng="counter").compile_tick(3, options={})
+    cell = baornn_plus(kin, RCM, 2.5, pairs=8, model_robot=False, seed=6, rng="counter").compile_tick(3, options={})
     state = cell.initial_state(READY[None], X_REF)
     rows = {"theta": [], "g": [], "accepted": []}
     for step in range(6):
@@ -78,7 +78,7 @@ def compiled_tick(kin):
 
 def checkpoint_network(kin):
     """The BAORNN+ cell (P=8) and network of the checkpoint case."""
-    cell = baornn_plus(kin, RCM, 2.5, pairs=8, seed=4)
+    cell = baornn_plus(kin, RCM, 2.5, pairs=8, model_robot=False, seed=4)
     return cell, UnrolledNetwork(cell, iterations_per_step=3)
 
 
@@ -107,8 +107,10 @@ CASES = {
     "paper": lambda pk, fused: iterations(paper(pk, RCM, 2.5, seed=12), start_poses(pk, 3), 40),
     "paper_general_step": lambda pk, fused: iterations(paper(pk, RCM, 2.5, step_gain=0.5, pairs=4, seed=3), start_poses(pk, 3), 30),
     "adaptive_pairs": lambda pk, fused: iterations(compose(pk, RCM, 2.5, pairs=16, adaptive_step=True, seed=5), start_poses(pk, 3), 30),
-    "plus_unrolled": lambda pk, fused: unrolled(baornn_plus(fused, RCM, 2.5, seed=0), fused, 30, 10, 2, lead=50),
-    "plus_velocity_box": lambda pk, fused: unrolled(baornn_plus(fused, RCM, 2.5, pairs=16, seed=1), fused, 30, 5, 2, lead=10, dt=0.002),
+    "plus_unrolled": lambda pk, fused: unrolled(baornn_plus(fused, RCM, 2.5, model_robot=False, seed=0), fused, 30, 10, 2, lead=50),
+    "plus_velocity_box": lambda pk, fused: unrolled(
+        baornn_plus(fused, RCM, 2.5, pairs=16, model_robot=False, seed=1), fused, 30, 5, 2, lead=10, dt=0.002
+    ),
     "paper_unrolled": lambda pk, fused: unrolled(paper(fused, RCM, 2.5, seed=0), fused, 30, 10, 2),
     "rcm_jacobian_box": lambda pk, fused: unrolled(ExtendedJacobianRCM(pk, RCM, damping=1e-6), pk, 40, 1, 1, dt=0.004),
     "jmpi": lambda pk, fused: unrolled(JacobianPseudoInverse(pk, RCM, damping=1e-6), pk, 20, 1, 1),
