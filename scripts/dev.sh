@@ -30,6 +30,7 @@ shift || true
 case "$command" in
     setup) setup ;;
     run) setup; exec "$VENV/bin/baornn" "$@" ;;
-    test) setup; exec "$VENV/bin/python" -m pytest "$@" ;;
+    # two workers by default (pytest-xdist; PYTEST_WORKERS=0 runs in one process): the suite's 7 minutes on 2 cores
+    test) setup; exec "$VENV/bin/python" -m pytest -n "${PYTEST_WORKERS:-auto}" --dist worksteal "$@" ;;
     *) echo "usage: bash scripts/dev.sh {setup|run|test} [args]" >&2; exit 2 ;;
 esac

@@ -1,10 +1,10 @@
 """Write the documentation's generated pages into docs/generated/: nothing here is typed by hand.
 
-* ``bench-<kind>.md``: each kind of benchmark run (the part of a file name after its date,
-  ``benchmarks/2026-12-16-plan.json`` is ``plan``; a file with no suffix is ``full``), its latest file
-  only, rendered by ``scripts/bench.py``'s own Markdown writer, with the run's date, machine, torch
-  version and commit beside it;
-* ``benchmarks.md``: every file in ``benchmarks/``, newest first, with what each holds;
+* ``section-<name>.md``: each section of the benchmark (``baornn_torch.bench.SECTIONS``: accuracy, tick,
+  plant, ...), from the newest run in ``benchmarks/`` that holds it, rendered by the section's own Markdown
+  writer, with the run's file, date, machine, torch version and commit beside it;
+* ``benchmarks.md``: every file in ``benchmarks/``, newest first, with what each holds and which one the
+  pages show;
 * ``benchmarks/*.png``: the figures in ``benchmarks/``, which the pages show;
 * ``config.md``: every key of ``baornn`` and ``baornn-plan``, read from the structured configs in
   ``baornn_torch/config.py`` (type, default and the comment beside it) and the groups' choices in ``conf/``.
@@ -27,77 +27,58 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "docs" / "generated"
 BENCH_FILE = re.compile(r"^(\d{4}-\d{2}-\d{2})(?:-(.+))?\.json$")
-#: each section's heading in bench.py's Markdown, in the order a page shows them
-SECTIONS = {
-    "accuracy": "## Accuracy",
-    "seed_study": "## BAORNN+ over cell seeds",
-    "plant": "## Physics in the loop",
-    "scenario": "## Clinical scenarios",
-    "fault": "## Faults in the loop",
-    "plan": "## Planning",
-    "speed": "## Speed of one BAORNN iteration",
-    "tick": "## Control tick latency",
-}
+#: the sections a run written before the benchmark moved into the package may hold (their rows are listed, not shown)
+OLD_SECTIONS = ("accuracy", "seed_study", "plant", "scenario", "fault", "plan", "speed", "tick")
 
 
-def benchmark_files() -> dict[str, list[Path]]:
-    """Each kind's files, oldest first."""
-    kinds: dict[str, list[Path]] = {}
-    for path in sorted((ROOT / "benchmarks").glob("*.json")):
-        match = BENCH_FILE.match(path.name)
-        if match:
-            kinds.setdefault(match.group(2) or "full", []).append(path)
-    return kinds
+def benchmark_runs() -> list[tuple[Path, dict]]:
+    """Every run in benchmarks/, oldest first (by the date in its name, then its recorded date)."""
+    runs = [(path, json.loads(path.read_text())) for path in (ROOT / "benchmarks").glob("*.json") if BENCH_FILE.match(path.name)]
+    return sorted(runs, key=lambda run: (BENCH_FILE.match(run[0].name).group(1), run[1].get("date", "")))
 
 
-def _sections(text: str) -> dict[str, str]:
-    """bench.py's Markdown split at its ``## `` headings → {heading line: block}."""
-    blocks, heading, lines = {}, None, []
-    for line in text.splitlines():
-        if line.startswith("## "):
-            if heading is not None:
-                blocks[heading] = "\n".join(lines).strip()
-            heading, lines = line, [line]
-        elif heading is not None:
-            lines.append(line)
-    if heading is not None:
-        blocks[heading] = "\n".join(lines).strip()
-    return blocks
+def shown_runs(runs: list[tuple[Path, dict]]) -> dict[str, tuple[Path, dict]]:
+    """Each section's run: the newest of the package's benchmark (a run that lists its ``sections``) holding it."""
+    from baornn_torch.bench import SECTIONS
+
+    shown = {}
+    for path, run in runs:
+        for name in run.get("sections", []):
+            if name in SECTIONS and run.get(name):
+                shown[name] = (path, run)
+    return shown
 
 
-def bench_page(path: Path) -> str:
-    """One run's tables: its non-empty sections as bench.py writes them, under a line saying where they came from."""
-    sys.path.insert(0, str(ROOT / "scripts"))
-    import bench
+def section_page(name: str, path: Path, run: dict) -> str:
+    """One section's tables as its module writes them, under a line saying which run they came from."""
+    from baornn_torch.bench import SECTIONS
 
-    result = json.loads(path.read_text())
-    present = [key for key in SECTIONS if result.get(key)]
-    blocks = _sections(bench.markdown({"accuracy": [], "speed": [], "tick": [], **result}))
-    machine = result.get("machine", {})
-    commit = result.get("commit") or "not recorded"
+    machine = run.get("machine", {})
+    lines = SECTIONS[name].markdown(run[name])
     out = [
-        f"*Run `{path.name}`: {result.get('date', '?')}, {machine.get('cpu', '?')}, {machine.get('cores', '?')} cores, "
-        f"torch {machine.get('torch', '?')}, commit {commit}{', quick' if result.get('quick') else ''}. "
-        f"Raw rows: `benchmarks/{path.name}`.*",
+        f"*Run `{path.name}`: {run.get('date', '?')}, {machine.get('cpu', '?')}, {machine.get('cores', '?')} cores, "
+        f"torch {machine.get('torch', '?')}, commit {run.get('commit') or 'not recorded'}"
+        f"{', ' + run['mode'] + ' sizes' if run.get('mode', 'full') != 'full' else ''}. Raw rows: `benchmarks/{path.name}`.*",
         "",
+        "#" + lines[0],  # one level down: the page owns the ## level
+        *lines[1:],
     ]
-    for key in present:
-        block = next((b for h, b in blocks.items() if h.startswith(SECTIONS[key])), None)
-        if block:
-            out += ["#" + block, ""]  # one level down: the page owns the ## level
     return "\n".join(out).rstrip() + "\n"
 
 
-def archive_page(kinds: dict[str, list[Path]]) -> str:
+def archive_page(runs: list[tuple[Path, dict]], shown: dict[str, tuple[Path, dict]]) -> str:
     rows = []
-    for kind, paths in kinds.items():
-        for path in paths:
-            result = json.loads(path.read_text())
-            held = ", ".join(f"{key} ({len(result[key])})" for key in SECTIONS if result.get(key))
-            rows.append((result.get("date", ""), path.name, kind, held, path is paths[-1]))
-    out = ["| file | date | kind | sections (rows) | shown |", "|---|---|---|---|---|"]
-    for date, name, kind, held, latest in sorted(rows, reverse=True):
-        out.append(f"| `{name}` | {date} | {kind} | {held} | {'yes' if latest else 'older'} |")
+    shown_files = {path.name: [] for path, _ in shown.values()}
+    for name, (path, _) in shown.items():
+        shown_files[path.name].append(name)
+    for path, run in runs:
+        names = run.get("sections") or [key for key in OLD_SECTIONS if run.get(key)]
+        held = ", ".join(f"{key} ({len(run[key])})" for key in names if run.get(key))
+        where = ", ".join(shown_files.get(path.name, [])) or "older"
+        rows.append((run.get("date", ""), path.name, run.get("commit") or "not recorded", held, where))
+    out = ["| file | date | commit | sections (rows) | the pages show |", "|---|---|---|---|---|"]
+    for date, name, commit, held, where in sorted(rows, reverse=True):
+        out.append(f"| `{name}` | {date} | {commit} | {held} | {where} |")
     return "\n".join(out) + "\n"
 
 
@@ -177,18 +158,21 @@ def generate() -> list[Path]:
     """Write every generated page → their paths."""
     sys.path.insert(0, str(ROOT))
     OUT.mkdir(parents=True, exist_ok=True)
+    for stale in OUT.glob("*.md"):  # a section no longer shown leaves no page behind
+        stale.unlink()
     written = []
-    kinds = benchmark_files()
-    for kind, paths in kinds.items():
-        target = OUT / f"bench-{kind}.md"
-        target.write_text(bench_page(paths[-1]))
+    runs = benchmark_runs()
+    shown = shown_runs(runs)
+    for name, (path, run) in shown.items():
+        target = OUT / f"section-{name}.md"
+        target.write_text(section_page(name, path, run))
         written.append(target)
     images = OUT / "benchmarks"
     images.mkdir(exist_ok=True)
     for picture in (ROOT / "benchmarks").glob("*.png"):  # the pages' figures: docs/ cannot link outside itself
         (images / picture.name).write_bytes(picture.read_bytes())
         written.append(images / picture.name)
-    for name, text in (("benchmarks.md", archive_page(kinds)), ("config.md", config_page())):
+    for name, text in (("benchmarks.md", archive_page(runs, shown)), ("config.md", config_page())):
         (OUT / name).write_text(text)
         written.append(OUT / name)
     return written

@@ -1,26 +1,34 @@
-"""scripts/bench.py at tiny sizes writes valid JSON with every table."""
+"""The benchmark (``baornn-bench``) at tiny sizes writes one JSON with every section; runs merge at one commit."""
 
 import json
 import os
 import subprocess
 import sys
 
+import pytest
+
+from baornn_torch.bench import SECTIONS
+from baornn_torch.bench.cli import merge
 from baornn_torch.kinematics import PROJECT_ROOT
 
+BENCH = [sys.executable, "-m", "baornn_torch.bench.cli"]
 
-def test_bench_tiny_writes_every_table(tmp_path):
-    out = tmp_path / "bench.json"
+
+def bench(*args, timeout=600):
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
-    proc = subprocess.run(
-        [sys.executable, str(PROJECT_ROOT / "scripts" / "bench.py"), "--tiny", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        env=env,
-    )
+    return subprocess.run([*BENCH, *args], capture_output=True, text=True, timeout=timeout, env=env, cwd=PROJECT_ROOT)
+
+
+def test_bench_tiny_writes_every_section(tmp_path):
+    out = tmp_path / "bench.json"
+    proc = bench("--tiny", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())
-    assert {"machine", "date", "accuracy", "speed", "tick", "plant", "plan", "scenario"} <= set(data)
+    assert data["sections"] == list(SECTIONS) and data["mode"] == "tiny"
+    assert all(data[name] for name in SECTIONS)  # every section gave rows
+    assert {"machine", "date", "commit", "wall_s"} <= set(data)
+    assert {r["controller"] for r in data["qp"]} == {"rcm_jacobian", "qp_vfi"} and {r["solver"] for r in data["qp"]} == {"", "daqp"}
+    assert {r["cell_seed"] for r in data["seed_study"]} == {0, 1} and {r["controller"] for r in data["seed_study"]} == {"baornn_plus"}
     (scenario,) = data["scenario"]  # the virtual fixture's preset, 40 steps
     assert scenario["scenario"] == "clinical_fixture" and scenario["fixture_steps"] > 0 and "vessel" in scenario["zones"]
     kinds = {r["kind"]: r for r in data["plan"]}
@@ -63,11 +71,44 @@ def test_bench_tiny_writes_every_table(tmp_path):
         assert r["overhead_ratio"] == r["us_per_iteration"] / r["fk_us"]
         assert r["trial_iterations_per_s"] == r["batch"] / r["us_per_iteration"] * 1e6
     assert all(r["p99_us"] >= r["p50_us"] > 0 for r in data["tick"])
+    assert (PROJECT_ROOT / "outputs" / "bench" / "latest.md").read_text().count("\n## ") == len(SECTIONS)  # every section's table
+
+
+def run_file(tmp_path, name, commit, sections, mode="tiny"):
+    path = tmp_path / name
+    path.write_text(
+        json.dumps(
+            {"date": name, "mode": mode, "commit": commit, "sections": sections, "wall_s": 1.0, **{s: [{"row": s}] for s in sections}}
+        )
+    )
+    return path
+
+
+def test_runs_of_one_commit_merge_into_one_and_others_are_refused(tmp_path):
+    a, b = run_file(tmp_path, "a.json", "abc1234", ["tick"]), run_file(tmp_path, "b.json", "abc1234", ["plant", "fault"])
+    merged = merge([a, b])
+    assert merged["sections"] == ["tick", "plant", "fault"] and merged["commit"] == "abc1234" and merged["wall_s"] == 2.0
+    assert [m["file"] for m in merged["merged_from"]] == ["a.json", "b.json"] and merged["plant"] == [{"row": "plant"}]
+    for other, words in (
+        (run_file(tmp_path, "c.json", "def5678", ["plan"]), "one clean commit"),
+        (run_file(tmp_path, "d.json", "abc1234+dirty", ["plan"]), "one clean commit"),
+        (run_file(tmp_path, "e.json", "abc1234", ["plan"], mode="full"), "one mode"),
+        (run_file(tmp_path, "f.json", "abc1234", ["tick"]), "more than one"),
+    ):
+        with pytest.raises(SystemExit, match=words):
+            merge([a, other])
+
+
+def test_bad_bench_arguments_get_one_line():
+    proc = bench("--sections", "nowhere", timeout=120)
+    assert proc.returncode == 2 and "invalid choice: 'nowhere'" in proc.stderr and "Traceback" not in proc.stderr
+    proc = bench("--merge", "missing.json", "--out", "x.json", timeout=120)
+    assert proc.returncode == 2 and "no such file: missing.json" in proc.stderr
 
 
 def test_seed_summary_takes_each_groups_worst_seed_against_the_targets():
-    sys.path.insert(0, str(PROJECT_ROOT / "scripts"))
-    from bench import TARGETS_MM, markdown, seed_summary
+    from baornn_torch.bench import markdown
+    from baornn_torch.bench.seeds import TARGETS_MM, seed_summary
 
     def row(seed, rms, peak, rcm, trajectory="circle"):
         return {
@@ -93,9 +134,7 @@ def test_seed_summary_takes_each_groups_worst_seed_against_the_targets():
             "date": "d",
             "quick": False,
             "machine": {"cpu": "c", "cores": 2, "torch": "t"},
-            "accuracy": [],
-            "speed": [],
-            "tick": [],
+            "sections": ["seed_study"],
             "seed_study": rows,
         }
     )
