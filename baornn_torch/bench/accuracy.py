@@ -21,7 +21,7 @@ from ..kinematics import build_kinematics
 from ..qp import QPVFIController
 from ..rollout import UnrolledNetwork
 from ..trajectories import Circle, Line
-from .common import HOME, PAPER_WEIGHT, RCM, now
+from .common import HOME, PAPER_WEIGHT, RCM, mm, now
 from .peers import PinocchioRCMJacobian
 
 NAME = "accuracy"
@@ -140,7 +140,14 @@ def _specs(quick: bool, tiny: bool, baornn_iterations) -> list[dict]:
                 {**plus, "model_robot": False, "variant": "model_robot off"},
                 {**plus, "pairs": 1, "variant": "pairs=1"},
                 {**plus, "adaptive_step": False, "variant": "adaptive_step off"},
-                {**plus, "predictive": False, "self_motion_filter": False, "lead_in": 0, "variant": "predictive off"},
+                {
+                    **plus,
+                    "predictive": False,
+                    "self_motion_filter": False,
+                    "zone_self_motion": False,
+                    "lead_in": 0,
+                    "variant": "predictive off",
+                },
                 *({**plus, **variant} for variant in PER_STEP_VARIANTS),
                 {**plus, "limit_avoidance": 0.0, "variant": "limit_avoidance off"},
                 # smaller budgets that fit the real-time tick
@@ -269,7 +276,7 @@ def markdown(rows: list[dict]) -> list[str]:
             continue
         out.append(
             f"| {r['controller']} | {r['variant']} | {r['scene']} | {r['trajectory']} | {r['rcm_weight']:g} | {r['iterations_per_step']} | "
-            f"{r['pairs']} | {r['seeds']} | {r['steps']} | {r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_rms_mm']:.4f} | "
-            f"{r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {r['us_per_step']:.0f} |"
+            f"{r['pairs']} | {r['seeds']} | {r['steps']} | {mm(r['tracking_rms_mm'])} | {mm(r['tracking_max_mm'])} | {mm(r['rcm_rms_mm'])} | "
+            f"{mm(r['rcm_max_mm'])} | {r['incision_violation_steps']} | {r['us_per_step']:.0f} |"
         )
     return out

@@ -20,7 +20,7 @@ def run(mode: str, select) -> list[dict]:
     return fault_table(select, quick=mode == "quick", tiny=mode == "tiny")
 
 
-#: fault rows (issue 23): each fault mid-path (t = 3 s) on the default circle, closed loop, dt = 0.01 s
+#: fault rows: each fault mid-path (t = 3 s) on the default circle, closed loop, dt = 0.01 s
 FAULT_CASES = {
     "push 30 N on link 4 for 0.2 s, +y": "{kind:push,at:3.0,duration:0.2,link:iiwa_link_4,force:[0,30,0]}",
     "push 30 N on link 4 for 0.2 s, +x": "{kind:push,at:3.0,duration:0.2,link:iiwa_link_4,force:[30,0,0]}",

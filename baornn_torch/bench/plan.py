@@ -39,7 +39,7 @@ def run(mode: str, select, device: str = "cpu") -> list[dict]:
 #: plan rows: the reach map's targets (75 around the default port) and the port map's (64)
 REACH_GRID = dict(center=(0.55, 0.0, 0.25), size=(0.12, 0.12, 0.08), n=(5, 5, 3))
 PORT_TARGETS = dict(center=(0.55, 0.0, 0.25), size=(0.09, 0.09, 0.06), n=(4, 4, 4))
-#: the issue's infeasible scene: joint 6 would need more than its 120° on part of the circle
+#: an infeasible scene: joint 6 would need more than its 120° on part of the circle
 INFEASIBLE = ["scene.rcm_point=[0.60,-0.10,0.40]", "scene.tip_length=0.35", "trajectory.radius=0.04"]
 
 
@@ -64,7 +64,7 @@ def _drake_peer(kin):
 
 
 def plan_table(quick: bool = False, tiny: bool = False, device: str = "cpu") -> list[dict]:
-    """The plan rows (issue 14): reach map and port map wall times, agreement with the extended-Jacobian
+    """The plan rows: reach map and port map wall times, agreement with the extended-Jacobian
     peer, how often a default "no" is overturned by a 4× larger search, and the pre-flight check of every
     bench scene and of the infeasible one."""
     import subprocess

@@ -10,7 +10,7 @@ command_limit_violations, wall_s}.
 
 from __future__ import annotations
 
-from .common import QUIET, now, number, run_app
+from .common import QUIET, mm, now, number, run_app
 
 NAME = "plant"
 HEADING = "## Physics in the loop"
@@ -207,8 +207,8 @@ def markdown(rows: list[dict]) -> list[str]:
             out.append(f"| {r['controller']} | {r['case']} | failed: {r['error']} |")
             continue
         out.append(
-            f"| {r['controller']} | {r['case']} | {r['trajectory']} | {r.get('feedback') or '–'} | {r['dt']} | {r['tracking_rms_mm']:.4f} | "
-            f"{r['tracking_max_mm']:.4f} | {r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {number(r['peak_torque_fraction'], '.3f')} | "
+            f"| {r['controller']} | {r['case']} | {r['trajectory']} | {r.get('feedback') or '–'} | {r['dt']} | {mm(r['tracking_rms_mm'])} | "
+            f"{mm(r['tracking_max_mm'])} | {mm(r['rcm_rms_mm'])} | {mm(r['rcm_max_mm'])} | {number(r['peak_torque_fraction'], '.3f')} | "
             f"{number(r['torque_saturated_physics_steps'], 'd')} | {number(r['servo_lag_max_rad'], '.2e')} | "
             f"{number(r.get('command_clamped_steps'), 'd')} | {number(r.get('compensation_max_offset_rad'), '.2e')} | "
             f"{number(r.get('command_limit_violations'), 'd')} | {number(r['real_time_factor'], '.2f')} |"

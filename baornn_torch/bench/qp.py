@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from ..errors import BAORNNError
 from .accuracy import _run_spec
-from .common import now
+from .common import mm, now
 
 NAME = "qp"
 HEADING = "## The constrained peer"
@@ -57,7 +57,7 @@ def markdown(rows: list[dict]) -> list[str]:
             out.append(f"| {r['controller']} | {r['solver'] or '–'} | {r['trajectory']} | failed: {r['error']} |")
             continue
         out.append(
-            f"| {r['controller']} | {r['solver'] or '–'} | {r['trajectory']} | {r['seeds']} | {r['steps']} | {r['tracking_rms_mm']:.4f} | "
-            f"{r['tracking_max_mm']:.4f} | {r['rcm_rms_mm']:.4f} | {r['rcm_max_mm']:.4f} | {r['incision_violation_steps']} | {r['us_per_step']:.0f} |"
+            f"| {r['controller']} | {r['solver'] or '–'} | {r['trajectory']} | {r['seeds']} | {r['steps']} | {mm(r['tracking_rms_mm'])} | "
+            f"{mm(r['tracking_max_mm'])} | {mm(r['rcm_rms_mm'])} | {mm(r['rcm_max_mm'])} | {r['incision_violation_steps']} | {r['us_per_step']:.0f} |"
         )
     return out

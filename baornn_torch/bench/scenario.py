@@ -21,7 +21,7 @@ def run(mode: str, select) -> list[dict]:
     return scenario_table(select, quick=mode == "quick", tiny=mode == "tiny")
 
 
-#: scenario rows (issue 21): every clinical preset × these controllers × both plants
+#: scenario rows: every clinical preset × these controllers × both plants
 SCENARIOS = ("clinical_spiral", "clinical_breathing", "clinical_anatomy", "clinical_fixture", "clinical_all")
 SCENARIO_CONTROLLERS = (
     "baornn_plus",

@@ -9,6 +9,7 @@ from __future__ import annotations
 from ..errors import BAORNNError
 from .accuracy import OTHER_SCENES, PLUS, _scene
 from .accuracy import _run_spec as run_spec
+from .common import mm
 
 NAME = "seed_study"
 HEADING = "## BAORNN+ over cell seeds"
@@ -30,7 +31,7 @@ def run(mode: str, select) -> list[dict]:
     return seed_study(sizes["cell_seeds"], sizes["trials"], budgets, steps=sizes.get("steps", 1000), scenes=sizes.get("scenes"), plus=plus)
 
 
-#: BAORNN+'s accuracy targets (issue 5): tracking RMS, tracking max, RCM max [mm]
+#: BAORNN+'s accuracy targets: tracking RMS, tracking max, RCM max [mm]
 TARGETS_MM = {"tracking_rms_mm": 0.005, "tracking_max_mm": 0.02, "rcm_max_mm": 0.01}
 #: the seed study's budgets (P, K): the preset's, and one that fits the 1 ms tick
 SEED_STUDY_BUDGETS = ((64, 10), (16, 5))
@@ -116,7 +117,7 @@ def markdown(rows: list[dict]) -> list[str]:
     for r in seed_summary(rows):
         out.append(
             f"| {r['scene']} | {r['trajectory']} | {r['pairs']} | {r['iterations_per_step']} | {r['cell_seeds']} | {r['trials']} | "
-            f"{r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_max_mm']:.4f} | {'yes' if r['meets_targets'] else 'no'} |"
+            f"{mm(r['tracking_rms_mm'])} | {mm(r['tracking_max_mm'])} | {mm(r['rcm_max_mm'])} | {'yes' if r['meets_targets'] else 'no'} |"
         )
     out += [
         "",
@@ -131,6 +132,6 @@ def markdown(rows: list[dict]) -> list[str]:
             continue
         out.append(
             f"| {r['scene']} | {r['trajectory']} | {r['pairs']} | {r['iterations_per_step']} | {r['cell_seed']} | "
-            f"{r['tracking_rms_mm']:.4f} | {r['tracking_max_mm']:.4f} | {r['rcm_max_mm']:.4f} |"
+            f"{mm(r['tracking_rms_mm'])} | {mm(r['tracking_max_mm'])} | {mm(r['rcm_max_mm'])} |"
         )
     return out
