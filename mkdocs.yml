@@ -60,3 +60,4 @@ nav:
       - Scene, paths and zones: api/scene.md
       - The app, records and logging: api/app.md
       - The viewer: api/viewer.md
+      - The benchmark: api/bench.md
