@@ -99,6 +99,27 @@ def test_runs_of_one_commit_merge_into_one_and_others_are_refused(tmp_path):
             merge([a, other])
 
 
+def test_a_run_is_dirty_where_the_code_differs_and_not_where_the_docs_or_results_do(tmp_path):
+    from baornn_torch.bench.common import commit
+
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    for name in ("code.py", "docs/page.md", "README.md", "benchmarks/run.json"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text("first\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "first")
+    head = commit(tmp_path)
+    assert len(head) >= 7 and not head.endswith("+dirty")
+    for name in ("docs/page.md", "README.md", "benchmarks/run.json"):
+        (tmp_path / name).write_text("changed\n")
+    assert commit(tmp_path) == head  # pages and results written during a run leave it clean
+    (tmp_path / "code.py").write_text("changed\n")
+    assert commit(tmp_path) == head + "+dirty"
+
+
 def test_bad_bench_arguments_get_one_line():
     proc = bench("--sections", "nowhere", timeout=120)
     assert proc.returncode == 2 and "invalid choice: 'nowhere'" in proc.stderr and "Traceback" not in proc.stderr

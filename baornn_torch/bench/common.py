@@ -47,16 +47,17 @@ def now() -> str:
     return dt.datetime.now().isoformat(timespec="seconds")
 
 
-def commit() -> str:
+def commit(root: Path = ROOT) -> str:
     """The code's commit, with ``+dirty`` where the working tree's code differs from it (the docs show it
-    beside each table); the benchmark's own outputs (``benchmarks/``) do not count."""
+    beside each table); the benchmark's own outputs (``benchmarks/``) and the docs (``docs/``, Markdown
+    files) do not count, so pages can be written while a run is under way."""
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT, check=True).stdout.strip()
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=root, check=True).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)benchmarks"],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)benchmarks", ":(exclude)docs", ":(exclude)*.md"],
             capture_output=True,
             text=True,
-            cwd=ROOT,
+            cwd=root,
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
