@@ -116,7 +116,7 @@ PER_STEP_VARIANTS = (
 )
 
 
-def _scene(name, rcm, tool, radius, scale) -> dict:
+def scene_spec(name, rcm, tool, radius, scale) -> dict:
     """The spec entries of one of OTHER_SCENES."""
     return {"scene": name, "rcm": rcm, "tool": tool, "radius": radius, "line_scale": scale}
 
@@ -154,14 +154,17 @@ def _specs(quick: bool, tiny: bool, baornn_iterations) -> list[dict]:
                 {**plus, "pairs": 8, "iterations": 5, "variant": "P=8 K=5"},
                 {**plus, "pairs": 16, "iterations": 5, "variant": "P=16 K=5"},
             ]
-            specs += [{**plus, **_scene(*scene)} for scene in OTHER_SCENES]
+            specs += [{**plus, **scene_spec(*scene)} for scene in OTHER_SCENES]
             if trajectory == "circle":  # the hard scene (its path near joint 6's limit) shows what the new switches buy
-                specs += [{**plus, **_scene(*OTHER_SCENES[-1]), **variant} for variant in PER_STEP_VARIANTS]
+                specs += [{**plus, **scene_spec(*OTHER_SCENES[-1]), **variant} for variant in PER_STEP_VARIANTS]
     return specs
 
 
-def _run_spec(spec: dict, steps: int, seeds: int) -> dict:
-    from baornn_torch.rollout import Recorder
+def run_spec(spec: dict, steps: int, seeds: int) -> dict:
+    """One accuracy row: the spec's controller on its scene and path, ``seeds`` trials of ``steps`` control
+    steps after settling and the lead-in, timed over the recorded steps alone (the seed and QP sections'
+    rows too)."""
+    from ..rollout import Recorder
 
     rcm = torch.tensor(spec.get("rcm", RCM), dtype=torch.float64)
     kin = build_kinematics("urdf/iiwa14.urdf", backend="fused", tool_length=spec.get("tool", 0.30))
@@ -237,7 +240,7 @@ def accuracy_table(steps, seeds, baornn_iterations, select, quick=False, tiny=Fa
         n = plus_seeds if (plus_seeds and spec["controller"] == "baornn_plus") else seeds
         plus_steps = steps if tiny else 1000  # BAORNN+'s targets are stated at 1000 steps per path
         try:
-            row = _run_spec(spec, plus_steps if spec["controller"] == "baornn_plus" else steps, n)
+            row = run_spec(spec, plus_steps if spec["controller"] == "baornn_plus" else steps, n)
         except BAORNNError as exc:  # record the failure and go on: a benchmark keeps its other rows
             print(f"acc   {spec['controller']} {spec.get('scene', 'default')} {spec['trajectory']}: FAILED: {exc}", flush=True)
             rows.append(

@@ -23,8 +23,6 @@ RCM = (0.55, 0.0, 0.35)
 HOME = (0.0, 0.5, 0.0, -1.2, 0.0, 0.9, 0.0)
 PAPER_WEIGHT = {"circle": 2.5, "line": 3.0}
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
-#: the sizes a section runs at: ``full`` (the figures the docs show), ``quick`` (minutes), ``tiny`` (the test suite)
-MODES = ("full", "quick", "tiny")
 
 
 @dataclass(frozen=True)
@@ -84,10 +82,11 @@ def machine() -> dict:
     }
 
 
-def make_cell(kin, pairs=1, seed=0, compiled=False, rng="generator", plus=False):
-    """The paper's cell with P pairs or (``plus``) BAORNN+ (the preset with P pairs)."""
+def make_cell(kin, pairs=1, seed=0, compiled=False, rng="generator", plus=False, **ablations):
+    """The paper's cell with P pairs or (``plus``) BAORNN+ (the preset with P pairs, and ``ablations``: its
+    switches' keywords, ``model_robot=False`` say)."""
     preset = presets.baornn_plus if plus else presets.paper
-    cell = preset(kin, torch.tensor(RCM, dtype=kin.lower.dtype), 2.5, pairs=pairs, seed=seed, rng=rng)
+    cell = preset(kin, torch.tensor(RCM, dtype=kin.lower.dtype), 2.5, pairs=pairs, seed=seed, rng=rng, **ablations)
     if compiled:
         # every cell compiles the same `_iteration` code: without a reset, Dynamo's per-code cache fills up
         # (recompile limit) across configurations and quietly runs the later ones eager

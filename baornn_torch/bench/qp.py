@@ -10,7 +10,7 @@ of the constraints.
 from __future__ import annotations
 
 from ..errors import BAORNNError
-from .accuracy import _run_spec
+from .accuracy import run_spec
 from .common import mm, now
 
 NAME = "qp"
@@ -28,7 +28,7 @@ def run(mode: str, select) -> list[dict]:
     rows = []
     for spec in (spec for spec in specs if select.wants(spec["controller"])):
         try:
-            row = {**_run_spec(spec, sizes["steps"], sizes["seeds"]), "solver": spec["solver"], "time": now()}
+            row = {**run_spec(spec, sizes["steps"], sizes["seeds"]), "solver": spec["solver"], "time": now()}
         except (BAORNNError, ImportError) as exc:  # a solver not installed, or a run refused: the row says so
             row = {"controller": spec["controller"], "solver": spec["solver"], "trajectory": spec["trajectory"], "error": str(exc)}
         rows.append(row)

@@ -7,8 +7,7 @@ Rows: accuracy rows with ``cell_seed``; the Markdown adds the worst seed's figur
 from __future__ import annotations
 
 from ..errors import BAORNNError
-from .accuracy import OTHER_SCENES, PLUS, _scene
-from .accuracy import _run_spec as run_spec
+from .accuracy import OTHER_SCENES, PLUS, run_spec, scene_spec
 from .common import mm
 
 NAME = "seed_study"
@@ -47,7 +46,7 @@ def seed_study(
     (``scenes``: only the first so many, the default scene first; ``plus``: BAORNN+'s spec, the preset's by
     default). A run that fails is a row with its error.
     """
-    scenes = ([dict(scene="default")] + [_scene(*scene) for scene in OTHER_SCENES])[:scenes]
+    scenes = ([dict(scene="default")] + [scene_spec(*scene) for scene in OTHER_SCENES])[:scenes]
     plus = PLUS if plus is None else plus
     rows = []
     for pairs, k in budgets:

@@ -18,7 +18,6 @@ import time
 
 import torch
 
-from .. import presets
 from ..compiled import TICK_INDUCTOR_OPTIONS
 from ..kinematics import build_kinematics
 from ..qp import QPVFIController
@@ -142,10 +141,7 @@ def _tick_config(kin, backend, pairs, iterations, compiled, plus, switches=None,
     """One tick configuration, warmed up: its row fields and a ``run(n)`` → n latencies [µs] (``switches``:
     BAORNN+'s ablation keywords; ``options``: Inductor's, instead of the tick's own; ``label``: the row's variant)."""
     rng = "counter" if compiled else "generator"  # compiled: the draws join the tick's graph
-    if switches:
-        cell = presets.baornn_plus(kin, torch.tensor(RCM, dtype=kin.lower.dtype), 2.5, pairs=pairs, rng=rng, **switches)
-    else:
-        cell = make_cell(kin, pairs=pairs, rng=rng, plus=plus)
+    cell = make_cell(kin, pairs=pairs, rng=rng, plus=plus, **(switches or {}))
     if compiled:
         # BAORNN+'s per-step layer and the K iterations as one compiled graph
         cell.compile_tick(iterations, **({} if options is None else {"options": options}))
