@@ -58,15 +58,25 @@ class Experiment(NamedTuple):
 
 def experiment_kinematics(cfg: DictConfig, backend: str | None = None) -> Kinematics:
     """The arm and tool of ``cfg`` (robot, scene.tip_length, dtype, device), on ``backend`` (default: cfg.kinematics.backend)."""
+    robot = cfg.robot
+    velocity = robot.get("velocity_limit")
     return build_kinematics(
-        cfg.robot.urdf,
-        end_link=cfg.robot.end_link,
+        robot_model(robot),
+        end_link=robot.end_link,
         tool_length=cfg.scene.tip_length,
-        tool_axis=tuple(finite_vector("robot.tool_axis", cfg.robot.tool_axis)),
+        tool_axis=tuple(finite_vector("robot.tool_axis", robot.tool_axis)),
         backend=backend or cfg.kinematics.backend,
         dtype=DTYPES[cfg.dtype],
         device=torch.device(cfg.device),
+        velocity_limit=None if velocity is None else finite_vector("robot.velocity_limit", velocity, size=None),
     )
+
+
+def robot_model(robot) -> str:
+    """The file the robot's kinematics come from: ``robot.mjcf`` where given, else ``robot.urdf``."""
+    path = robot.get("mjcf") or robot.get("urdf")
+    require(path is not None, ConfigError, f"robot {robot.get('name')!r} names no model: give robot.urdf=<file> or robot.mjcf=<file>")
+    return str(path)
 
 
 def check_numerics(cfg: DictConfig) -> None:
@@ -100,6 +110,12 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     )
     dtype, device = DTYPES[cfg.dtype], torch.device(cfg.device)
     kinematics = experiment_kinematics(cfg)
+    require(
+        cfg.dt is None or bool(torch.isfinite(kinematics.velocity_limit).all()),
+        ConfigError,
+        f"{robot_model(cfg.robot)} gives no joint velocity limits (an MJCF has none) and dt={cfg.dt} enforces them: "
+        f"give robot.velocity_limit=[...] (rad/s, one per joint, {kinematics.n_joints} values)",
+    )
     rcm_point = torch.tensor(finite_vector("scene.rcm_point", scene.rcm_point), dtype=dtype, device=device)
     home_values = finite_vector("home pose", scene.home if scene.home is not None else cfg.robot.home, size=None)
     require(
@@ -196,12 +212,13 @@ def build_experiment(cfg: DictConfig) -> Experiment:
         cfg.safety.lost_tracking,
         cfg.safety.divergence_rad,
         cfg.safety.divergence_periods,
+        cfg.safety.get("on_divergence", "warn"),  # a run saved before the stop existed ran on
     )
     plant_cfg = cfg.plant
     plant = make_plant(
         plant_cfg.name,
         kinematics=kinematics,
-        urdf=cfg.robot.urdf,
+        urdf=robot_model(cfg.robot),
         end_frame=plant_cfg.end_frame or kinematics.end_link,
         rcm_point=rcm_point,
         incision_radius=scene.incision_radius,
@@ -219,6 +236,9 @@ def build_experiment(cfg: DictConfig) -> Experiment:
         seed=int(cfg.seed),
         contacts=bool(plant_cfg.contacts),
         faults=_faults(plant_cfg),
+        servo=plant_cfg.get("servo", "auto"),
+        joint_map=_plain(plant_cfg.get("joint_map")),
+        home=home.tolist(),
     )
     monitor = None
     if plant is not None:
@@ -231,14 +251,13 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     require(plant_cfg.feedback in FEEDBACK, ConfigError, f"plant.feedback must be one of {list(FEEDBACK)}, got {plant_cfg.feedback!r}")
     compensation = None
     if plant is not None and plant_cfg.feedback != "none":
-        compensation = ServoCompensation.for_period(
-            cfg.dt, plant_cfg.compensation_tau, plant_cfg.compensation_window_s, plant_cfg.latency_cycles, plant_cfg.compensation_max_offset
-        )
+        tau, window = plant.compensation_defaults
+        tau = tau if plant_cfg.compensation_tau is None else plant_cfg.compensation_tau
+        window = window if plant_cfg.compensation_window_s is None else plant_cfg.compensation_window_s
+        compensation = ServoCompensation.for_period(cfg.dt, tau, window, plant_cfg.latency_cycles, plant_cfg.compensation_max_offset)
     servo_law = None
     if plant is not None and plant_cfg.feedback == "invert":  # each command the servo law's inverse of the pose wanted
-        from .plant.servo_law import ServoLaw
-
-        servo_law = ServoLaw(plant.kp, plant.kd, plant.ki, plant.dt, plant.substeps, plant.lookahead)
+        servo_law = plant.servo_law()
     network = UnrolledNetwork(
         cell,
         controller.iterations_per_step,
@@ -283,6 +302,11 @@ def build_experiment(cfg: DictConfig) -> Experiment:
             reference = reference + (port.steps - rcm_point)
             lead_in = None if lead_in is None else lead_in + (port.lead_in - rcm_point)
     return Experiment(kinematics, network, home.expand(int(cfg.trials), -1).clone(), reference, start, rcm_point, lead_in, port)
+
+
+def _plain(value):
+    """A config value as plain Python (lists and mappings), None as None."""
+    return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
 
 
 def _faults(plant_cfg) -> list | None:

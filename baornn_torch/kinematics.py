@@ -60,14 +60,20 @@ def mesh_file(filename: str, urdf: Path) -> Path | None:
     return next((place for place in places if place.is_file()), None)
 
 
+MJCF_SUFFIXES = (".xml", ".mjcf")
+
+
 def load_serial_chain(urdf: str | Path, end_link: str | None = None) -> pk.SerialChain:
-    """Parse ``urdf`` into a pk serial chain ending at ``end_link`` (default: the URDF's last link).
+    """Parse ``urdf`` into a pk serial chain ending at ``end_link`` (default: the URDF's last link). A
+    MuJoCo model (``.xml``, ``.mjcf``) is read by :func:`load_mjcf_chain`.
 
     Raises:
         ModelError: file missing or not a URDF, unknown end link (the valid names are listed), or a
             chain without a movable joint.
     """
     path = resolve_path(urdf)
+    if path.suffix.lower() in MJCF_SUFFIXES:
+        return load_mjcf_chain(path, end_link)
     require(path.is_file(), ModelError, f"URDF file not found: {str(urdf)!r} (looked at {path})")
     text = path.read_bytes()
     try:
@@ -95,6 +101,130 @@ def load_serial_chain(urdf: str | Path, end_link: str | None = None) -> pk.Seria
         len(chain.get_joint_parameter_names()) > 0,
         ModelError,
         f"the chain of {path.name} ending at {end_link!r} has no movable joint",
+    )
+    return chain
+
+
+def _without_meshes(spec) -> None:
+    """Drop an MJCF's mesh geoms and mesh assets: FK needs none of them, and a model taken without its
+    asset folder (a Menagerie arm's meshes) would not compile with them."""
+    import mujoco
+
+    for geom in list(spec.worldbody.find_all(mujoco.mjtObj.mjOBJ_GEOM)):
+        if geom.type == mujoco.mjtGeom.mjGEOM_MESH:
+            spec.delete(geom)
+    for mesh in list(spec.meshes):
+        spec.delete(mesh)
+
+
+def load_mjcf_chain(mjcf: str | Path, end_frame: str | None = None) -> pk.SerialChain:
+    """A MuJoCo model (MJCF) as a pk serial chain ending at the body or site ``end_frame`` (default: the
+    last body), compiled by MuJoCo and laid out in pk's frames.
+
+    pk's own MJCF reader (``pk.build_chain_from_mjcf``) fails on MuJoCo 4's joint types (a KeyError on
+    ``np.int32(3)``) and places a joint's ``pos`` without moving the body back from it; here each body
+    is MuJoCo's: the parent's frame, the body's pos and quat, the joint's pos, the rotation, and the
+    joint's pos undone for the children. Joint ranges come from the model; velocity limits (MJCF has
+    none) from :func:`build_kinematics`'s ``velocity_limit``.
+
+    Raises:
+        ModelError: file missing or malformed, unknown end frame (the valid names are listed), a body
+            with more than one joint or a ball or free joint, a hinge without a range or with a ``ref``.
+    """
+    import mujoco
+    import pytorch_kinematics.transforms as tf
+    from pytorch_kinematics import frame as pkf
+
+    path = resolve_path(mjcf)
+    require(path.is_file(), ModelError, f"MJCF file not found: {str(mjcf)!r} (looked at {path})")
+    try:
+        spec = mujoco.MjSpec.from_file(str(path))
+        _without_meshes(spec)
+        model = spec.compile()
+    except Exception as exc:  # MuJoCo raises ValueError with its parser's message
+        raise ModelError(f"malformed MJCF {str(path)!r}: {str(exc).strip().splitlines()[0]}") from None
+
+    def transform(pos, quat=None) -> tf.Transform3d:
+        pos = torch.as_tensor(pos, dtype=torch.float64).reshape(1, 3)
+        rot = None if quat is None else torch.as_tensor(quat, dtype=torch.float64).reshape(1, 4)
+        return tf.Transform3d(pos=pos, rot=rot, dtype=torch.float64)
+
+    def children(parent: int, undo) -> list:
+        """The frames below body ``parent``; ``undo``: the parent's joint pos, undone (None: none)."""
+        found = []
+        for body in range(1, model.nbody):
+            if model.body_parentid[body] != parent:
+                continue
+            name = model.body(body).name or f"body{body}"
+            count = int(model.body_jntnum[body])
+            require(count <= 1, ModelError, f"MJCF {path.name}: body {name!r} has {count} joints; a serial arm has at most one per body")
+            offset = transform(model.body_pos[body], model.body_quat[body])
+            if undo is not None:
+                offset = undo.compose(offset)
+            joint, moved = pkf.Joint(f"{name}_fixed", dtype=torch.float64), None
+            if count:
+                j = int(model.body_jntadr[body])
+                jname = model.joint(j).name or f"joint{j}"
+                kind = int(model.jnt_type[j])
+                require(
+                    kind in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)),
+                    ModelError,
+                    f"MJCF {path.name}: joint {jname!r} is a {mujoco.mjtJoint(kind).name}; a serial arm has hinge joints",
+                )
+                require(
+                    bool(model.jnt_limited[j]),
+                    ModelError,
+                    f'MJCF {path.name}: joint {jname!r} has no range; the controller needs joint limits (give it range="lower upper")',
+                )
+                require(
+                    float(model.qpos0[model.jnt_qposadr[j]]) == 0.0,
+                    ModelError,
+                    f"MJCF {path.name}: joint {jname!r} has ref={float(model.qpos0[model.jnt_qposadr[j]])!r}; only ref=0 is supported",
+                )
+                kind_name = "revolute" if kind == int(mujoco.mjtJoint.mjJNT_HINGE) else "prismatic"
+                low, high = (float(v) for v in model.jnt_range[j])
+                joint = pkf.Joint(
+                    jname,
+                    offset=transform(model.jnt_pos[j]),
+                    joint_type=kind_name,
+                    axis=tuple(float(v) for v in model.jnt_axis[j]),
+                    dtype=torch.float64,
+                    limits=(low, high),
+                    velocity_limits=(-math.inf, math.inf),
+                )
+                if bool((model.jnt_pos[j] != 0).any()):
+                    moved = transform(-model.jnt_pos[j])
+            node = pkf.Frame(name=name, link=pkf.Link(name, offset=offset), joint=joint)
+            sites = []
+            for site in range(model.nsite):
+                if model.site_bodyid[site] == body:
+                    site_name = model.site(site).name or f"site{site}"
+                    site_offset = transform(model.site_pos[site], model.site_quat[site])
+                    if moved is not None:
+                        site_offset = moved.compose(site_offset)
+                    sites.append(
+                        pkf.Frame(name=site_name, link=pkf.Link(site_name, offset=site_offset), joint=pkf.Joint(f"{site_name}_fixed"))
+                    )
+            node.children = children(body, moved) + sites
+            found.append(node)
+        return found
+
+    root = pkf.Frame(name="world", link=pkf.Link("world"), joint=pkf.Joint("world_fixed"))
+    root.children = children(0, None) + [
+        pkf.Frame(name=model.site(s).name, link=pkf.Link(model.site(s).name, offset=transform(model.site_pos[s], model.site_quat[s])))
+        for s in range(model.nsite)
+        if model.site_bodyid[s] == 0 and model.site(s).name
+    ]
+    tree = pk.Chain(root, dtype=torch.float64)
+    names = tree.get_frame_names(exclude_fixed=False)
+    if end_frame is None:
+        end_frame = model.body(model.nbody - 1).name
+    require(
+        end_frame in names, ModelError, f"end link {end_frame!r} is neither a body nor a site of {path.name}; it has: {', '.join(names)}"
+    )
+    chain = pk.SerialChain(tree, end_frame, dtype=torch.float64)
+    require(
+        len(chain.get_joint_parameter_names()) > 0, ModelError, f"the chain of {path.name} ending at {end_frame!r} has no movable joint"
     )
     return chain
 
@@ -413,7 +543,20 @@ def build_kinematics(
     backend: str = "pk",
     dtype: torch.dtype = torch.float64,
     device: str | torch.device = "cpu",
+    velocity_limit=None,
 ) -> Kinematics:
-    """Load ``urdf`` and return a :class:`Kinematics` in ``dtype`` on ``device``."""
+    """Load ``urdf`` (or an MJCF, ``.xml``) and return a :class:`Kinematics` in ``dtype`` on ``device``.
+
+    ``velocity_limit`` (m values [rad/s]) replaces the model's joint velocity limits; an MJCF has none,
+    so without it its arm has none (infinite: no velocity clamp)."""
     chain = load_serial_chain(urdf, end_link)
-    return Kinematics(chain, tool_length=tool_length, tool_axis=tool_axis, backend=backend).to(dtype=dtype, device=device)
+    kinematics = Kinematics(chain, tool_length=tool_length, tool_axis=tool_axis, backend=backend)
+    if velocity_limit is not None:
+        values = torch.as_tensor([float(v) for v in velocity_limit], dtype=torch.float64)
+        require(
+            values.shape == kinematics.velocity_limit.shape and bool(torch.isfinite(values).all()) and bool((values > 0).all()),
+            ModelError,
+            f"robot.velocity_limit must be {kinematics.n_joints} finite speeds > 0 rad/s (one per joint), got {[float(v) for v in velocity_limit]}",
+        )
+        kinematics.velocity_limit.copy_(values)
+    return kinematics.to(dtype=dtype, device=device)

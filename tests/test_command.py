@@ -137,9 +137,10 @@ def heavy_iiwa_with_a_stop(tmp_path, stop: float, scale: float = 1.3):
     return path
 
 
-def closed_loop(kin, model, old=False, on_violation="warn", steps=300):
+def closed_loop(kin, model, old=False, on_violation="warn", steps=300, on_divergence="warn"):
     """BAORNN+ on the default circle, closed around ``model`` (with 0.3 kg of tool its servo does not know)
-    → (rollout, network, the warnings' texts)."""
+    → (rollout, network, the warnings' texts). ``on_divergence``: warn, so that what a violation does
+    under ``on_violation`` shows (stop ends the run at a divergence, whatever ``on_violation`` says)."""
     plant = make_plant(
         "mujoco",
         kinematics=kin,
@@ -159,7 +160,7 @@ def closed_loop(kin, model, old=False, on_violation="warn", steps=300):
         plant=plant,
         compensation=compensation,
         hold_steps=100,
-        safety=SafetyMonitor(0.005, on_violation),
+        safety=SafetyMonitor(0.005, on_violation, on_divergence=on_divergence),
     )
     if old:  # before issue 20: nothing clamped the command
         net.closed_loop.commands.limits = CommandLimits(kin.lower * math.inf, kin.upper * math.inf, None)
@@ -187,8 +188,16 @@ def test_a_heavier_arm_against_a_stop_left_the_incision_before_and_holds_it_now(
 
 def test_a_joint_that_cannot_move_is_a_divergence_and_each_reaction_says_so(iiwa_fused, tmp_path):
     model = heavy_iiwa_with_a_stop(tmp_path, stop=1.2)  # the circle takes joint 6 from 0.99 to 1.78 rad
-    with pytest.raises(RunInterrupted, match=r"safety stop at control step \d+: (d_perp above|the arm does not follow)"):
+    with pytest.raises(RunInterrupted, match=r"safety stop at control step \d+: (d_perp above|.*the arm does not follow)"):
         closed_loop(iiwa_fused, model, on_violation="stop", steps=150)
+    # the default divergence reaction ends the run, whatever on_violation says, in one line of what, since when and by
+    # how much: here the stop takes the tool out of the incision before the joint has been apart for 5 periods
+    with pytest.raises(
+        RunInterrupted,
+        match=r"safety stop at control step (\d+): trial 0: the tool's line is [\d.]+ mm from the port, more than twice the 5 mm "
+        r"incision radius; it left the incision at step \d+ \(t = [\d.]+ s\)",
+    ):
+        closed_loop(iiwa_fused, model, steps=150, on_divergence="stop")
     out, _, caught = closed_loop(iiwa_fused, model, steps=150)
     assert int(((out.safety_flags & DIVERGED) > 0).sum()) > 0
     assert any(

@@ -164,12 +164,20 @@ def test_a_users_model_file_by_path(iiwa, tmp_path):
     path.write_text(spec.to_xml())
     arm = arm_model(iiwa, path=path)
     assert arm.joint_names == iiwa.joint_names
-    # renamed joints map by order
+    # renamed joints are paired by plant.joint_map, never by order
     renamed = tmp_path / "renamed.xml"
     renamed.write_text(path.read_text().replace("iiwa_joint_", "j"))
-    assert arm_model(iiwa, path=renamed).joint_names == [f"j{i}" for i in range(1, 8)]
+    with pytest.raises(
+        ModelError, match=r"cannot be paired .* the robot has iiwa_joint_1, .* the model's hinges are j1, j2, .*plant.joint_map"
+    ):
+        arm_model(iiwa, path=renamed)
+    names = [f"j{i}" for i in range(1, 8)]
+    mapped = build_arm_model(
+        renamed, iiwa.joint_names, "iiwa_link_ee", iiwa.tool_length, (0, 0, 1), 0.2, RCM_POINT, 0.005, 0.001, joint_map=names
+    )
+    assert mapped.joint_names == names
     # a model whose tool would not sit where the kinematics put it is refused
-    with pytest.raises(ModelError, match="tool tip is up to .* mm from the kinematics'"):
+    with pytest.raises(ModelError, match="flange or tool tip is up to .* mm from the kinematics'"):
         make_plant(
             "mujoco", kinematics=iiwa, urdf="urdf/iiwa14.urdf", end_frame="iiwa_link_7", rcm_point=RCM_POINT, incision_radius=0.005, dt=0.01
         )
@@ -230,6 +238,7 @@ def test_mujoco_run_writes_the_plants_figures_and_arrays(tmp_path):
             "steps=40",
             "plant.hold_s=0.1",
             "plant.lead_in_s=0.1",
+            "safety.on_divergence=warn",  # so short a lead-in leaves the incision at once: this test is about the files
             "logging.tensorboard=false",
             f"hydra.run.dir={out}",
         ],

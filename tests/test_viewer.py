@@ -87,7 +87,16 @@ def test_urdf_visuals_are_read_in_their_link_frames():
 
 
 def test_a_physics_run_shows_the_commanded_arm_as_a_ghost(tmp_path):
-    run(make(["plant=mujoco", "controller=rcm_jacobian", "steps=10", "plant.hold_s=0.05", "plant.lead_in_s=0.05", *QUIET]), tmp_path)
+    # so short a lead-in takes the tool out of the incision (the default stop would end the run): this test is about the ghost
+    overrides = [
+        "plant=mujoco",
+        "controller=rcm_jacobian",
+        "steps=10",
+        "plant.hold_s=0.05",
+        "plant.lead_in_s=0.05",
+        "safety.on_divergence=warn",
+    ]
+    run(make([*overrides, *QUIET]), tmp_path)
     replay = build_replay(load_run(tmp_path))
     assert replay.ghost_poses is not None and replay.ghost_poses.shape == replay.link_poses.shape
     commanded = np.load(tmp_path / "rollout.npz")["commanded"]

@@ -4,6 +4,7 @@ and the table cells' formats."""
 from __future__ import annotations
 
 import datetime as dt
+import json
 import os
 import platform
 import subprocess
@@ -15,7 +16,7 @@ from pathlib import Path
 import torch
 
 from .. import presets
-from ..errors import BAORNNError
+from ..errors import BAORNNError, RunInterrupted
 
 #: the project's checkout: the URDFs and conf/ the sections read, relative to it
 ROOT = Path(__file__).resolve().parents[2]
@@ -104,12 +105,21 @@ def ready_state(cell, batch):
 
 
 #: the app's switches every benchmark run sets: the fused kinematics, and no logging it does not read
-QUIET = ["kinematics.backend=fused", "logging.tensorboard=false", "logging.figures=false", "logging.progress=false"]
+#: every row's logging, and whole runs: the rows measure a run to its end, so a plant that diverges is flagged and
+#: run on (safety.on_divergence=warn) where the app would stop it; the plant section's stop rows ask for the stop
+QUIET = [
+    "kinematics.backend=fused",
+    "logging.tensorboard=false",
+    "logging.figures=false",
+    "logging.progress=false",
+    "safety.on_divergence=warn",
+]
 
 
 def run_app(overrides: list[str]):
     """One `baornn` run through the app's run(cfg) in a temporary directory → (cfg, its metrics), or (cfg, the
-    one-line error of a run the app refused or stopped)."""
+    one-line error of a run the app refused). A run the safety monitor stopped gives the metrics of its steps
+    so far, with ``stopped``: the app's line."""
     from hydra import compose, initialize_config_dir
 
     from ..app import run
@@ -122,6 +132,11 @@ def run_app(overrides: list[str]):
         warnings.simplefilter("ignore")
         try:
             return cfg, run(cfg, output_dir=out)
+        except RunInterrupted as exc:  # the results so far were written before the stop was raised
+            metrics = Path(out) / "metrics.json"
+            if not metrics.is_file():
+                return cfg, str(exc)
+            return cfg, json.loads(metrics.read_text()) | {"stopped": str(exc)}
         except BAORNNError as exc:
             return cfg, str(exc)
 

@@ -2,7 +2,7 @@
 are the simulated arm's) or, for comparison, the kinematic one.
 
 Rows {plant, controller, case, trajectory, dt, steps, feedback, payload_error, sensor_noise, latency_cycles,
-pairs, iterations_per_step, overrides, time, tracking_rms_mm, tracking_max_mm, rcm_rms_mm, rcm_max_mm,
+pairs, iterations_per_step, overrides, time, servo, steps_done, stopped, tracking_rms_mm, tracking_max_mm, rcm_rms_mm, rcm_max_mm,
 incision_violation_steps, peak_torque_fraction, torque_saturated_physics_steps, servo_lag_max_rad,
 command_gap_max_mm, real_time_factor, command_clamped_steps, compensation_max_offset_rad,
 command_limit_violations, wall_s}.
@@ -90,6 +90,7 @@ def plant_specs(quick: bool, tiny: bool) -> list[tuple[str, str, list[str]]]:
             (name, "feedback=rebase", base + ["plant.feedback=rebase"]),
         ]
     specs += _third_party_specs()
+    specs += _mjcf_specs()
     tick = PLANT_CONTROLLERS["baornn_plus P=16 K=5"] + ["plant=mujoco"]
     specs += [
         ("baornn_plus P=16 K=5", "feedback=rebase", tick + ["plant.feedback=rebase"]),
@@ -137,6 +138,46 @@ def _third_party_specs() -> list[tuple[str, str, list[str]]]:
     return specs
 
 
+MENAGERIE_JOINTS = "plant.joint_map=[joint1,joint2,joint3,joint4,joint5,joint6,joint7]"
+
+
+def _mjcf_specs() -> list[tuple[str, str, list[str]]]:
+    """MJCF models with their own actuators (urdf/mjcf/, the Menagerie's layout) on the default circle: the
+    position-actuated iiwa as robot and plant under its own servo with every controller; for BAORNN+ and
+    rcm_jacobian the same model under the project's servo, with compensate and open loop, as the plant of
+    the URDF robot paired by plant.joint_map, and the motor-actuated iiwa; and a plant that does not follow
+    (joint 2 left 5 % of its torque from t = 1 s) stopped by safety.on_divergence=stop, beside warn."""
+    own = ["robot=iiwa14_mjcf", "plant=mujoco"]
+    specs = [(name, "iiwa14_position.xml, its own servo", PLANT_CONTROLLERS[name] + own) for name in PLANT_CONTROLLERS]
+    for name in ("baornn_plus", "rcm_jacobian"):
+        base = PLANT_CONTROLLERS[name]
+        specs += [
+            (name, "iiwa14_position.xml, the project's servo", base + own + ["plant.servo=project"]),
+            (name, "iiwa14_position.xml, its own servo, feedback=compensate", base + own + ["plant.feedback=compensate"]),
+            (name, "iiwa14_position.xml, its own servo, open loop", base + own + ["plant.feedback=none"]),
+            (
+                name,
+                "URDF robot, iiwa14_position.xml plant by joint_map",
+                base + ["plant=mujoco", "plant.model=urdf/mjcf/iiwa14_position.xml", "plant.end_frame=attachment_site", MENAGERIE_JOINTS],
+            ),
+            (
+                name,
+                "URDF robot, iiwa14_motor.xml plant (its motors)",
+                base + ["plant=mujoco", "plant.model=urdf/mjcf/iiwa14_motor.xml", "plant.end_frame=attachment_site"],
+            ),
+        ]
+    drop = ["plant=mujoco", "steps=500", "plant.faults=[{kind:torque_drop,joint:2,fraction:0.05,at:1.0,duration:100}]"]
+    for reaction in ("stop", "warn"):
+        specs.append(
+            (
+                "rcm_jacobian",
+                f"joint 2 at 5 % torque from 1 s, 500 steps, on_divergence={reaction}",
+                PLANT_CONTROLLERS["rcm_jacobian"] + drop + [f"safety.on_divergence={reaction}"],
+            )
+        )
+    return specs
+
+
 PLANT_KEYS = (
     "tracking_rms_mm",
     "tracking_max_mm",
@@ -181,6 +222,9 @@ def plant_table(select, quick: bool = False, tiny: bool = False) -> list[dict]:
             "iterations_per_step": int(cfg.controller.iterations_per_step),
             "overrides": overrides,
             "time": now(),
+            "servo": metrics.get("servo"),
+            "steps_done": metrics.get("steps_done"),
+            "stopped": metrics.get("stopped"),
             **{k: metrics.get(k) for k in PLANT_KEYS},
         }
         rows.append(row)
@@ -206,8 +250,9 @@ def markdown(rows: list[dict]) -> list[str]:
         if "error" in r:
             out.append(f"| {r['controller']} | {r['case']} | failed: {r['error']} |")
             continue
+        case = r["case"] if not r.get("stopped") else f"{r['case']}: stopped after {r.get('steps_done')} steps"
         out.append(
-            f"| {r['controller']} | {r['case']} | {r['trajectory']} | {r.get('feedback') or '–'} | {r['dt']} | {mm(r['tracking_rms_mm'])} | "
+            f"| {r['controller']} | {case} | {r['trajectory']} | {r.get('feedback') or '–'} | {r['dt']} | {mm(r['tracking_rms_mm'])} | "
             f"{mm(r['tracking_max_mm'])} | {mm(r['rcm_rms_mm'])} | {mm(r['rcm_max_mm'])} | {number(r['peak_torque_fraction'], '.3f')} | "
             f"{number(r['torque_saturated_physics_steps'], 'd')} | {number(r['servo_lag_max_rad'], '.2e')} | "
             f"{number(r.get('command_clamped_steps'), 'd')} | {number(r.get('compensation_max_offset_rad'), '.2e')} | "

@@ -13,6 +13,7 @@ joints, :meth:`Plant.command` s the result and :meth:`Plant.advance` s the plant
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 
@@ -115,14 +116,20 @@ def make_plant(
     seed=0,
     contacts=False,
     faults=None,
+    servo="auto",
+    joint_map=None,
+    home=None,
 ) -> Plant | None:
     """The plant ``name`` for ``kinematics``: None for ``kinematic`` (the rollout's own ideal plant), or a
-    :class:`~baornn_torch.plant.mujoco_plant.MuJoCoPlant` built from ``model`` (default: ``urdf``).
+    :class:`~baornn_torch.plant.mujoco_plant.MuJoCoPlant` built from ``model`` (default: ``urdf``, the
+    robot's own model file, a URDF or an MJCF).
 
     The simulated arm carries ``tool_mass + payload_error`` kg of tool; the servo's own model of it,
     ``tool_mass``. ``contacts``: keep MuJoCo's contacts between the model's collision geometry (off: the
     task has no contact, see :func:`~baornn_torch.plant.model.build_arm_model`). ``faults``: ``plant.faults``,
-    the events to inject (:mod:`~baornn_torch.plant.faults`); refused on the kinematic plant."""
+    the events to inject (:mod:`~baornn_torch.plant.faults`); refused on the kinematic plant. ``servo``
+    and ``joint_map``: ``plant.servo`` and ``plant.joint_map`` (see :class:`~baornn_torch.plant.model.Drive`);
+    ``home``: the pose a model servo's law is read at (its inertia there)."""
     require(name in PLANTS, ConfigError, f"plant.name must be one of {list(PLANTS)}, got {name!r}")
     if name == "kinematic":
         require(
@@ -144,6 +151,8 @@ def make_plant(
     m = kinematics.n_joints
     if kp is None or torque_limit is None:
         require(m == 7, ConfigError, f"plant.kp and plant.torque_limit default to the iiwa 14's 7 joints; give {m} values for this arm")
+    if joint_map is not None and not isinstance(joint_map, (dict, list, tuple)):
+        raise ConfigError(f"plant.joint_map must be a list (the model's joint for each robot joint) or a mapping, got {joint_map!r}")
     build = lambda mass: build_arm_model(  # noqa: E731
         model or urdf,
         kinematics.joint_names,
@@ -155,16 +164,23 @@ def make_plant(
         incision_radius,
         timestep,
         contacts=contacts,
+        servo=servo,
+        joint_map=joint_map,
     )
     arm = build(tool_mass + payload_error)
     _check_matches(arm, kinematics, model or urdf)
-    servo = build(tool_mass) if payload_error != 0 else arm
+    if payload_error != 0:
+        with warnings.catch_warnings():  # the servo's own model: its actuators' lines were said for the arm
+            warnings.simplefilter("ignore")
+            servo_arm = build(tool_mass)
+    else:
+        servo_arm = arm
     links = [arm.model.body(i).name for i in range(1, arm.model.nbody) if arm.model.body(i).name != TOOL_BODY]
     injected = parse_faults(faults, m, links)
     like = kinematics.lower
     return MuJoCoPlant(
         arm,
-        servo,
+        servo_arm,
         dt,
         IIWA14_POSITION_GAINS if kp is None else kp,
         kd,
@@ -176,12 +192,14 @@ def make_plant(
         dtype=like.dtype,
         device=like.device,
         faults=injected,
+        reference_pose=None if home is None else [float(v) for v in home],
     )
 
 
-def _check_matches(arm, kinematics, path, tolerance: float = 1e-4) -> None:
-    """Refuse a plant model whose tool tip is not where the kinematics put it (joints mapped wrongly,
-    another arm, a flange elsewhere): MuJoCo's FK against the project's at 16 seeded poses."""
+def _check_matches(arm, kinematics, path, tolerance: float = 1e-3) -> None:
+    """Refuse a plant model whose flange or tool tip is more than ``tolerance`` [m] from where the
+    kinematics put it (joints paired wrongly, another arm, a flange elsewhere): MuJoCo's FK against the
+    project's at the model's keyframes and 16 seeded poses."""
     import mujoco
     import numpy as np
 
@@ -189,14 +207,21 @@ def _check_matches(arm, kinematics, path, tolerance: float = 1e-4) -> None:
     gen = torch.Generator().manual_seed(0)
     lower, upper = kinematics.lower.double().cpu(), kinematics.upper.double().cpu()
     poses = lower + (upper - lower) * torch.rand(16, kinematics.n_joints, generator=gen, dtype=torch.float64)
-    tips = kinematics.tool_points(poses.to(kinematics.lower))[1].double().cpu().numpy()
+    if arm.keyframes is not None:
+        poses = torch.cat([torch.as_tensor(arm.keyframes, dtype=torch.float64), poses])
+    flanges, tips = (p.double().cpu().numpy() for p in kinematics.tool_points(poses.to(kinematics.lower)))
     worst = 0.0
-    for pose, tip in zip(poses.numpy(), tips, strict=True):
+    for pose, flange, tip in zip(poses.numpy(), flanges, tips, strict=True):
         data.qpos[arm.qpos] = pose
         mujoco.mj_kinematics(arm.model, data)
-        worst = max(worst, float(np.linalg.norm(data.site_xpos[arm.tip_site] - tip)))
+        worst = max(
+            worst,
+            float(np.linalg.norm(data.site_xpos[arm.flange_site] - flange)),
+            float(np.linalg.norm(data.site_xpos[arm.tip_site] - tip)),
+        )
     if worst > tolerance:
+        pairs = ", ".join(f"{robot}→{model}" for robot, model in zip(kinematics.joint_names, arm.joint_names, strict=True))
         raise ModelError(
-            f"plant model {path}: its tool tip is up to {worst * 1e3:.3f} mm from the kinematics' (joints "
-            f"{', '.join(arm.joint_names)}); the model, its joint mapping or plant.end_frame does not match the robot"
+            f"plant model {path}: its flange or tool tip is up to {worst * 1e3:.3f} mm from the kinematics' (more than "
+            f"{tolerance * 1e3:g} mm; joints paired {pairs}); the model, plant.joint_map or plant.end_frame does not match the robot"
         )

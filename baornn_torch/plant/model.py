@@ -37,6 +37,8 @@ class ArmModel:
     tip_site: int  # site id of the tool tip
     flange_site: int  # site id of the flange (where the tool starts)
     joint_names: list[str]  # the model's names of the mapped joints
+    drive: Drive | None = None  # how the plant drives them (plant.servo); None: applied torques
+    keyframes: np.ndarray | None = None  # (K, m) the model's keyframe poses of the mapped joints (pairing checks)
 
 
 def _urdf_links_without_inertia(root) -> list[str]:
@@ -113,23 +115,173 @@ def _load_spec(given):
     if is_urdf:
         spec.compiler.fusestatic = False  # keep the end link (a fixed joint's child) as a body to attach the tool to
         spec.compiler.discardvisual = False
+    else:
+        _missing_meshes(spec, path)
     return spec
 
 
-def _map_joints(spec, names: list[str]) -> list[str]:
-    """The model's hinge joints for the kinematics' joints: by name where every name is found, else by order."""
+def _map_joints(spec, names: list[str], joint_map=None) -> list[str]:
+    """The model's hinge joints for the kinematics' joints ``names``, in their order: by name, or as
+    ``joint_map`` says (``plant.joint_map``: the model's names in the robot's joint order, or a mapping
+    robot joint → model joint); one line listing both sets where they cannot be paired."""
     import mujoco
 
     hinges = [j.name for j in spec.joints if j.type == mujoco.mjtJoint.mjJNT_HINGE]
-    if all(name in hinges for name in names):
-        return list(names)
+    if joint_map is None:
+        mapped = list(names)
+    elif isinstance(joint_map, dict):
+        unknown = sorted(set(joint_map) - set(names))
+        require(
+            not unknown,
+            ModelError,
+            f"plant.joint_map names {', '.join(unknown)}, which the robot does not have; its joints: {', '.join(names)}",
+        )
+        mapped = [str(joint_map.get(name, name)) for name in names]
+    else:
+        mapped = [str(name) for name in joint_map]
+        require(
+            len(mapped) == len(names),
+            ModelError,
+            f"plant.joint_map lists {len(mapped)} joint(s), the robot has {len(names)} ({', '.join(names)}): give one model joint per robot joint",
+        )
+    missing = [name for name in mapped if name not in hinges]
     require(
-        len(hinges) == len(names),
+        not missing and len(set(mapped)) == len(mapped),
         ModelError,
-        f"plant model has {len(hinges)} hinge joint(s) ({', '.join(hinges)}), the robot has {len(names)} "
-        f"({', '.join(names)}); joints are mapped by name, or by order when the counts agree",
+        f"plant model joints cannot be paired with the robot's: the robot has {', '.join(names)}; the model's hinges are "
+        f"{', '.join(hinges) or 'none'}{' (not found: ' + ', '.join(missing) + ')' if missing else ' (one named twice)'}; "
+        "give plant.joint_map=[the model's joint for each robot joint, in order]",
     )
-    return hinges
+    return mapped
+
+
+def _missing_meshes(spec, path: Path) -> None:
+    """Drop an MJCF's geoms whose mesh file is not found (a model taken without its asset folder), with one
+    warning line: the plant's physics uses the bodies' inertials and draws every link as a capsule."""
+    import mujoco
+
+    folder = path.parent / (spec.meshdir or "")
+    missing = {mesh.name or Path(mesh.file).stem: mesh for mesh in spec.meshes if mesh.file and not (folder / mesh.file).is_file()}
+    if not missing:
+        return
+    for geom in list(spec.worldbody.find_all(mujoco.mjtObj.mjOBJ_GEOM)):
+        if geom.type == mujoco.mjtGeom.mjGEOM_MESH and geom.meshname in missing:
+            spec.delete(geom)
+    for mesh in missing.values():
+        spec.delete(mesh)
+    names = sorted(missing)
+    warnings.warn(
+        f"plant model {path.name}: {len(names)} mesh(es) not found ({', '.join(names[:3])}{', ...' if len(names) > 3 else ''}); "
+        "those geoms are dropped and the links drawn as capsules",
+        stacklevel=3,
+    )
+
+
+SERVOS = ("auto", "model", "project")
+
+
+@dataclass
+class Drive:
+    """How the plant drives the mapped joints (``plant.servo``), read from the model's actuators.
+
+    ``kind``: ``model`` (position actuators: ctrl is their setpoint, the model's servo holds it),
+    ``motor`` (motor actuators: the project's servo's torque, written into ctrl through the gear) or
+    ``applied`` (no actuator: the project's servo's torque as ``qfrc_applied``). Per joint (m,):
+    ``actuators`` (ids, or None for ``applied``), ``scale`` (joint torque per unit ctrl for a motor,
+    joint angle per unit ctrl for a position actuator), ``ctrl_range`` (m, 2), and for position
+    actuators their joint stiffness ``stiffness`` [N m/rad] and damping ``damping`` [N m s/rad]."""
+
+    kind: str
+    actuators: np.ndarray | None = None
+    scale: np.ndarray | None = None
+    ctrl_range: np.ndarray | None = None
+    stiffness: np.ndarray | None = None
+    damping: np.ndarray | None = None
+
+
+def _actuator_kind(model, a: int) -> str:
+    """``position`` (gain kp, bias (0, −kp, −kv)), ``motor`` (fixed gain, no bias) or what else it is."""
+    import mujoco
+
+    if int(model.actuator_trntype[a]) != int(mujoco.mjtTrn.mjTRN_JOINT):
+        return "not a joint transmission"
+    if int(model.actuator_dyntype[a]) != int(mujoco.mjtDyn.mjDYN_NONE) or int(model.actuator_gaintype[a]) != int(
+        mujoco.mjtGain.mjGAIN_FIXED
+    ):
+        return "dynamic or muscle"
+    gain, bias = float(model.actuator_gainprm[a, 0]), model.actuator_biasprm[a, :3]
+    biastype = int(model.actuator_biastype[a])
+    if biastype == int(mujoco.mjtBias.mjBIAS_NONE) and gain != 0:
+        return "motor"
+    if biastype == int(mujoco.mjtBias.mjBIAS_AFFINE) and gain > 0 and bias[0] == 0 and math.isclose(-bias[1], gain, rel_tol=1e-9):
+        return "position"
+    return "velocity or other"
+
+
+def _choose_drive(model, mapped: list[str], servo: str, path) -> tuple[Drive, list[int], str | None]:
+    """The drive ``servo`` asks for on ``model`` (compiled, joints welded) → (the drive, the actuators it
+    leaves unused, why); a servo that does not fit the model is one line."""
+    require(servo in SERVOS, ModelError, f"plant.servo must be one of {list(SERVOS)}, got {servo!r}")
+    name = Path(path).name
+    joint_ids = [model.joint(j).id for j in mapped]
+    per_joint: dict[int, list[int]] = {j: [] for j in joint_ids}
+    for a in range(model.nu):
+        target = int(model.actuator_trnid[a, 0])
+        if _actuator_kind(model, a) != "not a joint transmission" and target in per_joint:
+            per_joint[target].append(a)
+    kinds = []
+    for j, name_j in zip(joint_ids, mapped, strict=True):
+        acts = per_joint[j]
+        require(
+            len(acts) <= 1,
+            ModelError,
+            f"plant model {name}: joint {name_j} has {len(acts)} actuators ({', '.join(model.actuator(a).name or str(a) for a in acts)}); "
+            "the plant drives each joint through at most one",
+        )
+        kinds.append(_actuator_kind(model, acts[0]) if acts else "none")
+    chosen = [per_joint[j][0] if per_joint[j] else -1 for j in joint_ids]
+    described = ", ".join(f"{j}: {k}" for j, k in zip(mapped, kinds, strict=True))
+    every = lambda kind: all(k == kind for k in kinds)  # noqa: E731
+    if servo == "auto":
+        require(
+            every("position") or every("motor") or every("none"),
+            ModelError,
+            f"plant.servo=auto: the actuators of {name} do not drive every joint one way ({described}); "
+            "plant.servo=project disables them and drives the joints with the project's servo",
+        )
+        servo = "model" if every("position") else "project"
+    if servo == "model":
+        require(
+            every("position"),
+            ModelError,
+            f"plant.servo=model needs a position actuator (gain kp, bias 0 −kp −kv) on every joint of {name}; it has {described}",
+        )
+        acts = np.array(chosen)
+        gear = model.actuator_gear[acts, 0]
+        kp, kv = model.actuator_gainprm[acts, 0], -model.actuator_biasprm[acts, 2]
+        drive = Drive("model", acts, 1.0 / gear, model.actuator_ctrlrange[acts].copy(), kp * gear**2, kv * gear**2)
+        drive.ctrl_range[~model.actuator_ctrllimited[acts].astype(bool)] = [-np.inf, np.inf]
+        why = "plant.servo=model drives the joints through their position actuators"
+    elif every("motor"):
+        acts = np.array(chosen)
+        drive = Drive("motor", acts, model.actuator_gear[acts, 0] * model.actuator_gainprm[acts, 0], model.actuator_ctrlrange[acts].copy())
+        drive.ctrl_range[~model.actuator_ctrllimited[acts].astype(bool)] = [-np.inf, np.inf]
+        why = "the project's servo drives the joints through their motors"
+    else:
+        drive, why = Drive("applied"), "plant.servo=project drives the joints with the project's servo (applied joint torques)"
+    used = set() if drive.actuators is None else {int(a) for a in drive.actuators}
+    return drive, [a for a in range(model.nu) if a not in used], why
+
+
+def _disable(model, unused: list[int], why: str | None, path) -> None:
+    """Zero the unused actuators' gain and bias (they exert nothing), with one line saying which and why."""
+    if not unused:
+        return
+    for a in unused:
+        model.actuator_gainprm[a] = 0.0
+        model.actuator_biasprm[a] = 0.0
+    names = [model.actuator(a).name or f"#{a}" for a in unused]
+    warnings.warn(f"plant model {Path(path).name}: actuator(s) {', '.join(names)} disabled: {why}", stacklevel=3)
 
 
 def _end_frame(spec, end_frame: str):
@@ -156,6 +308,8 @@ def build_arm_model(
     timestep: float,
     link_radius: float = 0.03,
     contacts: bool = False,
+    servo: str = "auto",
+    joint_map=None,
 ) -> ArmModel:
     """Compile the plant: the model at ``path`` plus the tool (``tool_mass`` kg) and the incision marker.
 
@@ -166,6 +320,9 @@ def build_arm_model(
         tool_length, tool_axis: the tool beyond the flange, as the kinematics have it (axis in the flange frame).
         rcm_point, incision_radius: where to draw the incision disc (horizontal, radius r).
         timestep: the physics step [s].
+        servo: ``plant.servo``: ``auto`` (the model's position actuators where every joint has one, its
+            motors where every joint has one, else applied torques), ``model`` or ``project`` (see :class:`Drive`).
+        joint_map: ``plant.joint_map``, where the model's joint names differ from the robot's.
         contacts: keep MuJoCo's contacts between the model's collision geometry. Off by default: the task
             has no contact, and a URDF's collision meshes are coarse stand-ins (convex hulls) that touch
             where the arm does not: pybullet_data's iiwa hulls of links 5 and 7 meet at joint 6 ≈ 1.97 rad,
@@ -175,12 +332,23 @@ def build_arm_model(
 
     require(math.isfinite(tool_mass) and tool_mass > 0, ModelError, f"plant.tool_mass must be > 0 kg, got {tool_mass!r}")
     spec = _load_spec(path)
-    mapped = _map_joints(spec, list(joint_names))
-    # a joint the robot does not have (a gripper's finger) is welded where it is, with what couples it (a mimic)
+    mapped = _map_joints(spec, list(joint_names), joint_map)
+    keyframes = _keyframe_poses(spec, mapped, path)
+    # a joint the robot does not have (a gripper's finger) is welded where it is, with what couples it (a
+    # mimic) and what drives it
     welded = {joint.name for joint in spec.joints if joint.name not in mapped}
     for equality in list(spec.equalities):
         if {equality.name1, equality.name2} & welded:
             spec.delete(equality)
+    dropped = [a.name or a.target for a in spec.actuators if a.target in welded]
+    for actuator in list(spec.actuators):
+        if actuator.target in welded:
+            spec.delete(actuator)
+    if dropped:
+        warnings.warn(
+            f"plant model {Path(path).name}: actuator(s) {', '.join(dropped)} removed: they drive joints the robot does not have (welded)",
+            stacklevel=2,
+        )
     for joint in list(spec.joints):
         if joint.name in welded:
             spec.delete(joint)
@@ -235,7 +403,25 @@ def build_arm_model(
         raise ModelError(f"plant model {Path(path).name} does not compile in MuJoCo: {str(exc).strip().splitlines()[0]}") from None
     qpos = np.array([model.jnt_qposadr[model.joint(name).id] for name in mapped])
     dofs = np.array([model.jnt_dofadr[model.joint(name).id] for name in mapped])
-    return ArmModel(model, qpos, dofs, model.site(TOOL_TIP).id, model.site("baornn_flange").id, mapped)
+    drive, unused, why = _choose_drive(model, mapped, servo, path)
+    _disable(model, unused, why, path)
+    return ArmModel(model, qpos, dofs, model.site(TOOL_TIP).id, model.site("baornn_flange").id, mapped, drive, keyframes)
+
+
+def _keyframe_poses(spec, mapped: list[str], path) -> np.ndarray | None:
+    """The model's keyframes' angles of the ``mapped`` joints (K, m), or None; the keyframes themselves are
+    removed (the run starts where the settle phase put the arm, and welding would change their size)."""
+    if not spec.keys:
+        return None
+    try:
+        model = spec.compile()
+    except Exception as exc:
+        raise ModelError(f"plant model {Path(path).name} does not compile in MuJoCo: {str(exc).strip().splitlines()[0]}") from None
+    addresses = [model.jnt_qposadr[model.joint(name).id] for name in mapped]
+    poses = np.array([model.key_qpos[k][addresses] for k in range(model.nkey)])
+    for key in list(spec.keys):
+        spec.delete(key)
+    return poses
 
 
 def _add_link_capsules(spec, radius: float) -> None:

@@ -50,7 +50,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ConfigError, require
-from .servo_law import ServoLaw
 
 CLASSES = ("outlier", "stale", "command_loss", "deviation", "locked_joint")
 
@@ -117,7 +116,7 @@ class FaultMonitor:
         require(math.isfinite(bias_tau) and bias_tau > 0, ConfigError, f"plant.monitor.bias_tau must be > 0 s, got {bias_tau!r}")
         for name, value in (("clear_periods", clear_periods), ("lock_periods", lock_periods)):
             require(int(value) == value and value >= 1, ConfigError, f"plant.monitor.{name} must be a whole number >= 1, got {value!r}")
-        self.law = ServoLaw(plant.kp, plant.kd, plant.ki, plant.dt, plant.substeps, plant.lookahead)  # where a fault-free arm is
+        self.law = plant.servo_law()  # where a fault-free arm is
         self.dt = plant.dt
         self.noise = plant.sensor_noise
         self.threshold = sigmas * self.noise + floor  # τ [rad] less the drift term

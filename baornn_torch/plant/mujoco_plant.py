@@ -30,7 +30,8 @@ import torch
 
 from ..errors import ConfigError, require
 from . import Plant
-from .model import ArmModel
+from .model import ArmModel, Drive
+from .servo_law import LeadLaw, ServoLaw
 
 #: the iiwa 14 R820's joint torque limits [N m] and the Drake iiwa simulation's position gains [1/s²]
 IIWA14_TORQUE_LIMITS = (320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0)
@@ -79,6 +80,7 @@ class MuJoCoPlant(Plant):
         dtype=torch.float64,
         device="cpu",
         faults=(),
+        reference_pose=None,
     ) -> None:
         import mujoco
 
@@ -108,6 +110,29 @@ class MuJoCoPlant(Plant):
         self.ki = np.zeros(m) if ki is None else _gains("ki", ki, m)
         self.torque_limit = _gains("torque_limit", torque_limit, m)
         require(bool(np.all(self.torque_limit > 0)), ConfigError, f"plant.torque_limit must be > 0 N m, got {list(self.torque_limit)}")
+        self.drive = arm.drive if arm.drive is not None else Drive("applied")
+        if self.drive.kind == "motor":  # a motor's ctrl range and force range bound its torque too
+            acts = self.drive.actuators
+            reach = np.minimum(np.abs(self.drive.ctrl_range[:, 0]), np.abs(self.drive.ctrl_range[:, 1])) * np.abs(self.drive.scale)
+            force = np.where(
+                arm.model.actuator_forcelimited[acts].astype(bool),
+                np.minimum(np.abs(arm.model.actuator_forcerange[acts, 0]), np.abs(arm.model.actuator_forcerange[acts, 1]))
+                * np.abs(arm.model.actuator_gear[acts, 0]),
+                np.inf,
+            )
+            self.torque_limit = np.minimum(self.torque_limit, np.minimum(reach, force))
+        elif self.drive.kind == "model":
+            acts = self.drive.actuators
+            gear = np.abs(arm.model.actuator_gear[acts, 0])
+            own = np.where(
+                arm.model.actuator_forcelimited[acts].astype(bool),
+                np.minimum(np.abs(arm.model.actuator_forcerange[acts, 0]), np.abs(arm.model.actuator_forcerange[acts, 1])) * gear,
+                np.inf,
+            )
+            self.torque_limit = np.minimum(self.torque_limit, own)  # the arm's limit, or the actuator's own if lower
+            self._force_limit: np.ndarray | None = None
+            self._set_force_limit(self.torque_limit)
+        self._reference = np.zeros(m) if reference_pose is None else np.asarray(reference_pose, dtype=float)
         self.sensor_noise, self.lookahead = float(sensor_noise), int(latency_cycles)
         self._rng = np.random.default_rng(seed)
         self._dtype, self._device = dtype, device
@@ -122,6 +147,73 @@ class MuJoCoPlant(Plant):
         self.period = 0  # control periods advanced since reset
         self.origin: int | None = None  # the period the recorded path starts at: fault times count from it
         self.lost_commands = 0  # commands (per control period) a command_loss fault dropped
+
+    def _set_force_limit(self, limit: np.ndarray) -> None:
+        """The model's position actuators clip their force at ``limit`` (m,) joint torque [N m]."""
+        if self._force_limit is not None and np.array_equal(limit, self._force_limit):
+            return
+        model, acts = self.arm.model, self.drive.actuators
+        force = limit / np.abs(model.actuator_gear[acts, 0])
+        model.actuator_forcelimited[acts] = 1
+        model.actuator_forcerange[acts, 0], model.actuator_forcerange[acts, 1] = -force, force
+        self._force_limit = limit.copy()
+
+    @property
+    def compensation_defaults(self) -> tuple[float, float]:
+        """(τ, drift window) [s] of the servo-error compensation where ``plant.compensation_tau`` and
+        ``plant.compensation_window_s`` are not given: 15 ms and 0.2 s behind the project's servo, whose law
+        is exact; 0.1 s and none behind a model's position servo, whose own lag is 0.1 s: a faster level,
+        or a drift lead, closes the loop around that lag and oscillates (measured on the default circle,
+        BAORNN+, 300 steps: 57 mm tracking max at 15 ms with the drift, 0.023 mm at 0.1 s without)."""
+        return (0.1, 0.0) if self.drive.kind == "model" else (0.015, 0.2)
+
+    def servo_law(self) -> ServoLaw:
+        """The servo's law per joint, for the feedback's inverse and the fault monitor.
+
+        The project's servo (applied torques or motors) cancels the arm's dynamics, so its law is its own
+        gains, exactly. A model's position actuators do not: each joint feels M q̈ = kp (u − q) − kv q̇ − c(q, q̇).
+        Their law is read from the actuators as a per-joint one, kp / M_jj and kv / M_jj with M_jj the arm's
+        inertia (armature included) at ``reference_pose``, no velocity feed-forward, the damping integrated
+        implicitly where the model's integrator is; gravity, the coupling between joints and the pose's change
+        of inertia are what it leaves out, for the compensation to remove."""
+        if self.drive.kind != "model":
+            return ServoLaw(self.kp, self.kd, self.ki, self.dt, self.substeps, self.lookahead)
+        mj, model = self._mj, self.arm.model
+        data = mj.MjData(model)
+        data.qpos[self.arm.qpos] = self._reference
+        mj.mj_forward(model, data)
+        full = np.zeros((model.nv, model.nv))
+        mj.mj_fullM(model, data, full)
+        inertia = full[self.arm.dofs, self.arm.dofs]
+        damping = self.drive.damping + model.dof_damping[self.arm.dofs]
+        implicit = int(model.opt.integrator) in (int(mj.mjtIntegrator.mjINT_IMPLICIT), int(mj.mjtIntegrator.mjINT_IMPLICITFAST))
+        return LeadLaw(
+            self.drive.stiffness / inertia,
+            damping / inertia,
+            np.zeros_like(inertia),
+            self.dt,
+            self.substeps,
+            self.lookahead,
+            feedforward=False,
+            implicit_damping=implicit,
+            stiffness=self.drive.stiffness,
+            damping=damping,
+            inverse_dynamics=self._inverse_dynamics,
+        )
+
+    def _inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """M̂(q) a + ĉ(q, v) (B, m) of the servo's model of the arm (joint damping included), per trial."""
+        mj, model = self._mj, self.servo_arm.model
+        if getattr(self, "_dynamics_data", None) is None:
+            self._dynamics_data = mj.MjData(model)
+        data, out = self._dynamics_data, np.zeros_like(q)
+        for b in range(q.shape[0]):
+            data.qpos[self.servo_arm.qpos], data.qvel[self.servo_arm.dofs] = q[b], v[b]
+            data.qacc[:] = 0.0
+            data.qacc[self.servo_arm.dofs] = a[b]
+            mj.mj_inverse(model, data)
+            out[b] = data.qfrc_inverse[self.servo_arm.dofs]
+        return out
 
     def clock(self, substep: int = 0) -> float:
         """Seconds since the recorded path started, at the ``substep``-th physics step of the coming
@@ -139,6 +231,8 @@ class MuJoCoPlant(Plant):
         self._servo = [mj.MjData(self.servo_arm.model) for _ in q]
         for data, pose in zip(self._data, q, strict=True):
             data.qpos[self.arm.qpos] = pose
+            if self.drive.kind == "model":  # the model's servo holds the start pose
+                data.ctrl[self.drive.actuators] = np.clip(pose / self.drive.scale, *self.drive.ctrl_range.T)
             mj.mj_forward(self.arm.model, data)
         self._previous = q.copy()  # the command the interpolation starts from
         self._queue = deque([q.copy() for _ in range(self.lookahead + 1)], maxlen=self.lookahead + 1)
@@ -184,6 +278,8 @@ class MuJoCoPlant(Plant):
         limits = [self.torque_limit] * self.substeps
         for fault in self.faults:
             limits = [fault.torque_limit(self.clock(s), limit) for s, limit in enumerate(limits)]
+        if self.drive.kind == "model":
+            return self._advance_model(target, start, limits)
         for b, (data, model_data) in enumerate(zip(self._data, self._servo, strict=True)):
             for s in range(self.substeps):
                 torque_limit = limits[s]
@@ -203,8 +299,11 @@ class MuJoCoPlant(Plant):
                     self.torque_saturated_steps += 1
                     clipped[b] |= saturated
                     torque = np.clip(torque, -torque_limit, torque_limit)
-                data.qfrc_applied[:] = 0.0
-                data.qfrc_applied[arm.dofs] = torque
+                data.qfrc_applied[:] = 0.0  # the faults' brake adds to it afresh each step
+                if self.drive.kind == "motor":
+                    data.ctrl[self.drive.actuators] = torque / self.drive.scale
+                else:
+                    data.qfrc_applied[arm.dofs] = torque
                 if self._pushes:
                     data.xfrc_applied[:] = 0.0
                 for fault in self.faults:
@@ -212,6 +311,36 @@ class MuJoCoPlant(Plant):
                 np.maximum(peak[b], np.abs(torque), out=peak[b])
                 np.maximum(lag[b], np.abs(error), out=lag[b])
                 mj.mj_step(arm.model, data)
+        return self._records(target, peak, lag, clipped)
+
+    def _advance_model(self, target, start, limits) -> dict[str, torch.Tensor]:
+        """One control period under the model's own position servo: the interpolated command is the
+        actuators' setpoint (ctrl, clipped to their ctrl range) at each physics step."""
+        mj, arm, drive = self._mj, self.arm, self.drive
+        peak, lag = np.zeros_like(target), np.zeros_like(target)
+        clipped = np.zeros(target.shape, dtype=bool)
+        low, high = drive.ctrl_range[:, 0], drive.ctrl_range[:, 1]
+        for s in range(self.substeps):
+            self._set_force_limit(limits[s])
+            for b, data in enumerate(self._data):
+                desired = start[b] + (target[b] - start[b]) * (s / self.substeps)
+                data.ctrl[drive.actuators] = np.clip(desired / drive.scale, low, high)
+                data.qfrc_applied[:] = 0.0  # the faults' brake adds to it afresh each step
+                if self._pushes:
+                    data.xfrc_applied[:] = 0.0
+                for fault in self.faults:
+                    fault.physics(self.clock(s), self, b, data)
+                np.maximum(lag[b], np.abs(desired - data.qpos[arm.qpos]), out=lag[b])
+                mj.mj_step(arm.model, data)
+                torque = data.qfrc_actuator[arm.dofs]
+                saturated = np.abs(torque) >= limits[s] * (1 - 1e-9)
+                if saturated.any():
+                    self.torque_saturated_steps += 1
+                    clipped[b] |= saturated
+                np.maximum(peak[b], np.abs(torque), out=peak[b])
+        return self._records(target, peak, lag, clipped)
+
+    def _records(self, target, peak, lag, clipped) -> dict[str, torch.Tensor]:
         self._previous = target
         self.period += 1
         as_tensor = lambda a: torch.as_tensor(a, dtype=self._dtype, device=self._device)  # noqa: E731
@@ -226,6 +355,7 @@ class MuJoCoPlant(Plant):
     def summary(self) -> dict:
         """What metrics.json keeps of the plant: saturation, timestep, real-time factor, lost commands, the model's facts."""
         summary = {
+            "servo": self.drive.kind,  # model: the model's position actuators; motor, applied: the project's servo
             "torque_saturated_physics_steps": int(self.torque_saturated_steps),
             "physics_timestep_s": float(self.arm.model.opt.timestep),
             "substeps_per_control_step": self.substeps,

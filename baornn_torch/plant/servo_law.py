@@ -17,16 +17,23 @@ from __future__ import annotations
 import numpy as np
 
 
-def advance(target, start, q, v, integral, kp, kd, ki, dt: float, substeps: int):
+def advance(target, start, q, v, integral, kp, kd, ki, dt: float, substeps: int, feedforward: bool = True, implicit_damping: bool = False):
     """One control period of the law from (q, v, ∫) with the command interpolated from ``start`` to
-    ``target`` → the (q, v, ∫) at its end (arrays of one shape; gains per joint, broadcast)."""
-    velocity = (target - start) / dt
+    ``target`` → the (q, v, ∫) at its end (arrays of one shape; gains per joint, broadcast).
+
+    ``feedforward``: the damping acts on v_d − q̇ (the project's servo) or on −q̇ alone (a model's
+    position actuator); ``implicit_damping``: it is integrated implicitly, as MuJoCo's implicit
+    integrators do an actuator's damping, v' = (v + h (kp e + kd v_d + ki ∫)) / (1 + h kd)."""
+    velocity = (target - start) / dt if feedforward else 0.0 * target
     h = dt / substeps
     integral = integral.copy()
     for s in range(substeps):
         error = start + (target - start) * (s / substeps) - q
         integral += error * h
-        v = v + h * (kp * error + kd * (velocity - v) + ki * integral)
+        if implicit_damping:
+            v = (v + h * (kp * error + kd * velocity + ki * integral)) / (1 + h * kd)
+        else:
+            v = v + h * (kp * error + kd * (velocity - v) + ki * integral)
         q = q + h * v
     return q, v, integral
 
@@ -35,14 +42,17 @@ class ServoLaw:
     """The law's state for B arms, fed the commands sent, and its inverse.
 
     Args:
-        kp, kd, ki: per-joint gains (m,).
+        kp, kd, ki: per-joint gains (m,); ``feedforward``, ``implicit_damping``: as :func:`advance` takes them.
         dt: control period [s]; ``substeps``: physics steps per period; ``latency``: whole periods
             between sending a command and the servo taking it up.
     """
 
-    def __init__(self, kp, kd, ki, dt: float, substeps: int, latency: int = 0) -> None:
+    def __init__(
+        self, kp, kd, ki, dt: float, substeps: int, latency: int = 0, feedforward: bool = True, implicit_damping: bool = False
+    ) -> None:
         self.kp, self.kd, self.ki = (np.asarray(g, dtype=float) for g in (kp, kd, ki))
         self.dt, self.substeps, self.latency = float(dt), int(substeps), int(latency)
+        self.feedforward, self.implicit_damping = bool(feedforward), bool(implicit_damping)
         # the law is linear: q at a period's end = a·q + b·v + c·∫ + d·start + e·target, per joint
         zero, one = np.zeros_like(self.kp), np.ones_like(self.kp)
         terms = [
@@ -55,7 +65,9 @@ class ServoLaw:
         self.coefficients = [self._period(target, start, q, v, i)[0] for q, v, i, start, target in terms]
 
     def _period(self, target, start, q, v, integral):
-        return advance(target, start, q, v, integral, self.kp, self.kd, self.ki, self.dt, self.substeps)
+        return advance(
+            target, start, q, v, integral, self.kp, self.kd, self.ki, self.dt, self.substeps, self.feedforward, self.implicit_damping
+        )
 
     def advance_from(self, target, start):
         """The law's (q, v, ∫) one period on from now with the command interpolated from ``start`` to
@@ -105,3 +117,73 @@ class ServoLaw:
         """Restore what :meth:`state` saved."""
         self.q, self.v, self.integral = state["q"].copy(), state["v"].copy(), state["integral"].copy()
         self.previous, self.queue = state["previous"].copy(), [q.copy() for q in state["queue"]]
+
+
+class LeadLaw(ServoLaw):
+    """The law of a model's position actuators, inverted as the arm's inverse dynamics on the wanted path.
+
+    Such a servo is slow and knows nothing of the arm (the Menagerie's iiwa: stiffness 2000 N m/rad,
+    damping 200 N m s/rad, no gravity compensation: a first-order lag of 0.1 s on its light joints, a sag
+    of 0.027 rad on joint 2 at the home pose). A command moves the arm by 1 to 4 % of itself within its
+    own period, so inverting one period (the base class) multiplies every small error of the law by 25 to
+    100 and the commands beat against the velocity limit. The servo's continuous law inverts well: with
+    M q̈ + c(q, q̇) = K (u − q) − D q̇ (K, D the actuators' stiffness and damping), the command that keeps
+    the arm on the wanted path x is
+
+        u = x + (M(x) ẍ + c(x, ẋ) + D ẋ) / K
+
+    with ẋ and ẍ the second-order backward differences of the last three wanted poses and M ẍ + c the
+    servo model's inverse dynamics (``inverse_dynamics``; without it the per-joint law's kp and kd stand
+    in, and gravity is the compensation's to remove). Only :meth:`invert` and :meth:`reach` differ from
+    the base; its state (the predicted arm, for the fault monitor) runs as before.
+    """
+
+    def __init__(self, *args, stiffness=None, damping=None, inverse_dynamics=None, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.stiffness = None if stiffness is None else np.asarray(stiffness, dtype=float)
+        self.damping = None if damping is None else np.asarray(damping, dtype=float)
+        self.inverse_dynamics = inverse_dynamics  # (x, ẋ, ẍ) each (B, m) → M(x) ẍ + c(x, ẋ) (B, m) [N m]
+        # du/dx_k of the inverse, per joint (the per-joint law's): reach() undoes a clamp through it
+        self.gain = 1 + 1.5 * (self.kd / self.kp) / self.dt + (1 / self.kp) / self.dt**2
+
+    def reset(self, theta: np.ndarray) -> None:
+        """At rest at ``theta`` (B, m): every wanted pose so far ``theta``."""
+        super().reset(theta)
+        theta = np.asarray(theta, dtype=float)
+        self.wanted = [theta.copy(), theta.copy()]  # x_{k−1}, x_{k−2}
+        self._pending, self._inverted = theta.copy(), None
+
+    def invert(self, desired: np.ndarray, free: np.ndarray | None = None) -> np.ndarray:
+        """The command that leads the servo onto ``desired`` (B, m), the path's next wanted pose."""
+        x = np.asarray(desired, dtype=float)
+        x1, x2, dt = self.wanted[0], self.wanted[1], self.dt
+        velocity = (3 * x - 4 * x1 + x2) / (2 * dt)
+        acceleration = (x - 2 * x1 + x2) / dt**2
+        if self.inverse_dynamics is None:
+            command = x + (self.kd * velocity + acceleration) / self.kp
+        else:
+            command = x + (self.inverse_dynamics(x, velocity, acceleration) + self.damping * velocity) / self.stiffness
+        self._pending, self._inverted = x.copy(), command
+        return command
+
+    def reach(self, command: np.ndarray, free: np.ndarray | None = None) -> np.ndarray:
+        """The wanted pose ``command`` (B, m) leads the servo onto: the last inverted pose, moved by the
+        command's difference from its inverse (a clamp) through the inverse's per-joint gain."""
+        if self._inverted is None:
+            return np.asarray(command, dtype=float).copy()
+        return self._pending + (command - self._inverted) / self.gain
+
+    def send(self, command: np.ndarray) -> None:
+        """The period run with ``command``; the wanted pose it was inverted for joins the history."""
+        super().send(command)
+        self.wanted = [self._pending.copy(), self.wanted[0]]
+
+    def state(self) -> dict:
+        """The base's state, and the wanted poses the differences are taken over."""
+        return super().state() | {"wanted": [w.copy() for w in self.wanted], "pending": self._pending.copy(), "inverted": self._inverted}
+
+    def load_state(self, state: dict) -> None:
+        """Restore what :meth:`state` saved."""
+        super().load_state(state)
+        self.wanted, self._pending = [w.copy() for w in state["wanted"]], state["pending"].copy()
+        self._inverted = None if state["inverted"] is None else state["inverted"].copy()

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import torch
 
+from ..errors import RunInterrupted
 from ..objective import evaluate
 from ..plant.command import Command, CommandLimits, CommandPath
 from .faults import FaultReaction
@@ -49,6 +50,7 @@ class ClosedLoop:
         self._saturated: torch.Tensor | None = None  # (B, m) joints whose torque saturated in the last period
         self._guard: DivergenceGuard | None = None
         self._events: dict[int, torch.Tensor] = {}  # per command-side bit, the trials in it last step (warn on entering)
+        self._left: torch.Tensor | None = None  # (B,) the step each trial's measured tool left the incision, −1 inside
 
     @property
     def compensation(self):
@@ -133,7 +135,34 @@ class ClosedLoop:
             network.record_step(
                 k, (out["theta"], tip, flange), geom, weight, x_ref, acceptance, recorder, observers, state, flags, readings
             )
+            if safety is not None and safety.on_divergence == "stop":
+                self._stop_if_lost(k, geom.d_perp_sq.sqrt(), flags, network)
         return state
+
+    def _stop_if_lost(self, k: int, d_perp: torch.Tensor, flags: torch.Tensor, network) -> None:
+        """``safety.on_divergence=stop``: end the run (its steps so far are recorded) where the arm has
+        diverged from its command, or the measured tool's line is more than twice the incision radius
+        from the port, with one line saying what, from when and by how much."""
+        safety, dt = network.safety, network.dt
+        diverged = (flags & DIVERGED) > 0
+        if bool(diverged.any()):
+            raise RunInterrupted(
+                f"safety stop at control step {k}: {self._guard.describe(k, dt, diverged, network.cell.kinematics.joint_names)} (safety.on_divergence=warn runs on)"
+            )
+        far = d_perp > 2 * safety.incision_radius
+        outside = d_perp > safety.incision_radius
+        if self._left is None:
+            self._left = torch.full(outside.shape, -1, dtype=torch.long, device=outside.device)
+        self._left = torch.where(outside & (self._left < 0), k, torch.where(outside, self._left, -1))
+        if bool(far.any()):
+            b = int(torch.nonzero(far)[0])
+            since = int(self._left[b])
+            when = f" (t = {since * dt:g} s)" if dt else ""
+            raise RunInterrupted(
+                f"safety stop at control step {k}: trial {b}: the tool's line is {float(d_perp[b]) * 1e3:.3g} mm from the port, more than "
+                f"twice the {safety.incision_radius * 1e3:g} mm incision radius; it left the incision at step {since}{when} "
+                "(safety.on_divergence=warn runs on)"
+            )
 
     def judge_command(
         self, command: Command, pose: torch.Tensor, flags: torch.Tensor, x_aim: torch.Tensor, network, k: int
@@ -174,7 +203,7 @@ class ClosedLoop:
         measured and compensated before the path begins."""
         self.plant.reset(theta)
         self.commands.reset(theta)
-        self._saturated, self._guard, self._events = None, None, {}
+        self._saturated, self._guard, self._events, self._left = None, None, {}, None
         if self.faults is not None:
             self.faults.reset(theta)
         if self.compensation is None:
@@ -197,6 +226,7 @@ class ClosedLoop:
             "saturated": self._saturated,
             "guard": None if self._guard is None else self._guard.state(),
             "events": dict(self._events),
+            "left": self._left,
             "faults": None if self.faults is None else self.faults.state(),
         }
 
@@ -204,7 +234,7 @@ class ClosedLoop:
         """Restore the plant, the command path, the counters and the fault reaction from a checkpoint."""
         self.plant.load_state(state["plant"])
         self.commands.load_state(state["commands"])
-        self._saturated, self._events = state["saturated"], dict(state["events"])
+        self._saturated, self._events, self._left = state["saturated"], dict(state["events"]), state.get("left")
         self._guard = None
         if state["guard"] is not None:
             self._guard = DivergenceGuard(network.safety)

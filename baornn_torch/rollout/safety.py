@@ -46,8 +46,16 @@ class SafetyMonitor:
     lost_tracking: float = 0.005  # m: a tracking error above this counts as lost tracking
     divergence_rad: float = 0.1  # rad between a joint's measurement and its command that counts as apart
     divergence_periods: int = 5  # control periods apart in a row that make a divergence
+    # with a plant: stop the run (results so far kept) when the arm diverges from its command or the measured
+    # tool is more than twice the incision radius from the port | warn: flag it and run on
+    on_divergence: str = "stop"
 
     def __post_init__(self) -> None:
+        require(
+            self.on_divergence in ("stop", "warn"),
+            ConfigError,
+            f"safety.on_divergence must be stop or warn, got {self.on_divergence!r}",
+        )
         require(
             self.on_violation in ("hold", "warn", "stop"),
             ConfigError,
@@ -98,7 +106,20 @@ class DivergenceGuard:
         apart = servo_error.abs().amax(-1) > self.threshold
         count = torch.zeros(apart.shape, dtype=torch.long, device=apart.device) if self._count is None else self._count
         self._count = torch.where(apart, count + 1, 0)
+        self.error = servo_error
         return self._count >= self.periods
+
+    def describe(self, k: int, dt: float | None, trials: torch.Tensor, names) -> str:
+        """One line: which trial's joint diverged at step ``k``, since when and by how much (after :meth:`update`)."""
+        b = int(torch.nonzero(trials)[0])
+        error = self.error[b].abs()
+        j = int(error.argmax())
+        since = k - int(self._count[b]) + 1
+        when = f" (t = {since * dt:g} s)" if dt else ""
+        return (
+            f"trial {b}: the arm does not follow its command: joint {j + 1} ({names[j]}) is {float(error[j]):.3g} rad from it, "
+            f"more than safety.divergence_rad={self.threshold:g} since step {since}{when}"
+        )
 
     def state(self) -> dict:
         """What a checkpoint keeps: the count of diverging periods."""

@@ -191,8 +191,9 @@ def build_replay(run: Run, frames: int | None = None, trials: list[int] | None =
     trials = list(range(n_trials)) if trials is None else list(trials)
     for t in trials:
         require(0 <= t < n_trials, ViewerError, f"trial {t} is not in this run: it has trials 0..{n_trials - 1}")
+    model = cfg.robot.get("mjcf") or cfg.robot.urdf
     kinematics = build_kinematics(
-        cfg.robot.urdf,
+        model,
         end_link=cfg.robot.end_link,
         tool_length=cfg.scene.tip_length,
         tool_axis=tuple(cfg.robot.tool_axis),
@@ -209,7 +210,7 @@ def build_replay(run: Run, frames: int | None = None, trials: list[int] | None =
         ghost = _frames(kinematics, commanded.reshape(f * b, m), chain_names).reshape(f, b, len(chain_names), 4, 4)
 
     # the URDF's primitives, and a stick to the next link's origin where a link has none
-    visuals = urdf_visuals(cfg.robot.urdf)
+    visuals = {} if cfg.robot.get("mjcf") else urdf_visuals(cfg.robot.urdf)  # an MJCF arm is drawn as sticks
     zero = _frames(kinematics, np.zeros((1, m)), chain_names)[0]
     shown = {}
     for i, name in enumerate(chain_names):

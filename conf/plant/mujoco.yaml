@@ -13,8 +13,10 @@ plant:
   sensor_noise: 0.0
   latency_cycles: 0
   feedback: invert  # the servo law's inverse leads its lag; compensate, rebase, none (see plant.feedback)
-  compensation_tau: 0.015
-  compensation_window_s: 0.2
+  compensation_tau: null  # 15 ms behind the project's servo, 0.1 s behind a model's position servo
+  compensation_window_s: null  # 0.2 s behind the project's servo, none behind a model's position servo
+  servo: auto  # the model's position actuators where every joint has one; project: the project's servo (see plant.servo)
+  joint_map: null  # the model's joint for each robot joint, where the names differ
   hold_s: 1.0
   lead_in_s: 1.0
   compensation_max_offset: 0.1
