@@ -32,7 +32,7 @@ from .plant import ServoCompensation, make_plant
 from .plant.monitor import FaultMonitor
 from .rollout import Observer, RCMWeightSchedule, Recorder, SafetyMonitor, SettleOptions, UnrolledNetwork
 from .scene import PATH_FRAMES, PortMotion, PortPath, port_path
-from .trajectories import LEAD_IN_PROFILES, Spiral, make_trajectory
+from .trajectories import LEAD_IN_PROFILES, Spiral, from_file, make_trajectory
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 #: plant.feedback: how the measured joints close the loop around a physics plant
@@ -72,6 +72,32 @@ def experiment_kinematics(cfg: DictConfig, backend: str | None = None) -> Kinema
     )
 
 
+def recorded_path(cfg: DictConfig):
+    """``trajectory=file``: the recording ``trajectory.path`` as a :class:`~baornn_torch.recorded.Recorded`
+    path, read and checked (one line for each problem), its span the recording's duration until the run's
+    length is known."""
+    traj = cfg.trajectory
+    require(
+        cfg.dt is not None,
+        ConfigError,
+        "trajectory=file replays a recording in seconds: set dt (seconds per control step), e.g. dt=0.01",
+    )
+    rcm_point = finite_vector("scene.rcm_point", cfg.scene.rcm_point)
+    offset = traj.get("offset")
+    return from_file(
+        traj.path,
+        columns=_plain(traj.get("columns")),
+        time_column=_plain(traj.get("time_column")),
+        rate=traj.get("rate"),
+        units=traj.get("units", "m"),
+        frame=traj.get("frame", "port"),
+        rotation=_plain(traj.get("rotation")),
+        offset=None if offset is None else finite_vector("trajectory.offset", offset),
+        rcm_point=rcm_point,
+        smooth=traj.get("smooth"),
+    )
+
+
 def robot_model(robot) -> str:
     """The file the robot's kinematics come from: ``robot.mjcf`` where given, else ``robot.urdf``."""
     path = robot.get("mjcf") or robot.get("urdf")
@@ -88,8 +114,16 @@ def check_numerics(cfg: DictConfig) -> None:
 
 
 def build_experiment(cfg: DictConfig) -> Experiment:
-    """Validate ``cfg`` and build the :class:`Experiment`."""
+    """Validate ``cfg`` and build the :class:`Experiment`. With ``steps=null`` and a recorded path
+    (``trajectory=file``), ``cfg.steps`` is set to the recording's duration over ``dt`` first, so the run's
+    saved config says how long it ran."""
     check_numerics(cfg)
+    recorded = recorded_path(cfg) if cfg.trajectory.kind == "file" else None
+    if cfg.steps is None:
+        require(recorded is not None, ConfigError, "steps=null takes the run's length from a recording: it needs trajectory=file")
+        cfg.steps = max(1, round(recorded.recording.duration / cfg.dt))
+    if recorded is not None:
+        recorded.span = int(cfg.steps) * cfg.dt  # step k is k·dt seconds into the recording
     require(int(cfg.steps) >= 1, ConfigError, f"steps must be >= 1, got {cfg.steps}")
     require(int(cfg.trials) >= 1, ConfigError, f"trials must be >= 1, got {cfg.trials}")
     scene = cfg.scene
@@ -148,7 +182,7 @@ def build_experiment(cfg: DictConfig) -> Experiment:
         ),
         "hold": dict(offset=tuple(traj_cfg.offset)),
     }.get(traj_cfg.kind, {})
-    trajectory = make_trajectory(traj_cfg.kind, **params)
+    trajectory = recorded if recorded is not None else make_trajectory(traj_cfg.kind, **params)
     if isinstance(trajectory, Spiral):
         require(
             trajectory.farthest() < scene.tip_length,
@@ -357,6 +391,16 @@ def preflight(cfg: DictConfig, experiment: Experiment) -> dict | None:
         options=ReachOptions.from_config(cfg.feasibility.search),
     )
     record = verdict.record(check)
+    if cfg.dt is not None and verdict.sampled is not None:
+        too_fast = _too_fast(kinematics, ports, path, verdict, cfg.dt, lead_steps)
+        if too_fast is not None:
+            record["too_fast"] = too_fast
+            print(
+                f"baornn: warning: step {too_fast['step']}: the path needs joint {too_fast['joint']} at {too_fast['needed_rad_s']:.3g} rad/s, "
+                f"above its θ̇_max {too_fast['limit_rad_s']:.3g} rad/s (the least-norm motion that keeps the tool through the port; "
+                f"{too_fast['points']} sampled point(s) over): the arm will fall behind the path there",
+                file=sys.stderr,
+            )
     if verdict.fixture is not None:
         print(
             f"baornn: warning: {verdict.fixture_reason()} (a virtual fixture: the tool keeps out, the tracking gives way)", file=sys.stderr
@@ -366,6 +410,28 @@ def preflight(cfg: DictConfig, experiment: Experiment) -> dict | None:
         if check == "warn":
             print(f"baornn: warning: {record['reason']} (feasibility.check=warn: running it anyway)", file=sys.stderr)
     return record
+
+
+def _too_fast(kinematics, ports, path, verdict, dt: float, lead_steps: int) -> dict | None:
+    """The first sampled point of the recorded steps whose least-norm joint motion exceeds a joint's θ̇_max
+    (:func:`~baornn_torch.planning.feasibility.joint_speeds`), or None."""
+    from .planning.feasibility import joint_speeds
+
+    speeds = joint_speeds(kinematics, path, ports, verdict.sampled, verdict.poses, dt)
+    limit = kinematics.velocity_limit.double().cpu()
+    over = (speeds > limit).any(-1) & (verdict.sampled > lead_steps)
+    if not bool(over.any()):
+        return None
+    i = int(over.nonzero()[0])
+    ratio = speeds[i] / limit
+    joint = int(ratio.nan_to_num(0.0).argmax())
+    return {
+        "step": int(verdict.sampled[i]) - lead_steps - 1,
+        "joint": joint + 1,
+        "needed_rad_s": float(speeds[i, joint]),
+        "limit_rad_s": float(limit[joint]),
+        "points": int(over.sum()),
+    }
 
 
 class LockFeasibility(Observer):

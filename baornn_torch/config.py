@@ -77,9 +77,9 @@ class SceneConfig:
 
 @dataclass
 class TrajectoryConfig:
-    """``trajectory=``: the reference path, relative to P_rcm (circle, line, spiral, hold)."""
+    """``trajectory=``: the reference path, relative to P_rcm (circle, line, spiral, hold, or a recording: file)."""
 
-    kind: str = "circle"  # circle | line | spiral | hold
+    kind: str = "circle"  # circle | line | spiral | hold | file
     # circle (eq. 27): centre relative to P_rcm, radius, plane axes
     center_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, -0.10])
     radius: float = 0.03
@@ -93,8 +93,17 @@ class TrajectoryConfig:
     turns: float = 3.0
     depth_start: float = 0.06
     depth_end: float = 0.12
-    # hold: a static target relative to P_rcm
+    # hold: a static target relative to P_rcm; file: a shift [m] added to the recorded points (after rotation)
     offset: list[float] = field(default_factory=lambda: [0.0, 0.0, -0.10])
+    # file: a recorded path (.csv, .txt, .npy, .npz), resampled onto the run's clock by a cubic spline
+    path: str | None = None
+    columns: list[Any] | None = None  # the x, y, z columns (indices from 0, or header names); default: see trajectory=file
+    time_column: Any = None  # the time column [s] (index or name); None: trajectory.rate
+    rate: float | None = None  # [Hz] where the file has no time column
+    units: str = "m"  # m | mm, the points' unit
+    frame: str = "port"  # port: offsets from P_rcm | base: points in the robot's base frame
+    rotation: list[list[float]] | None = None  # 3×3, applied to the points before the offset (a recording in another frame)
+    smooth: float | None = None  # a zero-phase low-pass cut-off [Hz] for a noisy recording; None: as recorded
 
 
 @dataclass
@@ -287,7 +296,7 @@ class Config:
     dt: float | None = None  # s per control step; set it to enforce joint velocity limits
     checkpoint_every: int = 0  # control steps between checkpoints (0: none)
     resume: str | None = None  # a run directory to resume from its checkpoint
-    steps: int = 1000  # T control steps over the path
+    steps: int | None = 1000  # T control steps over the path; None (trajectory=file): the recording's duration over dt
     trials: int = 1  # B trials in one batch (seeds differ per trial through the generator)
     seed: int = 0
     dtype: str = "float64"  # float32 | float64

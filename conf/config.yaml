@@ -9,7 +9,7 @@ defaults:
   - experiment: null
   - _self_
 
-steps: 1000
+# steps: 1000 control steps, the schema's default (a recorded path, trajectory=file, takes its own from the file)
 trials: 1
 seed: 0
 dtype: float64

@@ -1,5 +1,5 @@
-"""Clinical scenarios: each clinical preset a `baornn` run through run(cfg) on the kinematic and the MuJoCo
-plant (dt = 0.01 s), every controller in the same run.
+"""Clinical scenarios: each clinical preset, and the recorded path (``experiment=recorded_path``), a `baornn`
+run through run(cfg) on the kinematic and the MuJoCo plant (dt = 0.01 s), every controller in the same run.
 
 Rows {scenario, controller, plant, steps, overrides, time, tracking_rms_mm, tracking_max_mm, rcm_max_mm,
 incision_violation_steps, clearance_violation_steps, min_clearance_mm, fixture_steps,
@@ -21,8 +21,8 @@ def run(mode: str, select) -> list[dict]:
     return scenario_table(select, quick=mode == "quick", tiny=mode == "tiny")
 
 
-#: scenario rows: every clinical preset × these controllers × both plants
-SCENARIOS = ("clinical_spiral", "clinical_breathing", "clinical_anatomy", "clinical_fixture", "clinical_all")
+#: scenario rows: every clinical preset, and the recorded needle-driving path, × these controllers × both plants
+SCENARIOS = ("clinical_spiral", "clinical_breathing", "clinical_anatomy", "clinical_fixture", "clinical_all", "recorded_path")
 SCENARIO_CONTROLLERS = (
     "baornn_plus",
     "baornn_plus P=16 K=5",

@@ -13,6 +13,7 @@ fault.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from dataclasses import dataclass
@@ -37,6 +38,8 @@ class FeasibilityVerdict:
     first: dict | None  # the first unreachable point: step, point, tip/d⊥ [mm], what binds
     fixture: dict | None = None  # the first point whose exact following crosses a virtual fixture (a warning)
     fixture_points: int = 0  # path points whose exact following crosses a virtual fixture
+    sampled: torch.Tensor | None = None  # (S,) the path points the search solved (spacing apart)
+    poses: torch.Tensor | None = None  # (S, m) its pose at each (NaN where none was found)
 
     def record(self, check: str) -> dict:
         """The verdict as metrics.json stores it under ``feasibility`` (``check``: refuse, warn or off)."""
@@ -203,7 +206,40 @@ def check_path(
         first=first,
         fixture=fixture,
         fixture_points=fixture_points,
+        sampled=samples.cpu(),
+        poses=result.theta[0].cpu(),
     )
+
+
+def joint_speeds(
+    kinematics, path: torch.Tensor, rcm_point: torch.Tensor, sampled: torch.Tensor, poses: torch.Tensor, dt: float
+) -> torch.Tensor:
+    """The joint speeds (S, m) [rad/s] the path needs at its sampled points: at each sampled pose, the
+    least-norm joint velocity that moves the tip along the path (central differences of ``path`` (N, 3)
+    over ``dt``) with the tool's line kept through the port (its component across the tool held at 0).
+    NaN where the search found no pose. Another solution can need more on one joint and less on another:
+    this is the motion the path asks for at the least total speed."""
+    import torch.func as func
+
+    n = path.shape[0]
+    before, after = (sampled - 1).clamp(min=0), (sampled + 1).clamp(max=n - 1)
+    velocity = (path[after] - path[before]).double() / ((after - before).clamp(min=1).double() * dt)[:, None]
+    ports = (rcm_point[sampled] if rcm_point.dim() == 2 else rcm_point.expand(len(sampled), 3)).double()
+    kin = kinematics if kinematics.lower.dtype == torch.float64 else copy.deepcopy(kinematics).double()
+
+    def task(q, port):  # the tip, and the port's offset from the tool's line (across the tool)
+        flange, tip = kin.tool_points(q[None])
+        axis = (tip - flange)[0] / (tip - flange)[0].norm()
+        offset = port - flange[0]
+        return torch.cat([tip[0], offset - (offset @ axis) * axis])
+
+    found = torch.isfinite(poses).all(-1)
+    speeds = torch.full(poses.shape, float("nan"), dtype=torch.float64)
+    if bool(found.any()):
+        jacobian = func.vmap(func.jacrev(task))(poses[found].double(), ports[found])  # (F, 6, m)
+        wanted = torch.cat([velocity[found], torch.zeros(int(found.sum()), 3, dtype=torch.float64)], dim=-1)
+        speeds[found] = (torch.linalg.pinv(jacobian, rtol=1e-9) @ wanted[..., None])[..., 0].abs()
+    return speeds
 
 
 def _collect(kinematics, result, indices: torch.Tensor, reachable, checked, found) -> None:
