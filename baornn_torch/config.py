@@ -20,9 +20,7 @@ class RobotConfig:
 
     name: str = MISSING
     urdf: str | None = None  # path, relative to the project root or the working directory
-    # a MuJoCo model (MJCF) instead: the controller's kinematics come from it, and the MuJoCo plant's model
-    # by default, so one file serves both
-    mjcf: str | None = None
+    mjcf: str | None = None  # a MuJoCo model instead of the URDF: the kinematics, and plant=mujoco's model by default
     end_link: str | None = None  # default: the URDF's last link (with mjcf: a body or site of it)
     velocity_limit: list[float] | None = None  # [rad/s] per joint; default: the URDF's (an MJCF has none)
     tool_axis: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])  # tool direction, flange frame
@@ -181,9 +179,7 @@ class SafetyConfig:
     # periods in a row, is a divergence (the arm does not follow), handled like an incision violation
     divergence_rad: float = 0.1
     divergence_periods: int = 5
-    # with a plant: a divergence, or the measured tool more than twice the incision radius from the port,
-    # stops the run (results so far kept) | warn: flag it and run on
-    on_divergence: str = "stop"
+    on_divergence: str = "stop"  # with a plant: stop (results kept) on a divergence or d⊥ > 2 × incision radius | warn
 
 
 @dataclass
@@ -205,12 +201,8 @@ class PlantConfig:
     name: str = "kinematic"  # kinematic | mujoco
     model: str | None = None  # MJCF or URDF of the plant; default: robot.mjcf, else the robot's URDF (with its <inertial>s)
     end_frame: str | None = None  # body or site of the plant model at the flange; default: robot.end_link
-    # what drives the joints: auto (the model's position actuators where every joint has one, else the
-    # project's servo, through the model's motors where every joint has one), model, project
-    servo: str = "auto"
-    # the model's joint for each robot joint, in order (or a mapping robot joint: model joint), where the
-    # names differ; default: by name
-    joint_map: Any = None
+    servo: str = "auto"  # auto (the model's position actuators, else the project's servo, through its motors if any) | model | project
+    joint_map: Any = None  # the model's joint for each robot joint, in order (or a mapping), where names differ; default: by name
     timestep: float = 0.001  # physics step [s]; dt must be a whole multiple of it
     tool_mass: float = 0.2  # [kg], the tool as a rigid rod at the flange
     payload_error: float = 0.0  # [kg] of tool mass the servo's model does not know (the simulated arm has it)
@@ -225,14 +217,10 @@ class PlantConfig:
     # compensation alone), rebase (compensate, and the controller's state is re-based on them each step),
     # none (open-loop replay)
     feedback: str = "invert"
-    # the span over which the compensation's drift is measured [s] (0: none); None: 0.2 s behind the
-    # project's servo, none behind a model's position servo
-    compensation_window_s: float | None = None
+    compensation_window_s: float | None = None  # the compensation's drift span [s] (0: none); None: 0.2 s, none behind a model's servo
     hold_s: float = 1.0  # the arm holds its start pose this long before the run (compensation settles)
     lead_in_s: float = 1.0  # every controller's lead-in lasts at least this long (a servo lags a sudden start)
-    # time constant of the servo-error compensation [s] (0 = off); None: 15 ms behind the project's servo,
-    # 0.1 s behind a model's position servo (see plant.ServoCompensation)
-    compensation_tau: float | None = None
+    compensation_tau: float | None = None  # the compensation's time constant [s] (0 = off); None: 15 ms, 0.1 s behind a model's servo
     compensation_max_offset: float = 0.1  # [rad] per joint: the compensation's level and offset never exceed it
     command_margin: float = 0.01  # [rad]: every command sent stays this far inside the joint limits
     contacts: bool = False  # keep MuJoCo's contacts of the model's collision geometry (the task has none)
