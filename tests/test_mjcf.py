@@ -286,7 +286,8 @@ def test_the_models_position_servo_holds_against_gravity_as_its_gains_say():
 
 def test_the_lead_inverts_the_models_servo_along_a_smooth_path():
     """The servo law's lead (the arm's inverse dynamics over the actuators' stiffness) keeps the model's
-    slow servo on a joint path moving at 0.4 rad/s to 0.1 mrad; sent without it, the servo lags 40 mrad."""
+    slow servo on a joint path moving at up to 0.4 rad/s within 0.1 mrad (0.043 measured); the setpoint sent
+    bare is more than 30 mrad off (65 measured: the lag and the sag)."""
     plant = _plant(POSITION, MENAGERIE_NAMES)
     law = plant.servo_law()
 
