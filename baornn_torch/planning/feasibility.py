@@ -13,7 +13,6 @@ fault.
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from dataclasses import dataclass
@@ -216,29 +215,29 @@ def joint_speeds(
 ) -> torch.Tensor:
     """The joint speeds (S, m) [rad/s] the path needs at its sampled points: at each sampled pose, the
     least-norm joint velocity that moves the tip along the path (central differences of ``path`` (N, 3)
-    over ``dt``) with the tool's line kept through the port (its component across the tool held at 0).
-    NaN where the search found no pose. Another solution can need more on one joint and less on another:
-    this is the motion the path asks for at the least total speed."""
-    import torch.func as func
-
+    over ``dt``) while the tool's point at the port moves only along the tool (its velocity across the
+    tool held at 0: the line keeps passing through the port). The Jacobians are the kinematics' own
+    (:meth:`~baornn_torch.kinematics.Kinematics.point_jacobians`). NaN where the search found no pose.
+    Another solution can need more on one joint and less on another: this is the motion the path asks
+    for at the least total speed."""
     n = path.shape[0]
     before, after = (sampled - 1).clamp(min=0), (sampled + 1).clamp(max=n - 1)
     velocity = (path[after] - path[before]).double() / ((after - before).clamp(min=1).double() * dt)[:, None]
     ports = (rcm_point[sampled] if rcm_point.dim() == 2 else rcm_point.expand(len(sampled), 3)).double()
-    kin = kinematics if kinematics.lower.dtype == torch.float64 else copy.deepcopy(kinematics).double()
-
-    def task(q, port):  # the tip, and the port's offset from the tool's line (across the tool)
-        flange, tip = kin.tool_points(q[None])
-        axis = (tip - flange)[0] / (tip - flange)[0].norm()
-        offset = port - flange[0]
-        return torch.cat([tip[0], offset - (offset @ axis) * axis])
-
     found = torch.isfinite(poses).all(-1)
     speeds = torch.full(poses.shape, float("nan"), dtype=torch.float64)
-    if bool(found.any()):
-        jacobian = func.vmap(func.jacrev(task))(poses[found].double(), ports[found])  # (F, 6, m)
-        wanted = torch.cat([velocity[found], torch.zeros(int(found.sum()), 3, dtype=torch.float64)], dim=-1)
-        speeds[found] = (torch.linalg.pinv(jacobian, rtol=1e-9) @ wanted[..., None])[..., 0].abs()
+    if not bool(found.any()):
+        return speeds
+    points, jac = kinematics.point_jacobians(poses[found].to(kinematics.lower))
+    (flange, tip), (j_flange, j_tip) = (points[:, -2:].double().unbind(1), jac[:, -2:].double().unbind(1))
+    tool = tip - flange
+    length = tool.norm(dim=-1)
+    axis = tool / length[:, None]
+    kappa = ((ports[found] - flange) * axis).sum(-1) / length  # where along the tool the port is
+    across = torch.eye(3, dtype=torch.float64) - axis[:, :, None] * axis[:, None, :]
+    j_port = across @ (j_flange + kappa[:, None, None] * (j_tip - j_flange))  # (F, 3, m), rank 2
+    wanted = torch.cat([velocity[found], torch.zeros(int(found.sum()), 3, dtype=torch.float64)], dim=-1)
+    speeds[found] = (torch.linalg.pinv(torch.cat([j_tip, j_port], dim=1), rtol=1e-9) @ wanted[..., None])[..., 0].abs()
     return speeds
 
 

@@ -397,10 +397,7 @@ def build_arm_model(
     )
     ground.mass = 0
     _add_link_capsules(spec, link_radius)
-    try:
-        model = spec.compile()
-    except Exception as exc:
-        raise ModelError(f"plant model {Path(path).name} does not compile in MuJoCo: {str(exc).strip().splitlines()[0]}") from None
+    model = _compile(spec, path)
     qpos = np.array([model.jnt_qposadr[model.joint(name).id] for name in mapped])
     dofs = np.array([model.jnt_dofadr[model.joint(name).id] for name in mapped])
     drive, unused, why = _choose_drive(model, mapped, servo, path)
@@ -408,15 +405,20 @@ def build_arm_model(
     return ArmModel(model, qpos, dofs, model.site(TOOL_TIP).id, model.site("baornn_flange").id, mapped, drive, keyframes)
 
 
+def _compile(spec, path):
+    """``spec`` compiled, or one line naming the model and MuJoCo's reason."""
+    try:
+        return spec.compile()
+    except Exception as exc:
+        raise ModelError(f"plant model {Path(path).name} does not compile in MuJoCo: {str(exc).strip().splitlines()[0]}") from None
+
+
 def _keyframe_poses(spec, mapped: list[str], path) -> np.ndarray | None:
     """The model's keyframes' angles of the ``mapped`` joints (K, m), or None; the keyframes themselves are
     removed (the run starts where the settle phase put the arm, and welding would change their size)."""
     if not spec.keys:
         return None
-    try:
-        model = spec.compile()
-    except Exception as exc:
-        raise ModelError(f"plant model {Path(path).name} does not compile in MuJoCo: {str(exc).strip().splitlines()[0]}") from None
+    model = _compile(spec, path)
     addresses = [model.jnt_qposadr[model.joint(name).id] for name in mapped]
     poses = np.array([model.key_qpos[k][addresses] for k in range(model.nkey)])
     for key in list(spec.keys):

@@ -48,6 +48,18 @@ def _gains(name: str, values, m: int) -> np.ndarray:
     return array
 
 
+def _actuator_torque_bound(model, drive) -> np.ndarray:
+    """The joint torque (m,) [N m] the drive's actuators can exert: their force range through the gear
+    where it is limited, and for a motor its ctrl range through its torque per unit ctrl (∞ where unbounded)."""
+    acts = drive.actuators
+    force = np.minimum(np.abs(model.actuator_forcerange[acts, 0]), np.abs(model.actuator_forcerange[acts, 1]))
+    bound = np.where(model.actuator_forcelimited[acts].astype(bool), force * np.abs(model.actuator_gear[acts, 0]), np.inf)
+    if drive.kind == "motor":
+        ctrl = np.minimum(np.abs(drive.ctrl_range[:, 0]), np.abs(drive.ctrl_range[:, 1]))
+        bound = np.minimum(bound, ctrl * np.abs(drive.scale))
+    return bound
+
+
 class MuJoCoPlant(Plant):
     """B simulated arms (one ``MjData`` each) under the servo described in the module docstring.
 
@@ -111,25 +123,9 @@ class MuJoCoPlant(Plant):
         self.torque_limit = _gains("torque_limit", torque_limit, m)
         require(bool(np.all(self.torque_limit > 0)), ConfigError, f"plant.torque_limit must be > 0 N m, got {list(self.torque_limit)}")
         self.drive = arm.drive if arm.drive is not None else Drive("applied")
-        if self.drive.kind == "motor":  # a motor's ctrl range and force range bound its torque too
-            acts = self.drive.actuators
-            reach = np.minimum(np.abs(self.drive.ctrl_range[:, 0]), np.abs(self.drive.ctrl_range[:, 1])) * np.abs(self.drive.scale)
-            force = np.where(
-                arm.model.actuator_forcelimited[acts].astype(bool),
-                np.minimum(np.abs(arm.model.actuator_forcerange[acts, 0]), np.abs(arm.model.actuator_forcerange[acts, 1]))
-                * np.abs(arm.model.actuator_gear[acts, 0]),
-                np.inf,
-            )
-            self.torque_limit = np.minimum(self.torque_limit, np.minimum(reach, force))
-        elif self.drive.kind == "model":
-            acts = self.drive.actuators
-            gear = np.abs(arm.model.actuator_gear[acts, 0])
-            own = np.where(
-                arm.model.actuator_forcelimited[acts].astype(bool),
-                np.minimum(np.abs(arm.model.actuator_forcerange[acts, 0]), np.abs(arm.model.actuator_forcerange[acts, 1])) * gear,
-                np.inf,
-            )
-            self.torque_limit = np.minimum(self.torque_limit, own)  # the arm's limit, or the actuator's own if lower
+        if self.drive.actuators is not None:  # the arm's limit, or the actuators' own where lower
+            self.torque_limit = np.minimum(self.torque_limit, _actuator_torque_bound(arm.model, self.drive))
+        if self.drive.kind == "model":
             self._force_limit: np.ndarray | None = None
             self._set_force_limit(self.torque_limit)
         self._reference = np.zeros(m) if reference_pose is None else np.asarray(reference_pose, dtype=float)
