@@ -311,6 +311,31 @@ def test_the_lead_inverts_the_models_servo_along_a_smooth_path():
     assert worst[True] < 1e-4 and worst[False] > 0.03, worst
 
 
+def test_the_lead_counts_the_joints_own_damping_once(tmp_path):
+    """The test arm's joints have damping 0.5 N m s/rad of their own. The servo model's inverse dynamics
+    already carry it (a passive force), so the lead adds only the actuators' damping: counted twice it
+    missed this path by 2.4e-4 rad; once, by 3.9e-5."""
+    arm, _ = _arm(_write(tmp_path, TEST_ARM), names=["a1", "a2", "a3", "a4", "a5"], end="tool_mount")
+    assert arm.model.dof_damping[arm.dofs].tolist() == [0.5] * 5
+    home = np.array([0.0, 0.4, 0.0, -0.8, 0.0])
+    plant = MuJoCoPlant(arm, arm, 0.01, [500.0] * 5, torque_limit=[200.0] * 5, reference_pose=home)
+    law = plant.servo_law()
+
+    def path(t):
+        return home + 0.2 * (1 - np.exp(-((t / 0.5) ** 2))) * np.sin(2 * np.pi * 0.3 * t)
+
+    plant.reset(torch.tensor(path(0.0))[None])
+    law.reset(path(0.0)[None])
+    errors = []
+    for k in range(1, 300):
+        command = law.invert(path(k * 0.01)[None])
+        plant.command(torch.tensor(command))
+        plant.advance()
+        law.send(command)
+        errors.append(np.abs(plant.joints()[0] - path(k * 0.01)).max())
+    assert max(errors[100:]) < 1e-4
+
+
 # --- the app: one file for the kinematics and the plant ----------------------------------------------
 
 

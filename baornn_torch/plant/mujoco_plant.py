@@ -181,7 +181,7 @@ class MuJoCoPlant(Plant):
         full = np.zeros((model.nv, model.nv))
         mj.mj_fullM(model, data, full)
         inertia = full[self.arm.dofs, self.arm.dofs]
-        damping = self.drive.damping + model.dof_damping[self.arm.dofs]
+        damping = self.drive.damping + model.dof_damping[self.arm.dofs]  # the actuators' and the joints' own
         implicit = int(model.opt.integrator) in (int(mj.mjtIntegrator.mjINT_IMPLICIT), int(mj.mjtIntegrator.mjINT_IMPLICITFAST))
         return LeadLaw(
             self.drive.stiffness / inertia,
@@ -193,7 +193,7 @@ class MuJoCoPlant(Plant):
             feedforward=False,
             implicit_damping=implicit,
             stiffness=self.drive.stiffness,
-            damping=damping,
+            damping=self.drive.damping,  # the joints' own damping is in the inverse dynamics (MuJoCo's passive force)
             inverse_dynamics=self._inverse_dynamics,
         )
 

@@ -127,7 +127,8 @@ class LeadLaw(ServoLaw):
     of 0.027 rad on joint 2 at the home pose). A command moves the arm by 1 to 4 % of itself within its
     own period, so inverting one period (the base class) multiplies every small error of the law by 25 to
     100 and the commands beat against the velocity limit. The servo's continuous law inverts well: with
-    M q̈ + c(q, q̇) = K (u − q) − D q̇ (K, D the actuators' stiffness and damping), the command that keeps
+    M q̈ + c(q, q̇) = K (u − q) − D q̇ (K, D the actuators' stiffness and damping; c holds the joints' own
+    damping, a passive force), the command that keeps
     the arm on the wanted path x is
 
         u = x + (M(x) ẍ + c(x, ẋ) + D ẋ) / K
