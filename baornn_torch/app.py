@@ -346,7 +346,7 @@ def _plain(value):
 def _faults(plant_cfg) -> list | None:
     """``plant.faults`` as plain mappings (a run saved before faults existed has none)."""
     faults = plant_cfg.get("faults")
-    return None if faults is None else OmegaConf.to_container(faults, resolve=True) if OmegaConf.is_config(faults) else list(faults)
+    return None if faults is None else list(_plain(faults))
 
 
 def _port_motion(scene) -> PortMotion:
