@@ -31,7 +31,7 @@ def main(argv=None) -> int:
     from omegaconf import OmegaConf
     from scipy.optimize import minimize
 
-    from baornn_torch.app import build_experiment
+    from baornn_torch.experiment import build_experiment
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("run_dir", type=Path)

@@ -6,9 +6,9 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf.errors import ValidationError
 
-from baornn_torch.app import build_experiment
 from baornn_torch.config import register_configs
 from baornn_torch.errors import ConfigError, ModelError
+from baornn_torch.experiment import build_experiment
 from baornn_torch.kinematics import PROJECT_ROOT
 from baornn_torch.plus import AdaptiveStepSize, LimitAwareStep, PredictiveRobot, SelfMotionFilter, ShapedAntennae, ZoneSelfMotion
 from baornn_torch.plus.model_robot import ModelRobotStep

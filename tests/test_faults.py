@@ -57,7 +57,7 @@ def _run(tmp_path, *overrides):
 
 def _plant(*overrides):
     """The experiment's MuJoCo plant at rest at the home pose, its clock at the path's start."""
-    from baornn_torch.app import build_experiment
+    from baornn_torch.experiment import build_experiment
 
     experiment = build_experiment(_cfg(*overrides))
     plant = experiment.network.plant
@@ -166,7 +166,7 @@ def test_torque_drop_clips_at_the_fraction_and_a_push_moves_the_link_its_way():
 
 # -- the monitor -----------------------------------------------------------------------------------------
 def test_fault_free_residual_is_exact_and_the_threshold_is_the_noise_s(tmp_path):
-    from baornn_torch.app import build_experiment
+    from baornn_torch.experiment import build_experiment
 
     metrics = _run(tmp_path / "exact", "steps=300")
     residual = np.load(tmp_path / "exact" / "rollout.npz")["residual"]

@@ -8,9 +8,10 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from baornn_torch.app import build_experiment, run
+from baornn_torch.app import run
 from baornn_torch.config import register_configs
 from baornn_torch.errors import ConfigError, InfeasiblePath
+from baornn_torch.experiment import build_experiment
 from baornn_torch.keepout import Capsule, KeepOut, Sphere, segment_distance
 from baornn_torch.kinematics import PROJECT_ROOT
 

@@ -154,7 +154,7 @@ def test_an_mjcf_the_kinematics_cannot_model_is_one_line(tmp_path, edit, message
 
 
 def test_an_mjcf_robot_without_velocity_limits_is_refused_where_dt_needs_them():
-    from baornn_torch.app import build_experiment
+    from baornn_torch.experiment import build_experiment
 
     with pytest.raises(
         ConfigError, match=r"gives no joint velocity limits \(an MJCF has none\) and dt=0.01 enforces them: give robot.velocity_limit"

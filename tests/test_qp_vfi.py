@@ -9,9 +9,10 @@ from hydra import compose, initialize_config_dir
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from baornn_torch.app import build_experiment, run
+from baornn_torch.app import run
 from baornn_torch.config import register_configs
 from baornn_torch.errors import ConfigError
+from baornn_torch.experiment import build_experiment
 from baornn_torch.keepout import Capsule, HalfSpace, KeepOut, Sphere
 from baornn_torch.kinematics import PROJECT_ROOT
 from baornn_torch.qp import IncisionVFI, QPVFIController, ZoneVFI, linearize

@@ -164,7 +164,7 @@ def _bad(tmp_path):
 
 @pytest.mark.parametrize("case", ["missing", "format", "nan", "time", "few", "column", "text"])
 def test_each_bad_recording_is_one_line_before_the_run(tmp_path, case):
-    from baornn_torch.app import build_experiment
+    from baornn_torch.experiment import build_experiment
 
     overrides, message = _bad(tmp_path)[case]
     with pytest.raises(ConfigError, match=message) as caught:
@@ -219,7 +219,7 @@ def test_a_path_faster_than_the_arm_is_warned_with_its_step_and_speed(tmp_path, 
     t = np.arange(90) / 30.0
     x = np.where(t < 2, 10 * t, 20 + 300 * (t - 2)) - 10  # mm: 10 mm/s, then 300 mm/s
     path = _csv(tmp_path / "fast.csv", t, np.column_stack([x, 0 * t, -100 + 0 * t]))
-    from baornn_torch.app import build_experiment, preflight
+    from baornn_torch.experiment import build_experiment, preflight
 
     cfg = _cfg("trajectory=file", f"trajectory.path={path}", "trajectory.units=mm", "controller=rcm_jacobian")
     record = preflight(cfg, build_experiment(cfg))
@@ -239,7 +239,7 @@ def test_the_shipped_recording_is_followed_to_the_targets(tmp_path):
 
 
 def test_the_recording_is_the_app_s_path_and_moves_with_a_breathing_port(tmp_path):
-    from baornn_torch.app import build_experiment
+    from baornn_torch.experiment import build_experiment
 
     cfg = _cfg("experiment=recorded_path", "steps=120")
     experiment = build_experiment(cfg)

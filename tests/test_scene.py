@@ -10,10 +10,11 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from baornn_torch import Circle, UnrolledNetwork
-from baornn_torch.app import build_experiment, run
+from baornn_torch.app import run
 from baornn_torch.baselines import ExtendedJacobianRCM, JacobianPseudoInverse
 from baornn_torch.config import register_configs
 from baornn_torch.errors import ConfigError, ShapeError
+from baornn_torch.experiment import build_experiment
 from baornn_torch.kinematics import PROJECT_ROOT
 from baornn_torch.objective import evaluate
 from baornn_torch.presets import baornn_plus, paper

@@ -248,8 +248,8 @@ def plan_table(quick: bool = False, tiny: bool = False, device: str = "cpu") -> 
     # the pre-flight check of each bench scene, as a run does it, and the CLI's refusal of the infeasible scene
     from hydra import compose, initialize_config_dir
 
-    from ..app import build_experiment, preflight
     from ..config import register_configs
+    from ..experiment import build_experiment, preflight
 
     register_configs()
     scenes = {"default": _scene_overrides(RCM, 0.30, 0.03, 1.0)}

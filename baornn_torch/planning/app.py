@@ -16,9 +16,9 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig
 
-from ..app import check_numerics, experiment_kinematics
 from ..cli import hydra_entry
 from ..errors import ConfigError, finite_vector, require
+from ..experiment import check_numerics, experiment_kinematics
 from ..io import hydra_output_dir, write_json
 from .search import ReachOptions, ReachResult, search_reach
 from .sets import point_list, port_disc, target_grid
