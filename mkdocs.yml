@@ -42,6 +42,7 @@ nav:
   - BAORNN+: plus.md
   - Controllers and peers: controllers.md
   - The physics plant: plant.md
+  - On a robot's bus (ROS 2): ros.md
   - Planning: planning.md
   - The viewer: viewer.md
   - Clinical scenarios: scenarios.md
@@ -56,6 +57,7 @@ nav:
       - Controllers and peers: api/controllers.md
       - The unrolled network and the loop: api/rollout.md
       - The physics plant: api/plant.md
+      - The ROS 2 node: api/ros.md
       - Planning: api/planning.md
       - Scene, paths and zones: api/scene.md
       - The app, records and logging: api/app.md

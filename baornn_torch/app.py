@@ -7,7 +7,6 @@ the thin Hydra entry point behind ``scripts/run.py`` and the ``baornn`` console 
 from __future__ import annotations
 
 import resource
-import signal
 import sys
 import time
 from pathlib import Path
@@ -16,8 +15,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from .checkpoint import CHECKPOINT, CheckpointObserver, load_checkpoint
-from .cli import hydra_entry
-from .errors import ConfigError, InfeasiblePath, RunInterrupted, require
+from .cli import StopOnSignal, hydra_entry
+from .errors import ConfigError, InfeasiblePath, require
 from .experiment import Experiment, build_experiment, experiment_kinematics, preflight
 from .io import hydra_output_dir, write_json, write_npz
 from .logging import ProgressObserver, TensorBoardObserver, to_numpy
@@ -76,27 +75,6 @@ def _in_multirun() -> bool:
 
         return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
     except Exception:
-        return False
-
-
-class _StopOnSignal:
-    """Turn SIGTERM into an exception inside the run, so partial results get written (SIGINT already is one)."""
-
-    def __enter__(self):
-        self._previous = signal.getsignal(signal.SIGTERM)
-
-        def handler(signum, frame):
-            raise RunInterrupted(f"run stopped by signal {signal.Signals(signum).name}")
-
-        try:
-            signal.signal(signal.SIGTERM, handler)
-        except ValueError:  # not the main thread: leave signals alone
-            self._previous = None
-        return self
-
-    def __exit__(self, *exc):
-        if self._previous is not None:
-            signal.signal(signal.SIGTERM, self._previous)
         return False
 
 
@@ -160,7 +138,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
         observers.append(CheckpointObserver(output_dir / CHECKPOINT, recorder, network.cell, cfg.checkpoint_every, network.closed_loop))
     error: BaseException | None = None
     try:
-        with _StopOnSignal(), torch.inference_mode():
+        with StopOnSignal(), torch.inference_mode():
             if resume_dir:
                 load_checkpoint(output_dir / CHECKPOINT, recorder, network.cell, network)
                 network.run_steps(recorder.state, recorder, recorder.steps_done, reference.shape[0], observers)

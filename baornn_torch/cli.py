@@ -4,12 +4,13 @@ stderr and exit code 2, and Ctrl-C into exit code 130."""
 
 from __future__ import annotations
 
+import signal
 import sys
 from collections.abc import Callable
 
 from omegaconf import DictConfig
 
-from .errors import BAORNNError
+from .errors import BAORNNError, RunInterrupted
 from .io import hydra_output_dir
 from .kinematics import PROJECT_ROOT
 
@@ -35,3 +36,24 @@ def hydra_entry(program: str, config_name: str, body: Callable[[DictConfig], flo
             sys.exit(130)
 
     _main()
+
+
+class StopOnSignal:
+    """Turn SIGTERM into an exception inside the run, so partial results get written (SIGINT already is one)."""
+
+    def __enter__(self):
+        self._previous = signal.getsignal(signal.SIGTERM)
+
+        def handler(signum, frame):
+            raise RunInterrupted(f"run stopped by signal {signal.Signals(signum).name}")
+
+        try:
+            signal.signal(signal.SIGTERM, handler)
+        except ValueError:  # not the main thread: leave signals alone
+            self._previous = None
+        return self
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGTERM, self._previous)
+        return False

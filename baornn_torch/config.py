@@ -154,6 +154,7 @@ class KinematicsConfig:
 
     backend: str = "pk"  # pk | fused
     compile: bool = False  # torch.compile the cell step (fullgraph)
+    compile_tick: bool = False  # torch.compile the whole control tick (per-step layer and K iterations, one graph): real-time loops
 
 
 @dataclass
@@ -294,6 +295,51 @@ class Config:
 
 
 @dataclass
+class RosConfig:
+    """``ros.*``: ``baornn-ros`` and ``baornn-ros-sim`` on a ROS 2 bus (Cyclone DDS): topics, QoS, timing."""
+
+    domain_id: int = 0  # ROS_DOMAIN_ID both sides share (0..232); the DDS configuration: CYCLONEDDS_URI, else loopback only
+    joint_names: list[str] | None = None  # the robot's joints as /joint_states names them, in the model's order; None: the model's
+    extra_joints: str = "reject"  # reject | ignore: JointState names the robot model does not have (a gripper's)
+    state_topic: str = "/joint_states"  # sensor_msgs/msg/JointState, mapped by joint name
+    state_qos: str = "default"  # default (reliable, volatile, keep-last 10) | sensor_data (best-effort, keep-last 5)
+    command_topic: str = "/forward_position_controller/commands"  # std_msgs/msg/Float64MultiArray, the robot's joint order
+    reference: str = "trajectory"  # trajectory (the configured path, a recording too) | topic (streamed on reference_topic)
+    reference_topic: str = "/baornn/tip_reference"  # geometry_msgs/msg/PointStamped, with ros.reference=topic
+    port: str = "scene"  # scene (scene.rcm_point and scene.port_motion) | topic (streamed on port_topic)
+    port_topic: str = "/baornn/rcm_point"  # geometry_msgs/msg/PointStamped, with ros.port=topic
+    tip_topic: str = "/baornn/tip"  # PointStamped: the measured tool tip, each tick (sensor_data QoS)
+    foot_topic: str = "/baornn/rcm_foot"  # PointStamped: the foot of the perpendicular from P_rcm to the tool, each tick
+    status_topic: str = "/diagnostics"  # diagnostic_msgs/msg/DiagnosticArray: d⊥, tracking, safety flags, cycle time
+    status_every: int = 10  # ticks between status messages
+    frame_id: str = "world"  # the frame of the points the node publishes and expects (the robot's base frame)
+    state_timeout: float = 0.1  # [s] a joint state older than this: no command is sent until states arrive again
+    start_timeout: float | None = None  # [s] to wait for the first joint state (None: until stopped)
+    approach_speed: float = 0.02  # [m/s] of the tip on an approach through the port (its peak: 1.5 ×)
+    approach_joint_fraction: float = 0.25  # of θ̇_max: the peak joint speed of an approach in joint space (tool outside the port)
+
+
+@dataclass
+class SimConfig:
+    """``sim.*``: ``baornn-ros-sim``, the project's plant as a ROS 2 robot."""
+
+    start: str = "home"  # home (the scene's home pose) | path_start (settled at the path's start, the tool through the port)
+    start_pose: list[float] | None = None  # [rad] per joint: start here instead
+    duration_s: float | None = None  # stop after this long (None: until SIGINT or SIGTERM)
+    publish_effort: bool = True  # JointState.effort: the period's peak |τ| (a physics plant only)
+    lockstep: bool = False  # wait for each period's command before the period ends (a simulator's lockstep; a robot never waits)
+    lockstep_timeout: float = 0.5  # [s] the longest wait for a command under lockstep before the last one is held
+
+
+@dataclass
+class RosNodeConfig(Config):
+    """``baornn-ros`` (conf/ros_node.yaml) and ``baornn-ros-sim`` (conf/ros_sim.yaml): the ``baornn`` config and these."""
+
+    ros: RosConfig = field(default_factory=RosConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+
+
+@dataclass
 class GridConfig:
     """A box of targets: n[i] points over size[i] along each axis, centred on ``center``."""
 
@@ -348,4 +394,6 @@ def register_configs() -> None:
     cs.store(group="controller", name="controller_schema", node=ControllerConfig)
     cs.store(group="plant", name="plant_schema", node=PlantConfig)
     cs.store(name="plan_schema", node=PlanConfig)
+    cs.store(name="ros_node_schema", node=RosNodeConfig)
+    cs.store(group="ros", name="ros_schema", node=RosConfig)
     cs.store(group="plan", name="plan_task_schema", node=PlanTaskConfig)

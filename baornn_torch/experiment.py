@@ -106,10 +106,15 @@ def check_numerics(cfg: DictConfig) -> None:
         require(torch.cuda.is_available(), ConfigError, f"device={cfg.device} was asked for, but no CUDA device is available")
 
 
-def build_experiment(cfg: DictConfig) -> Experiment:
+def build_experiment(cfg: DictConfig, plant=None) -> Experiment:
     """Validate ``cfg`` and build the :class:`Experiment`. With ``steps=null`` and a recorded path
     (``trajectory=file``), ``cfg.steps`` is set to the recording's duration over ``dt`` first, so the run's
-    saved config says how long it ran."""
+    saved config says how long it ran.
+
+    ``plant``: the plant in the loop instead of the configured one (``baornn-ros``: the arm on the bus,
+    :class:`~baornn_torch.ros.link.RemoteArm`). The configured plant is then the model of that arm: its
+    servo law (``plant.feedback=invert``) and its compensation defaults; it holds no start pose and runs no
+    fault monitor (the arm's faults are its own)."""
     check_numerics(cfg)
     recorded = recorded_path(cfg) if cfg.trajectory.kind == "file" else None
     if cfg.steps is None:
@@ -203,6 +208,13 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     )
     if cfg.kinematics.compile:
         cell.compile()
+    if cfg.kinematics.get("compile_tick"):
+        require(
+            hasattr(cell, "compile_tick"),
+            ConfigError,
+            f"kinematics.compile_tick=true compiles a BAORNN-family tick; controller={cfg.controller.name} has none: set kinematics.compile_tick=false",
+        )
+        cell.compile_tick(int(cfg.controller.iterations_per_step))
     settle_cell = presets.settling(
         kinematics,
         rcm_point,
@@ -242,49 +254,60 @@ def build_experiment(cfg: DictConfig) -> Experiment:
         cfg.safety.get("on_divergence", "warn"),  # a run saved before the stop existed ran on
     )
     plant_cfg = cfg.plant
-    plant = make_plant(
-        plant_cfg.name,
-        kinematics=kinematics,
-        urdf=robot_model(cfg.robot),
-        end_frame=plant_cfg.end_frame or kinematics.end_link,
-        rcm_point=rcm_point,
-        incision_radius=scene.incision_radius,
-        dt=cfg.dt,
-        model=plant_cfg.model,
-        timestep=plant_cfg.timestep,
-        tool_mass=plant_cfg.tool_mass,
-        payload_error=plant_cfg.payload_error,
-        kp=plant_cfg.kp,
-        kd=plant_cfg.kd,
-        ki=plant_cfg.ki,
-        torque_limit=plant_cfg.torque_limit,
-        sensor_noise=plant_cfg.sensor_noise,
-        latency_cycles=plant_cfg.latency_cycles,
-        seed=int(cfg.seed),
-        contacts=bool(plant_cfg.contacts),
-        faults=_faults(plant_cfg),
-        servo=plant_cfg.get("servo", "auto"),
-        joint_map=_plain(plant_cfg.get("joint_map")),
-        home=home.tolist(),
+    link, plant = (
+        plant,
+        make_plant(
+            plant_cfg.name,
+            kinematics=kinematics,
+            urdf=robot_model(cfg.robot),
+            end_frame=plant_cfg.end_frame or kinematics.end_link,
+            rcm_point=rcm_point,
+            incision_radius=scene.incision_radius,
+            dt=cfg.dt,
+            model=plant_cfg.model,
+            timestep=plant_cfg.timestep,
+            tool_mass=plant_cfg.tool_mass,
+            payload_error=plant_cfg.payload_error,
+            kp=plant_cfg.kp,
+            kd=plant_cfg.kd,
+            ki=plant_cfg.ki,
+            torque_limit=plant_cfg.torque_limit,
+            sensor_noise=plant_cfg.sensor_noise,
+            latency_cycles=plant_cfg.latency_cycles,
+            seed=int(cfg.seed),
+            contacts=bool(plant_cfg.contacts),
+            faults=_faults(plant_cfg),
+            servo=plant_cfg.get("servo", "auto"),
+            joint_map=_plain(plant_cfg.get("joint_map")),
+            home=home.tolist(),
+        ),
     )
-    monitor = None
+    model, monitor = plant, None
+    if link is not None:
+        plant = link
     if plant is not None:
         require(
             math.isfinite(plant_cfg.hold_s) and plant_cfg.hold_s >= 0, ConfigError, f"plant.hold_s must be >= 0 s, got {plant_cfg.hold_s!r}"
         )
         watch = plant_cfg.get("monitor") or {}
-        if watch.get("enabled", True):
+        if watch.get("enabled", True) and link is None:
             monitor = FaultMonitor(plant, **{key: value for key, value in watch.items() if key != "enabled"})
     require(plant_cfg.feedback in FEEDBACK, ConfigError, f"plant.feedback must be one of {list(FEEDBACK)}, got {plant_cfg.feedback!r}")
     compensation = None
     if plant is not None and plant_cfg.feedback != "none":
-        tau, window = plant.compensation_defaults
+        tau, window = (model or plant).compensation_defaults
         tau = tau if plant_cfg.compensation_tau is None else plant_cfg.compensation_tau
         window = window if plant_cfg.compensation_window_s is None else plant_cfg.compensation_window_s
         compensation = ServoCompensation.for_period(cfg.dt, tau, window, plant_cfg.latency_cycles, plant_cfg.compensation_max_offset)
     servo_law = None
     if plant is not None and plant_cfg.feedback == "invert":  # each command the servo law's inverse of the pose wanted
-        servo_law = plant.servo_law()
+        require(
+            model is not None,
+            ConfigError,
+            "plant.feedback=invert inverts a model of the arm's servo: give one (plant=mujoco) or close the loop with "
+            "plant.feedback=compensate",
+        )
+        servo_law = model.servo_law()
     network = UnrolledNetwork(
         cell,
         controller.iterations_per_step,
@@ -296,7 +319,7 @@ def build_experiment(cfg: DictConfig) -> Experiment:
         plant=plant,
         rebase=plant_cfg.feedback == "rebase",
         compensation=compensation,
-        hold_steps=round(plant_cfg.hold_s / cfg.dt) if plant is not None else 0,
+        hold_steps=round(plant_cfg.hold_s / cfg.dt) if plant is not None and link is None else 0,
         command_margin=plant_cfg.command_margin,
         keep_out=keep_out,
         monitor=monitor,

@@ -6,7 +6,7 @@
 * ``benchmarks.md``: every file in ``benchmarks/``, newest first, with what each holds and which one the
   pages show;
 * ``benchmarks/*.png``: the figures in ``benchmarks/``, which the pages show;
-* ``config.md``: every key of ``baornn`` and ``baornn-plan``, read from the structured configs in
+* ``config.md``: every key of ``baornn``, ``baornn-plan`` and ``baornn-ros``, read from the structured configs in
   ``baornn_torch/config.py`` (type, default and the comment beside it) and the groups' choices in ``conf/``.
 
 ``mkdocs build`` runs it first (the hook in ``docs/hooks.py``); ``python scripts/docs_generate.py`` runs it alone.
@@ -150,6 +150,14 @@ def config_page() -> str:
         "",
         *header,
         *rows(schema.PlanConfig, ""),
+        "",
+        "## `baornn-ros` and `baornn-ros-sim` (conf/ros_node.yaml, conf/ros_sim.yaml)",
+        "",
+        "Every key of `baornn` above, and these:",
+        "",
+        *header,
+        *rows(schema.RosConfig, "ros."),
+        *rows(schema.SimConfig, "sim."),
     ]
     return "\n".join(page) + "\n"
 

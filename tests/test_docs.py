@@ -91,6 +91,9 @@ def test_the_generated_pages_show_every_section_from_one_commit_and_every_config
         "`plan.search.retry_starts`",
         "`controller.rcm_weight`",
         "`scene.port_motion.kind`",
+        "`ros.state_timeout`",
+        "`sim.start`",
+        "`kinematics.compile_tick`",
     ):
         assert key in config
     # every include a page names exists after generation

@@ -6,7 +6,7 @@
 Sections, in the order a run takes them (each module's docstring gives its rows' fields, a stable format
 read by people's own tooling): :mod:`~.speed` (FK speed), :mod:`~.tick` (the control tick),
 :mod:`~.accuracy`, :mod:`~.seeds` (BAORNN+ over cell seeds), :mod:`~.qp` (the constrained peer), :mod:`~.plant`
-(physics in the loop), :mod:`~.scenario` (the clinical presets), :mod:`~.fault` and :mod:`~.plan`. A section
+(physics in the loop), :mod:`~.ros` (the node on a ROS 2 bus), :mod:`~.scenario` (the clinical presets), :mod:`~.fault` and :mod:`~.plan`. A section
 is a module with ``NAME``, ``HEADING``, ``run(mode, select) -> rows`` and ``markdown(rows) -> lines``.
 
 A run's JSON: ``date``, ``quick``, ``mode``, ``machine`` {cpu, cores, cpu_capability, torch, threads, python},
@@ -17,12 +17,12 @@ sides that are compared run interleaved, so a noisy machine treats them alike.
 
 from __future__ import annotations
 
-from . import accuracy, fault, plan, plant, qp, scenario, seeds, speed, tick
+from . import accuracy, fault, plan, plant, qp, ros, scenario, seeds, speed, tick
 
 #: the sections, in the order a run takes them: the timed ones first, on a machine not yet warm from the rest
-SECTIONS = {module.NAME: module for module in (speed, tick, accuracy, seeds, qp, plant, scenario, fault, plan)}
+SECTIONS = {module.NAME: module for module in (speed, tick, ros, accuracy, seeds, qp, plant, scenario, fault, plan)}
 #: how a page shows them (each section's heading, in the order of the Markdown copy)
-ORDER = ("accuracy", "seed_study", "qp", "plant", "scenario", "fault", "plan", "speed", "tick")
+ORDER = ("accuracy", "seed_study", "qp", "plant", "ros", "scenario", "fault", "plan", "speed", "tick")
 
 
 def markdown(result: dict) -> str:

@@ -116,7 +116,7 @@ QUIET = [
 ]
 
 
-def run_app(overrides: list[str]):
+def run_app(overrides: list[str], config_name: str = "config"):
     """One `baornn` run through the app's run(cfg) in a temporary directory → (cfg, its metrics), or (cfg, the
     one-line error of a run the app refused). A run the safety monitor stopped gives the metrics of its steps
     so far, with ``stopped``: the app's line."""
@@ -127,7 +127,7 @@ def run_app(overrides: list[str]):
 
     register_configs()
     with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
-        cfg = compose(config_name="config", overrides=overrides)
+        cfg = compose(config_name=config_name, overrides=overrides)
     with tempfile.TemporaryDirectory() as out, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:

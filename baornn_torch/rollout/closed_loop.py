@@ -51,6 +51,12 @@ class ClosedLoop:
         self._guard: DivergenceGuard | None = None
         self._events: dict[int, torch.Tensor] = {}  # per command-side bit, the trials in it last step (warn on entering)
         self._left: torch.Tensor | None = None  # (B,) the step each trial's measured tool left the incision, −1 inside
+        # a streamed reference (baornn-ros, ros.reference=topic): writes each step's x_r and P_rcm into the
+        # recorder's buffers before the step reads them; None: the path is known in advance
+        self.stream = None
+        # the FK of the loop's own checks (the measured arm, the command): the controller's kinematics, or a
+        # compiled copy of it where a real-time loop needs one (baornn-ros)
+        self.tool_points = None
 
     @property
     def compensation(self):
@@ -71,7 +77,8 @@ class ClosedLoop:
         flags an incision violation of the measured arm too.
         """
         plant, cell, safety = self.plant, network.cell, network.safety
-        kin = cell.kinematics
+        if self.tool_points is None:
+            self.tool_points = cell.kinematics.tool_points
         for k in range(start, stop):
             started = time.perf_counter()
             x_ref, x_aim = self.references(recorder, k, record, plant.lookahead)
@@ -95,7 +102,7 @@ class ClosedLoop:
             flags = None
             if record and safety is not None:
                 (pose, _, _), flags = network.judge(state, solution, x_aim, recorder, k)
-                flange_m, tip_m = kin.tool_points(measured)
+                flange_m, tip_m = self.tool_points(measured)
                 measured_incision = evaluate(flange_m, tip_m, x_ref, port, 0.0).d_perp_sq.sqrt() > safety.incision_radius
                 flags = flags | measured_incision.int() * INCISION
             frozen = self._saturated if obs is None else self.faults.frozen(obs, self._saturated, self.commands, pose)
@@ -115,7 +122,7 @@ class ClosedLoop:
                 recorder.state = state
                 continue
             self.wall_s += time.perf_counter() - started
-            flange, tip = kin.tool_points(out["theta"])
+            flange, tip = self.tool_points(out["theta"])
             geom = evaluate(flange, tip, x_ref, port, weight)
             for name, value in (
                 ("commanded", command.sent),
@@ -129,7 +136,7 @@ class ClosedLoop:
             readings = {
                 "torque_fraction": out["torque_fraction"],
                 "servo_lag_rad": out["servo_lag"].amax(-1),
-                "command_gap_mm": torch.linalg.vector_norm(kin.tool_points(command.sent)[1] - tip, dim=-1) * 1e3,
+                "command_gap_mm": torch.linalg.vector_norm(self.tool_points(command.sent)[1] - tip, dim=-1) * 1e3,
                 "compensation_offset_rad": command.offset.abs().amax(-1),
             }
             network.record_step(
@@ -178,7 +185,7 @@ class ClosedLoop:
         safety, cell = network.safety, network.cell
         if self._guard is None:
             self._guard = DivergenceGuard(safety)
-        flange, tip = cell.kinematics.tool_points(command.pose)
+        flange, tip = self.tool_points(command.pose)
         outside = evaluate(flange, tip, x_aim, cell.rcm_point, 0.0).d_perp_sq.sqrt() > safety.incision_radius
         diverged = self._guard.update(command.servo_error)
         flags = flags | command.clamped.any(-1).int() * CLAMPED | outside.int() * COMMAND_INCISION | diverged.int() * DIVERGED
@@ -202,10 +209,7 @@ class ClosedLoop:
         as a real arm waits at its start pose: the servo's static error (an unknown payload's sag) is
         measured and compensated before the path begins."""
         self.plant.reset(theta)
-        self.commands.reset(theta)
-        self._saturated, self._guard, self._events, self._left = None, None, {}, None
-        if self.faults is not None:
-            self.faults.reset(theta)
+        self.restart(theta)
         if self.compensation is None:
             return
         for _ in range(self.hold_steps):
@@ -216,6 +220,14 @@ class ClosedLoop:
             self._saturated = self.plant.advance().get("saturated")
             if self.faults is not None:
                 self.faults.sent(sent)
+
+    def restart(self, theta: torch.Tensor) -> None:
+        """Start the command path and the loop's memories afresh at the arm's joints ``theta`` (B, m), where
+        the arm is (after :meth:`hold_at_start`'s reset, or after a real arm's states came back)."""
+        self.commands.reset(theta)
+        self._saturated, self._guard, self._events, self._left = None, None, {}, None
+        if self.faults is not None:
+            self.faults.reset(theta)
 
     def checkpoint_state(self) -> dict:
         """What the loop must keep across a checkpoint: the plant's state, the command path's, the fault
@@ -245,6 +257,8 @@ class ClosedLoop:
     def references(self, recorder: Recorder, k: int, record: bool, lookahead: int):
         """x_r(k) and the point ``lookahead`` steps further along (the lead-in runs into the path)."""
         path = recorder.buffers["reference"]
+        if self.stream is not None and record:
+            self.stream.fill(recorder, k)
         if record:
             return path[k], path[min(k + lookahead, path.shape[0] - 1)]
         lead = recorder.lead_in

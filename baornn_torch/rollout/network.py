@@ -158,6 +158,11 @@ class UnrolledNetwork(nn.Module):
         """One control step of the controller: its per-step layer (BAORNN+'s curvature probe and
         prediction; nothing for the others), then K iterations against ``x_ref`` → state, acceptance rate."""
         bounds = self._velocity_box(state.theta)
+        compiled = getattr(self.cell, "compiled", None)
+        if compiled is not None and self.iterations_per_step in compiled.ticks:  # the whole tick as one graph
+            self.unsolved = None
+            state, accepted = self.cell.tick(state, x_ref, self.iterations_per_step, bounds=bounds)
+            return state, accepted.to(state.theta.dtype) / self.iterations_per_step
         state, _ = self.cell.begin_control_step(state, x_ref, bounds=bounds)
         accepted = torch.zeros(state.theta.shape[0], dtype=state.theta.dtype, device=state.theta.device)
         self.unsolved = None  # (B,) where a controller that can find no admissible step (the QP peer) held

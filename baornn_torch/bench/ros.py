@@ -1,0 +1,176 @@
+"""The controller on a ROS 2 bus: ``baornn-ros`` against ``baornn-ros-sim`` (the MuJoCo plant) in two
+processes over loopback Cyclone DDS, beside the in-process closed loop on the same plant, path and controller.
+
+Rows {controller, transport ("dds, free-running sim" | "dds, lockstep sim" | "in-process"), dt, steps, overrides, time, steps_done, stopped,
+tracking_rms_mm, tracking_max_mm, rcm_max_mm, incision_violation_steps, command_clamped_steps, ticks,
+missed_deadlines, missed_deadline_fraction, cycle_p50_ms, cycle_p99_ms, latency_p50_ms, latency_p99_ms,
+latency_beyond_cycle_p50_ms, latency_beyond_cycle_p99_ms, approach_s, approach_mode, states_rejected, wall_s}.
+
+The cycle is the node's own work on a tick (from taking the joint state to publishing its command, the
+controller's tick, the command path, the safety monitor and the record of the last step); the latency runs
+from the state's DDS source timestamp (the sim's write) to the command's publication, on one clock; a
+missed deadline is a command published more than dt after its tick started. A free-running sim publishes
+every dt and holds the last command when none came in the period, as a robot does; a lockstep sim waits
+for each period's command, so its rows show what the bus itself does to the loop, whatever the machine's
+load. Each path takes 10 s whatever dt: 1000 steps at 10 ms, 5000 at 2 ms. The in-process rows run the
+node's config through ``baornn`` eagerly (no compiled tick: their timing is not measured).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from .common import QUIET, mm, now, number, run_app
+
+NAME = "ros"
+HEADING = "## On a ROS 2 bus"
+
+#: the node's controllers: BAORNN+ as baornn-ros runs it by default (16 pairs, 5 iterations, its tick
+#: compiled), and the Jacobian peer
+CONTROLLERS = {
+    "baornn_plus P=16 K=5 (the node's default)": [],
+    "rcm_jacobian": ["controller=rcm_jacobian", "kinematics.compile_tick=false"],
+}
+#: (dt, steps): the same 10 s circle
+RATES = ((0.01, 1000), (0.002, 5000))
+ROW_KEYS = (
+    "tracking_rms_mm",
+    "tracking_max_mm",
+    "rcm_max_mm",
+    "incision_violation_steps",
+    "command_clamped_steps",
+    "ticks",
+    "missed_deadlines",
+    "missed_deadline_fraction",
+    "cycle_p50_ms",
+    "cycle_p99_ms",
+    "latency_p50_ms",
+    "latency_p99_ms",
+    "latency_beyond_cycle_p50_ms",
+    "latency_beyond_cycle_p99_ms",
+    "states_rejected",
+    "wall_s",
+)
+
+
+def run(mode: str, select) -> list[dict]:
+    """This section's rows at ``mode``'s sizes (``full``, ``quick`` or ``tiny``), the rows ``select`` wants."""
+    if mode == "tiny":
+        specs = [("rcm_jacobian", 0.05, 20)]
+    elif mode == "quick":
+        specs = [(name, 0.01, 1000) for name in CONTROLLERS]
+    else:
+        specs = [(name, dt, steps) for dt, steps in RATES for name in CONTROLLERS]
+    rows = []
+    for name, dt, steps in specs:
+        for transport in TRANSPORTS:
+            if select.wants(name, transport):
+                rows.append(ros_row(name, transport, dt, steps))
+    return rows
+
+
+TRANSPORTS = ("dds, free-running sim", "dds, lockstep sim", "in-process")
+
+
+def _domain() -> int:
+    return 120 + os.getpid() % 100
+
+
+def _spawn(program: str, args: list[str], log: Path):
+    env = {k: v for k, v in os.environ.items() if k != "CYCLONEDDS_URI"}  # the shipped loopback configuration
+    env["PYTHONUNBUFFERED"] = "1"
+    code = f"import sys; from baornn_torch.ros.{program} import main; sys.argv = ['{program}', *sys.argv[1:]]; main()"
+    return subprocess.Popen([sys.executable, "-c", code, *args], stdout=log.open("w"), stderr=subprocess.STDOUT, env=env)
+
+
+def dds_run(overrides: list[str], dt: float, lockstep: bool, timeout: float = 1200.0) -> dict | str:
+    """``baornn-ros-sim`` and ``baornn-ros`` with ``overrides`` in two processes → the node's metrics, or the
+    tail of its log where it failed."""
+    domain = _domain()
+    with tempfile.TemporaryDirectory() as out:
+        out = Path(out)
+        sim_args = [f"ros.domain_id={domain}", f"dt={dt}", f"sim.lockstep={str(lockstep).lower()}", f"hydra.run.dir={out / 'sim'}"]
+        sim = _spawn("sim", sim_args, out / "sim.log")
+        node = _spawn("node", [f"ros.domain_id={domain}", *overrides, f"hydra.run.dir={out / 'node'}"], out / "node.log")
+        try:
+            code = node.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            node.send_signal(signal.SIGINT)
+            code = node.wait(timeout=60)
+        finally:
+            sim.send_signal(signal.SIGINT)
+            try:
+                sim.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                sim.kill()
+        metrics = out / "node" / "metrics.json"
+        if not metrics.is_file():
+            return f"exit {code}: " + (out / "node.log").read_text()[-400:].replace("\n", " ")
+        result = json.loads(metrics.read_text())
+        log = (out / "node.log").read_text()
+        result["log_approach"] = next((line for line in log.splitlines() if "approach:" in line), None)
+        return result
+
+
+def ros_row(name: str, transport: str, dt: float, steps: int) -> dict:
+    """One row: the node over DDS, or the same config's in-process closed loop."""
+    overrides = [*QUIET, *CONTROLLERS[name], f"dt={dt}", f"steps={steps}"]
+    started = time.perf_counter()
+    if transport.startswith("dds"):
+        metrics = dds_run(overrides, dt, lockstep="lockstep" in transport)
+    else:
+        _, metrics = run_app([*overrides, "kinematics.compile_tick=false"], config_name="ros_node")
+    row = {"controller": name, "transport": transport, "dt": dt, "steps": steps, "overrides": overrides, "time": now()}
+    if isinstance(metrics, str):
+        print(f"ros {name} {transport} dt={dt}: FAILED: {metrics}", flush=True)
+        return row | {"error": metrics}
+    approach = (metrics.get("approach") or [{}])[0]
+    row.update(
+        steps_done=metrics.get("steps_done", steps),
+        stopped=metrics.get("stopped"),
+        approach_s=approach.get("seconds"),
+        approach_mode=approach.get("mode"),
+        **{key: metrics.get(key) for key in ROW_KEYS},
+    )
+    row["wall_s"] = time.perf_counter() - started
+    print(
+        f"ros {name:42s} {transport:22s} dt={dt}: track max {mm(row['tracking_max_mm'])} rcm max {mm(row['rcm_max_mm'])} mm | "
+        f"missed {row['missed_deadlines']} | cycle p99 {number(row['cycle_p99_ms'], '.2f')} ms | latency p99 {number(row['latency_p99_ms'], '.2f')} ms",
+        flush=True,
+    )
+    return row
+
+
+def markdown(rows: list[dict]) -> list[str]:
+    """This section's rows as Markdown lines, its heading first."""
+    out = [
+        HEADING + " (baornn-ros against baornn-ros-sim over loopback DDS, two processes; errors of the simulated arm, mm; times ms)",
+        "",
+        "| controller | transport | dt | steps | tracking RMS | tracking max | RCM max | incision violations | clamped | "
+        "missed deadlines | cycle p50 | cycle p99 | latency p50 | latency p99 | latency beyond the cycle p99 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if "error" in r:
+            out.append(f"| {r['controller']} | {r['transport']} | {r['dt']} | failed: {r['error']} |")
+            continue
+        steps = r["steps"] if not r.get("stopped") else f"{r['steps_done']} of {r['steps']} (stopped)"
+        missed = (
+            "–"
+            if r["missed_deadlines"] is None
+            else f"{r['missed_deadlines']} of {r['ticks']} ({100 * r['missed_deadline_fraction']:.2f} %)"
+        )
+        out.append(
+            f"| {r['controller']} | {r['transport']} | {r['dt']} | {steps} | {mm(r['tracking_rms_mm'])} | {mm(r['tracking_max_mm'])} | "
+            f"{mm(r['rcm_max_mm'])} | {number(r['incision_violation_steps'], 'd')} | {number(r['command_clamped_steps'], 'd')} | {missed} | "
+            f"{number(r['cycle_p50_ms'], '.2f')} | {number(r['cycle_p99_ms'], '.2f')} | {number(r['latency_p50_ms'], '.2f')} | "
+            f"{number(r['latency_p99_ms'], '.2f')} | {number(r['latency_beyond_cycle_p99_ms'], '.2f')} |"
+        )
+    return out

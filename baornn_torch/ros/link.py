@@ -1,0 +1,291 @@
+"""The arm on a ROS 2 bus as a :class:`~baornn_torch.plant.Plant`: joint states in, position commands out.
+
+The closed loop (:class:`~baornn_torch.rollout.closed_loop.ClosedLoop`) drives it exactly as it drives the
+MuJoCo plant: ``measure()``, ``command(θ)``, ``advance()``. Here ``advance()`` is the wait for the next
+tick: it returns when a joint state newer than the last one used has arrived and the tick is due, so each
+command is computed from a fresh state the moment it comes in (at most once per ``dt``, on the monotonic
+clock). A command published more than ``dt`` after its tick started misses its deadline. A state older
+than ``state_timeout`` raises :class:`StateLost`: no command is built from it.
+
+Joint states are mapped by joint *name* (:class:`JointStateFilter`), never by order; each malformed
+message is one log line and is dropped.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import torch
+
+from ..errors import BAORNNError
+from ..plant import Plant
+from .bus import RateLimitedLog
+from .messages import Float64MultiArray, JointState, MultiArrayDimension, MultiArrayLayout
+
+
+class StateLost(BAORNNError):
+    """No joint state for longer than ``ros.state_timeout``: the node stops commanding until states return."""
+
+
+class JointStateFilter:
+    """A JointState's positions in the robot's joint order, or None (with the reason) where the message is
+    unusable: a joint missing, an unknown name (unless ``extra_joints="ignore"``), a duplicate, lengths that
+    do not match, a NaN or infinite position, or a stamp older than the last accepted one."""
+
+    def __init__(self, joint_names: list[str], extra_joints: str = "reject") -> None:
+        self.joint_names = list(joint_names)
+        self.extra_joints = extra_joints
+        self.last_stamp = -math.inf
+
+    def positions(self, msg: JointState) -> tuple[np.ndarray | None, np.ndarray | None, str | None]:
+        """→ (positions (m,), efforts (m,) or None, None) for a good message, (None, None, reason) otherwise."""
+        names = list(msg.name)
+        if len(msg.position) != len(names):
+            return None, None, f"{len(names)} names but {len(msg.position)} positions"
+        for field in ("velocity", "effort"):
+            values = getattr(msg, field)
+            if len(values) not in (0, len(names)):
+                return None, None, f"{len(names)} names but {len(values)} {field} values (0 or {len(names)} allowed)"
+        if len(set(names)) != len(names):
+            return None, None, f"a joint named twice in {names}"
+        index = {name: i for i, name in enumerate(names)}
+        missing = [name for name in self.joint_names if name not in index]
+        if missing:
+            return None, None, f"missing joint(s) {missing} (expected {self.joint_names}; set ros.joint_names to the robot's)"
+        unknown = [name for name in names if name not in set(self.joint_names)]
+        if unknown and self.extra_joints != "ignore":
+            return None, None, f"unknown joint(s) {unknown} (expected {self.joint_names}; ros.extra_joints=ignore skips them)"
+        order = [index[name] for name in self.joint_names]
+        positions = np.asarray(msg.position, dtype=np.float64)[order]
+        if not np.isfinite(positions).all():
+            bad = [self.joint_names[i] for i in np.flatnonzero(~np.isfinite(positions))]
+            return None, None, f"non-finite position of {bad}"
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        if stamp < self.last_stamp:
+            return None, None, f"stamp {stamp:.6f} s is older than the last one, {self.last_stamp:.6f} s"
+        self.last_stamp = stamp
+        efforts = np.asarray(msg.effort, dtype=np.float64)[order] if len(msg.effort) else None
+        return positions, efforts, None
+
+
+class RemoteArm(Plant):
+    """The robot behind ``/joint_states`` and a forward position controller's command topic.
+
+    Args:
+        bus: the :class:`~baornn_torch.ros.bus.Bus`.
+        joint_names: the robot's joints as the bus names them, in the robot model's order.
+        dt: the control period [s].
+        like: a tensor whose dtype and device the joints take.
+        state_topic, command_topic: the ROS topics.
+        state_timeout: [s] the oldest state a command may be built from.
+        torque_limit: [N m] per joint, for the efforts' share of it (where the states carry efforts).
+        state_qos: the QoS profile the state reader asks for (``default`` or ``sensor_data``).
+        extra_joints: ``reject`` or ``ignore`` names the robot model does not have.
+    """
+
+    name = "ros"
+
+    def __init__(
+        self,
+        bus,
+        joint_names: list[str],
+        dt: float,
+        like: torch.Tensor,
+        state_topic: str = "/joint_states",
+        command_topic: str = "/forward_position_controller/commands",
+        state_timeout: float = 0.1,
+        torque_limit=None,
+        state_qos: str = "default",
+        extra_joints: str = "reject",
+        program: str = "baornn-ros",
+    ) -> None:
+        self.bus, self.dt, self.like = bus, float(dt), like
+        self.joint_names = list(joint_names)
+        self.state_topic, self.command_topic = state_topic, command_topic
+        self.state_timeout = float(state_timeout)
+        m = len(self.joint_names)
+        self.torque_limit = torque_limit if torque_limit is not None else [math.inf] * m
+        self.filter = JointStateFilter(self.joint_names, extra_joints)
+        self.reader = bus.reader(state_topic, JointState, state_qos)
+        self.writer = bus.writer(command_topic, Float64MultiArray, "default")
+        self.waitset = bus.waitset(self.reader)
+        self.log = RateLimitedLog(program, time.monotonic)
+        self.layout = MultiArrayLayout(dim=[MultiArrayDimension(label="joints", size=m, stride=m)], data_offset=0)
+        self.period = 0
+        self.newest: np.ndarray | None = None  # (m,) the newest good state
+        self.newest_effort: np.ndarray | None = None
+        self.arrival = -math.inf  # monotonic time the newest good state was taken
+        self.source_ns = 0  # its DDS source timestamp (the sender's clock) [ns]
+        self.fresh = False  # a good state has arrived since the last tick took one
+        self.scheduled = -math.inf  # the monotonic time the coming tick is due
+        self.tick_started = -math.inf
+        self.used_arrival, self.used_source_ns = -math.inf, 0
+        self.last_sent: np.ndarray | None = None
+        self.rejected = 0
+        self.received: list[tuple] = []  # (arrival monotonic, header stamp, source ns, positions)
+        self.ticks: list[tuple] = []  # (tick start, state arrival, state source ns, publish monotonic, publish ns, deadline, command)
+        self.missed = 0  # commands published after their period's deadline
+        self.after_send: list = []  # called after each command is out (the node's reports: off the state-to-command path)
+
+    # -- the bus ---------------------------------------------------------------------------------------------
+    def poll(self) -> None:
+        """Take every joint state waiting on the reader; keep the newest good one."""
+        for msg in self.reader.take(64):
+            if not isinstance(msg, JointState):  # an instance's state change (a writer gone), not data
+                continue
+            now = time.monotonic()
+            positions, efforts, reason = self.filter.positions(msg)
+            if positions is None:
+                self.rejected += 1
+                self.log("bad_state", f"dropped a JointState on {self.state_topic}: {reason}")
+                continue
+            source = int(getattr(getattr(msg, "sample_info", None), "source_timestamp", 0) or 0)
+            self.newest, self.newest_effort, self.arrival, self.source_ns, self.fresh = positions, efforts, now, source, True
+            stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            self.received.append((now, stamp, source, positions))
+
+    def _wait(self, until: float) -> None:
+        remaining = until - time.monotonic()
+        if remaining > 0:
+            self.waitset.wait(max(1, int(remaining * 1e9)))
+
+    def wait_first(self, timeout: float | None = None, stop=None) -> torch.Tensor:
+        """Wait for a good joint state (forever with ``timeout`` None, or until ``stop()`` is true) → it as
+        (1, m); the tick schedule is anchored at its arrival."""
+        started = time.monotonic()
+        self.fresh = False
+        while True:
+            self.poll()
+            if self.fresh:
+                break
+            if stop is not None and stop():
+                raise KeyboardInterrupt
+            if timeout is not None and time.monotonic() - started > timeout:
+                raise StateLost(
+                    f"no joint state on {self.state_topic} within {timeout:g} s (is the robot's joint_state_broadcaster running?)"
+                )
+            self._wait(time.monotonic() + 0.05)
+        self.scheduled = self.arrival
+        return self._take_tick()
+
+    def _take_tick(self) -> torch.Tensor:
+        self.tick_started = time.monotonic()
+        self.used_arrival, self.used_source_ns, self.fresh = self.arrival, self.source_ns, False
+        return self.current()
+
+    def current(self) -> torch.Tensor:
+        return torch.as_tensor(self.newest, dtype=self.like.dtype, device=self.like.device).unsqueeze(0)
+
+    def next_tick(self) -> torch.Tensor:
+        """Wait until the next tick is due and a fresh state has arrived → that state (1, m). A state arriving
+        within a quarter period before the schedule starts the tick at once; a later one starts it when it
+        comes, and the schedule goes on from there. Raises :class:`StateLost` after ``state_timeout`` without one."""
+        self.scheduled += self.dt
+        early = self.scheduled - 0.25 * self.dt
+        while True:
+            self.poll()
+            now = time.monotonic()
+            if self.fresh and now >= early:
+                break
+            if now - self.arrival > self.state_timeout:
+                raise StateLost(
+                    f"the newest joint state on {self.state_topic} is {(now - self.arrival) * 1e3:.0f} ms old, beyond "
+                    f"ros.state_timeout ({self.state_timeout * 1e3:g} ms): no command is sent until states arrive again"
+                )
+            self._wait(early if self.fresh else self.arrival + self.state_timeout + 1e-4)
+        if now > self.scheduled:  # a late state: the tick's period starts when it came (the schedule follows the arm)
+            self.scheduled = now
+        return self._take_tick()
+
+    # -- the Plant interface -----------------------------------------------------------------------------
+    @property
+    def compensation_defaults(self) -> tuple[float, float]:
+        """The servo compensation's (τ [s], drift window [s]) where the arm has no servo model: those of a
+        stiff position servo, as the project's own."""
+        return 0.015, 0.2
+
+    def reset(self, theta: torch.Tensor) -> None:
+        """A real arm cannot be put anywhere: the node approaches its start instead (see the node)."""
+
+    def measure(self) -> torch.Tensor:
+        """The newest good joint state (1, m), as taken at this tick."""
+        return self.current()
+
+    def command(self, theta: torch.Tensor) -> None:
+        """Publish the command (1, m) in the robot's joint order, and time it."""
+        values = theta[0].detach().cpu().double().numpy()
+        self.writer.write(Float64MultiArray(layout=self.layout, data=values.tolist()))
+        published, published_ns = time.monotonic(), time.time_ns()
+        deadline = self.scheduled + self.dt
+        if published > deadline:
+            self.missed += 1
+        self.last_sent = values
+        self.ticks.append((self.tick_started, self.used_arrival, self.used_source_ns, published, published_ns, deadline, values))
+        for hook in self.after_send:
+            hook()
+
+    def advance(self) -> dict[str, torch.Tensor]:
+        """The wait for the next tick's state → the arm's joints at the end of this period (that state), its
+        efforts where the states carry them (else NaN), and the gap between the command and the arm."""
+        theta = self.next_tick()
+        self.period += 1
+        m = theta.shape[-1]
+        like = dict(dtype=theta.dtype, device=theta.device)
+        effort = self.newest_effort
+        torque = torch.full((1, m), math.nan, **like) if effort is None else torch.as_tensor(np.abs(effort), **like).unsqueeze(0)
+        limit = torch.as_tensor(self.torque_limit, **like)
+        sent = theta if self.last_sent is None else torch.as_tensor(self.last_sent, **like).unsqueeze(0)
+        return {"theta": theta, "torque": torque, "torque_fraction": (torque / limit).amax(-1), "servo_lag": (sent - theta).abs()}
+
+    def summary(self) -> dict:
+        """metrics.json's figures of the bus: ticks, missed deadlines, states dropped, the cycle and the latency."""
+        return tick_figures(self.ticks, self.dt) | {"states_received": len(self.received), "states_rejected": self.rejected}
+
+    def records(self) -> dict[str, np.ndarray]:
+        """What was received and sent, with their stamps, for rollout.npz."""
+        m = len(self.joint_names)
+        received = self.received
+        ticks = self.ticks
+        return {
+            "ros_received_arrival_s": np.array([r[0] for r in received], dtype=np.float64),
+            "ros_received_stamp_s": np.array([r[1] for r in received], dtype=np.float64),
+            "ros_received_source_ns": np.array([r[2] for r in received], dtype=np.int64),
+            "ros_received_position": np.array([r[3] for r in received], dtype=np.float64).reshape(-1, m),
+            "ros_tick_start_s": np.array([t[0] for t in ticks], dtype=np.float64),
+            "ros_tick_state_arrival_s": np.array([t[1] for t in ticks], dtype=np.float64),
+            "ros_tick_state_source_ns": np.array([t[2] for t in ticks], dtype=np.int64),
+            "ros_sent_s": np.array([t[3] for t in ticks], dtype=np.float64),
+            "ros_sent_ns": np.array([t[4] for t in ticks], dtype=np.int64),
+            "ros_sent_deadline_s": np.array([t[5] for t in ticks], dtype=np.float64),
+            "ros_sent_command": np.array([t[6] for t in ticks], dtype=np.float64).reshape(-1, m),
+        }
+
+
+def tick_figures(ticks: list[tuple], dt: float) -> dict:
+    """The bus loop's timing from its ticks: the cycle (the node's own work, from taking the state to
+    publishing its command), the latency (from the state's DDS source timestamp, the sender's write, to the
+    command's publication, on the same machine's clock), its excess over the cycle, and the missed deadlines."""
+    if not ticks:
+        return {"ticks": 0, "missed_deadlines": 0}
+    start, arrival, source, published, published_ns, deadline = (np.array([t[i] for t in ticks]) for i in range(6))
+    cycle = (published - start) * 1e3
+    figures = {
+        "ticks": len(ticks),
+        "missed_deadlines": int((published > deadline).sum()),
+        "missed_deadline_fraction": float((published > deadline).mean()),
+        "cycle_p50_ms": float(np.percentile(cycle, 50)),
+        "cycle_p99_ms": float(np.percentile(cycle, 99)),
+        "cycle_max_ms": float(cycle.max()),
+    }
+    if (source > 0).all():
+        latency = (published_ns - source) * 1e-6
+        excess = latency - cycle
+        figures.update(
+            latency_p50_ms=float(np.percentile(latency, 50)),
+            latency_p99_ms=float(np.percentile(latency, 99)),
+            latency_beyond_cycle_p50_ms=float(np.percentile(excess, 50)),
+            latency_beyond_cycle_p99_ms=float(np.percentile(excess, 99)),
+        )
+    return figures

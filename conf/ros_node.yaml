@@ -1,0 +1,40 @@
+# baornn-ros: BAORNN+ as a ROS 2 controller node over Cyclone DDS, on the baornn app's groups.
+#   baornn-ros-sim &                        # the project's MuJoCo plant as a ROS 2 robot (conf/ros_sim.yaml)
+#   baornn-ros                              # the default circle, commanded over loopback DDS
+#   baornn-ros ros=lbr_fri plant=kinematic plant.feedback=compensate    # a KUKA iiwa on lbr_fri_ros2_stack
+# plant: the node's model of the arm (mujoco: its servo, whose law the commands invert; kinematic: none)
+defaults:
+  - ros_node_schema
+  - robot: iiwa14
+  - scene: default
+  - trajectory: circle
+  - controller: baornn_plus
+  - plant: mujoco
+  - ros: default
+  - experiment: null
+  - _self_
+
+trials: 1
+seed: 0
+dtype: float64
+device: cpu
+dt: 0.01
+# real time: BAORNN+ at its 1 kHz budget (16 pairs, 5 iterations), the fused FK, the whole tick compiled
+# (built once before the arm is commanded: minutes from a cold compile cache, seconds from a warm one)
+controller:
+  pairs: 16
+  iterations_per_step: 5
+kinematics:
+  backend: fused
+  compile_tick: true
+logging:
+  figures: false
+  progress: false
+  scalar_every: 100  # TensorBoard's windows: one write a second at 10 ms, not one each tick
+
+hydra:
+  run:
+    dir: outputs/ros/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  job:
+    name: baornn-ros
+    chdir: false

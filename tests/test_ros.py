@@ -1,0 +1,300 @@
+"""The ROS 2 node over Cyclone DDS: the message types against ROS 2's ``.msg`` files and the CDR wire
+format, joint states mapped by name and bad ones dropped, the loopback-only DDS configuration, and
+``baornn-ros`` against ``baornn-ros-sim`` in two processes (the circle tracked as in process; a killed
+and restarted sim)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+import typing
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+cyclonedds = pytest.importorskip("cyclonedds")
+
+from baornn_torch.ros import messages as msgs  # noqa: E402
+from baornn_torch.ros.bus import LOOPBACK_CONFIG, dds_config  # noqa: E402
+from baornn_torch.ros.link import JointStateFilter  # noqa: E402
+
+#: the fields of each ROS 2 message, in order, as its .msg file gives them (ros2/common_interfaces,
+#: ros2/rcl_interfaces): name, ROS type
+MSG_FILES = {
+    "builtin_interfaces/msg/Time": [("sec", "int32"), ("nanosec", "uint32")],
+    "std_msgs/msg/Header": [("stamp", "builtin_interfaces/Time"), ("frame_id", "string")],
+    "sensor_msgs/msg/JointState": [
+        ("header", "std_msgs/Header"),
+        ("name", "string[]"),
+        ("position", "float64[]"),
+        ("velocity", "float64[]"),
+        ("effort", "float64[]"),
+    ],
+    "std_msgs/msg/MultiArrayDimension": [("label", "string"), ("size", "uint32"), ("stride", "uint32")],
+    "std_msgs/msg/MultiArrayLayout": [("dim", "MultiArrayDimension[]"), ("data_offset", "uint32")],
+    "std_msgs/msg/Float64MultiArray": [("layout", "MultiArrayLayout"), ("data", "float64[]")],
+    "geometry_msgs/msg/Point": [("x", "float64"), ("y", "float64"), ("z", "float64")],
+    "geometry_msgs/msg/PointStamped": [("header", "std_msgs/Header"), ("point", "Point")],
+    "diagnostic_msgs/msg/KeyValue": [("key", "string"), ("value", "string")],
+    "diagnostic_msgs/msg/DiagnosticStatus": [
+        ("level", "byte"),
+        ("name", "string"),
+        ("message", "string"),
+        ("hardware_id", "string"),
+        ("values", "KeyValue[]"),
+    ],
+    "diagnostic_msgs/msg/DiagnosticArray": [("header", "std_msgs/Header"), ("status", "DiagnosticStatus[]")],
+}
+PRIMITIVES = {"int32": "int32", "uint32": "uint32", "float64": "float64", "byte": "byte"}
+
+
+def _kind(hint) -> str:
+    """A field's Python type hint in the .msg file's words."""
+    if hint is str:
+        return "string"
+    origin = typing.get_origin(hint)
+    if origin is typing.Annotated:
+        base, *meta = typing.get_args(hint)
+        text = str(meta[0])
+        for primitive in PRIMITIVES:
+            if text == primitive:
+                return primitive
+        inner = getattr(meta[0], "subtype", None)
+        if inner is not None:
+            return _kind(inner) + "[]"
+        return text
+    return hint.ROS_NAME.split("/")[-1] if hasattr(hint, "ROS_NAME") else str(hint)
+
+
+@pytest.mark.parametrize("ros_name", sorted(MSG_FILES))
+def test_each_message_has_its_msg_files_fields_in_order_and_ros_2s_dds_name(ros_name):
+    cls = msgs.MESSAGES[ros_name]
+    package, _, name = ros_name.split("/")
+    assert cls.__idl_typename__ == f"{package}::msg::dds_::{name}_"
+    hints = typing.get_type_hints(cls, include_extras=True)
+    fields = [(f.name, _kind(hints[f.name])) for f in dataclasses.fields(cls)]
+    expected = [(field, kind.split("/")[-1]) for field, kind in MSG_FILES[ros_name]]
+    assert fields == expected
+
+
+def test_the_wire_format_is_ros_2s_cdr():
+    """Little-endian CDR as ROS 2 writes it: a 4-byte encapsulation header, then the fields aligned to their size."""
+    point = msgs.Point(x=1.0, y=-2.0, z=0.5).serialize()
+    assert point[:4] == b"\x00\x01\x00\x00" and point[4:] == struct.pack("<3d", 1.0, -2.0, 0.5)
+    state = msgs.JointState(
+        header=msgs.Header(stamp=msgs.Time(sec=7, nanosec=9), frame_id="w"), name=["a"], position=[2.5], velocity=[], effort=[]
+    )
+    body = state.serialize()[4:]
+    # bytes 0-7 sec, nanosec | 8 frame_id's length 2, "w\0", 2 pad to 16 | 16 one name, its length 2, "a\0", 2 pad |
+    # 28 one position, then 32 the float64 (8-aligned from the body's start: no pad) | 40, 44 no velocities, no efforts
+    expected = struct.pack("<iI", 7, 9) + struct.pack("<I", 2) + b"w\x00" + b"\x00\x00"
+    expected += struct.pack("<I", 1) + struct.pack("<I", 2) + b"a\x00" + b"\x00\x00" + struct.pack("<I", 1)
+    expected += struct.pack("<d", 2.5) + struct.pack("<I", 0) + struct.pack("<I", 0)
+    assert body == expected
+    assert msgs.JointState.deserialize(state.serialize()) == state
+
+
+def test_ros_names_map_onto_dds_names():
+    assert msgs.dds_topic_name("/joint_states") == "rt/joint_states"
+    assert msgs.dds_topic_name("/lbr/forward_position_controller/commands") == "rt/lbr/forward_position_controller/commands"
+    assert msgs.dds_type_name("std_msgs/msg/Float64MultiArray") == "std_msgs::msg::dds_::Float64MultiArray_"
+    assert msgs.Time.of_seconds(12.25) == msgs.Time(sec=12, nanosec=250_000_000)
+
+
+NAMES = [f"j{i}" for i in range(1, 8)]
+
+
+def _state(names, positions, stamp=1.0, effort=()):
+    sec = int(stamp)
+    return msgs.JointState(
+        header=msgs.Header(stamp=msgs.Time(sec=sec, nanosec=int(round((stamp - sec) * 1e9)))),
+        name=list(names),
+        position=list(positions),
+        velocity=[],
+        effort=list(effort),
+    )
+
+
+def test_joint_states_are_mapped_by_name_and_bad_ones_are_named():
+    flt = JointStateFilter(NAMES)
+    order = [3, 0, 6, 1, 5, 2, 4]  # the bus lists the joints in another order
+    positions, efforts, reason = flt.positions(
+        _state([NAMES[i] for i in order], [0.1 * (i + 1) for i in order], effort=[10.0 * (i + 1) for i in order])
+    )
+    assert reason is None
+    np.testing.assert_allclose(positions, [0.1 * (i + 1) for i in range(7)], rtol=0, atol=0)
+    np.testing.assert_allclose(efforts, [10.0 * (i + 1) for i in range(7)], rtol=0, atol=0)
+    cases = {
+        "missing joint(s) ['j7']": _state(NAMES[:6], [0.0] * 6, 2.0),
+        "unknown joint(s) ['finger']": _state([*NAMES, "finger"], [0.0] * 8, 2.0),
+        "7 names but 6 positions": _state(NAMES, [0.0] * 6, 2.0),
+        "non-finite position of ['j3']": _state(NAMES, [0, 0, float("nan"), 0, 0, 0, 0], 2.0),
+        "a joint named twice": _state([*NAMES[:6], "j1"], [0.0] * 7, 2.0),
+        "older than the last one": _state(NAMES, [0.0] * 7, 0.5),
+    }
+    for expected, message in cases.items():
+        positions, _, reason = flt.positions(message)
+        assert positions is None and expected in reason, (expected, reason)
+    assert JointStateFilter(NAMES, extra_joints="ignore").positions(_state([*NAMES, "finger"], [*range(7), 9.0]))[2] is None
+
+
+def test_the_shipped_dds_configuration_keeps_every_packet_on_loopback(monkeypatch):
+    root = ET.parse(LOOPBACK_CONFIG).getroot()
+    ns = {"c": "https://cdds.io/config"}
+    interfaces = root.findall(".//c:Interfaces/c:NetworkInterface", ns)
+    assert [i.get("address") for i in interfaces] == ["127.0.0.1"]
+    assert root.find(".//c:General/c:AllowMulticast", ns).text == "false"
+    assert [p.get("address") for p in root.findall(".//c:Discovery/c:Peers/c:Peer", ns)] == ["127.0.0.1"]
+    monkeypatch.delenv("CYCLONEDDS_URI", raising=False)
+    assert dds_config() == LOOPBACK_CONFIG.as_uri() and os.environ["CYCLONEDDS_URI"] == LOOPBACK_CONFIG.as_uri()
+    monkeypatch.setenv("CYCLONEDDS_URI", "file:///lab/network.xml")
+    assert dds_config() == "file:///lab/network.xml"  # a lab's own file is left alone
+
+
+# -- two processes over loopback DDS ---------------------------------------------------------------------------
+
+#: slow enough for the eager controller on a loaded CI machine (the bench runs it compiled at 10 and 2 ms);
+#: the circle takes 10 s either way
+COMMON = ["dt=0.05", "steps=200", "kinematics.compile_tick=false", "logging.tensorboard=true"]
+
+
+def _domain() -> int:
+    """A DDS domain of this test's own (parallel workers must not hear each other)."""
+    return 100 + (os.getpid() * 7 + int(time.time() * 1000)) % 120
+
+
+def _spawn(program: str, args: list[str], log):
+    env = dict(os.environ, CYCLONEDDS_URI="", PYTHONUNBUFFERED="1")
+    env.pop("CYCLONEDDS_URI")  # the shipped loopback file
+    code = f"import sys; from baornn_torch.ros.{program} import main; sys.argv = ['{program}', *sys.argv[1:]]; main()"
+    return subprocess.Popen([sys.executable, "-c", code, *args], stdout=log, stderr=subprocess.STDOUT, env=env)
+
+
+def _publish_bad_states(domain: int, seconds: float) -> None:
+    """This process on the bus too: JointStates the node must drop (NaN, an unknown joint, a wrong length)."""
+    os.environ.pop("CYCLONEDDS_URI", None)
+    from baornn_torch.ros.bus import Bus
+
+    bus = Bus(domain)
+    writer = bus.writer("/joint_states", msgs.JointState)
+    names = [f"iiwa_joint_{i}" for i in range(1, 8)]
+    bad = [
+        _state(names, [0.0, float("nan"), 0, 0, 0, 0, 0], stamp=time.time()),
+        _state([*names, "gripper"], [0.0] * 8, stamp=time.time()),
+        _state(names, [0.0] * 5, stamp=time.time()),
+    ]
+    until = time.monotonic() + seconds
+    while time.monotonic() < until:
+        for message in bad:
+            writer.write(message)
+        time.sleep(0.5)
+
+
+def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(tmp_path):
+    """baornn-ros against baornn-ros-sim (MuJoCo, in lockstep: a busy CI machine's late commands are waited
+    for) in two processes: the run directory is written, the circle is followed as the same controller
+    follows it in process on the same plant, through the incision, while malformed joint states on the
+    same topic are dropped."""
+    from hydra import compose, initialize_config_dir
+
+    from baornn_torch.app import run
+    from baornn_torch.config import register_configs
+    from baornn_torch.kinematics import PROJECT_ROOT
+
+    domain = _domain()
+    sim_log, node_log = (tmp_path / "sim.log").open("w"), (tmp_path / "node.log").open("w")
+    sim = _spawn("sim", [f"ros.domain_id={domain}", "dt=0.05", "sim.lockstep=true", f"hydra.run.dir={tmp_path / 'sim'}"], sim_log)
+    node = _spawn("node", [f"ros.domain_id={domain}", *COMMON, f"hydra.run.dir={tmp_path / 'node'}"], node_log)
+    try:
+        _publish_bad_states(domain, 8.0)
+        assert node.wait(timeout=240) == 0, (tmp_path / "node.log").read_text()[-3000:]
+    finally:
+        for process in (sim, node):
+            process.send_signal(signal.SIGINT)
+        sim.wait(timeout=30)
+    metrics = json.loads((tmp_path / "node" / "metrics.json").read_text())
+    arrays = np.load(tmp_path / "node" / "rollout.npz")
+    assert (tmp_path / "node" / "tb").is_dir() and (tmp_path / "node" / "config.yaml").is_file()
+    assert metrics["steps_done"] == 200 and not metrics["partial"]
+    assert metrics["states_rejected"] >= 3 and "dropped a JointState" in (tmp_path / "node.log").read_text()
+    # what was received and sent, with stamps: one command per tick, each from a state received before it
+    sent, source = arrays["ros_sent_ns"], arrays["ros_tick_state_source_ns"]
+    assert len(sent) == metrics["ticks"] == arrays["ros_sent_command"].shape[0] and (sent > source).all()
+    assert np.isfinite(arrays["ros_received_position"]).all()
+    register_configs()
+    with initialize_config_dir(config_dir=str(PROJECT_ROOT / "conf"), version_base="1.3"):
+        cfg = compose("ros_node", overrides=COMMON + ["logging.tensorboard=false", "feasibility.check=off"])
+    local = run(cfg, tmp_path / "in_process")
+    assert metrics["incision_violation_steps"] == 0
+    # the bus adds no error: the node's approach differs from the run's settling, by less than a micrometre
+    assert metrics["tracking_max_mm"] <= 2 * local["tracking_max_mm"] + 1e-3, (metrics, local)
+    assert metrics["rcm_max_mm"] <= 2 * local["rcm_max_mm"] + 1e-3
+
+
+def _wait_for(path, text: str, timeout: float) -> None:
+    until = time.monotonic() + timeout
+    while text not in path.read_text():
+        assert time.monotonic() < until, f"{text!r} not in {path.name}: {path.read_text()[-2000:]}"
+        time.sleep(0.2)
+
+
+def test_a_killed_sim_stops_the_commands_and_a_restarted_one_is_approached_without_a_jump(tmp_path):
+    """The sim killed mid-path: the node sends nothing once its newest state is older than
+    ros.state_timeout, and says so; the sim restarted at its home pose: the node approaches the path
+    again from there within the command limits and finishes the path."""
+    from baornn_torch.kinematics import build_kinematics
+
+    domain, timeout, dt = _domain(), 0.3, 0.05
+    sim_args = [f"ros.domain_id={domain}", f"dt={dt}", "sim.lockstep=true", f"hydra.run.dir={tmp_path / 'sim'}"]
+    node_log_path = tmp_path / "node.log"
+    sim = _spawn("sim", sim_args, (tmp_path / "sim1.log").open("w"))
+    node = _spawn(
+        "node",
+        [f"ros.domain_id={domain}", *COMMON, "steps=300", f"ros.state_timeout={timeout}", f"hydra.run.dir={tmp_path / 'node'}"],
+        node_log_path.open("w"),
+    )
+    try:
+        _wait_for(node_log_path, "approach:", 120)
+        time.sleep(4.0)
+        sim.kill()  # no goodbye on the bus
+        killed = time.time_ns()
+        sim.wait(timeout=10)
+        _wait_for(node_log_path, "no command is sent until states arrive again", 10)
+        time.sleep(1.0)
+        sim = _spawn("sim", sim_args, (tmp_path / "sim2.log").open("w"))
+        _wait_for(node_log_path, "joint states are back", 60)
+        assert node.wait(timeout=240) == 0, node_log_path.read_text()[-3000:]
+    finally:
+        for process in (sim, node):
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        sim.wait(timeout=30)
+    metrics = json.loads((tmp_path / "node" / "metrics.json").read_text())
+    arrays = np.load(tmp_path / "node" / "rollout.npz")
+    assert metrics["steps_done"] == 300 and len(metrics["state_gaps"]) == 1
+    assert metrics["state_gaps"][0]["approach"]["mode"] == "joint_space"  # the restarted sim's arm is at home, the tool out
+    sent_ns, command = arrays["ros_sent_ns"], arrays["ros_sent_command"]
+    received_ns = arrays["ros_received_source_ns"]
+    last_state = received_ns[received_ns < killed].max()
+    during = sent_ns[(sent_ns > last_state) & (sent_ns < received_ns[received_ns > killed].min())]
+    # after the last state of the killed sim, commands go on at most until that state is ros.state_timeout old
+    assert len(during) and (during - last_state).max() <= (timeout + dt) * 1e9
+    # no command moves a joint further from the last one than θ̇_max·dt allows (the command limits), nor, the
+    # first after the gap, from the pose the restarted arm reported
+    kin = build_kinematics("urdf/iiwa14.urdf", tool_length=0.3)
+    reach = kin.velocity_limit.numpy() * dt + 1e-9
+    state = arrays["ros_tick_state_source_ns"]
+    after = np.flatnonzero(state > killed)[0]
+    steps = np.abs(np.diff(command, axis=0))
+    steps[after - 1] = 0.0  # across the gap the arm was elsewhere: measured against its reported pose below
+    assert (steps <= reach).all()
+    first_pose = arrays["ros_received_position"][np.flatnonzero(received_ns > killed)[0]]
+    assert (np.abs(command[after] - first_pose) <= reach + 0.01).all()  # within one period's reach (and the command margin)
+    assert metrics["incision_violation_steps"] == 0
