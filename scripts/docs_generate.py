@@ -1,8 +1,8 @@
 """Write the documentation's generated pages into docs/generated/: nothing here is typed by hand.
 
 * ``section-<name>.md``: each section of the benchmark (``baornn_torch.bench.SECTIONS``: accuracy, tick,
-  plant, ...), from the newest run in ``benchmarks/`` that holds it, rendered by the section's own Markdown
-  writer, with the run's file, date, machine, torch version and commit beside it;
+  plant, ...; and ``ON_ITS_OWN``: ros), from the newest run in ``benchmarks/`` that holds it, rendered by the
+  section's own Markdown writer, with the run's file, date, machine, torch version and commit beside it;
 * ``benchmarks.md``: every file in ``benchmarks/``, newest first, with what each holds and which one the
   pages show;
 * ``benchmarks/*.png``: the figures in ``benchmarks/``, which the pages show;
@@ -37,24 +37,27 @@ def benchmark_runs() -> list[tuple[Path, dict]]:
     return sorted(runs, key=lambda run: (BENCH_FILE.match(run[0].name).group(1), run[1].get("date", "")))
 
 
-def shown_runs(runs: list[tuple[Path, dict]]) -> dict[str, tuple[Path, dict]]:
-    """Each section's run: the newest of the package's benchmark (a run that lists its ``sections``) holding it."""
+def shown_runs(runs: list[tuple[Path, dict]], sections=None) -> dict[str, tuple[Path, dict]]:
+    """Each section's run: the newest of the package's benchmark (a run that lists its ``sections``) holding
+    it, for ``sections`` (default: a whole run's, ``SECTIONS``; the ones run on their own, ``ON_ITS_OWN``,
+    are shown from their own newest run)."""
     from baornn_torch.bench import SECTIONS
 
+    sections = SECTIONS if sections is None else sections
     shown = {}
     for path, run in runs:
         for name in run.get("sections", []):
-            if name in SECTIONS and run.get(name):
+            if name in sections and run.get(name):
                 shown[name] = (path, run)
     return shown
 
 
 def section_page(name: str, path: Path, run: dict) -> str:
     """One section's tables as its module writes them, under a line saying which run they came from."""
-    from baornn_torch.bench import SECTIONS
+    from baornn_torch.bench import ALL_SECTIONS
 
     machine = run.get("machine", {})
-    lines = SECTIONS[name].markdown(run[name])
+    lines = ALL_SECTIONS[name].markdown(run[name])
     out = [
         f"*Run `{path.name}`: {run.get('date', '?')}, {machine.get('cpu', '?')}, {machine.get('cores', '?')} cores, "
         f"torch {machine.get('torch', '?')}, commit {run.get('commit') or 'not recorded'}"
@@ -169,8 +172,10 @@ def generate() -> list[Path]:
     for stale in OUT.glob("*.md"):  # a section no longer shown leaves no page behind
         stale.unlink()
     written = []
+    from baornn_torch.bench import ON_ITS_OWN
+
     runs = benchmark_runs()
-    shown = shown_runs(runs)
+    shown = {**shown_runs(runs), **shown_runs(runs, ON_ITS_OWN)}
     for name, (path, run) in shown.items():
         target = OUT / f"section-{name}.md"
         target.write_text(section_page(name, path, run))

@@ -71,11 +71,13 @@ def test_the_generated_pages_show_every_section_from_one_commit_and_every_config
     sys.path.insert(0, str(ROOT / "scripts"))
     import docs_generate
 
-    from baornn_torch.bench import SECTIONS
+    from baornn_torch.bench import ON_ITS_OWN, SECTIONS
 
     written = {p.name for p in docs_generate.generate()}
     shown = docs_generate.shown_runs(docs_generate.benchmark_runs())
-    assert {f"section-{name}.md" for name in SECTIONS} <= written and {"config.md", "benchmarks.md"} <= written
+    assert {f"section-{name}.md" for name in {**SECTIONS, **ON_ITS_OWN}} <= written and {"config.md", "benchmarks.md"} <= written
+    for name, (_, run) in docs_generate.shown_runs(docs_generate.benchmark_runs(), ON_ITS_OWN).items():
+        assert not run["commit"].endswith("+dirty") and run.get("mode", "full") == "full", name  # a section on its own: one clean run
     commits = {run["commit"] for _, run in shown.values()}
     assert len(commits) == 1 and not next(iter(commits)).endswith("+dirty"), commits  # every table of the site at one commit
     assert all(run.get("mode", "full") == "full" for _, run in shown.values())  # and at full sizes

@@ -213,7 +213,8 @@ def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(
     sim = _spawn("sim", [f"ros.domain_id={domain}", "dt=0.05", "sim.lockstep=true", f"hydra.run.dir={tmp_path / 'sim'}"], sim_log)
     node = _spawn("node", [f"ros.domain_id={domain}", *COMMON, f"hydra.run.dir={tmp_path / 'node'}"], node_log)
     try:
-        _publish_bad_states(domain, 8.0)
+        _wait_for(tmp_path / "node.log", "joint states arrive", 180)  # the node reads the bus: now the bad ones
+        _publish_bad_states(domain, 3.0)
         assert node.wait(timeout=240) == 0, (tmp_path / "node.log").read_text()[-3000:]
     finally:
         for process in (sim, node):
@@ -298,3 +299,77 @@ def test_a_killed_sim_stops_the_commands_and_a_restarted_one_is_approached_witho
     first_pose = arrays["ros_received_position"][np.flatnonzero(received_ns > killed)[0]]
     assert (np.abs(command[after] - first_pose) <= reach + 0.01).all()  # within one period's reach (and the command margin)
     assert metrics["incision_violation_steps"] == 0
+
+
+def test_a_streamed_reference_is_followed_and_points_out_of_reach_are_dropped(tmp_path):
+    """ros.reference=topic: the tip follows the newest point on /baornn/tip_reference (a slow circle
+    streamed by this process); a point beyond the tool's reach from the port and a NaN one are dropped
+    with a line each, and the node keeps running."""
+    os.environ.pop("CYCLONEDDS_URI", None)
+    from baornn_torch.ros.bus import Bus
+
+    domain, dt = _domain(), 0.05
+    node_log = tmp_path / "node.log"
+    sim = _spawn(
+        "sim",
+        [f"ros.domain_id={domain}", f"dt={dt}", "sim.lockstep=true", f"hydra.run.dir={tmp_path / 'sim'}"],
+        (tmp_path / "sim.log").open("w"),
+    )
+    node = _spawn(
+        "node",
+        [f"ros.domain_id={domain}", *COMMON, "steps=120", "ros.reference=topic", f"hydra.run.dir={tmp_path / 'node'}"],
+        node_log.open("w"),
+    )
+    port = np.array([0.55, 0.0, 0.35])
+    center = port + np.array([0.0, 0.0, -0.10])  # the default circle's centre, 10 cm inside
+    bus = Bus(domain)
+    writer = bus.writer("/baornn/tip_reference", msgs.PointStamped, "sensor_data")
+
+    def point(p, stamp):
+        return msgs.PointStamped(
+            header=msgs.Header(stamp=msgs.Time.of_seconds(stamp), frame_id="world"),
+            point=msgs.Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+        )
+
+    started, approached = time.monotonic(), None
+    bad = {1.0: port + np.array([0.0, 0.0, -0.5]), 2.5: [float("nan"), 0.0, 0.0]}  # 0.5 m in: beyond the 0.3 m tool
+    try:
+        while node.poll() is None and time.monotonic() - started < 240:
+            t = time.monotonic() - started
+            target = center + 0.01 * np.array([np.cos(0.3 * t), np.sin(0.3 * t), 0.0])  # 3 mm/s on a 1 cm circle
+            writer.write(point(target, time.time()))
+            if approached is None and "approach:" in node_log.read_text():
+                approached = t
+            for after in [a for a in bad if approached is not None and t > approached + a]:  # a second apart: a line each
+                writer.write(point(bad.pop(after), time.time()))
+            time.sleep(dt / 2)
+        assert node.wait(timeout=30) == 0, node_log.read_text()[-3000:]
+    finally:
+        for process in (sim, node):
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        sim.wait(timeout=30)
+    metrics = json.loads((tmp_path / "node" / "metrics.json").read_text())
+    log = node_log.read_text()
+    assert not bad and metrics["steps_done"] == 120 and metrics["trajectory"] == "topic"
+    assert metrics["reference_points_rejected"] >= 2 and "out of reach" in log and "non-finite point" in log
+    reference = np.load(tmp_path / "node" / "rollout.npz")["reference"][:, 0]
+    assert (np.linalg.norm(reference - center, axis=-1) < 0.0101).all()  # every step tracked a streamed point, none of the bad ones
+    assert metrics["tracking_max_mm"] < 0.1 and metrics["incision_violation_steps"] == 0
+
+
+def test_the_benchmarks_ros_section_writes_its_rows_at_tiny_sizes(tmp_path):
+    """``baornn-bench --tiny --sections ros``: a row for each transport, the bus's timing beside the run's
+    figures, the in-process row without any."""
+    out = tmp_path / "ros.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "baornn_torch.bench.cli", "--tiny", "--sections", "ros", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = json.loads(out.read_text())["ros"]
+    assert [r["transport"] for r in rows] == ["dds, free-running sim", "dds, lockstep sim", "in-process"]
+    assert all("error" not in r and r["steps_done"] == r["steps"] for r in rows)
+    assert rows[0]["ticks"] > rows[0]["steps"] and rows[0]["cycle_p50_ms"] > 0 and rows[2]["ticks"] is None

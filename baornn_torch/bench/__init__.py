@@ -6,7 +6,7 @@
 Sections, in the order a run takes them (each module's docstring gives its rows' fields, a stable format
 read by people's own tooling): :mod:`~.speed` (FK speed), :mod:`~.tick` (the control tick),
 :mod:`~.accuracy`, :mod:`~.seeds` (BAORNN+ over cell seeds), :mod:`~.qp` (the constrained peer), :mod:`~.plant`
-(physics in the loop), :mod:`~.ros` (the node on a ROS 2 bus), :mod:`~.scenario` (the clinical presets), :mod:`~.fault` and :mod:`~.plan`. A section
+(physics in the loop), :mod:`~.scenario` (the clinical presets), :mod:`~.fault` and :mod:`~.plan`; :mod:`~.ros` (the node on a ROS 2 bus) runs on its own, by name. A section
 is a module with ``NAME``, ``HEADING``, ``run(mode, select) -> rows`` and ``markdown(rows) -> lines``.
 
 A run's JSON: ``date``, ``quick``, ``mode``, ``machine`` {cpu, cores, cpu_capability, torch, threads, python},
@@ -20,7 +20,11 @@ from __future__ import annotations
 from . import accuracy, fault, plan, plant, qp, ros, scenario, seeds, speed, tick
 
 #: the sections, in the order a run takes them: the timed ones first, on a machine not yet warm from the rest
-SECTIONS = {module.NAME: module for module in (speed, tick, ros, accuracy, seeds, qp, plant, scenario, fault, plan)}
+SECTIONS = {module.NAME: module for module in (speed, tick, accuracy, seeds, qp, plant, scenario, fault, plan)}
+#: sections run on their own (``--sections NAME``), never by a default run: they need the machine to
+#: themselves (the ros section's two processes in real time), and their pages name their own run
+ON_ITS_OWN = {module.NAME: module for module in (ros,)}
+ALL_SECTIONS = SECTIONS | ON_ITS_OWN
 #: how a page shows them (each section's heading, in the order of the Markdown copy)
 ORDER = ("accuracy", "seed_study", "qp", "plant", "ros", "scenario", "fault", "plan", "speed", "tick")
 
@@ -36,8 +40,8 @@ def markdown(result: dict) -> str:
     ]
     for name in ORDER:
         if result.get(name):
-            out += ["", *SECTIONS[name].markdown(result[name])]
+            out += ["", *ALL_SECTIONS[name].markdown(result[name])]
     return "\n".join(out) + "\n"
 
 
-__all__ = ["SECTIONS", "ORDER", "markdown"]
+__all__ = ["SECTIONS", "ON_ITS_OWN", "ALL_SECTIONS", "ORDER", "markdown"]

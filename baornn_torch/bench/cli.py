@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from ..io import write_json
-from . import SECTIONS, markdown
+from . import ALL_SECTIONS, ON_ITS_OWN, SECTIONS, markdown
 from .common import ROOT, Selection, commit, machine
 
 
@@ -50,7 +50,12 @@ def main(argv=None) -> int:
     )
     size.add_argument("--tiny", action="store_true", help="minimal sizes, for the test suite")
     parser.add_argument(
-        "--sections", nargs="+", default=None, choices=list(SECTIONS), metavar="NAME", help=f"only these ({', '.join(SECTIONS)})"
+        "--sections",
+        nargs="+",
+        default=None,
+        choices=list(ALL_SECTIONS),
+        metavar="NAME",
+        help=f"only these ({', '.join(SECTIONS)}; and, on its own, {', '.join(ON_ITS_OWN)})",
     )
     parser.add_argument("--skip", nargs="+", default=[], choices=list(SECTIONS), metavar="NAME", help="every section but these")
     parser.add_argument("--out", type=Path, default=None, help="write the run (or the merged runs) as JSON here")
@@ -88,7 +93,7 @@ def main(argv=None) -> int:
         "sections": names,
     }
     for name in names:
-        section = SECTIONS[name]
+        section = ALL_SECTIONS[name]
         t = time.perf_counter()
         result[name] = section.run(mode, select, device=args.device) if name == "plan" else section.run(mode, select)
         print(f"bench {name}: {len(result[name])} rows in {time.perf_counter() - t:.0f} s", flush=True)

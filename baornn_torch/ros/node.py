@@ -323,7 +323,7 @@ def warm_up(network, experiment, steps: int = 3) -> None:
         directions.set_state(drawn)
     seconds = time.monotonic() - started
     if seconds > 1:
-        say(f"the controller's tick was built in {seconds:.1f} s (a compile cache makes the next start faster)")
+        say(f"the controller's tick was built in {seconds:.1f} s, before the arm is commanded")
 
 
 def run_node(cfg: DictConfig, output_dir: str | Path | None = None, stop=lambda: False) -> dict:
@@ -349,7 +349,7 @@ def run_node(cfg: DictConfig, output_dir: str | Path | None = None, stop=lambda:
         state_topic=cfg.ros.state_topic,
         command_topic=cfg.ros.command_topic,
         state_timeout=cfg.ros.state_timeout,
-        torque_limit=list(cfg.plant.torque_limit),
+        torque_limit=limits if len(limits := list(cfg.plant.torque_limit)) == len(names) else None,  # the iiwa's defaults fit no other arm
         state_qos=cfg.ros.state_qos,
         extra_joints=cfg.ros.extra_joints,
     )
