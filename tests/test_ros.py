@@ -336,10 +336,11 @@ def test_a_streamed_reference_is_followed_and_points_out_of_reach_are_dropped(tm
     try:
         while node.poll() is None and time.monotonic() - started < 240:
             t = time.monotonic() - started
-            target = center + 0.01 * np.array([np.cos(0.3 * t), np.sin(0.3 * t), 0.0])  # 3 mm/s on a 1 cm circle
-            writer.write(point(target, time.time()))
             if approached is None and "approach:" in node_log.read_text():
                 approached = t
+            moving = 0.0 if approached is None else t - approached  # still until the node has arrived, as a tracker at rest
+            target = center + 0.01 * np.array([np.cos(0.3 * moving), np.sin(0.3 * moving), 0.0])  # then 3 mm/s on a 1 cm circle
+            writer.write(point(target, time.time()))
             for after in [a for a in bad if approached is not None and t > approached + a]:  # a second apart: a line each
                 writer.write(point(bad.pop(after), time.time()))
             time.sleep(dt / 2)

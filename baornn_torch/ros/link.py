@@ -176,6 +176,7 @@ class RemoteArm(Plant):
         return self.current()
 
     def current(self) -> torch.Tensor:
+        """The newest good joint state as (1, m), in the robot's order."""
         return torch.as_tensor(self.newest, dtype=self.like.dtype, device=self.like.device).unsqueeze(0)
 
     def next_tick(self) -> torch.Tensor:

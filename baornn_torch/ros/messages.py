@@ -35,10 +35,12 @@ class Time(IdlStruct, typename=dds_type_name("builtin_interfaces/msg/Time")):
 
     @classmethod
     def of_seconds(cls, seconds: float) -> "Time":
+        """A stamp of ``seconds`` since the epoch (whole seconds and nanoseconds)."""
         whole = int(seconds // 1)
         return cls(sec=whole, nanosec=min(999_999_999, int(round((seconds - whole) * 1e9))))
 
     def seconds(self) -> float:
+        """The stamp in seconds."""
         return self.sec + self.nanosec * 1e-9
 
 

@@ -50,6 +50,7 @@ EXTRA_JOINTS = ("reject", "ignore")
 
 
 def say(line: str) -> None:
+    """One line on stderr, prefixed with the program's name."""
     print(f"{PROGRAM}: {line}", file=sys.stderr, flush=True)
 
 
@@ -96,6 +97,7 @@ def check_ros(cfg: DictConfig) -> None:
 
 
 def point_stamped(point: torch.Tensor, frame_id: str) -> PointStamped:
+    """``point`` (3,) as a PointStamped in ``frame_id``, stamped now."""
     x, y, z = (float(v) for v in point.reshape(3))
     return PointStamped(header=Header(stamp=Time.of_seconds(time.time()), frame_id=frame_id), point=Point(x=x, y=y, z=z))
 
@@ -114,6 +116,7 @@ class PointStream:
         self.rejected = 0
 
     def poll(self) -> None:
+        """Take every point waiting; keep the newest good one, drop (with a line) the others."""
         for msg in self.reader.take(64):
             if not isinstance(msg, PointStamped):
                 continue
@@ -144,6 +147,7 @@ class StreamedPath:
         self.reference, self.port = reference, port
 
     def fill(self, recorder: Recorder, k: int) -> None:
+        """Write the newest streamed points into the recorder's buffers from step ``k`` on."""
         buffers = recorder.buffers
         for stream, name in ((self.reference, "reference"), (self.port, "rcm_point")):
             if stream is None:
@@ -152,6 +156,7 @@ class StreamedPath:
             buffers[name][k:] = torch.as_tensor(stream.newest, dtype=buffers[name].dtype, device=buffers[name].device)
 
     def wait_first(self, stop) -> None:
+        """Wait (saying so once) until each stream has given a good point."""
         for stream in (self.reference, self.port):
             if stream is None:
                 continue
@@ -180,6 +185,7 @@ class BusReport(Observer):
         self.recorder, self.link, self.safety = recorder, link, safety
 
     def on_step(self, record) -> None:
+        """Publish the step's tip and foot, and every ``every`` steps the status."""
         k = record.step
         flange = self.recorder.buffers["flange"][k, 0]
         tip = record.tip[0]
@@ -220,19 +226,23 @@ class AfterSend(Observer):
         link.after_send.append(self.flush)
 
     def on_step(self, record) -> None:
+        """Keep the step's record until the next command is out."""
         self.pending.append(record)
 
     def on_settled(self, report) -> None:
+        """Pass the start's report on."""
         for observer in self.observers:
             observer.on_settled(report)
 
     def flush(self) -> None:
+        """Run the observers on the records kept (after a command is sent)."""
         pending, self.pending = self.pending, []
         for record in pending:
             for observer in self.observers:
                 observer.on_step(record)
 
     def on_end(self, rollout) -> None:
+        """Run what is kept, then end each observer."""
         self.flush()
         for observer in self.observers:
             observer.on_end(rollout)

@@ -37,6 +37,7 @@ STARTS = ("home", "path_start")
 
 
 def say(line: str) -> None:
+    """One line on stderr, prefixed with the program's name."""
     print(f"{PROGRAM}: {line}", file=sys.stderr, flush=True)
 
 
