@@ -177,8 +177,10 @@ def _spawn(program: str, args: list[str], log):
     return subprocess.Popen([sys.executable, "-c", code, *args], stdout=log, stderr=subprocess.STDOUT, env=env)
 
 
-def _publish_bad_states(domain: int, seconds: float) -> None:
-    """This process on the bus too: JointStates the node must drop (NaN, an unknown joint, a wrong length)."""
+def _publish_bad_states(domain: int, running) -> None:
+    """This process on the bus too: JointStates the node must drop (NaN, an unknown joint, a wrong length),
+    written while ``running()`` (the whole run: a burst could be overwritten in the reader's keep-last
+    history by the sim's states while a busy node is not taking them)."""
     os.environ.pop("CYCLONEDDS_URI", None)
     from baornn_torch.ros.bus import Bus
 
@@ -190,11 +192,11 @@ def _publish_bad_states(domain: int, seconds: float) -> None:
         _state([*names, "gripper"], [0.0] * 8, stamp=time.time()),
         _state(names, [0.0] * 5, stamp=time.time()),
     ]
-    until = time.monotonic() + seconds
-    while time.monotonic() < until:
+    until = time.monotonic() + 240
+    while running() and time.monotonic() < until:
         for message in bad:
             writer.write(message)
-        time.sleep(0.5)
+        time.sleep(0.2)
 
 
 def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(tmp_path):
@@ -214,7 +216,7 @@ def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(
     node = _spawn("node", [f"ros.domain_id={domain}", *COMMON, f"hydra.run.dir={tmp_path / 'node'}"], node_log)
     try:
         _wait_for(tmp_path / "node.log", "joint states arrive", 180)  # the node reads the bus: now the bad ones
-        _publish_bad_states(domain, 3.0)
+        _publish_bad_states(domain, lambda: node.poll() is None)
         assert node.wait(timeout=240) == 0, (tmp_path / "node.log").read_text()[-3000:]
     finally:
         for process in (sim, node):
