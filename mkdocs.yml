@@ -43,6 +43,7 @@ nav:
   - Controllers and peers: controllers.md
   - The physics plant: plant.md
   - On a robot's bus (ROS 2): ros.md
+  - Gradients through the controller: grad.md
   - Planning: planning.md
   - The viewer: viewer.md
   - Clinical scenarios: scenarios.md
@@ -56,6 +57,7 @@ nav:
       - BAORNN+ and presets: api/plus.md
       - Controllers and peers: api/controllers.md
       - The unrolled network and the loop: api/rollout.md
+      - Gradients: api/grad.md
       - The physics plant: api/plant.md
       - The ROS 2 node: api/ros.md
       - Planning: api/planning.md

@@ -359,16 +359,33 @@ class SurfaceConfig:
 
 
 @dataclass
+class PortGradientConfig:
+    """``plan=port_gradient``: the port by gradient through the controller's implicit backward, beside the
+    best port of a dense grid of the same disc, under the same joint-space cost."""
+
+    # the run whose path and controller define the cost: overrides of conf/config.yaml (robot, scene,
+    # dtype and device are the plan's own)
+    experiment: list[str] = field(default_factory=lambda: ["controller=rcm_jacobian", "controller.iterations_per_step=3", "steps=100"])
+    motion_weight: float = 10.0  # the joint motion's weight beside the limit barrier
+    starts: int = 4  # L-BFGS starts, spread over the disc, batched in each rollout
+    budget: int = 100  # rollouts the gradient search may use (each start's evaluation is one)
+    iterations: int = 50  # L-BFGS iterations at most
+    grid: int = 1024  # ports of the comparison grid (0: no grid)
+    chunk: int = 256  # ports per batched rollout at most
+
+
+@dataclass
 class PlanTaskConfig:
     """``plan=reach`` (one port, many targets) or ``plan=port`` (many ports, the same targets)."""
 
-    mode: str = "reach"  # reach | port
+    mode: str = "reach"  # reach | port | port_gradient
     # lists of [x, y, z] points take any numbers (a person types 0, not 0.0): checked by planning.sets.point_list
     targets: list[Any] | None = None  # explicit targets [m]; default: the grid
     grid: GridConfig = field(default_factory=GridConfig)
     ports: list[Any] | None = None  # explicit candidate ports [m] (plan=port); default: the surface disc
     surface: SurfaceConfig = field(default_factory=SurfaceConfig)
     search: ReachSearchConfig = field(default_factory=ReachSearchConfig)
+    gradient: PortGradientConfig = field(default_factory=PortGradientConfig)
 
 
 @dataclass

@@ -59,13 +59,14 @@ class Controller(nn.Module):
         """Set Λ (a scalar or (B,)): what an adaptive-Λ schedule calls after each control step."""
         self.rcm_weight = weight
 
-    def set_rcm_point(self, point: torch.Tensor) -> None:
+    def set_rcm_point(self, point: torch.Tensor, in_place: bool = True) -> None:
         """Move the port P_rcm to ``point``, (3,) or (B, 3): what the loop calls each control step when the
         port moves (``scene.port_motion``). The first call gives the controller its own copy (the point it
         was built with may be shared); later ones write into it in place, so a compiled step keeps its
-        graph."""
+        graph. ``in_place`` False stores a new tensor instead (autograd through the iterations: the last
+        step's port stays as its graph saw it)."""
         current = self.rcm_point
-        if getattr(self, "_owns_rcm_point", False) and current.shape == point.shape:
+        if in_place and getattr(self, "_owns_rcm_point", False) and current.shape == point.shape:
             current.copy_(point)
         else:
             self._store_rcm_point(point.to(current).clone())

@@ -6,7 +6,8 @@
 Sections, in the order a run takes them (each module's docstring gives its rows' fields, a stable format
 read by people's own tooling): :mod:`~.speed` (FK speed), :mod:`~.tick` (the control tick),
 :mod:`~.accuracy`, :mod:`~.seeds` (BAORNN+ over cell seeds), :mod:`~.qp` (the constrained peer), :mod:`~.plant`
-(physics in the loop), :mod:`~.scenario` (the clinical presets), :mod:`~.fault` and :mod:`~.plan`; :mod:`~.ros` (the node on a ROS 2 bus) runs on its own, by name. A section
+(physics in the loop), :mod:`~.scenario` (the clinical presets), :mod:`~.fault` and :mod:`~.plan`; :mod:`~.ros` (the node on a ROS 2 bus) and :mod:`~.grad` (gradients through the controller) run on their
+own, by name. A section
 is a module with ``NAME``, ``HEADING``, ``run(mode, select) -> rows`` and ``markdown(rows) -> lines``.
 
 A run's JSON: ``date``, ``quick``, ``mode``, ``machine`` {cpu, cores, cpu_capability, torch, threads, python},
@@ -17,16 +18,17 @@ sides that are compared run interleaved, so a noisy machine treats them alike.
 
 from __future__ import annotations
 
-from . import accuracy, fault, plan, plant, qp, ros, scenario, seeds, speed, tick
+from . import accuracy, fault, grad, plan, plant, qp, ros, scenario, seeds, speed, tick
 
 #: the sections, in the order a run takes them: the timed ones first, on a machine not yet warm from the rest
 SECTIONS = {module.NAME: module for module in (speed, tick, accuracy, seeds, qp, plant, scenario, fault, plan)}
-#: sections run on their own (``--sections NAME``), never by a default run: they need the machine to
-#: themselves (the ros section's two processes in real time), and their pages name their own run
-ON_ITS_OWN = {module.NAME: module for module in (ros,)}
+#: sections run on their own (``--sections NAME``), never by a default run, and their pages name their own
+#: run: the ros section's two processes need the machine to themselves in real time; the grad section
+#: measures a capability the other sections do not exercise (their rows run no backward pass)
+ON_ITS_OWN = {module.NAME: module for module in (ros, grad)}
 ALL_SECTIONS = SECTIONS | ON_ITS_OWN
 #: how a page shows them (each section's heading, in the order of the Markdown copy)
-ORDER = ("accuracy", "seed_study", "qp", "plant", "ros", "scenario", "fault", "plan", "speed", "tick")
+ORDER = ("accuracy", "seed_study", "qp", "plant", "ros", "scenario", "fault", "plan", "grad", "speed", "tick")
 
 
 def markdown(result: dict) -> str:

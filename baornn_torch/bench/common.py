@@ -116,18 +116,24 @@ QUIET = [
 ]
 
 
-def run_app(overrides: list[str], config_name: str = "config"):
-    """One `baornn` run through the app's run(cfg) in a temporary directory → (cfg, its metrics), or (cfg, the
-    one-line error of a run the app refused). A run the safety monitor stopped gives the metrics of its steps
-    so far, with ``stopped``: the app's line."""
+def compose_config(config_name: str, overrides: list[str]):
+    """conf/``config_name``.yaml with ``overrides``, validated against the schemas."""
     from hydra import compose, initialize_config_dir
 
-    from ..app import run
     from ..config import register_configs
 
     register_configs()
     with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
-        cfg = compose(config_name=config_name, overrides=overrides)
+        return compose(config_name=config_name, overrides=overrides)
+
+
+def run_app(overrides: list[str], config_name: str = "config"):
+    """One `baornn` run through the app's run(cfg) in a temporary directory → (cfg, its metrics), or (cfg, the
+    one-line error of a run the app refused). A run the safety monitor stopped gives the metrics of its steps
+    so far, with ``stopped``: the app's line."""
+    from ..app import run
+
+    cfg = compose_config(config_name, overrides)
     with tempfile.TemporaryDirectory() as out, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:

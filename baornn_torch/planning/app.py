@@ -23,7 +23,7 @@ from ..io import hydra_output_dir, write_json
 from .search import ReachOptions, ReachResult, search_reach
 from .sets import point_list, port_disc, target_grid
 
-MODES = ("reach", "port")
+MODES = ("reach", "port", "port_gradient")
 #: the default grid's centre, relative to the port: 10 cm inside the body, where the paper's paths lie
 GRID_DEPTH = (0.0, 0.0, -0.10)
 
@@ -62,6 +62,8 @@ def plan(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
         f"scene.tip_length must be a finite length > 0 m, got {cfg.scene.tip_length}",
     )
     output_dir = Path(output_dir) if output_dir is not None else hydra_output_dir()
+    if cfg.plan.mode == "port_gradient":
+        return _port_gradient(cfg, output_dir)
     port = finite_vector("scene.rcm_point", cfg.scene.rcm_point)
     targets, grid_n = _targets(cfg, port)
     ports, coords = _ports(cfg, port) if cfg.plan.mode == "port" else ([port], None)
@@ -94,6 +96,19 @@ def plan(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
                 {"port_map": port_map(coords, np.asarray(ports), np.asarray(record["reachable_fraction"]), record["best"]["index"])},
                 output_dir,
             )
+    return record
+
+
+def _port_gradient(cfg: DictConfig, output_dir: Path) -> dict:
+    from .port_gradient import port_gradient_record
+
+    record = port_gradient_record(cfg)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    write_json(output_dir / "ports_gradient.json", record)
+    if cfg.figures and "grid" in record:
+        from .figures import gradient_port_map
+
+        _save({"port_gradient": gradient_port_map(record)}, output_dir)
     return record
 
 
@@ -172,6 +187,16 @@ def _plan_and_report(cfg: DictConfig) -> float:
             f"{record['wall_s']:.2f} s"
         )
         return record["reachable_count"] / len(record["targets"])
+    if cfg.plan.mode == "port_gradient":
+        found, grid = record["gradient"], record.get("grid")
+        line = (
+            f"port by gradient: cost {found['cost']:.6g} at ({', '.join(f'{v:.4f}' for v in found['port'])}) m, "
+            f"{found['rollouts']} rollouts, {found['wall_s']:.1f} s"
+        )
+        if grid is not None:
+            line += f" | grid of {grid['n']}: best {grid['best']['cost']:.6g}, {grid['rollouts']} rollouts, {grid['wall_s']:.1f} s"
+        print(line)
+        return found["cost"]
     best = record["best"]
     print(
         f"ports: best {best['index']} at ({', '.join(f'{v:.3f}' for v in best['port'])}) m reaches "

@@ -88,3 +88,26 @@ def port_map(coords: np.ndarray | None, ports: np.ndarray, fraction: np.ndarray,
     fig.colorbar(image, ax=ax, label="fraction of targets reachable")
     fig.suptitle(f"port map: {len(ports)} candidate ports")
     return fig
+
+
+def gradient_port_map(record: dict):
+    """The grid's cost of each port over the disc, its best port, and the port the gradient search reached."""
+    grid, found = record["grid"], record["gradient"]
+    coords = np.asarray(grid["coords"])
+    costs = np.array([np.nan if c is None else c for c in grid["costs"]], dtype=float)
+    fig, ax = plt.subplots(figsize=(6.0, 5.0), constrained_layout=True)
+    finite = np.isfinite(costs)
+    image = ax.scatter(coords[finite, 0] * MM, coords[finite, 1] * MM, c=np.log10(costs[finite]), cmap="viridis_r", s=12)
+    ax.scatter(coords[~finite, 0] * MM, coords[~finite, 1] * MM, marker="x", color="grey", s=10, label="a joint reaches its limit")
+    best = grid["best"]["coords"]
+    ax.scatter(
+        best[0] * MM, best[1] * MM, facecolors="none", edgecolors="red", s=200, linewidths=2, label=f"grid best: {grid['best']['cost']:.4g}"
+    )
+    ax.scatter(found["coords"][0] * MM, found["coords"][1] * MM, marker="*", color="black", s=160, label=f"gradient: {found['cost']:.4g}")
+    ax.set_aspect("equal")
+    ax.set_xlabel("u on the surface [mm]")
+    ax.set_ylabel("v on the surface [mm]")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.colorbar(image, ax=ax, label="log10 cost")
+    fig.suptitle(f"port by gradient ({found['rollouts']} rollouts) vs a grid of {grid['n']}")
+    return fig

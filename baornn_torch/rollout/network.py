@@ -9,6 +9,7 @@ imports a logger. The loop closed around a physics plant lives in :mod:`.closed_
 
 from __future__ import annotations
 
+import contextlib
 import math
 import warnings
 from collections.abc import Sequence
@@ -19,6 +20,7 @@ from torch import nn
 from .. import presets
 from ..controller import Controller
 from ..errors import ConfigError, NonFiniteError, RunInterrupted, ShapeError, require
+from ..grad import check_backward, detach_state, implicit_joints
 from ..objective import evaluate
 from ..plant.command import CommandLimits
 from .closed_loop import ClosedLoop
@@ -57,6 +59,14 @@ class UnrolledNetwork(nn.Module):
             (see :mod:`.faults`), or None.
         servo_law: with a plant, a :class:`~baornn_torch.plant.servo_law.ServoLaw` whose inverse each command
             is (``plant.feedback=invert``: the command leads the servo's lag), or None.
+        backward: how gradients reach ``reference`` and ``port`` where they require grad (the kinematic
+            plant only): ``"implicit"`` (the default; no graph of the iterations, each solved step's joints
+            carry the task's least-norm implicit gradient, :mod:`baornn_torch.grad`), ``"unrolled"``
+            (autograd through the recorded steps' iterations as they ran; settling and the lead-in run
+            without a graph) or ``"none"`` (no graph at all).
+        truncate: with ``backward="unrolled"``, control steps per graph window (None: the whole run).
+        gradient_tolerance: [m] the residual below which a step counts as solved (implicit).
+        on_unconverged: ``"warn"``, ``"zero"`` or ``"raise"`` at unsolved steps (implicit).
     """
 
     def __init__(
@@ -76,8 +86,21 @@ class UnrolledNetwork(nn.Module):
         keep_out: nn.Module | None = None,
         monitor=None,
         servo_law=None,
+        backward: str = "implicit",
+        truncate: int | None = None,
+        gradient_tolerance: float = 1e-6,
+        on_unconverged: str = "warn",
     ) -> None:
         super().__init__()
+        check_backward(backward, truncate)
+        require(
+            backward != "unrolled" or plant is None or plant.exact,
+            ConfigError,
+            "backward='unrolled' needs the kinematic plant: autograd does not run through a physics plant",
+        )
+        self.backward, self.truncate = backward, truncate
+        self.gradient_tolerance, self.on_unconverged = float(gradient_tolerance), on_unconverged
+        self.converged: torch.Tensor | None = None  # (T, B) of the last implicit run with a gradient: the step was solved
         require(
             int(iterations_per_step) == iterations_per_step and iterations_per_step >= 1,
             ConfigError,
@@ -185,6 +208,8 @@ class UnrolledNetwork(nn.Module):
             return self.closed_loop.run_steps(self, state, recorder, start, stop, observers, record)
         for k in range(start, stop):
             x_ref = recorder.buffers["reference"][k] if record else recorder.lead_in[k]
+            if self.truncate is not None and record and k % self.truncate == 0:
+                state = detach_state(state)  # the unrolled graph's window starts here
             self.move_port(recorder, k, record)
             state, acceptance = self.step(state, x_ref)
             weight = self.cell.rcm_weight  # the Λ this step ran with
@@ -211,7 +236,7 @@ class UnrolledNetwork(nn.Module):
     def move_port(self, recorder: Recorder, k: int, record: bool, lookahead: int = 0) -> None:
         """Give the controller the port of step ``k`` + ``lookahead`` when it moves; a fixed port is never touched."""
         if recorder.moving_port:
-            self.cell.set_rcm_point(self.port_at(recorder, k + lookahead, record))
+            self.cell.set_rcm_point(self.port_at(recorder, k + lookahead, record), in_place=self.backward != "unrolled")
 
     def schedule_rcm_weight(self, weight: torch.Tensor, geom) -> None:
         """Adaptive Λ, after the step (never inside an iteration, so Theorem 1 holds)."""
@@ -385,12 +410,44 @@ class UnrolledNetwork(nn.Module):
         Pass a :class:`Recorder` to keep the steps done so far if the run is stopped part-way.
         """
         recorder = recorder if recorder is not None else Recorder()
-        state, reference = self.prepare(theta_home, reference, start_reference, observers, recorder, lead_in, port, lead_in_port)
-        self.run_steps(state, recorder, 0, reference.shape[0], observers)
-        rollout = recorder.rollout()
+        wants = (
+            self.backward == "implicit"
+            and torch.is_grad_enabled()
+            and any(isinstance(t, torch.Tensor) and t.requires_grad for t in (reference, port))
+        )
+        require(
+            not wants or self.plant is None,
+            ConfigError,
+            "gradients through a rollout need the kinematic plant: a physics plant's joints are not the controller's solution",
+        )
+        with torch.no_grad():  # settling and the lead-in: the recorded steps start from a constant state
+            state, expanded = self.prepare(theta_home, reference, start_reference, observers, recorder, lead_in, port, lead_in_port)
+        with contextlib.nullcontext() if self.backward == "unrolled" else torch.no_grad():
+            if self.backward == "unrolled":  # the steps read the inputs themselves, with their graphs
+                recorder.buffers["reference"] = reference.unsqueeze(1).expand_as(expanded) if reference.dim() == 2 else reference
+                if port is not None:
+                    recorder.buffers["rcm_point"] = port.unsqueeze(1).expand_as(expanded) if port.dim() == 2 else port
+            self.run_steps(state, recorder, 0, expanded.shape[0], observers)
+            rollout = recorder.rollout()
+        if wants:
+            rollout = self._implicit(rollout, reference, port)
         for observer in observers:
             observer.on_end(rollout)
         return rollout
+
+    def _implicit(self, rollout: Rollout, reference: torch.Tensor, port: torch.Tensor | None) -> Rollout:
+        """The rollout's joints of the steps run, with the implicit gradient in ``reference`` and ``port``."""
+        n, batch = rollout.steps_done, rollout.theta.shape[1]
+        reference = reference.unsqueeze(1).expand(-1, batch, 3) if reference.dim() == 2 else reference
+        if port is None:
+            port = self.cell.rcm_point.expand(batch, 3).unsqueeze(0)  # the fixed port (no gradient asked of it)
+        else:
+            port = (port.unsqueeze(1).expand(-1, batch, 3) if port.dim() == 2 else port)[:n]
+        solved = implicit_joints(
+            self.cell.kinematics, rollout.theta[:n], reference[:n], port, None, self.gradient_tolerance, self.on_unconverged, stacklevel=5
+        )
+        self.converged = solved.converged
+        return rollout._replace(theta=torch.cat([solved.theta, rollout.theta[n:]]))
 
 
 def _per_trial(name: str, points, steps: int, batch: int):

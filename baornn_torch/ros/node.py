@@ -411,6 +411,8 @@ def run_node(cfg: DictConfig, output_dir: str | Path | None = None, stop=lambda:
                         target, port = recorder.buffers["reference"][k], recorder.buffers["rcm_point"][k]
                         state, record, _ = approach(network, recorder, link, target, port, cfg)
                         state = network.cell.initial_state(state.theta, target)
+                        if recorder.theta_settled is None:  # the states were lost in the first approach: the path starts here
+                            recorder.theta_settled = state.theta.clone()
                         gaps[-1]["approach"] = record
                     state = network.closed_loop.run_steps(network, state, recorder, k, steps, observers, True)
                     k = steps
