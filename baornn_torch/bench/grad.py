@@ -36,24 +36,25 @@ def run(mode: str, select) -> list[dict]:
     """This section's rows at ``mode``'s sizes (``full``, ``quick`` or ``tiny``), the rows ``select`` wants."""
     tiny, quick = mode == "tiny", mode == "quick"
     steps, trials = (5, 2) if tiny else (200, 16) if quick else (1000, 64)
-    short = 3 if tiny else 20 if quick else 50  # the unrolled rows: their graph grows with T·K
+    # the unrolled rows are smaller: their graph grows with T·K·B (64 antenna pairs a trial, each an FK)
+    short, few = (3, 2) if tiny else (10, 4) if quick else (20, 8)
     specs = [
-        ("baornn_plus", "implicit", 10, steps),
-        ("baornn_plus", "implicit", 5, steps),
-        ("rcm_jacobian", "implicit", 1, steps),
-        ("baornn_plus", "unrolled", 10, short),
-        ("baornn_plus", "unrolled", 5, short),
-        ("baornn_plus", "implicit", 10, short),
+        ("baornn_plus", "implicit", 10, steps, trials),
+        ("baornn_plus", "implicit", 5, steps, trials),
+        ("rcm_jacobian", "implicit", 1, steps, trials),
+        ("baornn_plus", "unrolled", 10, short, few),
+        ("baornn_plus", "unrolled", 5, short, few),
+        ("baornn_plus", "implicit", 10, short, few),
     ]
     if tiny:
         specs = [specs[0], specs[3]]
     rows = []
-    for controller, backward, k, t in specs:
+    for controller, backward, k, t, b in specs:
         if select.wants(controller, backward):
-            rows.append(_in_fresh_process("backward_row", controller, backward, k, t, trials))
+            rows.append(_in_fresh_process("backward_row", controller, backward, k, t, b))
     for controller in ("baornn_plus",) if tiny else ("baornn_plus", "baornn"):
         if select.wants(controller, "agreement"):
-            rows.append(_in_fresh_process("agreement_row", controller, 10, 2 if tiny else short, trials))
+            rows.append(_in_fresh_process("agreement_row", controller, 10, 2 if tiny else short, few))
     if select.wants("finite_differences"):
         rows += [finite_difference_row(robot) for robot in (("iiwa",) if tiny else ("iiwa", "ur5e"))]
     if select.wants("port_gradient"):
