@@ -138,7 +138,11 @@ def test_a_quoted_output_is_what_its_command_prints(command, lines, tmp_path):
 
 #: commands whose figures come from BAORNN+'s search, whose if-gate turns a last-bit difference between CPUs
 #: into another path: their quoted numbers must hold within this factor (the text around them exactly)
-CHAOTIC_OUTPUTS = {"python docs/examples/plus.py": 3.0}
+CHAOTIC_OUTPUTS = {
+    "python docs/examples/plus.py": 3.0,
+    "python docs/examples/gradient.py": 3.0,  # BAORNN+'s poses, and the gradient of the task at them
+    "python docs/examples/port_gradient.py": 1.01,  # eight Adam steps through the Jacobian peer's rollouts
+}
 NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
 
 

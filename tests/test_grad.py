@@ -141,10 +141,14 @@ def test_the_jacobian_peer_in_the_rollout_gets_the_same_implicit_gradient_from_i
     network = UnrolledNetwork(ExtendedJacobianRCM(iiwa, port, rcm_weight=1.0), iterations_per_step=8)
     x = reference.clone().requires_grad_(True)
     ports = port.expand(4, 3).clone().requires_grad_(True)
-    rollout = network(f64(*READY).unsqueeze(0), x, port=ports)
+    length = torch.tensor(0.30, dtype=torch.float64, requires_grad=True)
+    rollout = network(f64(*READY).unsqueeze(0), x, port=ports, tool_length=length)
     assert rollout.theta.requires_grad and bool(network.converged.all())
     rollout.theta[3].sum().backward()
     theta, h = rollout.theta[3].detach(), 1e-6
+    longer, shorter = (build_kinematics("urdf/iiwa14.urdf", tool_length=0.30 + s) for s in (h, -h))
+    numeric = float((solve(longer, theta, reference[3:4], port, 20) - solve(shorter, theta, reference[3:4], port, 20)).sum() / (2 * h))
+    assert abs(float(length.grad) - numeric) < 1e-5 * abs(numeric)
     for name, analytic in (("x_r", x.grad[3]), ("P_rcm", ports.grad[3])):
         numeric = []
         for axis in range(3):

@@ -94,7 +94,7 @@ def _experiment(controller: str, k: int, steps: int, trials: int, backward: str)
             f"controller.iterations_per_step={k}",
             f"steps={steps}",
             f"trials={trials}",
-            "safety.on_violation=warn",
+            "kinematics.backend=fused",  # the forward's FK, as the accuracy section runs it
         ],
     )
     from ..experiment import build_experiment

@@ -397,6 +397,7 @@ class UnrolledNetwork(nn.Module):
         lead_in: torch.Tensor | None = None,
         port: torch.Tensor | None = None,
         lead_in_port: torch.Tensor | None = None,
+        tool_length: torch.Tensor | None = None,
     ) -> Rollout:
         """Settle from ``theta_home`` (B, m), then track ``reference`` (T, B, 3) or (T, 3).
 
@@ -408,12 +409,13 @@ class UnrolledNetwork(nn.Module):
         own is P_rcm at x_r(0)); with a lead-in, ``lead_in_port`` likewise at each lead-in point. The
         controller is given each step's port through ``set_rcm_point``; None: the port stays where it is.
         Pass a :class:`Recorder` to keep the steps done so far if the run is stopped part-way.
+        ``tool_length``: a 0-d tensor equal to the tool's L, given only for its (implicit) gradient.
         """
         recorder = recorder if recorder is not None else Recorder()
         wants = (
             self.backward == "implicit"
             and torch.is_grad_enabled()
-            and any(isinstance(t, torch.Tensor) and t.requires_grad for t in (reference, port))
+            and any(isinstance(t, torch.Tensor) and t.requires_grad for t in (reference, port, tool_length))
         )
         require(
             not wants or self.plant is None,
@@ -430,13 +432,14 @@ class UnrolledNetwork(nn.Module):
             self.run_steps(state, recorder, 0, expanded.shape[0], observers)
             rollout = recorder.rollout()
         if wants:
-            rollout = self._implicit(rollout, reference, port)
+            rollout = self._implicit(rollout, reference, port, tool_length)
         for observer in observers:
             observer.on_end(rollout)
         return rollout
 
-    def _implicit(self, rollout: Rollout, reference: torch.Tensor, port: torch.Tensor | None) -> Rollout:
-        """The rollout's joints of the steps run, with the implicit gradient in ``reference`` and ``port``."""
+    def _implicit(self, rollout: Rollout, reference: torch.Tensor, port: torch.Tensor | None, tool_length) -> Rollout:
+        """The rollout's joints of the steps run, with the implicit gradient in ``reference``, ``port`` and
+        ``tool_length``."""
         n, batch = rollout.steps_done, rollout.theta.shape[1]
         reference = reference.unsqueeze(1).expand(-1, batch, 3) if reference.dim() == 2 else reference
         if port is None:
@@ -444,7 +447,14 @@ class UnrolledNetwork(nn.Module):
         else:
             port = (port.unsqueeze(1).expand(-1, batch, 3) if port.dim() == 2 else port)[:n]
         solved = implicit_joints(
-            self.cell.kinematics, rollout.theta[:n], reference[:n], port, None, self.gradient_tolerance, self.on_unconverged, stacklevel=5
+            self.cell.kinematics,
+            rollout.theta[:n],
+            reference[:n],
+            port,
+            tool_length,
+            self.gradient_tolerance,
+            self.on_unconverged,
+            stacklevel=5,
         )
         self.converged = solved.converged
         return rollout._replace(theta=torch.cat([solved.theta, rollout.theta[n:]]))
