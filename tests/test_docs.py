@@ -20,6 +20,7 @@ STRUCTURAL_TABLES = {
     "| kind | what happens (`baornn_torch/plant/faults.py`) | its keys |",
     "| Figure 3 | eq. | class | what it does |",
     "| what | where | page |",
+    "| mode | what the backward pass differentiates | graph kept | memory |",
 }
 #: a quoted output: a marker naming the command, then a fenced block of lines its output must contain
 QUOTED = re.compile(r"<!-- output: (?P<command>.+?) -->\s*```[a-z]*\n(?P<lines>.*?)```", re.DOTALL)

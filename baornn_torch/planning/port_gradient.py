@@ -115,6 +115,8 @@ def from_disc(coords: torch.Tensor, radius: float) -> torch.Tensor:
 
 
 class GradientResult(NamedTuple):
+    """What :func:`search_by_gradient` reached, and what it took."""
+
     coords: torch.Tensor  # (2,) the best port's disc coordinates [m]
     port: torch.Tensor  # (3,)
     cost: float
@@ -169,6 +171,8 @@ def search_by_gradient(problem: PortProblem, starts: torch.Tensor, budget: int, 
 
 
 class GridResult(NamedTuple):
+    """The grid's costs, its best port, and what it took."""
+
     coords: torch.Tensor  # (N, 2)
     costs: torch.Tensor  # (N,)
     best: int
