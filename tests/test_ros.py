@@ -212,7 +212,10 @@ def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(
 
     domain = _domain()
     sim_log, node_log = (tmp_path / "sim.log").open("w"), (tmp_path / "node.log").open("w")
-    sim = _spawn("sim", [f"ros.domain_id={domain}", "dt=0.05", "sim.lockstep=true", f"hydra.run.dir={tmp_path / 'sim'}"], sim_log)
+    # lockstep with a patience no loaded CI worker outlasts: a command later than sim.lockstep_timeout (0.5 s
+    # by default) lets the sim hold the last one, and the arm then moves as it would not in process
+    sim_args = [f"ros.domain_id={domain}", "dt=0.05", "sim.lockstep=true", "sim.lockstep_timeout=30", f"hydra.run.dir={tmp_path / 'sim'}"]
+    sim = _spawn("sim", sim_args, sim_log)
     node = _spawn("node", [f"ros.domain_id={domain}", *COMMON, f"hydra.run.dir={tmp_path / 'node'}"], node_log)
     try:
         _wait_for(tmp_path / "node.log", "joint states arrive", 180)  # the node reads the bus: now the bad ones
