@@ -22,6 +22,7 @@ import json
 import subprocess
 import sys
 
+from ..rollout.records import Observer
 from .common import number
 
 NAME = "grad"
@@ -72,9 +73,9 @@ def _in_fresh_process(function: str, *args) -> dict:
 
 
 def _resident_mb() -> float:
-    with open("/proc/self/statm") as statm:
-        import os
+    import os
 
+    with open("/proc/self/statm") as statm:
         return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
@@ -104,23 +105,17 @@ def _experiment(controller: str, k: int, steps: int, trials: int, backward: str)
     return experiment
 
 
-class _StepClock:
+class _StepClock(Observer):
     """When the recorded steps ran: the time of each step's end (the first one's start is not observed, so
     the steps' time is the span from the first end to the last, scaled by T / (T − 1))."""
 
     def __init__(self) -> None:
         self.ends: list[float] = []
 
-    def on_settled(self, report) -> None:
-        pass
-
     def on_step(self, record) -> None:
         import time
 
         self.ends.append(time.perf_counter())
-
-    def on_end(self, rollout) -> None:
-        pass
 
     def steps_s(self) -> float | None:
         n = len(self.ends)
