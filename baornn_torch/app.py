@@ -94,6 +94,29 @@ def _hparams(cfg: DictConfig) -> dict:
     }
 
 
+def build_observers(cfg: DictConfig, experiment: Experiment, recorder: Recorder, output_dir: Path):
+    """The last step of what a run builds, the observers of its steps: TensorBoard (``logging.tensorboard``),
+    the progress bar, the feasibility check of a locked joint's rest (a fault monitor in the loop), the
+    checkpoints (``checkpoint_every``) → (the observers, the TensorBoard one or None, the progress bar,
+    the lock check or None)."""
+    network = experiment.network
+    observers = []
+    tensorboard = (
+        TensorBoardObserver(output_dir / "tb", cfg.logging.histogram_every, cfg.logging.scalar_every) if cfg.logging.tensorboard else None
+    )
+    if tensorboard is not None:
+        observers.append(tensorboard)
+    progress_enabled = cfg.logging.progress if cfg.logging.progress is not None else (sys.stderr.isatty() and not _in_multirun())
+    progress = ProgressObserver(int(cfg.steps), enabled=progress_enabled)
+    observers.append(progress)
+    lock_check = LockFeasibility(cfg, experiment) if network.closed_loop is not None and network.closed_loop.faults is not None else None
+    if lock_check is not None:
+        observers.append(lock_check)
+    if cfg.checkpoint_every:
+        observers.append(CheckpointObserver(output_dir / CHECKPOINT, recorder, network.cell, cfg.checkpoint_every, network.closed_loop))
+    return observers, tensorboard, progress, lock_check
+
+
 def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     """Run one experiment and write metrics.json, rollout.npz, figures/ and tb/ into ``output_dir``.
 
@@ -121,21 +144,8 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
             write_json(output_dir / "metrics.json", {"refused": True, "feasibility": feasibility, "wall_s": time.perf_counter() - started})
             raise InfeasiblePath(f"{feasibility['reason']} (feasibility.check=warn runs it anyway)")
         OmegaConf.save(cfg, output_dir / "config.yaml", resolve=True)
-    observers = []
-    tensorboard = (
-        TensorBoardObserver(output_dir / "tb", cfg.logging.histogram_every, cfg.logging.scalar_every) if cfg.logging.tensorboard else None
-    )
-    if tensorboard is not None:
-        observers.append(tensorboard)
-    progress_enabled = cfg.logging.progress if cfg.logging.progress is not None else (sys.stderr.isatty() and not _in_multirun())
-    progress = ProgressObserver(int(cfg.steps), enabled=progress_enabled)
-    observers.append(progress)
     recorder = Recorder()
-    lock_check = LockFeasibility(cfg, experiment) if network.closed_loop is not None and network.closed_loop.faults is not None else None
-    if lock_check is not None:
-        observers.append(lock_check)
-    if cfg.checkpoint_every:
-        observers.append(CheckpointObserver(output_dir / CHECKPOINT, recorder, network.cell, cfg.checkpoint_every, network.closed_loop))
+    observers, tensorboard, progress, lock_check = build_observers(cfg, experiment, recorder, output_dir)
     error: BaseException | None = None
     try:
         with StopOnSignal(), torch.inference_mode():

@@ -23,9 +23,10 @@ from .planning import ReachOptions
 from .planning.feasibility import check_path
 from .plant import ServoCompensation, make_plant
 from .plant.monitor import FaultMonitor
+from .recorded import from_file
 from .rollout import RCMWeightSchedule, SafetyMonitor, SettleOptions, UnrolledNetwork
 from .scene import PATH_FRAMES, PortMotion, PortPath, port_path
-from .trajectories import LEAD_IN_PROFILES, Spiral, from_file, make_trajectory
+from .trajectories import LEAD_IN_PROFILES, Spiral, make_trajectory
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 #: plant.feedback: how the measured joints close the loop around a physics plant
@@ -98,6 +99,11 @@ def robot_model(robot) -> str:
     return str(path)
 
 
+def _numerics(cfg: DictConfig) -> dict:
+    """The run's tensors' ``dtype`` and ``device`` as keywords."""
+    return {"dtype": DTYPES[cfg.dtype], "device": torch.device(cfg.device)}
+
+
 def check_numerics(cfg: DictConfig) -> None:
     """``cfg.dtype`` and ``cfg.device`` are ones this machine can run (both apps' configs have them)."""
     require(cfg.dtype in DTYPES, ConfigError, f"dtype must be one of {sorted(DTYPES)}, got {cfg.dtype!r}")
@@ -106,8 +112,54 @@ def check_numerics(cfg: DictConfig) -> None:
         require(torch.cuda.is_available(), ConfigError, f"device={cfg.device} was asked for, but no CUDA device is available")
 
 
+class Robot(NamedTuple):
+    """Step 1: the arm and its tool, and the trials' start pose."""
+
+    kinematics: Kinematics
+    home: torch.Tensor  # (m,)
+
+
+class Scene(NamedTuple):
+    """Step 2: the port and what stands around it."""
+
+    rcm_point: torch.Tensor  # (3,) P_rcm at rest
+    incision_radius: float
+    motion: PortMotion  # how the port moves (breathing, drift), or stands still
+    keep_out: object | None  # the zones measured in every run (a KeepOut), or None
+    avoided: object | None  # the zones the controller's g and settling avoid (keep_out, or None under measure)
+
+
+class TipPath(NamedTuple):
+    """Step 3: the tip's path x_r(t), at the control steps."""
+
+    trajectory: object  # a Trajectory (a built-in path or a recording)
+    reference: torch.Tensor  # (T, B, 3)
+    start: torch.Tensor  # (3,) x_r(0)
+
+
+class ControllerParts(NamedTuple):
+    """Step 4: the controller and what brings the arm to the path's start."""
+
+    cell: object  # a Controller (the paper's cell, BAORNN+, a Jacobian or QP peer)
+    settle_cell: object  # the settling cell that inserts the tool from the home pose
+    settle_options: SettleOptions
+    rcm_schedule: RCMWeightSchedule | None  # adaptive Λ, or None (constant)
+
+
+class PlantParts(NamedTuple):
+    """Step 5: the plant in the loop and how its measurement closes it (all None: the kinematic plant)."""
+
+    plant: object | None  # the Plant commanded (MuJoCo, or the arm on a bus)
+    model: object | None  # the configured plant, the model of an arm on a bus (its servo law)
+    monitor: FaultMonitor | None
+    compensation: ServoCompensation | None
+    servo_law: object | None  # the servo law inverted (plant.feedback=invert), or None
+
+
 def build_experiment(cfg: DictConfig, plant=None) -> Experiment:
-    """Validate ``cfg`` and build the :class:`Experiment`. With ``steps=null`` and a recorded path
+    """Validate ``cfg`` and build the :class:`Experiment`, in the steps the docs' "what a run builds" names:
+    the run's length, the robot, the scene and its port, the trajectory, the controller, the plant and its
+    feedback, the loop, and the lead-in with the port's path. With ``steps=null`` and a recorded path
     (``trajectory=file``), ``cfg.steps`` is set to the recording's duration over ``dt`` first, so the run's
     saved config says how long it ran.
 
@@ -116,6 +168,21 @@ def build_experiment(cfg: DictConfig, plant=None) -> Experiment:
     servo law (``plant.feedback=invert``) and its compensation defaults; it holds no start pose and runs no
     fault monitor (the arm's faults are its own)."""
     check_numerics(cfg)
+    recorded = run_length(cfg)
+    robot = build_robot(cfg)
+    scene = build_scene(cfg, robot.kinematics)
+    path = build_path(cfg, scene, recorded)
+    controller = build_controller_parts(cfg, robot.kinematics, scene)
+    parts = build_plant(cfg, robot, scene, link=plant)
+    network = build_loop(cfg, controller, parts, scene)
+    lead_in, port, reference = build_lead_in(cfg, path, scene, parts)
+    home = robot.home.expand(int(cfg.trials), -1).clone()
+    return Experiment(robot.kinematics, network, home, reference, path.start, scene.rcm_point, lead_in, port)
+
+
+def run_length(cfg: DictConfig):
+    """The run's steps and trials, checked; ``steps=null`` takes a recording's duration → the recorded
+    path (``trajectory=file``, read and checked here, since its duration sets the length), or None."""
     recorded = recorded_path(cfg) if cfg.trajectory.kind == "file" else None
     if cfg.steps is None:
         require(recorded is not None, ConfigError, "steps=null takes the run's length from a recording: it needs trajectory=file")
@@ -124,23 +191,14 @@ def build_experiment(cfg: DictConfig, plant=None) -> Experiment:
         recorded.span = int(cfg.steps) * cfg.dt  # step k is k·dt seconds into the recording
     require(int(cfg.steps) >= 1, ConfigError, f"steps must be >= 1, got {cfg.steps}")
     require(int(cfg.trials) >= 1, ConfigError, f"trials must be >= 1, got {cfg.trials}")
-    scene = cfg.scene
-    require(
-        math.isfinite(scene.tip_length) and scene.tip_length > 0,
-        ConfigError,
-        f"scene.tip_length must be a finite length > 0 m, got {scene.tip_length}",
-    )
-    require(
-        math.isfinite(scene.incision_radius) and scene.incision_radius > 0,
-        ConfigError,
-        f"scene.incision_radius must be a finite radius > 0 m, got {scene.incision_radius}",
-    )
-    require(
-        math.isfinite(cfg.controller.rcm_weight) and cfg.controller.rcm_weight >= 0,
-        ConfigError,
-        f"controller.rcm_weight (Λ) must be finite and >= 0, got {cfg.controller.rcm_weight}",
-    )
-    dtype, device = DTYPES[cfg.dtype], torch.device(cfg.device)
+    return recorded
+
+
+def build_robot(cfg: DictConfig) -> Robot:
+    """Step 1, the robot: the arm's kinematics with the tool (``robot``, ``scene.tip_length``) and the home
+    pose (``scene.home`` where given, else ``robot.home``), inside the joint limits."""
+    tip_length = cfg.scene.tip_length
+    require(math.isfinite(tip_length) and tip_length > 0, ConfigError, f"scene.tip_length must be a finite length > 0 m, got {tip_length}")
     kinematics = experiment_kinematics(cfg)
     require(
         cfg.dt is None or bool(torch.isfinite(kinematics.velocity_limit).all()),
@@ -148,49 +206,28 @@ def build_experiment(cfg: DictConfig, plant=None) -> Experiment:
         f"{robot_model(cfg.robot)} gives no joint velocity limits (an MJCF has none) and dt={cfg.dt} enforces them: "
         f"give robot.velocity_limit=[...] (rad/s, one per joint, {kinematics.n_joints} values)",
     )
-    rcm_point = torch.tensor(finite_vector("scene.rcm_point", scene.rcm_point), dtype=dtype, device=device)
-    home_values = finite_vector("home pose", scene.home if scene.home is not None else cfg.robot.home, size=None)
+    home_values = finite_vector("home pose", cfg.scene.home if cfg.scene.home is not None else cfg.robot.home, size=None)
     require(
         len(home_values) == kinematics.n_joints,
         ConfigError,
         f"home pose has {len(home_values)} joints, {cfg.robot.name} has {kinematics.n_joints}",
     )
-    home = torch.tensor(home_values, dtype=dtype, device=device)
+    home = torch.tensor(home_values, **_numerics(cfg))
     require(
         bool(kinematics.within_limits(home[None])[0]),
         ConfigError,
         f"home pose {home_values} is outside the joint limits [{kinematics.lower.tolist()}, {kinematics.upper.tolist()}]",
     )
-    traj_cfg = cfg.trajectory
-    params = {
-        "circle": dict(
-            center_offset=tuple(traj_cfg.center_offset),
-            radius=traj_cfg.radius,
-            axis_a=tuple(traj_cfg.axis_a),
-            axis_b=tuple(traj_cfg.axis_b),
-        ),
-        "line": dict(start_offset=tuple(traj_cfg.start_offset), end_offset=tuple(traj_cfg.end_offset)),
-        "spiral": dict(
-            radius=traj_cfg.radius,
-            turns=traj_cfg.turns,
-            depth_start=traj_cfg.depth_start,
-            depth_end=traj_cfg.depth_end,
-            axis_a=tuple(traj_cfg.axis_a),
-            axis_b=tuple(traj_cfg.axis_b),
-        ),
-        "hold": dict(offset=tuple(traj_cfg.offset)),
-    }.get(traj_cfg.kind, {})
-    trajectory = recorded if recorded is not None else make_trajectory(traj_cfg.kind, **params)
-    if isinstance(trajectory, Spiral):
-        require(
-            trajectory.farthest() < scene.tip_length,
-            ConfigError,
-            f"trajectory: the spiral reaches {trajectory.farthest():.4g} m from the port (depth up to "
-            f"{max(trajectory.depth_start, trajectory.depth_end):g} m, radius {trajectory.radius:g} m), beyond the tool "
-            f"(scene.tip_length {scene.tip_length:g} m): the tip could not get there through the incision",
-        )
-    reference = trajectory.reference(rcm_point, int(cfg.steps)).unsqueeze(1).expand(-1, int(cfg.trials), 3).contiguous()
-    start = trajectory.start(rcm_point)
+    return Robot(kinematics, home)
+
+
+def build_scene(cfg: DictConfig, kinematics: Kinematics) -> Scene:
+    """Step 2, the scene and its port: P_rcm and the incision, the port's motion (``scene.port_motion``),
+    the frame the path is given in, and the keep-out zones (avoided, or only measured)."""
+    scene = cfg.scene
+    radius = scene.incision_radius
+    require(math.isfinite(radius) and radius > 0, ConfigError, f"scene.incision_radius must be a finite radius > 0 m, got {radius}")
+    rcm_point = torch.tensor(finite_vector("scene.rcm_point", scene.rcm_point), **_numerics(cfg))
     motion = _port_motion(scene)
     require(
         not motion.moves or cfg.dt is not None,
@@ -198,13 +235,69 @@ def build_experiment(cfg: DictConfig, plant=None) -> Experiment:
         f"scene.port_motion.kind={motion.kind} moves the port in seconds: set dt (seconds per control step), e.g. dt=0.01",
     )
     require(scene.path_frame in PATH_FRAMES, ConfigError, f"scene.path_frame must be one of {list(PATH_FRAMES)}, got {scene.path_frame!r}")
-
     keep_out = _keep_out(cfg, kinematics)
     mode = scene.get("keep_out_mode", "avoid")
     require(mode in KEEP_OUT_MODES, ConfigError, f"scene.keep_out_mode must be one of {list(KEEP_OUT_MODES)}, got {mode!r}")
     avoided = keep_out if mode == "avoid" else None  # measure: the zones are only measured (an ablation)
+    return Scene(rcm_point, float(radius), motion, keep_out, avoided)
+
+
+def trajectory_params(traj_cfg) -> dict:
+    """The keyword arguments of the built-in path ``trajectory.kind`` from its config group."""
+    if traj_cfg.kind == "circle":
+        return dict(
+            center_offset=tuple(traj_cfg.center_offset),
+            radius=traj_cfg.radius,
+            axis_a=tuple(traj_cfg.axis_a),
+            axis_b=tuple(traj_cfg.axis_b),
+        )
+    if traj_cfg.kind == "line":
+        return dict(start_offset=tuple(traj_cfg.start_offset), end_offset=tuple(traj_cfg.end_offset))
+    if traj_cfg.kind == "spiral":
+        return dict(
+            radius=traj_cfg.radius,
+            turns=traj_cfg.turns,
+            depth_start=traj_cfg.depth_start,
+            depth_end=traj_cfg.depth_end,
+            axis_a=tuple(traj_cfg.axis_a),
+            axis_b=tuple(traj_cfg.axis_b),
+        )
+    if traj_cfg.kind == "hold":
+        return dict(offset=tuple(traj_cfg.offset))
+    return {}
+
+
+def build_path(cfg: DictConfig, scene: Scene, recorded=None) -> TipPath:
+    """Step 3, the trajectory: the recording (``trajectory=file``) or the built-in path, sampled at the
+    control steps for every trial, and its start x_r(0). A spiral deeper than the tool is refused."""
+    traj_cfg = cfg.trajectory
+    trajectory = recorded if recorded is not None else make_trajectory(traj_cfg.kind, **trajectory_params(traj_cfg))
+    if isinstance(trajectory, Spiral):
+        tip_length = cfg.scene.tip_length
+        require(
+            trajectory.farthest() < tip_length,
+            ConfigError,
+            f"trajectory: the spiral reaches {trajectory.farthest():.4g} m from the port (depth up to "
+            f"{max(trajectory.depth_start, trajectory.depth_end):g} m, radius {trajectory.radius:g} m), beyond the tool "
+            f"(scene.tip_length {tip_length:g} m): the tip could not get there through the incision",
+        )
+    steps, trials = int(cfg.steps), int(cfg.trials)
+    reference = trajectory.reference(scene.rcm_point, steps).unsqueeze(1).expand(-1, trials, 3).contiguous()
+    return TipPath(trajectory, reference, trajectory.start(scene.rcm_point))
+
+
+def build_controller_parts(cfg: DictConfig, kinematics: Kinematics, scene: Scene) -> ControllerParts:
+    """Step 4, the controller (``controller``, compiled as ``kinematics.compile`` and ``compile_tick`` ask),
+    the settling cell and its options (``settle``), and adaptive Λ (``controller.rcm_weight_schedule``)."""
+    controller = cfg.controller
+    require(
+        math.isfinite(controller.rcm_weight) and controller.rcm_weight >= 0,
+        ConfigError,
+        f"controller.rcm_weight (Λ) must be finite and >= 0, got {controller.rcm_weight}",
+    )
+    seed = int(cfg.seed)
     cell = build_controller(
-        cfg.controller, kinematics, rcm_point, seed=int(cfg.seed), keep_out=avoided, incision_radius=scene.incision_radius
+        controller, kinematics, scene.rcm_point, seed=seed, keep_out=scene.avoided, incision_radius=scene.incision_radius
     )
     if cfg.kinematics.compile:
         cell.compile()
@@ -212,79 +305,72 @@ def build_experiment(cfg: DictConfig, plant=None) -> Experiment:
         require(
             hasattr(cell, "compile_tick"),
             ConfigError,
-            f"kinematics.compile_tick=true compiles a BAORNN-family tick; controller={cfg.controller.name} has none: set kinematics.compile_tick=false",
+            f"kinematics.compile_tick=true compiles a BAORNN-family tick; controller={controller.name} has none: set kinematics.compile_tick=false",
         )
-        cell.compile_tick(int(cfg.controller.iterations_per_step))
+        cell.compile_tick(int(controller.iterations_per_step))
+    settle = cfg.settle
     settle_cell = presets.settling(
-        kinematics,
-        rcm_point,
-        rcm_weight=cfg.settle.rcm_weight,
-        pairs=cfg.settle.pairs,
-        seed=int(cfg.seed) + 10_000,
-        keep_out=avoided,
+        kinematics, scene.rcm_point, rcm_weight=settle.rcm_weight, pairs=settle.pairs, seed=seed + 10_000, keep_out=scene.avoided
     )
     options = SettleOptions(
-        tracking_tolerance=cfg.settle.tracking_tolerance,
-        rcm_tolerance=cfg.settle.rcm_tolerance,
-        max_iterations=cfg.settle.max_iterations,
-        check_every=cfg.settle.check_every,
-        seed=int(cfg.seed),
+        tracking_tolerance=settle.tracking_tolerance,
+        rcm_tolerance=settle.rcm_tolerance,
+        max_iterations=settle.max_iterations,
+        check_every=settle.check_every,
+        seed=seed,
     )
+    return ControllerParts(cell, settle_cell, options, _rcm_schedule(cfg, cell, scene.incision_radius))
+
+
+def _rcm_schedule(cfg: DictConfig, cell, incision_radius: float) -> RCMWeightSchedule | None:
+    """Adaptive Λ (``controller.rcm_weight_schedule=adaptive``), its start set on the cell; None: constant."""
     controller = cfg.controller
     require(
         controller.rcm_weight_schedule in ("constant", "adaptive"),
         ConfigError,
         f"controller.rcm_weight_schedule must be constant or adaptive, got {controller.rcm_weight_schedule!r}",
     )
-    schedule = None
-    if controller.rcm_weight_schedule == "adaptive":
-        initial = min(max(float(controller.rcm_weight), controller.rcm_weight_min), controller.rcm_weight_max)
-        schedule = RCMWeightSchedule(
-            scene.incision_radius, initial=initial, minimum=controller.rcm_weight_min, maximum=controller.rcm_weight_max
-        )
-        require(cell.adapts_rcm_weight, ConfigError, "adaptive Λ (rcm_weight_schedule=adaptive) needs a BAORNN-family controller")
-        cell.set_rcm_weight(torch.full((int(cfg.trials),), initial, dtype=dtype, device=device))
-    safety = SafetyMonitor(
-        scene.incision_radius,
-        cfg.safety.on_violation,
-        cfg.safety.limit_margin,
-        cfg.safety.lost_tracking,
-        cfg.safety.divergence_rad,
-        cfg.safety.divergence_periods,
-        cfg.safety.get("on_divergence", "warn"),  # a run saved before the stop existed ran on
+    if controller.rcm_weight_schedule != "adaptive":
+        return None
+    initial = min(max(float(controller.rcm_weight), controller.rcm_weight_min), controller.rcm_weight_max)
+    schedule = RCMWeightSchedule(incision_radius, initial=initial, minimum=controller.rcm_weight_min, maximum=controller.rcm_weight_max)
+    require(cell.adapts_rcm_weight, ConfigError, "adaptive Λ (rcm_weight_schedule=adaptive) needs a BAORNN-family controller")
+    cell.set_rcm_weight(torch.full((int(cfg.trials),), initial, **_numerics(cfg)))
+    return schedule
+
+
+def build_plant(cfg: DictConfig, robot: Robot, scene: Scene, link=None) -> PlantParts:
+    """Step 5, the plant and its feedback: the configured plant (``plant.name``; None for the exact
+    kinematic one), or the arm on a bus ``link`` with the configured plant as its model; the fault monitor
+    (``plant.monitor``, not for a link); and how the measurement closes the loop (``plant.feedback``)."""
+    plant_cfg, kinematics = cfg.plant, robot.kinematics
+    model = make_plant(
+        plant_cfg.name,
+        kinematics=kinematics,
+        urdf=robot_model(cfg.robot),
+        end_frame=plant_cfg.end_frame or kinematics.end_link,
+        rcm_point=scene.rcm_point,
+        incision_radius=scene.incision_radius,
+        dt=cfg.dt,
+        model=plant_cfg.model,
+        timestep=plant_cfg.timestep,
+        tool_mass=plant_cfg.tool_mass,
+        payload_error=plant_cfg.payload_error,
+        kp=plant_cfg.kp,
+        kd=plant_cfg.kd,
+        ki=plant_cfg.ki,
+        torque_limit=plant_cfg.torque_limit,
+        sensor_noise=plant_cfg.sensor_noise,
+        latency_cycles=plant_cfg.latency_cycles,
+        seed=int(cfg.seed),
+        contacts=bool(plant_cfg.contacts),
+        faults=_faults(plant_cfg),
+        servo=plant_cfg.get("servo", "auto"),
+        joint_map=_plain(plant_cfg.get("joint_map")),
+        home=robot.home.tolist(),
     )
-    plant_cfg = cfg.plant
-    link, plant = (
-        plant,
-        make_plant(
-            plant_cfg.name,
-            kinematics=kinematics,
-            urdf=robot_model(cfg.robot),
-            end_frame=plant_cfg.end_frame or kinematics.end_link,
-            rcm_point=rcm_point,
-            incision_radius=scene.incision_radius,
-            dt=cfg.dt,
-            model=plant_cfg.model,
-            timestep=plant_cfg.timestep,
-            tool_mass=plant_cfg.tool_mass,
-            payload_error=plant_cfg.payload_error,
-            kp=plant_cfg.kp,
-            kd=plant_cfg.kd,
-            ki=plant_cfg.ki,
-            torque_limit=plant_cfg.torque_limit,
-            sensor_noise=plant_cfg.sensor_noise,
-            latency_cycles=plant_cfg.latency_cycles,
-            seed=int(cfg.seed),
-            contacts=bool(plant_cfg.contacts),
-            faults=_faults(plant_cfg),
-            servo=plant_cfg.get("servo", "auto"),
-            joint_map=_plain(plant_cfg.get("joint_map")),
-            home=home.tolist(),
-        ),
-    )
-    model, monitor = plant, None
-    if link is not None:
-        plant = link
+    plant = link if link is not None else model
+    monitor = None
     if plant is not None:
         require(
             math.isfinite(plant_cfg.hold_s) and plant_cfg.hold_s >= 0, ConfigError, f"plant.hold_s must be >= 0 s, got {plant_cfg.hold_s!r}"
@@ -292,6 +378,13 @@ def build_experiment(cfg: DictConfig, plant=None) -> Experiment:
         watch = plant_cfg.get("monitor") or {}
         if watch.get("enabled", True) and link is None:
             monitor = FaultMonitor(plant, **{key: value for key, value in watch.items() if key != "enabled"})
+    compensation, servo_law = _feedback(cfg, plant, model)
+    return PlantParts(plant, model, monitor, compensation, servo_law)
+
+
+def _feedback(cfg: DictConfig, plant, model) -> tuple[ServoCompensation | None, object | None]:
+    """``plant.feedback`` → (the servo compensation, the servo law to invert), each None where not used."""
+    plant_cfg = cfg.plant
     require(plant_cfg.feedback in FEEDBACK, ConfigError, f"plant.feedback must be one of {list(FEEDBACK)}, got {plant_cfg.feedback!r}")
     compensation = None
     if plant is not None and plant_cfg.feedback != "none":
@@ -308,26 +401,54 @@ def build_experiment(cfg: DictConfig, plant=None) -> Experiment:
             "plant.feedback=compensate",
         )
         servo_law = model.servo_law()
-    network = UnrolledNetwork(
-        cell,
-        controller.iterations_per_step,
-        settle_cell=settle_cell,
-        settle_options=options,
+    return compensation, servo_law
+
+
+def build_loop(cfg: DictConfig, controller: ControllerParts, parts: PlantParts, scene: Scene) -> UnrolledNetwork:
+    """Step 6, the loop: the controller unrolled over the control steps (``controller.iterations_per_step``),
+    with the safety monitor (``safety``), closed around the plant where there is one."""
+    safety = cfg.safety
+    monitor = SafetyMonitor(
+        scene.incision_radius,
+        safety.on_violation,
+        safety.limit_margin,
+        safety.lost_tracking,
+        safety.divergence_rad,
+        safety.divergence_periods,
+        safety.get("on_divergence", "warn"),  # a run saved before the stop existed ran on
+    )
+    plant_cfg, plant = cfg.plant, parts.plant
+    local = plant is not None and plant is parts.model  # the configured plant itself, not an arm on a bus
+    return UnrolledNetwork(
+        controller.cell,
+        cfg.controller.iterations_per_step,
+        settle_cell=controller.settle_cell,
+        settle_options=controller.settle_options,
         dt=cfg.dt,
-        rcm_schedule=schedule,
-        safety=safety,
+        rcm_schedule=controller.rcm_schedule,
+        safety=monitor,
         plant=plant,
         rebase=plant_cfg.feedback == "rebase",
-        compensation=compensation,
-        hold_steps=round(plant_cfg.hold_s / cfg.dt) if plant is not None and link is None else 0,
+        compensation=parts.compensation,
+        hold_steps=round(plant_cfg.hold_s / cfg.dt) if local else 0,
         command_margin=plant_cfg.command_margin,
-        keep_out=keep_out,
-        monitor=monitor,
-        servo_law=servo_law,
+        keep_out=scene.keep_out,
+        monitor=parts.monitor,
+        servo_law=parts.servo_law,
     )
+
+
+def build_lead_in(
+    cfg: DictConfig, path: TipPath, scene: Scene, parts: PlantParts
+) -> tuple[torch.Tensor | None, PortPath | None, torch.Tensor]:
+    """Step 7, the lead-in and the port's path → (the lead-in's points (L, B, 3) or None, the port's path
+    or None, the reference). The arm starts in motion along ``controller.lead_in_steps`` points before the
+    path (at least ``plant.lead_in_s`` on a physics plant); a moving port is sampled at the steps and the
+    lead-in, and a path in the body frame (``scene.path_frame=body``) moves with it."""
+    controller, plant_cfg = cfg.controller, cfg.plant
     lead_steps = int(controller.lead_in_steps)
     require(lead_steps >= 0, ConfigError, f"controller.lead_in_steps must be >= 0, got {lead_steps}")
-    if plant is not None:
+    if parts.plant is not None:
         # a servo lags a command that starts at full speed from rest: every controller gets a lead-in of
         # at least plant.lead_in_s on a physics plant
         require(
@@ -341,17 +462,17 @@ def build_experiment(cfg: DictConfig, plant=None) -> Experiment:
         ConfigError,
         f"controller.lead_in_profile must be one of {list(LEAD_IN_PROFILES)}, got {controller.lead_in_profile!r}",
     )
-    lead_in = None
+    steps, trials, rcm_point = int(cfg.steps), int(cfg.trials), scene.rcm_point
+    reference, lead_in, port = path.reference, None, None
     if lead_steps:
-        lead_in = trajectory.lead_in(rcm_point, int(cfg.steps), lead_steps, controller.lead_in_profile)
-        lead_in = lead_in.unsqueeze(1).expand(-1, int(cfg.trials), 3).contiguous()
-    port = None
-    if motion.moves:
-        port = port_path(rcm_point, motion, int(cfg.steps), cfg.dt, int(cfg.trials), lead_steps)
-        if scene.path_frame == "body":  # the tissue under the port moves with it, and the path with the tissue
+        lead_in = path.trajectory.lead_in(rcm_point, steps, lead_steps, controller.lead_in_profile)
+        lead_in = lead_in.unsqueeze(1).expand(-1, trials, 3).contiguous()
+    if scene.motion.moves:
+        port = port_path(rcm_point, scene.motion, steps, cfg.dt, trials, lead_steps)
+        if cfg.scene.path_frame == "body":  # the tissue under the port moves with it, and the path with the tissue
             reference = reference + (port.steps - rcm_point)
             lead_in = None if lead_in is None else lead_in + (port.lead_in - rcm_point)
-    return Experiment(kinematics, network, home.expand(int(cfg.trials), -1).clone(), reference, start, rcm_point, lead_in, port)
+    return lead_in, port, reference
 
 
 def _plain(value):

@@ -137,7 +137,19 @@ def read_recording(
     offset=None,
     rcm_point=None,
 ) -> Recording:
-    """Read and check the recording at ``path`` (see :func:`~baornn_torch.trajectories.from_file` for the arguments).
+    """Read and check the recording at ``path``.
+
+    Args:
+        path: ``.csv`` / ``.txt`` (a header row or none), ``.npy`` or ``.npz``.
+        columns: the x, y, z columns (0-based indices, or header names); default: a 3-column file's, or
+            a 4-column file's last three with time first.
+        time_column: the time column [s] (index or name), or None with ``rate``.
+        rate: samples per second where the file has no time column.
+        units: ``m`` or ``mm`` (the points; time is always in seconds).
+        frame: ``port`` (offsets from P_rcm, as the built-in paths are given) or ``base`` (points in the
+            robot's base frame; needs ``rcm_point``).
+        rotation, offset: a 3×3 rotation and a shift [m] applied to the points first (p ↦ R p + offset),
+            to place a recording taken in another frame.
 
     Raises:
         ConfigError: one line naming the file and the row or value: a missing file, an unknown format, a
@@ -337,3 +349,15 @@ class Recorded(Trajectory):
     def offsets(self, s: torch.Tensor) -> torch.Tensor:
         """The spline at times s · span (N,) → offsets (N, 3) from P_rcm."""
         return torch.as_tensor(self.at(s.detach().cpu().double().numpy() * self.span), dtype=torch.float64)
+
+
+def from_file(path, smooth: float | None = None, span: float | None = None, **reading) -> Recorded:
+    """A recorded tip path from a file as a :class:`Recorded` trajectory: the object ``trajectory=file`` runs.
+
+    Args:
+        path, reading: the file and how to read it, as :func:`read_recording` takes them (``columns``,
+            ``time_column``, ``rate``, ``units``, ``frame``, ``rotation``, ``offset``, ``rcm_point``).
+        smooth: a low-pass cut-off [Hz] for a noisy recording (zero-phase), or None.
+        span: the run's length [s] that s ∈ [0, 1] covers; default the recording's duration.
+    """
+    return Recorded(read_recording(path, **reading), span=span, smooth=smooth)

@@ -194,39 +194,3 @@ def make_trajectory(kind: str, **params) -> Trajectory:
     """Build a trajectory by name (``circle``, ``line``, ``spiral``, ``hold``)."""
     require(kind in TRAJECTORIES, ConfigError, f"trajectory must be one of {sorted(TRAJECTORIES)}, got {kind!r}")
     return TRAJECTORIES[kind](**params)
-
-
-def from_file(
-    path,
-    columns=None,
-    time_column=None,
-    rate: float | None = None,
-    units: str = "m",
-    frame: str = "port",
-    rotation=None,
-    offset=None,
-    rcm_point=None,
-    smooth: float | None = None,
-    span: float | None = None,
-):
-    """A recorded tip path from a file as a :class:`~baornn_torch.recorded.Recorded` trajectory: the object
-    ``trajectory=file`` runs.
-
-    Args:
-        path: ``.csv`` / ``.txt`` (a header row or none), ``.npy`` or ``.npz``.
-        columns: the x, y, z columns (0-based indices, or header names); default: a 3-column file's, or
-            a 4-column file's last three with time first.
-        time_column: the time column [s] (index or name), or None with ``rate``.
-        rate: samples per second where the file has no time column.
-        units: ``m`` or ``mm`` (the points; time is always in seconds).
-        frame: ``port`` (offsets from P_rcm, as the built-in paths are given) or ``base`` (points in the
-            robot's base frame; needs ``rcm_point``).
-        rotation, offset: a 3×3 rotation and a shift [m] applied to the points first (p ↦ R p + offset),
-            to place a recording taken in another frame.
-        smooth: a low-pass cut-off [Hz] for a noisy recording (zero-phase), or None.
-        span: the run's length [s] that s ∈ [0, 1] covers; default the recording's duration.
-    """
-    from .recorded import Recorded, read_recording
-
-    recording = read_recording(path, columns, time_column, rate, units, frame, rotation, offset, rcm_point)
-    return Recorded(recording, span=span, smooth=smooth)

@@ -16,8 +16,7 @@ from hydra import compose, initialize_config_dir
 
 from baornn_torch.errors import ConfigError
 from baornn_torch.kinematics import PROJECT_ROOT
-from baornn_torch.recorded import Recorded, low_pass, read_recording
-from baornn_torch.trajectories import from_file
+from baornn_torch.recorded import Recorded, from_file, low_pass, read_recording
 
 RECORDING = PROJECT_ROOT / "baornn_torch/data/recordings/needle_driving.csv"
 RCM = [0.55, 0.0, 0.35]
