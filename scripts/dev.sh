@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Set up (idempotently) and run: `bash scripts/dev.sh run [hydra overrides]` or `bash scripts/dev.sh test [pytest args]`.
-# Setup: a venv in .venv, torch==2.13.0 first, then this project with its dev and docs extras. Re-run whenever
+# Set up (idempotently) and run: `bash scripts/dev.sh run [hydra overrides]` or `bash scripts/dev.sh test [--fast] [pytest args]`.
+# Setup: a venv in .venv, torch==2.13.0 first, then this project with its dev, docs and cluster extras. Re-run whenever
 # pyproject.toml changes. On this project's machines pip finds a local CPU wheel of torch 2.13.0; an
 # open torch requirement would pull a multi-GB CUDA build. Elsewhere `pip install torch==2.13.0` also
 # resolves to a CUDA build (it works on the CPU too, only larger): for the CPU build alone, install it
@@ -19,7 +19,7 @@ setup() {
     if [ ! -f "$STAMP" ]; then
         "$VENV/bin/python" -m pip install --quiet --upgrade pip
         "$VENV/bin/python" -m pip install --quiet "torch==2.13.0"
-        "$VENV/bin/python" -m pip install --quiet -e ".[dev,docs]"
+        "$VENV/bin/python" -m pip install --quiet -e ".[dev,docs,cluster]"
         rm -f "$VENV"/.installed-*
         touch "$STAMP"
     fi
@@ -30,7 +30,14 @@ shift || true
 case "$command" in
     setup) setup ;;
     run) setup; exec "$VENV/bin/baornn" "$@" ;;
-    # two workers by default (pytest-xdist; PYTEST_WORKERS=0 runs in one process): the suite's 7 minutes on 2 cores
-    test) setup; exec "$VENV/bin/python" -m pytest -n "${PYTEST_WORKERS:-auto}" --dist worksteal "$@" ;;
+    # two workers by default (pytest-xdist; PYTEST_WORKERS=0 runs in one process); --fast leaves out the
+    # tests marked slow (the edit loop's tier). Their times on 2 cores: docs/contributing.md
+    test)
+        setup
+        args=()
+        for arg in "$@"; do
+            if [ "$arg" = "--fast" ]; then args+=(-m "not slow"); else args+=("$arg"); fi
+        done
+        exec "$VENV/bin/python" -m pytest -n "${PYTEST_WORKERS:-auto}" --dist worksteal ${args[@]+"${args[@]}"} ;;
     *) echo "usage: bash scripts/dev.sh {setup|run|test} [args]" >&2; exit 2 ;;
 esac

@@ -1,6 +1,7 @@
 """The CLI end to end in a subprocess: results on disk, TensorBoard events, a multirun and its summary."""
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -86,7 +87,17 @@ def test_cli_bad_override_prints_one_line_and_fails(tmp_path):
     assert "Traceback" not in proc.stderr
 
 
-def test_multirun_and_summary(tmp_path):
+#: Hydra's launchers a sweep runs under: in this process (basic), in processes on this machine (joblib, the
+#: cluster extra), and as submitit jobs (submitit_local: submitit_slurm's launcher, run here without SLURM)
+LAUNCHERS = {
+    "basic": [],
+    "joblib": ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"],
+    "submitit_local": ["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10"],
+}
+
+
+@pytest.mark.parametrize("launcher", list(LAUNCHERS))
+def test_multirun_and_summary(tmp_path, launcher):
     sweep = tmp_path / "sweep"
     proc = cli(
         "-m",
@@ -95,9 +106,12 @@ def test_multirun_and_summary(tmp_path):
         "controller.rcm_weight=0,2.5",
         "logging.figures=false",
         f"hydra.sweep.dir={sweep}",
+        *LAUNCHERS[launcher],
     )
     assert proc.returncode == 0, proc.stderr
-    assert sorted(p.name for p in sweep.iterdir() if p.is_dir()) == ["0", "1"]
+    assert sorted(p.name for p in sweep.iterdir() if p.is_dir() and not p.name.startswith(".")) == ["0", "1"]
+    weights = sorted(json.loads((sweep / job / "metrics.json").read_text())["rcm_weight"] for job in ("0", "1"))
+    assert weights == [0.0, 2.5]  # each job ran its own override, whatever process it ran in
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
     out = subprocess.run(
         [sys.executable, str(PROJECT_ROOT / "scripts" / "summarize.py"), str(sweep)], capture_output=True, text=True, env=env, timeout=120
@@ -108,6 +122,30 @@ def test_multirun_and_summary(tmp_path):
     assert "controller.rcm_weight=2.5" in table[3]
     csv_rows = (sweep / "summary.csv").read_text().strip().splitlines()
     assert len(csv_rows) == 3 and (sweep / "summary.png").exists()
+
+
+def test_the_docs_slurm_sweep_composes_for_submitit_slurm():
+    """The SLURM sweep the docs show (no SLURM here): its overrides compose into submitit's SLURM launcher
+    with the partition, resources and sweep it names."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from baornn_torch.config import register_configs
+
+    text = (PROJECT_ROOT / "docs" / "cli.md").read_text().replace("\\\n", " ")
+    (command,) = [line.split() for line in text.splitlines() if "hydra/launcher=submitit_slurm" in line and line.startswith("baornn")]
+    assert command[:2] == ["baornn", "-m"]
+    overrides = OverridesParser.create().parse_overrides(command[2:])
+    swept = {o.get_key_element(): list(o.sweep_string_iterator()) for o in overrides if o.is_sweep_override()}
+    assert math.prod(len(values) for values in swept.values()) == 24  # Λ × path × seed: one SLURM job each
+    first_job = [f"{o.get_key_element()}={swept[o.get_key_element()][0]}" if o.is_sweep_override() else o.input_line for o in overrides]
+    register_configs()
+    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
+        cfg = compose(config_name="config", overrides=first_job, return_hydra_config=True)
+    launcher = cfg.hydra.launcher
+    assert launcher._target_.endswith("submitit_launcher.SlurmLauncher")
+    assert (launcher.partition, launcher.cpus_per_task, launcher.mem_gb, launcher.timeout_min) == ("cpu", 2, 8, 60)
+    assert (cfg.controller.rcm_weight, cfg.trajectory.kind, cfg.seed) == (0, "circle", 0)
 
 
 @pytest.mark.parametrize(
