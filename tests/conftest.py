@@ -1,7 +1,17 @@
-import pytest
-import torch
+import os
 
-from baornn_torch.kinematics import build_kinematics
+# Two workers share two cores (scripts/dev.sh test): a second OpenMP thread per process buys nothing at
+# these sizes, and two processes' spinning thread pools slowed the suite several-fold. One thread here,
+# and in the app and benchmark runs the tests start as subprocesses (they inherit the environment).
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", os.environ["OMP_NUM_THREADS"])
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+from baornn_torch.kinematics import build_kinematics  # noqa: E402
+
+torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
 #: The project's default scene (issue: all results are comparable on it).
 RCM_POINT = (0.55, 0.0, 0.35)

@@ -48,6 +48,7 @@ def cli(*args, timeout=300):
     )
 
 
+@pytest.mark.slow
 def test_cli_run_writes_every_result(tmp_path):
     run_dir = tmp_path / "run"
     proc = cli("steps=12", "trials=2", "controller.iterations_per_step=2", "logging.histogram_every=5", f"hydra.run.dir={run_dir}")
@@ -79,6 +80,7 @@ def test_cli_run_writes_every_result(tmp_path):
     assert last.value == pytest.approx(data["d_perp"][-1].max() * 1e3, rel=1e-5)
 
 
+@pytest.mark.slow
 def test_cli_bad_override_prints_one_line_and_fails(tmp_path):
     proc = cli("controller.rcm_weight=-2", f"hydra.run.dir={tmp_path}")
     assert proc.returncode != 0
@@ -96,6 +98,7 @@ LAUNCHERS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("launcher", list(LAUNCHERS))
 def test_multirun_and_summary(tmp_path, launcher):
     sweep = tmp_path / "sweep"

@@ -31,6 +31,7 @@ def test_tip_jacobian_matches_finite_differences(iiwa):
         torch.testing.assert_close(j_tip[0, :, j], numeric, atol=1e-6, rtol=0)
 
 
+@pytest.mark.slow
 def test_rcm_jacobian_tracks_circle_with_rcm(iiwa):
     out = track(ExtendedJacobianRCM(iiwa, RCM, damping=1e-6))
     assert out.tracking_error.max() < 1e-5  # under 0.01 mm
@@ -39,6 +40,7 @@ def test_rcm_jacobian_tracks_circle_with_rcm(iiwa):
     assert iiwa.within_limits(out.theta.reshape(-1, 7)).all()
 
 
+@pytest.mark.slow
 def test_jmpi_tracks_but_ignores_the_incision(iiwa):
     out = track(JacobianPseudoInverse(iiwa, RCM, damping=1e-6))
     assert out.tracking_error.max() < 1e-5
@@ -69,23 +71,32 @@ def test_compiled_cell_equals_eager(iiwa_fused):
 
 
 @pytest.mark.slow
-def test_compiled_tick_equals_eager_tick(iiwa_fused):
+def test_compiled_tick_equals_eager_tick_and_is_built_once_for_its_own_state(iiwa_fused):
+    """The paper's tick compiled (K = 2: the state threads from one iteration to the next inside the graph)
+    gives the eager tick's poses and acceptances; and it returns its state's fields contiguous, not as
+    views of its packed row, so a state fed back has the layout the graph was built for: one graph, not
+    one more for strides."""
+    from torch._dynamo.utils import counters
+
     torch._dynamo.reset()
+    counters.clear()
     x_ref = f64(0.58, 0.02, 0.24)
     eager = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=6)
-    compiled = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=6).compile_tick(3)
+    compiled = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=6).compile_tick(2)
     a = eager.initial_state(f64(*READY)[None], x_ref)
     b = a
     for _ in range(4):
-        a, na = eager.tick(a, x_ref, 3)
-        b, nb = compiled.tick(b, x_ref, 3)
+        a, na = eager.tick(a, x_ref, 2)
+        b, nb = compiled.tick(b, x_ref, 2)
     torch.testing.assert_close(a.theta, b.theta, atol=1e-12, rtol=0)
     assert torch.equal(na, nb)
+    assert all(t.stride() == (t.shape[-1], 1)[-t.dim() :] for t in b if t is not None and t.dim())
+    assert counters["stats"]["unique_graphs"] == 1
 
 
 @pytest.mark.slow
 def test_compiled_baornn_plus_tick_equals_eager_tick(iiwa_fused):
-    """The whole BAORNN+ tick (probe, antennae, filtered prediction, K iterations) compiles as one graph.
+    """The whole BAORNN+ tick (probe, antennae, filtered prediction, K = 2 iterations) compiles as one graph.
 
     Each tick is compared from the same state: the probe's second differences divide by ρ² ≈ 1.5e-8, so
     the compiled kernels' last-bit rounding reaches the antennae at ~1e-7 and, over many ticks, the
@@ -95,14 +106,14 @@ def test_compiled_baornn_plus_tick_equals_eager_tick(iiwa_fused):
     plus = dict(pairs=8, adaptive_step=True, predictive=True, self_motion_filter=True, shaped_antennae=True)
     x_ref = f64(0.58, 0.02, 0.24)
     eager = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=6, **plus)
-    compiled = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=6, **plus).compile_tick(3)
+    compiled = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=6, **plus).compile_tick(2)
     state, previous = eager.initial_state(f64(*READY)[None], x_ref), None
     for step in range(6):
         target = x_ref + f64(0.0, 0.001, 0.0) * step
         velocity = None if previous is None else state.theta - previous
         previous = state.theta
-        a, na = eager.tick(state, target, 3, velocity=velocity)
-        b, nb = compiled.tick(state, target, 3, velocity=velocity)
+        a, na = eager.tick(state, target, 2, velocity=velocity)
+        b, nb = compiled.tick(state, target, 2, velocity=velocity)
         torch.testing.assert_close(a.theta, b.theta, atol=1e-8, rtol=0)
         torch.testing.assert_close(a.antennae, b.antennae, atol=1e-5, rtol=0)
         assert torch.equal(na, nb)
@@ -110,22 +121,6 @@ def test_compiled_baornn_plus_tick_equals_eager_tick(iiwa_fused):
 
 
 @pytest.mark.slow
-def test_compiled_tick_is_built_once_for_its_own_state(iiwa_fused):
-    """A tick returns its state's fields contiguous, not as views of its packed row, so a state fed back
-    has the layout the graph was built for: the paper's tick builds one graph, not one more for strides."""
-    from torch._dynamo.utils import counters
-
-    torch._dynamo.reset()
-    counters.clear()
-    x_ref = f64(0.58, 0.02, 0.24)
-    cell = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=6, rng="counter").compile_tick(3)
-    state = cell.initial_state(f64(*READY)[None], x_ref)
-    for _ in range(4):
-        state, _ = cell.tick(state, x_ref, 3)
-    assert all(t.stride() == (t.shape[-1], 1)[-t.dim() :] for t in state if t is not None and t.dim())
-    assert counters["stats"]["unique_graphs"] == 1
-
-
 def test_baseline_under_velocity_limits(iiwa):
     circle = Circle()
     ref = circle.reference(RCM, 200)

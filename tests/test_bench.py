@@ -19,6 +19,7 @@ def bench(*args, timeout=600):
     return subprocess.run([*BENCH, *args], capture_output=True, text=True, timeout=timeout, env=env, cwd=PROJECT_ROOT)
 
 
+@pytest.mark.slow
 def test_bench_tiny_writes_every_section(tmp_path):
     out = tmp_path / "bench.json"
     proc = bench("--tiny", "--out", str(out))
@@ -120,6 +121,7 @@ def test_a_run_is_dirty_where_the_code_differs_and_not_where_the_docs_or_results
     assert commit(tmp_path) == head + "+dirty"
 
 
+@pytest.mark.slow
 def test_bad_bench_arguments_get_one_line():
     proc = bench("--sections", "nowhere", timeout=120)
     assert proc.returncode == 2 and "invalid choice: 'nowhere'" in proc.stderr and "Traceback" not in proc.stderr

@@ -171,6 +171,7 @@ def closed_loop(kin, model, old=False, on_violation="warn", steps=300, on_diverg
     return out, net, [str(w.message) for w in caught]
 
 
+@pytest.mark.slow
 def test_a_heavier_arm_against_a_stop_left_the_incision_before_and_holds_it_now(iiwa_fused, tmp_path):
     model = heavy_iiwa_with_a_stop(tmp_path, stop=1.76)  # 0.02 rad short of what the path needs
     old, _, _ = closed_loop(iiwa_fused, model, old=True)
@@ -186,6 +187,7 @@ def test_a_heavier_arm_against_a_stop_left_the_incision_before_and_holds_it_now(
     assert int(((new.safety_flags & COMMAND_INCISION) > 0).sum()) == 0
 
 
+@pytest.mark.slow
 def test_a_joint_that_cannot_move_is_a_divergence_and_each_reaction_says_so(iiwa_fused, tmp_path):
     model = heavy_iiwa_with_a_stop(tmp_path, stop=1.2)  # the circle takes joint 6 from 0.99 to 1.78 rad
     with pytest.raises(RunInterrupted, match=r"safety stop at control step \d+: (d_perp above|.*the arm does not follow)"):

@@ -3,6 +3,7 @@ complete, and every output a page quotes reproduced by running its command (so a
 drifts fails here)."""
 
 import ast
+import os
 import re
 import shlex
 import subprocess
@@ -128,7 +129,13 @@ def test_a_quoted_output_is_what_its_command_prints(command, lines, tmp_path):
         text=True,
         cwd=ROOT,
         timeout=600,
-        env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT), "HOME": str(tmp_path), "MPLBACKEND": "Agg"},
+        env={
+            "PATH": "/usr/bin:/bin",
+            "PYTHONPATH": str(ROOT),
+            "HOME": str(tmp_path),
+            "MPLBACKEND": "Agg",
+            "OMP_NUM_THREADS": os.environ["OMP_NUM_THREADS"],  # one thread a process, as the suite runs (conftest.py)
+        },
     )
     printed = [DURATION.sub("<s>", line.strip()) for line in (proc.stdout + proc.stderr).splitlines()]
     factor = CHAOTIC_OUTPUTS.get(command)

@@ -177,6 +177,7 @@ def test_bad_input(tmp_path, name, call, error, message):
     assert "\n" not in str(info.value)  # one line
 
 
+@pytest.mark.slow
 def test_unreachable_trial_is_reported_and_the_others_run():
     k = kin()
     rcm = torch.stack([RCM, f64(3.0, 0.0, 0.35)])  # trial 1's incision is 3 m away
@@ -190,6 +191,7 @@ def test_unreachable_trial_is_reported_and_the_others_run():
     assert out.steps_done == 5 and torch.isfinite(out.tracking_error[:, 0]).all()
 
 
+@pytest.mark.slow
 def test_cli_no_valid_start_exits_nonzero_with_one_line(tmp_path):
     import os
     import subprocess

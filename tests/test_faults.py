@@ -89,6 +89,7 @@ def test_bad_fault_is_one_line(entry, message):
     assert message in str(error.value) and "\n" not in str(error.value)
 
 
+@pytest.mark.slow
 def test_bad_fault_on_the_command_line_exits_2(tmp_path):
     done = subprocess.run(
         [*CLI, "plant=mujoco", "plant.faults=[{kind:push,at:1,link:nowhere,force:[0,1,0]}]", f"hydra.run.dir={tmp_path}"],
@@ -165,6 +166,7 @@ def test_torque_drop_clips_at_the_fraction_and_a_push_moves_the_link_its_way():
 
 
 # -- the monitor -----------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_fault_free_residual_is_exact_and_the_threshold_is_the_noise_s(tmp_path):
     from baornn_torch.experiment import build_experiment
 
@@ -184,6 +186,7 @@ def test_fault_free_residual_is_exact_and_the_threshold_is_the_noise_s(tmp_path)
     assert monitor.threshold == pytest.approx(4 * sigma + 1e-6)
 
 
+@pytest.mark.slow
 def test_no_false_alarm_with_an_unknown_payload(tmp_path):
     metrics = _run(tmp_path, "plant.payload_error=0.3")
     assert metrics["fault_detections"] == [] and metrics["tracking_rms_mm"] < 0.01
@@ -209,6 +212,7 @@ def test_each_fault_is_detected_within_two_periods_and_the_tool_stays_in(tmp_pat
     assert metrics["fault_false_alarms"] == 0 and metrics["safety"]["incision_flags"] == 0
 
 
+@pytest.mark.slow
 def test_a_spike_is_rejected_and_a_drop_that_never_binds_is_not_a_detection(tmp_path):
     metrics = _run(
         tmp_path,
@@ -257,6 +261,7 @@ def test_baornn_plus_goes_on_on_six_joints(tmp_path):
     assert np.ptp(theta[metrics["joints_locked"][0]["step"] :]) < 1e-9  # the arm's joint 3 never moved again
 
 
+@pytest.mark.slow
 def test_hold_holds_the_command_while_blind_and_stop_stops_on_a_confirmed_fault(tmp_path):
     metrics = _run(tmp_path / "hold", "steps=300", "safety.on_violation=hold", "plant.faults=[{kind:encoder_stale,at:1.5,duration:0.05}]")
     flags = np.load(tmp_path / "hold" / "rollout.npz")["safety_flags"][:, 0]
@@ -272,6 +277,7 @@ def test_hold_holds_the_command_while_blind_and_stop_stops_on_a_confirmed_fault(
     assert stopped["partial"] and stopped["steps_done"] == 153
 
 
+@pytest.mark.slow
 def test_faults_reach_tensorboard_and_the_figures_with_their_steps(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -293,10 +299,11 @@ def test_faults_reach_tensorboard_and_the_figures_with_their_steps(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("feedback", ["compensate", "invert"])
 def test_a_mujoco_run_killed_mid_run_resumes_bit_identically(tmp_path, feedback):
+    # 7 s: the push (3 s) and the lock (6 s) come after the first checkpoint (1 s), where the run is killed
     args = [
         "plant=mujoco",
         "controller=rcm_jacobian",
-        "steps=1000",
+        "steps=700",
         "checkpoint_every=100",
         "plant.sensor_noise=1e-5",
         "plant.latency_cycles=1",
@@ -316,7 +323,7 @@ def test_a_mujoco_run_killed_mid_run_resumes_bit_identically(tmp_path, feedback)
     os.kill(run.pid, signal.SIGKILL)
     run.wait()
     steps_done = torch.load(killed / "checkpoint.pt", weights_only=False)["steps_done"]
-    assert 100 <= steps_done < 1000  # killed mid-run
+    assert 100 <= steps_done < 700  # killed mid-run
     subprocess.run([*CLI, f"resume={killed}"], check=True, capture_output=True, cwd=PROJECT_ROOT, timeout=300)
     a, b = np.load(whole / "rollout.npz"), np.load(killed / "rollout.npz")
     assert a.files == b.files
@@ -348,6 +355,7 @@ def test_the_servo_law_is_the_plants_and_its_inverse_reaches_the_pose():
     assert worst < 1e-9  # the simulated arm is where the law's inverse put it: the law is the servo's
 
 
+@pytest.mark.slow
 def test_inverted_commands_lead_the_servo_lag_on_the_spiral(tmp_path):
     plain = _run(
         tmp_path / "compensate",
@@ -367,6 +375,7 @@ def test_inverted_commands_lead_the_servo_lag_on_the_spiral(tmp_path):
     assert led["command_limit_violations"] == 0 and led["fault_detections"] == []
 
 
+@pytest.mark.slow
 def test_with_tool_mass_the_servo_does_not_know_the_inverse_leads_without_overshoot(tmp_path):
     # the compensation's offset counters a slow error the law leaves out (the payload's sag): sent outside
     # the inverse, as the slow signal it is. Led dead-beat through it, this row overshot to 0.055 mm with 830

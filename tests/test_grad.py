@@ -59,6 +59,7 @@ def solved_case(urdf, home, tool_length):
 @pytest.mark.parametrize(
     ("urdf", "home", "tool_length"), [("urdf/iiwa14.urdf", READY, 0.30), ("urdf/ur5e.urdf", UR5E_HOME, 0.20)], ids=["iiwa", "ur5e"]
 )
+@pytest.mark.slow
 def test_the_implicit_gradient_equals_central_differences_of_a_converged_solve(urdf, home, tool_length):
     kinematics, theta, target, port = solved_case(urdf, home, tool_length)
     cotangent = torch.randn(1, kinematics.n_joints, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
@@ -87,6 +88,7 @@ def test_the_implicit_gradient_equals_central_differences_of_a_converged_solve(u
     assert abs(float(length.grad) - numeric) < 1e-5 * abs(numeric)
 
 
+@pytest.mark.slow
 def test_gradcheck_of_a_solve_with_the_implicit_backward():
     kinematics, theta, target, port = solved_case("urdf/ur5e.urdf", UR5E_HOME, 0.20)
 
@@ -105,6 +107,7 @@ def settled(kinematics, port, paths):
     return settle(settling(kinematics, port), home, paths[:, 0], SettleOptions())[0].theta
 
 
+@pytest.mark.slow
 def test_baornn_plus_in_the_layer_gets_the_gradient_of_each_solved_step_and_none_across_steps(iiwa):
     """At each solved step of BAORNN+ the layer's gradient is that step's finite difference (the re-solve
     from BAORNN+'s own pose), and a step's joints owe nothing to another step's reference (self-motion held)."""
@@ -133,6 +136,7 @@ def test_baornn_plus_in_the_layer_gets_the_gradient_of_each_solved_step_and_none
     assert alone.grad[0, 4].abs().sum() > 0 and alone.grad[0, [0, 1, 2, 3, 5]].abs().max() == 0
 
 
+@pytest.mark.slow
 def test_the_jacobian_peer_in_the_rollout_gets_the_same_implicit_gradient_from_its_own_solution(iiwa):
     """The gradient is the task's: the Jacobian peer's rollout, with a moving port given as an input,
     gets at each step the central difference of the re-solve from its own pose, in x_r and in P_rcm."""
@@ -161,6 +165,7 @@ def test_the_jacobian_peer_in_the_rollout_gets_the_same_implicit_gradient_from_i
     assert x.grad[:3].abs().max() == 0 and ports.grad[:3].abs().max() == 0
 
 
+@pytest.mark.slow
 def test_unsolved_steps_are_flagged_warned_zeroed_or_refused(iiwa):
     port = f64(*RCM_POINT)
     paths = Circle().reference(port, 40)[:5].unsqueeze(0)  # big steps: one iteration of the paper's cell cannot follow
@@ -226,6 +231,7 @@ def test_truncation_cuts_the_unrolled_graph_every_n_steps(iiwa):
     assert grads[2][:2].max() == 0 and bool((grads[2][2:] > 0).all())  # the window of steps 2–3 only
 
 
+@pytest.mark.slow
 def test_the_unrolled_and_implicit_gradients_of_a_solved_path_are_close(iiwa):
     """BAORNN+ solves each point: its unrolled gradient of a path offset matches the implicit one to a few
     per cent (the self-motion it carries across steps is the difference); measured, not exact."""
@@ -282,6 +288,7 @@ def test_the_joint_cost_is_the_barrier_and_the_motion_worked_by_hand():
     assert joint_cost(torch.stack([mid, f64(1.0, 1.0)])[:, None, :], lower, upper, 1.0)[0] == float("inf")  # a limit reached
 
 
+@pytest.mark.slow
 def test_the_port_search_by_gradient_descends_and_reports_the_cost_of_real_rollouts(tmp_path):
     from hydra import compose, initialize_config_dir
 

@@ -95,6 +95,7 @@ def test_link_radii_of_the_wrong_length_are_one_line():
     assert str(info.value) == "robot.link_radii has 2 radii, iiwa14 has 7 links (one per joint): give 7"
 
 
+@pytest.mark.slow
 def test_every_controller_is_measured_against_the_zones_and_the_fixture_steps_are_counted(tmp_path):
     """The default line passes 10 cm below the port. A 1 cm sphere 5 cm below the port sits on the tool's line at
     the line's middle: following step k (s = k/20) exactly puts the 4 mm tool into it while the tip is less
@@ -129,8 +130,11 @@ def test_a_path_through_a_zone_that_is_no_fixture_is_refused_naming_the_zone_and
 
 @pytest.mark.slow
 def test_in_the_anatomy_scene_an_arm_that_ignores_the_zones_enters_them_and_baornn_plus_enters_none(tmp_path):
+    # the preset's circle in 300 steps rather than 1000: the zones are entered all along the path (measured at
+    # 1000, 500 and 300 steps: 381, 191 and 123 steps inside the holder, 90, 45 and 27 inside the instrument)
     common = [
         "experiment=clinical_anatomy",
+        "steps=300",
         "kinematics.backend=fused",
         "logging.tensorboard=false",
         "logging.figures=false",
@@ -150,5 +154,5 @@ def test_in_the_anatomy_scene_an_arm_that_ignores_the_zones_enters_them_and_baor
     assert all(zone["violation_steps"] == 0 for zone in plus["zones"].values())
     assert plus["clearance_violation_steps"] == 0 and plus["incision_violation_steps"] == 0
     # and keeps out while it tracks: its zone-aware self-motion clears the zones ahead (0.0029 mm at this
-    # budget in the 2026-12-17 bench row; 0.61 mm on 2026-12-16, when only g's penalty kept it out)
+    # budget in the 2026-12-17 bench row, 1000 steps; 0.61 mm on 2026-12-16, when only g's penalty kept it out)
     assert plus["tracking_max_mm"] < 0.02

@@ -358,6 +358,7 @@ def _run(tmp_path, *overrides):
         return run(_cfg(*overrides), output_dir=tmp_path)
 
 
+@pytest.mark.slow
 def test_a_menagerie_style_iiwa_runs_as_kinematics_and_plant_under_its_own_servo(tmp_path):
     metrics = _run(tmp_path, "robot=iiwa14_mjcf", "plant=mujoco", "controller=baornn_plus", "steps=200")
     assert metrics["servo"] == "model" and metrics["feedback"] == "invert"
@@ -366,6 +367,7 @@ def test_a_menagerie_style_iiwa_runs_as_kinematics_and_plant_under_its_own_servo
     assert not metrics["partial"]
 
 
+@pytest.mark.slow
 def test_a_plant_that_does_not_follow_stops_the_run_and_keeps_its_results(tmp_path):
     drop = "plant.faults=[{kind:torque_drop,joint:2,fraction:0.05,at:1.0,duration:100}]"
     common = ["plant=mujoco", "controller=rcm_jacobian", "steps=300", "feasibility.check=off", drop]
@@ -400,6 +402,7 @@ def test_the_divergence_line_names_the_joint_since_when_and_by_how_much():
         SafetyMonitor(0.005, on_divergence="hold")
 
 
+@pytest.mark.slow
 def test_the_stop_is_one_line_and_exit_code_2_from_the_cli(tmp_path):
     proc = subprocess.run(
         [

@@ -187,6 +187,7 @@ def test_the_default_run_passes_the_check(tmp_path):
     assert metrics["feasibility"]["checked"] >= 2
 
 
+@pytest.mark.slow
 def test_an_unreachable_path_is_refused_with_the_reason(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
     proc = subprocess.run(
@@ -209,6 +210,7 @@ def test_an_unreachable_path_is_refused_with_the_reason(tmp_path):
     assert first["binding"].startswith("joint 6 would need at least") and first["tip_error_mm"] is None  # proven: no pose to report
 
 
+@pytest.mark.slow
 def test_warn_runs_on_and_records_the_verdict(tmp_path, capsys):
     cfg = make(
         overrides=[
@@ -321,6 +323,7 @@ def test_bad_points_given_to_the_search_are_named(iiwa_fused):
         search_reach(iiwa_fused, f64(*RCM_POINT), torch.zeros(0, 3, dtype=torch.float64))
 
 
+@pytest.mark.slow
 def test_plan_cli_exits_with_one_line_on_bad_input(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
     proc = subprocess.run(
@@ -337,6 +340,7 @@ def test_plan_cli_exits_with_one_line_on_bad_input(tmp_path):
     ]
 
 
+@pytest.mark.slow
 def test_a_multirun_over_port_sets_writes_one_record_per_job(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
     proc = subprocess.run(

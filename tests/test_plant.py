@@ -104,6 +104,7 @@ def test_noise_is_seeded_and_latency_delays_the_command_by_whole_periods(iiwa):
     assert moved[2] > 1e-4  # the command sent at period 0 takes effect in period 2
 
 
+@pytest.mark.slow
 def test_ideal_servo_follows_the_commanded_joints_to_micrometres(iiwa_fused):
     circle, steps = Circle(), 80
 
@@ -135,6 +136,7 @@ def test_kinematic_plant_is_the_rollout_without_a_plant(iiwa_fused):
     assert torch.equal(runs[0].theta, runs[1].theta) and torch.equal(runs[0].tracking_error, runs[1].tracking_error)
 
 
+@pytest.mark.slow
 def test_closing_the_loop_removes_an_unknown_payloads_error(iiwa_fused):
     """0.3 kg of tool the servo does not know sags the arm by millimetres at the tip; measured feedback removes it."""
     circle, steps = Circle(), 400
@@ -227,6 +229,7 @@ def test_bad_plant_input_is_one_clear_line(iiwa, name, build, error, match):
     assert "\n" not in str(info.value)
 
 
+@pytest.mark.slow
 def test_mujoco_run_writes_the_plants_figures_and_arrays(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.run(
@@ -271,6 +274,7 @@ def test_mujoco_run_writes_the_plants_figures_and_arrays(tmp_path):
     assert len(list((out / "figures").glob("g_mujoco_step*.png"))) == 4 or "no offscreen rendering" in proc.stderr
 
 
+@pytest.mark.slow
 def test_cli_refuses_bad_plant_input_with_one_line(tmp_path):
     proc = subprocess.run(
         [sys.executable, str(PROJECT_ROOT / "scripts" / "run.py"), "plant=mujoco", "plant.latency_cycles=-2", f"hydra.run.dir={tmp_path}"],
@@ -284,6 +288,7 @@ def test_cli_refuses_bad_plant_input_with_one_line(tmp_path):
     assert lines == ["baornn: error: plant.latency_cycles must be a whole number >= 0, got -2"]
 
 
+@pytest.mark.slow
 def test_a_seed_reproduces_a_noisy_closed_loop_run_exactly(iiwa_fused):
     circle, rcm = Circle(), f64(*RCM_POINT)
 

@@ -243,6 +243,7 @@ def test_velocity_limits_are_never_exceeded(iiwa_fused):
     assert (jump > iiwa_fused.velocity_limit).any()
 
 
+@pytest.mark.slow
 def test_sphere_on_the_elbow_path_is_avoided(iiwa_fused):
     circle = Circle()
     ref = circle.reference(RCM, 100)

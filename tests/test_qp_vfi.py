@@ -203,6 +203,7 @@ def test_the_pinocchio_tick_takes_the_same_step_as_the_controller(iiwa):
             assert float((torch.as_tensor(step) - steps[b]).abs().max()) <= 1e-9
 
 
+@pytest.mark.slow
 def test_a_qp_no_step_can_satisfy_holds_the_pose_is_counted_and_flagged(tmp_path):
     """A sphere around the iiwa's shoulder: its first two joint origins lie on the base axis and never move, so
     the segment between them stays inside whatever the joints do, and no step meets that zone's row."""
@@ -220,12 +221,14 @@ def test_a_qp_no_step_can_satisfy_holds_the_pose_is_counted_and_flagged(tmp_path
 # --- runs -----------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_on_the_default_circle_it_meets_the_issues_targets(tmp_path):
     metrics = run(make(["controller=qp_vfi", "trials=2", "kinematics.backend=fused", *QUIET]), tmp_path)
     assert metrics["tracking_rms_mm"] <= 0.005 and metrics["rcm_max_mm"] <= 0.01
     assert metrics["qp_infeasible_steps"] == 0 and metrics["incision_violation_steps"] == 0
 
 
+@pytest.mark.slow
 def test_it_follows_a_breathing_port_and_keeps_out_of_the_anatomy(tmp_path):
     metrics = run(make(["experiment=clinical_breathing", "controller=qp_vfi", "kinematics.backend=fused", *QUIET]), tmp_path / "b")
     assert metrics["rcm_max_mm"] <= 0.01 and metrics["tracking_max_mm"] <= 0.01
@@ -239,6 +242,7 @@ def test_it_follows_a_breathing_port_and_keeps_out_of_the_anatomy(tmp_path):
     assert zones["endoscope holder"]["min_clearance_mm"] == pytest.approx(5.0, abs=0.1)
 
 
+@pytest.mark.slow
 def test_a_virtual_fixture_keeps_the_tool_out_and_rejoins_the_path(tmp_path):
     metrics = run(make(["experiment=clinical_fixture", "controller=qp_vfi", "kinematics.backend=fused", *QUIET]), tmp_path)
     assert metrics["zones"]["vessel"]["violation_steps"] == 0 and metrics["zones"]["vessel"]["min_clearance_mm"] >= 2.0 - 1e-3

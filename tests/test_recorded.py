@@ -171,6 +171,7 @@ def test_each_bad_recording_is_one_line_before_the_run(tmp_path, case):
     assert "\n" not in str(caught.value)
 
 
+@pytest.mark.slow
 def test_a_bad_recording_exits_2_with_one_line_and_writes_no_results(tmp_path):
     overrides, _ = _bad(tmp_path)["time"]
     out = tmp_path / "run"
@@ -228,6 +229,7 @@ def test_a_path_faster_than_the_arm_is_warned_with_its_step_and_speed(tmp_path, 
     assert f"baornn: warning: step {fast['step']}: the path needs joint {fast['joint']} at " in err and "above its θ̇_max" in err
 
 
+@pytest.mark.slow
 def test_the_shipped_recording_is_followed_to_the_targets(tmp_path):
     metrics = _run(tmp_path / "kinematic", "experiment=recorded_path")
     assert metrics["steps"] == 900 and metrics["experiment"] == "recorded_path"

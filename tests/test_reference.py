@@ -17,6 +17,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from baornn_torch.compiled import TICK_INDUCTOR_OPTIONS
+
 DATA = Path(__file__).resolve().parent / "data"
 REFERENCE = torch.load(DATA / "reference.pt", weights_only=False)
 _spec = importlib.util.spec_from_file_location("record_reference", DATA / "record_reference.py")
@@ -67,6 +69,7 @@ def chaotic_runs(kinematics):
     return {case: (record.CASES[case](*kinematics), record.CASES[case](*kinematics)) for case in CHAOTIC}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", CHAOTIC)
 def test_chaotic_case_runs_to_the_same_bits_twice_on_one_machine(chaotic_runs, case):
     first, second = chaotic_runs[case]
@@ -75,6 +78,7 @@ def test_chaotic_case_runs_to_the_same_bits_twice_on_one_machine(chaotic_runs, c
         assert torch.equal(first[key], second[key]), f"{case}: {key} differs between two runs with the same seeds"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", CHAOTIC)
 def test_chaotic_case_keeps_the_recorded_accuracy(chaotic_runs, case):
     """g along the run (tip miss² + Λ d⊥²): the recorded run's worst, within a factor that a few flipped
@@ -85,17 +89,20 @@ def test_chaotic_case_keeps_the_recorded_accuracy(chaotic_runs, case):
     assert fresh["acceptance"].mean() >= 0.5 * recorded["acceptance"].mean()  # the gate still takes steps
 
 
+@pytest.mark.slow
 def test_the_velocity_box_holds_in_the_chaotic_rollout(chaotic_runs, kinematics):
     """plus_velocity_box runs at dt = 2 ms: no joint moves faster than its limit between control steps."""
     moved = chaotic_runs["plus_velocity_box"][0]["theta"].diff(dim=0).abs()
     assert (moved <= kinematics[1].velocity_limit * 0.002 * (1 + 1e-9)).all()
 
 
+@pytest.mark.slow
 def test_compiled_counter_tick_keeps_theorem1_and_runs_to_the_same_bits(kinematics):
-    """The compiled counter-stream BAORNN+ tick: g after each tick is at most g of the pose it began from
-    against the tick's target (Theorem 1; the per-step layer's candidates pass the same gate), and a second
-    compiled run gives the same bits."""
-    first, second = record.compiled_tick(kinematics[1]), record.compiled_tick(kinematics[1])
+    """The compiled counter-stream BAORNN+ tick, built as baornn and baornn-ros build it (the shipped
+    Inductor options): g after each tick is at most g of the pose it began from against the tick's target
+    (Theorem 1; the per-step layer's candidates pass the same gate), and a second compiled run gives the
+    same bits."""
+    first, second = (record.compiled_tick(kinematics[1], TICK_INDUCTOR_OPTIONS) for _ in range(2))
     for key in first:
         assert torch.equal(first[key], second[key])
     cell = record.checkpoint_network(kinematics[1])[0]  # any cell of the same Λ and P_rcm evaluates g alike

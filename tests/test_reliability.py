@@ -77,8 +77,9 @@ def _cli(*args, **kw):
     )
 
 
+#: long enough that a SIGTERM 0.5 s after the first checkpoint lands mid-run (about 200 steps in, on 2 cores)
 RUN = [
-    "steps=2500",
+    "steps=1500",
     "controller.iterations_per_step=2",
     "controller.rcm_weight=2.5",
     "logging.figures=false",
@@ -100,7 +101,7 @@ def test_killed_run_leaves_partial_results_and_resumes_bit_identically(tmp_path)
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode != 0, "the run finished before it could be killed"
     metrics = json.loads((killed / "metrics.json").read_text())
-    assert metrics["partial"] is True and 0 < metrics["steps_done"] < 2500
+    assert metrics["partial"] is True and 0 < metrics["steps_done"] < 1500
     assert "SIGTERM" in metrics["error"]
     data = np.load(killed / "rollout.npz")
     assert int(data["steps_done"]) == metrics["steps_done"]
@@ -113,7 +114,7 @@ def test_killed_run_leaves_partial_results_and_resumes_bit_identically(tmp_path)
     _, err = reference.communicate(timeout=400)
     assert reference.returncode == 0, err
     a, b = np.load(killed / "rollout.npz"), np.load(full / "rollout.npz")
-    assert int(a["steps_done"]) == 2500 and json.loads((killed / "metrics.json").read_text())["partial"] is False
+    assert int(a["steps_done"]) == 1500 and json.loads((killed / "metrics.json").read_text())["partial"] is False
     np.testing.assert_array_equal(a["theta"], b["theta"])  # bit-identical
     np.testing.assert_array_equal(a["d_perp"], b["d_perp"])
 

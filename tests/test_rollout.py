@@ -79,18 +79,16 @@ def test_rollout_shapes_and_records(iiwa_fused):
 def test_paper_qualitative_result_on_the_circle(iiwa_fused):
     """Figures 6 and 8: Λ = 0 leaves the 5 mm incision region, Λ = 2.5 stays inside after settling.
 
-    Both runs use the same budget, K = 30 iterations at each of 1000 steps: at K = 20 the paper's cell
-    lags to 4-5 mm of d⊥ on some seeds, too close to the 5 mm radius to be a robust check.
+    Both trials run in one batch (Λ per trial) on the same budget, K = 30 iterations at each of 1000
+    steps: at K = 20 the paper's cell lags to 4-5 mm of d⊥ on some seeds, too close to the 5 mm radius to
+    be a robust check (at K = 30, seeds 0-2: 50 mm at Λ = 0, 3.0-3.3 mm at Λ = 2.5).
     """
     circle = Circle()
     ref = circle.reference(RCM, 1000)
-    home = f64(*READY).repeat(1, 1)
-    d_perp_max = {}
-    for weight in (0.0, 2.5):
-        cell = compose(iiwa_fused, RCM, rcm_weight=weight, seed=0)
-        out = UnrolledNetwork(cell, iterations_per_step=30)(home, ref, circle.start(RCM))
-        assert out.settle.settled.all() and out.settle.d_perp.max() < 5e-5
-        d_perp_max[weight] = out.d_perp.max().item()
+    cell = compose(iiwa_fused, RCM, rcm_weight=f64(0.0, 2.5), seed=0)
+    out = UnrolledNetwork(cell, iterations_per_step=30)(f64(*READY).repeat(2, 1), ref, circle.start(RCM))
+    assert out.settle.settled.all() and out.settle.d_perp.max() < 5e-5
+    d_perp_max = dict(zip((0.0, 2.5), out.d_perp.max(dim=0).values.tolist(), strict=True))
     assert d_perp_max[0.0] > 0.005  # Figure 6(e): red region
     assert d_perp_max[2.5] < 0.005  # Figure 8(e): all green
     assert math.isfinite(d_perp_max[2.5])

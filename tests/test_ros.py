@@ -199,6 +199,7 @@ def _publish_bad_states(domain: int, running) -> None:
         time.sleep(0.2)
 
 
+@pytest.mark.slow
 def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(tmp_path):
     """baornn-ros against baornn-ros-sim (MuJoCo, in lockstep: a busy CI machine's late commands are waited
     for) in two processes: the run directory is written, the circle is followed as the same controller
@@ -251,6 +252,7 @@ def _wait_for(path, text: str, timeout: float) -> None:
         time.sleep(0.2)
 
 
+@pytest.mark.slow
 def test_a_killed_sim_stops_the_commands_and_a_restarted_one_is_approached_without_a_jump(tmp_path):
     """The sim killed mid-path: the node sends nothing once its newest state is older than
     ros.state_timeout, and says so; the sim restarted at its home pose: the node approaches the path
@@ -306,6 +308,7 @@ def test_a_killed_sim_stops_the_commands_and_a_restarted_one_is_approached_witho
     assert metrics["incision_violation_steps"] == 0
 
 
+@pytest.mark.slow
 def test_a_streamed_reference_is_followed_and_points_out_of_reach_are_dropped(tmp_path):
     """ros.reference=topic: the tip follows the newest point on /baornn/tip_reference (a slow circle
     streamed by this process); a point beyond the tool's reach from the port and a NaN one are dropped
@@ -364,6 +367,7 @@ def test_a_streamed_reference_is_followed_and_points_out_of_reach_are_dropped(tm
     assert metrics["tracking_max_mm"] < 0.1 and metrics["incision_violation_steps"] == 0
 
 
+@pytest.mark.slow
 def test_the_benchmarks_ros_section_writes_its_rows_at_tiny_sizes(tmp_path):
     """``baornn-bench --tiny --sections ros``: a row for each transport, the bus's timing beside the run's
     figures, the in-process row without any."""

@@ -137,6 +137,7 @@ def breathing_run(kin, cell, k, steps=300, amplitude=0.005, frequency=0.5, dt=0.
         return net(f64(*READY)[None], reference, circle.start(RCM), lead_in=lead_in, port=ports.steps, lead_in_port=ports.lead_in), ports
 
 
+@pytest.mark.slow
 def test_baornn_plus_keeps_the_tool_in_a_breathing_port_and_its_d_perp_is_against_the_moving_port(iiwa_fused):
     out, ports = breathing_run(iiwa_fused, baornn_plus(iiwa_fused, RCM, pairs=16, seed=0), k=5)
     assert torch.equal(out.rcm_point, ports.steps)
@@ -150,6 +151,7 @@ def test_baornn_plus_keeps_the_tool_in_a_breathing_port_and_its_d_perp_is_agains
     assert float(still.max()) > 2e-3
 
 
+@pytest.mark.slow
 def test_a_run_after_one_with_a_moving_port_starts_from_the_rest_point_again(iiwa_fused):
     cell = paper(iiwa_fused, RCM, 2.5, seed=3)
     circle, steps = Circle(), 20
@@ -161,6 +163,7 @@ def test_a_run_after_one_with_a_moving_port_starts_from_the_rest_point_again(iiw
     assert torch.equal(cell.rcm_point.reshape(3), RCM) and torch.equal(still.rcm_point, RCM.expand(steps, 1, 3))
 
 
+@pytest.mark.slow
 def test_a_still_port_given_as_a_path_is_the_run_without_one(iiwa_fused):
     circle, steps = Circle(), 40
     plain = UnrolledNetwork(paper(iiwa_fused, RCM, 2.5, seed=3), iterations_per_step=3)(
@@ -177,6 +180,7 @@ def test_a_still_port_given_as_a_path_is_the_run_without_one(iiwa_fused):
 # --- through the app: the presets, the feasibility check, the records ---------------------------------
 
 
+@pytest.mark.slow
 def test_the_breathing_preset_records_the_moving_port_and_checks_the_path_against_it(tmp_path):
     cfg = make(
         [
@@ -206,6 +210,7 @@ def test_a_path_fixed_in_the_base_frame_does_not_move_with_the_port():
     assert torch.allclose(reference[:, 0], Circle().reference(rcm, 50)) and not torch.allclose(port.steps[:, 0], rcm.expand(50, 3))
 
 
+@pytest.mark.slow
 def test_the_replay_moves_the_incision_with_the_port_and_draws_the_capsules(tmp_path):
     from baornn_torch.viewer import build_replay, load_run
     from baornn_torch.viewer.app import select_arms
@@ -235,6 +240,7 @@ def test_the_replay_moves_the_incision_with_the_port_and_draws_the_capsules(tmp_
     assert page.stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_a_run_through_a_breathing_port_resumes_from_its_checkpoint_bit_identically(iiwa_fused, tmp_path):
     from baornn_torch.rollout import Recorder
 
@@ -267,6 +273,7 @@ def test_a_run_through_a_breathing_port_resumes_from_its_checkpoint_bit_identica
     assert torch.equal(resumed.buffers["theta"], full.buffers["theta"]) and torch.equal(resumed.buffers["d_perp"], full.buffers["d_perp"])
 
 
+@pytest.mark.slow
 def test_the_clinical_presets_run_from_the_cli_as_one_multirun(tmp_path):
     import json
     import os

@@ -119,6 +119,7 @@ def test_bad_input_is_one_line(tmp_path, capsys):
     assert "has no rollout.npz" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_frames_zero_exits_with_one_line(iiwa_run):
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
     proc = subprocess.run(
@@ -161,6 +162,7 @@ def _project(points, camera, look_at, width, height, fov=math.radians(75.0)):
     return np.stack([(x / (z * t * width / height) + 1) / 2 * width, (1 - y / (z * t)) / 2 * height], -1)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="needs a system Chromium (.ci/run installs Debian's chromium)")
 def test_the_standalone_page_shows_the_arm_where_the_fk_puts_it(tmp_path, iiwa_run):
     from playwright.sync_api import sync_playwright
@@ -201,6 +203,7 @@ def test_the_standalone_page_shows_the_arm_where_the_fk_puts_it(tmp_path, iiwa_r
     assert not arm_like[:40, -40:].any() and not arm_like[-80:-40, :40].any()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="needs a system Chromium (.ci/run installs Debian's chromium)")
 def test_the_live_server_serves_the_scene_and_its_controls(iiwa_run):
     import socket

@@ -19,20 +19,22 @@ from .common import DTYPES, make_cell, ready_state
 NAME = "speed"
 HEADING = "## Speed of one BAORNN iteration (paper mode)"
 SIZES = {
-    "full": dict(batches=(1, 64, 1024, 4096), repeats=5, dtypes=("float32", "float64"), compiled_batches=(1, 1024, 4096)),
-    "quick": dict(batches=(1, 1024), repeats=3, dtypes=("float64",), compiled_batches=()),
-    "tiny": dict(batches=(1, 4), repeats=2, dtypes=("float64",), compiled_batches=()),
+    "full": dict(batches=(1, 64, 1024, 4096), repeats=5, dtypes=("float32", "float64"), compiled_batches=(1, 1024, 4096), work=2000),
+    "quick": dict(batches=(1, 1024), repeats=3, dtypes=("float64",), compiled_batches=(), work=2000),
+    # the test suite's: every row and field, from a few iterations each
+    "tiny": dict(batches=(1, 4), repeats=2, dtypes=("float64",), compiled_batches=(), work=100),
 }
 
 
 def run(mode: str, select) -> list[dict]:
     """This section's rows at ``mode``'s sizes (``full``, ``quick`` or ``tiny``), the rows ``select`` wants."""
     sizes = SIZES[mode]
-    return speed_table(("pk", "fused"), sizes["dtypes"], sizes["batches"], sizes["repeats"], sizes["compiled_batches"])
+    return speed_table(("pk", "fused"), sizes["dtypes"], sizes["batches"], sizes["repeats"], sizes["compiled_batches"], sizes["work"])
 
 
-def speed_table(backends, dtypes, batches, repeats, compiled_batches) -> list[dict]:
-    """One BAORNN iteration (the paper's cell) and the FK pass it needs, interleaved, per backend, dtype and batch."""
+def speed_table(backends, dtypes, batches, repeats, compiled_batches, work: int = 2000) -> list[dict]:
+    """One BAORNN iteration (the paper's cell) and the FK pass it needs, interleaved, per backend, dtype and
+    batch; each repeat times about ``work`` iterations at batch 1, fewer at larger batches."""
     rows = []
     for backend in backends:
         for dname in dtypes:
@@ -48,7 +50,7 @@ def speed_table(backends, dtypes, batches, repeats, compiled_batches) -> list[di
                     fk_call = torch.compile(kin.tool_points, fullgraph=True) if compiled else kin.tool_points
                     state, x_ref = ready_state(cell, batch)
                     poses = state.theta.repeat(2, 1)
-                    n = max(3, int(2000 / (1 + batch / 64)))  # ~constant work per repeat
+                    n = max(3, int(work / (1 + batch / 64)))  # ~constant work per repeat
                     for _ in range(3):  # warm-up (and compile)
                         state, _ = cell(state, x_ref)
                         fk_call(poses)
