@@ -158,7 +158,8 @@ class BAORNNCell(Controller):
         check_reference(self, x_ref, theta.shape[0])
         flange, tip, penalty = (t[0] for t in self.virtual_robots(theta.unsqueeze(0)))
         g = self.objective(flange, tip, x_ref).g + penalty
-        return CellState(theta=theta, g=g, tip=tip, flange=flange, scale=torch.ones_like(g), penalty=penalty)
+        state = CellState(theta=theta, g=g, tip=tip, flange=flange, scale=torch.ones_like(g), penalty=penalty)
+        return CellState(*(None if t is None else t.contiguous() for t in state))  # the layout a compiled step returns
 
     def rebase(self, state: CellState, theta: torch.Tensor, x_ref: torch.Tensor) -> CellState:
         """``state`` at the measured joints ``theta`` (one FK pass), keeping its step scale, antennae and
@@ -193,10 +194,15 @@ class BAORNNCell(Controller):
         return self._iteration(state, x_ref, directions, bounds)
 
     def _iteration(self, state, x_ref, directions, bounds):
-        """Draw (if ``directions`` is None) and step: what :meth:`compile` compiles."""
+        """Draw (if ``directions`` is None) and step."""
         if directions is None:
             directions = shape_directions(self.directions(self.pairs, state.theta.shape[0], state.theta.dtype), state.antennae)
         return self.step(state, x_ref, directions, bounds)
+
+    def _contiguous_iteration(self, state, x_ref, directions, bounds):
+        """One iteration with its state's fields contiguous: what :meth:`compile` compiles (see :func:`_contiguous`)."""
+        state, info = self._iteration(state, x_ref, directions, bounds)
+        return _contiguous(state), info
 
     def begin_control_step(self, state: CellState, x_ref: torch.Tensor, velocity: torch.Tensor | None = None, bounds=None):
         """What runs once per control step, before its K iterations: the per-step layer, if any.
@@ -244,15 +250,13 @@ class BAORNNCell(Controller):
             drawn = None if directions is None else shape_directions(directions[k], state.antennae)
             state, info = self._iteration(state, x_ref, drawn, bounds)
             accepted = accepted + info.accepted.long()
-        # contiguous fields (not views of the packed row): the next tick's inputs then have the layout
-        # of this one's, so a compiled tick is built once per kind of state instead of once more for strides
-        return CellState(*(None if t is None else t.clone(memory_format=torch.contiguous_format) for t in state)), accepted
+        return _contiguous(state), accepted
 
     def compile(self, **options) -> BAORNNCell:
         """Run the iteration through ``torch.compile(fullgraph=True)`` from now on.
 
         With ``rng="counter"`` the random draw is part of the compiled graph; a ``torch.Generator``'s
-        draws stay eager, between graphs. Every cell shares the ``_iteration`` code object, so Dynamo's
+        draws stay eager, between graphs. Every cell shares the ``_contiguous_iteration`` code object, so Dynamo's
         recompile limit (8) is shared too: a process that compiles many differently shaped cells should
         call ``torch._dynamo.reset()`` in between.
 
@@ -347,3 +351,10 @@ class BAORNNCell(Controller):
             tracking_error=torch.sqrt(row[:, pk.tracking_sq]),
         )
         return self._unpack(row, state, self.step_size.next_scale(state.scale, accepted)), info
+
+
+def _contiguous(state: CellState) -> CellState:
+    """The state with contiguous fields, not views of the packed row it was computed in: the next
+    compiled call's inputs then have the layout of this one's, so a compiled iteration or tick is built
+    once per kind of state instead of once more for strides."""
+    return CellState(*(None if t is None else t.clone(memory_format=torch.contiguous_format) for t in state))

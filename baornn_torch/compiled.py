@@ -30,8 +30,9 @@ TICK_INDUCTOR_OPTIONS = {"force_pointwise_cat": True, "max_pointwise_cat_inputs"
 class CompiledCell:
     """The compiled pieces of one cell.
 
-    * ``iteration``: ``cell._iteration`` (one iteration, with the counter stream's draw inside its
-      graph); compiled at its first call, where a failure falls back to eager, loudly, once.
+    * ``iteration``: ``cell._contiguous_iteration`` (one iteration, with the counter stream's draw inside
+      its graph, returning contiguous fields); compiled at its first call, where a failure falls back to
+      eager, loudly, once.
     * ``ticks[K]``: ``cell._whole_tick`` for K iterations, the per-step layer (curvature probe, shaped
       antennae, prediction) included, as one graph, built with :data:`TICK_INDUCTOR_OPTIONS`.
     """
@@ -46,7 +47,7 @@ class CompiledCell:
         options.setdefault("fullgraph", True)
         try:
             self.iteration_ran = False
-            self.iteration = torch.compile(cell._iteration, **options)
+            self.iteration = torch.compile(cell._contiguous_iteration, **options)
         except Exception as exc:  # pragma: no cover - depends on the platform
             self.iteration = None
             raise ConfigError(f"torch.compile is unavailable here ({type(exc).__name__}: {exc}); use the eager cell") from None

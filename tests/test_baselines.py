@@ -58,6 +58,12 @@ def test_baselines_respect_joint_limits_when_pushed(iiwa):
 
 @pytest.mark.slow
 def test_compiled_cell_equals_eager(iiwa_fused):
+    """The compiled iteration gives the eager one's poses, and is built once: the state it returns has the
+    layout of the one it was given (contiguous fields, as initial_state gives them)."""
+    from torch._dynamo.utils import counters
+
+    torch._dynamo.reset()
+    counters.clear()
     x_ref = f64(0.58, 0.02, 0.24)
     eager = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=4)
     compiled = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=4).compile()
@@ -68,6 +74,7 @@ def test_compiled_cell_equals_eager(iiwa_fused):
         b, _ = compiled(b, x_ref)
     torch.testing.assert_close(a.theta, b.theta, atol=1e-12, rtol=0)
     assert compiled.compiled.iteration is not None and compiled.compiled.iteration_ran  # it did compile, not fall back
+    assert counters["stats"]["unique_graphs"] == 1
 
 
 @pytest.mark.slow

@@ -113,7 +113,10 @@ def test_counter_tick_equals_k_forward_calls(iiwa, plus):
 
 @pytest.mark.slow
 def test_compiled_counter_cell_draws_inside_its_graph_and_equals_eager(iiwa_fused):
+    from torch._dynamo.utils import counters
+
     torch._dynamo.reset()
+    counters.clear()
     x_ref = f64(0.58, 0.02, 0.24)
     eager = compose(iiwa_fused, RCM_POINT, rcm_weight=2.5, seed=4, rng="counter")
     compiled = compose(iiwa_fused, RCM_POINT, rcm_weight=2.5, seed=4, rng="counter").compile()
@@ -124,6 +127,7 @@ def test_compiled_counter_cell_draws_inside_its_graph_and_equals_eager(iiwa_fuse
     # the integers are exact; float32 log/cos may differ in the last bit between eager and compiled
     torch.testing.assert_close(a.theta, b.theta, atol=1e-6, rtol=0)
     assert compiled.compiled.iteration_ran and int(compiled.directions.get_state()) == 20
+    assert counters["stats"]["unique_graphs"] == 1  # one graph for all 20 iterations: the draw and the state's layout fit it
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
