@@ -51,6 +51,7 @@ nav:
   - The benchmark: benchmark.md
   - Where we depart from the paper: departures.md
   - Extending it: extending.md
+  - Contributing: contributing.md
   - Benchmark files: archive.md
   - API:
       - The cell and its layers: api/cell.md
