@@ -101,8 +101,14 @@ def test_compiled_counter_tick_keeps_theorem1_and_runs_to_the_same_bits(kinemati
     """The compiled counter-stream BAORNN+ tick, built as baornn and baornn-ros build it (the shipped
     Inductor options): g after each tick is at most g of the pose it began from against the tick's target
     (Theorem 1; the per-step layer's candidates pass the same gate), and a second compiled run gives the
-    same bits."""
-    first, second = (record.compiled_tick(kinematics[1], TICK_INDUCTOR_OPTIONS) for _ in range(2))
+    same bits. The first run builds one graph for each kind of state it meets (the first tick's, without a
+    motion to extrapolate, and the later ones'), none more for the counter's or the fields' layout."""
+    from torch._dynamo.utils import counters
+
+    counters.clear()
+    first = record.compiled_tick(kinematics[1], TICK_INDUCTOR_OPTIONS)
+    assert counters["stats"]["unique_graphs"] == 2
+    second = record.compiled_tick(kinematics[1], TICK_INDUCTOR_OPTIONS)
     for key in first:
         assert torch.equal(first[key], second[key])
     cell = record.checkpoint_network(kinematics[1])[0]  # any cell of the same Λ and P_rcm evaluates g alike

@@ -62,8 +62,9 @@ def unrolled(cell, kin, steps, k, batch, lead=0, dt=None):
 def compiled_tick(kin, options=None):
     """Six compiled BAORNN+ ticks. ``options=None``: Inductor's default code generation, as recorded; the
     one-arm options a tick is built with now (compiled.TICK_INDUCTOR_OPTIONS: scalar loops, no
-    concatenation buffers) round differently, θ by up to 7e-7 rad after these 6 ticks, and compile in a
-    quarter of the time (test_baselines compares that tick with the eager one)."""
+    concatenation buffers) round differently, θ by up to 7e-7 rad after these 6 ticks, and build in about
+    half the time (both graphs on a cold cache, one thread: 87 s against 169 s); test_baselines compares
+    that tick with the eager one."""
     torch._dynamo.reset()
     cell = baornn_plus(kin, RCM, 2.5, pairs=8, model_robot=False, seed=6, rng="counter")
     cell.compile_tick(3, options={} if options is None else dict(options))
