@@ -1,4 +1,4 @@
-# baornn-ros: BAORNN+ as a ROS 2 controller node over Cyclone DDS, on the baornn app's groups.
+# baornn-ros: BAORNN+ as a ROS 2 controller node over Cyclone DDS (a ROS 2 on Fast DDS finds it too), on the baornn app's groups.
 #   baornn-ros-sim &                        # the project's MuJoCo plant as a ROS 2 robot (conf/ros_sim.yaml)
 #   baornn-ros                              # the default circle, commanded over loopback DDS
 #   baornn-ros ros=lbr_fri plant=kinematic plant.feedback=compensate    # a KUKA iiwa on lbr_fri_ros2_stack

@@ -22,7 +22,7 @@ import pytest
 cyclonedds = pytest.importorskip("cyclonedds")
 
 from baornn_torch.ros import messages as msgs  # noqa: E402
-from baornn_torch.ros.bus import LOOPBACK_CONFIG, dds_config  # noqa: E402
+from baornn_torch.ros.bus import LOOPBACK_CONFIG, dds_config, host_addresses  # noqa: E402
 from baornn_torch.ros.link import JointStateFilter  # noqa: E402
 
 #: the fields of each ROS 2 message, in order, as its .msg file gives them (ros2/common_interfaces,
@@ -153,7 +153,12 @@ def test_the_shipped_dds_configuration_keeps_every_packet_on_loopback(monkeypatc
     assert root.find(".//c:General/c:AllowMulticast", ns).text == "false"
     assert [p.get("address") for p in root.findall(".//c:Discovery/c:Peers/c:Peer", ns)] == ["127.0.0.1"]
     monkeypatch.delenv("CYCLONEDDS_URI", raising=False)
-    assert dds_config() == LOOPBACK_CONFIG.as_uri() and os.environ["CYCLONEDDS_URI"] == LOOPBACK_CONFIG.as_uri()
+    text = dds_config()  # the shipped file, with this machine's own addresses for unicast: set for Cyclone to read
+    assert os.environ["CYCLONEDDS_URI"] == text
+    used = ET.fromstring(text)
+    assert [i.get("address") for i in used.findall(".//c:Interfaces/c:NetworkInterface", ns)] == ["127.0.0.1", *host_addresses()]
+    assert all(i.get("multicast") == "false" for i in used.findall(".//c:Interfaces/c:NetworkInterface", ns)[1:])
+    assert used.find(".//c:General/c:AllowMulticast", ns).text == "false"
     monkeypatch.setenv("CYCLONEDDS_URI", "file:///lab/network.xml")
     assert dds_config() == "file:///lab/network.xml"  # a lab's own file is left alone
 

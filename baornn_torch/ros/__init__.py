@@ -1,4 +1,5 @@
-"""BAORNN on a ROS 2 robot's bus, over Cyclone DDS (ROS 2's middleware) with no ROS installed.
+"""BAORNN on a ROS 2 robot's bus, over Cyclone DDS with no ROS installed (a ROS 2 system on Fast DDS,
+ROS 2's default middleware, or on Cyclone DDS reads and writes its topics).
 
 - :mod:`.messages`: the ROS 2 message types the node speaks, written from their ``.msg`` files;
 - :mod:`.bus`: the DDS participant, topics and QoS, and the loopback-only configuration used by default;

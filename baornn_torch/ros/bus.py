@@ -2,21 +2,70 @@
 
 By default all traffic stays on this machine: the shipped Cyclone DDS configuration
 (``baornn_torch/data/dds/loopback.xml``) binds the loopback interface, allows no multicast and
-discovers its peers by unicast at 127.0.0.1. ``CYCLONEDDS_URI`` set in the environment replaces it
-(a lab network), and ``ros.domain_id`` is the ROS_DOMAIN_ID both sides must share.
+discovers its peers by unicast at 127.0.0.1, probing each participant's port there every second for as
+long as it runs (a robot driver started or restarted at any time is found within a second or two).
+To that file :func:`dds_config` adds this machine's own addresses as unicast-only interfaces: ROS 2's
+default middleware, Fast DDS, advertises a machine's network addresses even under
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, and Cyclone reaches an advertised address only through an
+interface of its own. A packet to one's own address never leaves the machine. ``CYCLONEDDS_URI`` set in
+the environment replaces all of it (a lab network), and ``ros.domain_id`` is the ROS_DOMAIN_ID both
+sides must share.
 """
 
 from __future__ import annotations
 
 import os
+import socket
+import struct
 import sys
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from ..errors import ConfigError, require
 
 LOOPBACK_CONFIG = Path(__file__).resolve().parent.parent / "data" / "dds" / "loopback.xml"
+#: for the ROS 2 side on Fast DDS, to keep its own traffic on loopback (FASTRTPS_DEFAULT_PROFILES_FILE)
+FASTDDS_LOOPBACK_PROFILE = LOOPBACK_CONFIG.with_name("fastdds_loopback.xml")
+CYCLONE_NS = "https://cdds.io/config"
 #: ROS_DOMAIN_ID's range as Cyclone DDS maps it onto UDP ports (ROS 2 documents 0-101 for every OS, 0-232 on Linux)
 DOMAIN_IDS = range(0, 233)
+_SIOCGIFADDR = 0x8915  # Linux's ioctl for an interface's IPv4 address
+
+
+def host_addresses() -> list[str]:
+    """This machine's own IPv4 addresses, loopback's left out (those Fast DDS advertises in its
+    discovery): one per interface that has one, in the kernel's order; none where they cannot be read."""
+    addresses = []
+    try:
+        names = [name for _, name in socket.if_nameindex()]
+    except OSError:
+        return addresses
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:  # no packet is sent: an ioctl per interface
+        for name in names:
+            try:
+                import fcntl
+
+                raw = fcntl.ioctl(probe.fileno(), _SIOCGIFADDR, struct.pack("256s", name[:15].encode()))
+            except (OSError, ImportError):
+                continue  # no IPv4 address, or not Linux
+            address = socket.inet_ntoa(raw[20:24])
+            if not address.startswith("127.") and address not in addresses:
+                addresses.append(address)
+    return addresses
+
+
+def loopback_config(addresses: list[str]) -> str:
+    """The shipped loopback configuration as XML text, with each of ``addresses`` (this machine's own)
+    added as an interface of unicast only: Cyclone then reaches a local Fast DDS participant at the
+    addresses it advertises, and still sends no multicast and probes no peer but 127.0.0.1."""
+    ET.register_namespace("", CYCLONE_NS)
+    root = ET.parse(LOOPBACK_CONFIG).getroot()
+    interfaces = root.find(f".//{{{CYCLONE_NS}}}Interfaces")
+    for address in addresses:
+        ET.SubElement(
+            interfaces, f"{{{CYCLONE_NS}}}NetworkInterface", {"address": address, "multicast": "false", "presence_required": "false"}
+        )
+    return ET.tostring(root, encoding="unicode")
 
 
 def _import_cyclonedds():
@@ -28,12 +77,23 @@ def _import_cyclonedds():
 
 def dds_config() -> str:
     """The Cyclone DDS configuration in use: ``CYCLONEDDS_URI`` where set, else the shipped loopback file
-    (set into the environment here, before any participant exists, so Cyclone reads it)."""
+    with this machine's own addresses (:func:`loopback_config`), set into the environment here as XML
+    text, before any participant exists, so Cyclone reads it."""
     uri = os.environ.get("CYCLONEDDS_URI")
     if not uri:
-        uri = LOOPBACK_CONFIG.as_uri()
+        uri = loopback_config(host_addresses())
         os.environ["CYCLONEDDS_URI"] = uri
     return uri
+
+
+def describe_config(uri: str) -> str:
+    """One line for the start's report: the user's file, or the shipped one and the addresses it adds."""
+    if not uri.lstrip().startswith("<"):
+        return uri
+    root = ET.fromstring(uri)
+    addresses = [i.get("address") for i in root.iter(f"{{{CYCLONE_NS}}}NetworkInterface")]
+    own = [a for a in addresses if a != "127.0.0.1"]
+    return f"loopback ({LOOPBACK_CONFIG.name}" + (f"; unicast to this machine's {', '.join(own)} too)" if own else ")")
 
 
 class QoSProfile:
@@ -88,7 +148,7 @@ class Bus:
         )
         from cyclonedds.domain import DomainParticipant
 
-        self.config = dds_config()
+        self.config = describe_config(dds_config())
         self.domain_id = domain_id
         self.participant = DomainParticipant(domain_id)
         self._topics = {}

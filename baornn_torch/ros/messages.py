@@ -1,8 +1,8 @@
 """ROS 2 message types as Cyclone DDS types, written from ROS 2's ``.msg`` definitions.
 
-ROS 2 (``rmw_cyclonedds_cpp``) maps a message ``pkg/msg/T`` to the DDS type ``pkg::msg::dds_::T_``
-with the ``.msg`` file's fields in order, and a topic ``/x`` to the DDS topic ``rt/x``. A ROS 2
-system on Cyclone DDS therefore reads and writes these types as its own. Each class names its ROS
+ROS 2 (``rmw_fastrtps_cpp`` and ``rmw_cyclonedds_cpp`` alike) maps a message ``pkg/msg/T`` to the DDS
+type ``pkg::msg::dds_::T_`` with the ``.msg`` file's fields in order, and a topic ``/x`` to the DDS topic
+``rt/x``. A ROS 2 system on either middleware therefore reads and writes these types as its own. Each class names its ROS
 type in ``ROS_NAME``; the field order is the wire format, so it must follow the ``.msg`` file exactly.
 
 (No ``from __future__ import annotations`` here: Cyclone DDS reads the field types at run time.)
