@@ -4,6 +4,8 @@ stderr and exit code 2, and Ctrl-C into exit code 130."""
 
 from __future__ import annotations
 
+import logging
+import os
 import signal
 import sys
 from collections.abc import Callable
@@ -38,22 +40,64 @@ def hydra_entry(program: str, config_name: str, body: Callable[[DictConfig], flo
     _main()
 
 
+def exit_at_once(entry: Callable[[], None]) -> None:
+    """Run a console script's ``entry``, then end the process without Python's teardown: a node stopped
+    in the middle of building its compiled tick otherwise spends 1.5 s freeing the compiler's objects
+    before it exits (measured on 2 cores). Its results are written and its output flushed first."""
+    code = 0
+    try:
+        entry()
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 class StopOnSignal:
-    """Turn SIGTERM into an exception inside the run, so partial results get written (SIGINT already is one)."""
+    """Turn SIGTERM into an exception inside the run, so partial results get written (SIGINT already is one).
+
+    ``interrupt``: SIGINT raises KeyboardInterrupt here even where the process was started with it ignored
+    (a program started in the background by a shell script inherits SIGINT ignored, and Python then never
+    raises it): a node or a sim must stop when told to."""
+
+    def __init__(self, interrupt: bool = False) -> None:
+        self.interrupt = interrupt
+        self._previous: dict = {}
 
     def __enter__(self):
-        self._previous = signal.getsignal(signal.SIGTERM)
-
         def handler(signum, frame):
             raise RunInterrupted(f"run stopped by signal {signal.Signals(signum).name}")
 
+        handlers = {signal.SIGTERM: handler}
+        if self.interrupt:
+            handlers[signal.SIGINT] = signal.default_int_handler
         try:
-            signal.signal(signal.SIGTERM, handler)
+            for signum, new in handlers.items():
+                self._previous[signum] = signal.signal(signum, new)
         except ValueError:  # not the main thread: leave signals alone
-            self._previous = None
+            self._previous = {}
         return self
 
     def __exit__(self, *exc):
-        if self._previous is not None:
-            signal.signal(signal.SIGTERM, self._previous)
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous)
+        self._previous = {}
+        return False
+
+
+class SignalsHeld:
+    """SIGINT and SIGTERM ignored while the results are written (a second Ctrl-C must not lose them)."""
+
+    def __enter__(self):
+        try:
+            self._previous = {signum: signal.signal(signum, signal.SIG_IGN) for signum in (signal.SIGINT, signal.SIGTERM)}
+        except ValueError:  # not the main thread
+            self._previous = {}
+        return self
+
+    def __exit__(self, *exc):
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous)
         return False

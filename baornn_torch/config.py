@@ -317,6 +317,7 @@ class RosConfig:
     start_timeout: float | None = None  # [s] to wait for the first joint state (None: until stopped)
     approach_speed: float = 0.02  # [m/s] of the tip on an approach through the port (its peak: 1.5 ×)
     approach_joint_fraction: float = 0.25  # of θ̇_max: the peak joint speed of an approach in joint space (tool outside the port)
+    max_tip_speed: float = 0.05  # [m/s] the fastest the streamed tip reference is followed: a point that jumps is gone after at this speed
 
 
 @dataclass

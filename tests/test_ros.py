@@ -163,6 +163,60 @@ def test_the_shipped_dds_configuration_keeps_every_packet_on_loopback(monkeypatc
     assert dds_config() == "file:///lab/network.xml"  # a lab's own file is left alone
 
 
+def test_stop_on_signal_raises_on_sigint_even_where_it_was_ignored():
+    """A program started in the background by a shell script inherits SIGINT ignored; the node and the sim
+    take it back while they run, and give the old handler back after."""
+    from baornn_torch.cli import SignalsHeld, StopOnSignal
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with pytest.raises(KeyboardInterrupt), StopOnSignal(interrupt=True):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1.0)  # the handler runs here
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        with StopOnSignal(interrupt=True), SignalsHeld():  # while the results are written, a second Ctrl-C is ignored
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.1)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "args, said, stage",
+    [
+        (["kinematics.compile_tick=false"], "waiting for joint states", "waiting for joint states"),
+        (["kinematics.compile_tick=true"], "building the compiled tick", "building the controller's tick"),
+    ],
+    ids=["waiting", "building"],
+)
+def test_sigint_at_any_moment_stops_the_node_and_writes_how_far_it_got(tmp_path, args, said, stage):
+    """SIGINT while the node waits for its first joint state (no robot on the bus), or while it builds its
+    compiled tick, to a node started with SIGINT ignored (as a script's background job is): it exits, and
+    metrics.json says it did not start and where it stopped."""
+    log = tmp_path / "node.log"
+    env = {k: v for k, v in os.environ.items() if k != "CYCLONEDDS_URI"}
+    code = "import sys; from baornn_torch.ros.node import main; sys.argv = ['node', *sys.argv[1:]]; main()"
+    node = subprocess.Popen(
+        [sys.executable, "-c", code, f"ros.domain_id={_domain()}", *args, f"hydra.run.dir={tmp_path / 'node'}"],
+        stdout=log.open("w"),
+        stderr=subprocess.STDOUT,
+        env=env,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
+    try:
+        _wait_for(log, said, 120)
+        time.sleep(1.0)
+        node.send_signal(signal.SIGINT)
+        assert node.wait(timeout=20) == 0, log.read_text()[-2000:]
+    finally:
+        if node.poll() is None:
+            node.kill()
+    metrics = json.loads((tmp_path / "node" / "metrics.json").read_text())
+    assert metrics["started"] is False and metrics["stage"] == stage and metrics["steps_done"] == 0
+    assert metrics["stopped"] == "KeyboardInterrupt" and f"stopped while {stage}" in log.read_text()
+
+
 # -- two processes over loopback DDS ---------------------------------------------------------------------------
 
 #: slow enough for the eager controller on a loaded CI machine (the bench runs it compiled at 10 and 2 ms);
@@ -317,7 +371,8 @@ def test_a_killed_sim_stops_the_commands_and_a_restarted_one_is_approached_witho
 def test_a_streamed_reference_is_followed_and_points_out_of_reach_are_dropped(tmp_path):
     """ros.reference=topic: the tip follows the newest point on /baornn/tip_reference (a slow circle
     streamed by this process); a point beyond the tool's reach from the port and a NaN one are dropped
-    with a line each, and the node keeps running."""
+    with a line each, and the node keeps running. Then the circle jumps 5 cm at once (a teleoperator's
+    clutch): the point followed goes after it at ros.max_tip_speed, and the tool stays through the port."""
     os.environ.pop("CYCLONEDDS_URI", None)
     from baornn_torch.ros.bus import Bus
 
@@ -330,11 +385,12 @@ def test_a_streamed_reference_is_followed_and_points_out_of_reach_are_dropped(tm
     )
     node = _spawn(
         "node",
-        [f"ros.domain_id={domain}", *COMMON, "steps=120", "ros.reference=topic", f"hydra.run.dir={tmp_path / 'node'}"],
+        [f"ros.domain_id={domain}", *COMMON, "steps=180", "ros.reference=topic", f"hydra.run.dir={tmp_path / 'node'}"],
         node_log.open("w"),
     )
     port = np.array([0.55, 0.0, 0.35])
     center = port + np.array([0.0, 0.0, -0.10])  # the default circle's centre, 10 cm inside
+    jump = np.array([0.0, 0.05, 0.0])
     bus = Bus(domain)
     writer = bus.writer("/baornn/tip_reference", msgs.PointStamped, "sensor_data")
 
@@ -352,7 +408,8 @@ def test_a_streamed_reference_is_followed_and_points_out_of_reach_are_dropped(tm
             if approached is None and "approach:" in node_log.read_text():
                 approached = t
             moving = 0.0 if approached is None else t - approached  # still until the node has arrived, as a tracker at rest
-            target = center + 0.01 * np.array([np.cos(0.3 * moving), np.sin(0.3 * moving), 0.0])  # then 3 mm/s on a 1 cm circle
+            shift = jump if moving > 3.5 else 0.0  # 3.5 s into the path the circle's centre jumps 5 cm
+            target = center + shift + 0.01 * np.array([np.cos(0.3 * moving), np.sin(0.3 * moving), 0.0])  # 3 mm/s on a 1 cm circle
             writer.write(point(target, time.time()))
             for after in [a for a in bad if approached is not None and t > approached + a]:  # a second apart: a line each
                 writer.write(point(bad.pop(after), time.time()))
@@ -365,11 +422,20 @@ def test_a_streamed_reference_is_followed_and_points_out_of_reach_are_dropped(tm
         sim.wait(timeout=30)
     metrics = json.loads((tmp_path / "node" / "metrics.json").read_text())
     log = node_log.read_text()
-    assert not bad and metrics["steps_done"] == 120 and metrics["trajectory"] == "topic"
+    assert not bad and metrics["steps_done"] == 180 and metrics["trajectory"] == "topic"
     assert metrics["reference_points_rejected"] >= 2 and "out of reach" in log and "non-finite point" in log
     reference = np.load(tmp_path / "node" / "rollout.npz")["reference"][:, 0]
-    assert (np.linalg.norm(reference - center, axis=-1) < 0.0101).all()  # every step tracked a streamed point, none of the bad ones
-    assert metrics["tracking_max_mm"] < 0.1 and metrics["incision_violation_steps"] == 0
+    before = np.linalg.norm(reference - center, axis=-1) < 0.0101  # on the first circle: a streamed point, none of the bad ones
+    after = np.linalg.norm(reference - center - jump, axis=-1) < 0.0101  # on the jumped one, caught up
+    first_jumped = np.flatnonzero(~before)[0]
+    assert before[:first_jumped].all() and after[-20:].all()
+    # the point followed goes from one circle to the other at no more than max_tip_speed (0.05 m/s) · dt, along the jump
+    moves = np.linalg.norm(np.diff(reference, axis=0), axis=-1)
+    assert moves.max() <= 0.05 * dt + 1e-12 and metrics["reference_speed_limited_steps"] >= 15
+    assert metrics["reference_largest_lag_mm"] > 40
+    assert metrics["rcm_max_mm"] <= 1.0 and metrics["incision_violation_steps"] == 0
+    tracking = np.load(tmp_path / "node" / "rollout.npz")["tracking_error"][:first_jumped, 0]
+    assert tracking.max() < 1e-4  # on the circle, before the jump
 
 
 @pytest.mark.slow

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from ..cli import StopOnSignal, hydra_entry
+from ..cli import StopOnSignal, exit_at_once, hydra_entry
 from ..errors import ConfigError, RunInterrupted, finite_vector, require
 from ..experiment import build_experiment
 from ..io import hydra_output_dir, write_json
@@ -128,7 +128,7 @@ def run_sim(cfg: DictConfig, output_dir: str | Path | None = None, stop=lambda: 
     anchor, k = started, 0
     publish(plant.measure(), None)
     try:
-        with StopOnSignal():
+        with StopOnSignal(interrupt=True):
             while not stop() and (duration is None or time.monotonic() - started < duration):
                 deadline = anchor + (k + 1) * dt
                 # lockstep: once commands flow, the period waits for its command (at most lockstep_timeout)
@@ -171,4 +171,4 @@ def run_sim(cfg: DictConfig, output_dir: str | Path | None = None, stop=lambda: 
 
 def main() -> None:
     """The ``baornn-ros-sim`` console script: a Hydra app over conf/ros_sim.yaml."""
-    hydra_entry(PROGRAM, "ros_sim", lambda cfg: run_sim(cfg) and None)
+    exit_at_once(lambda: hydra_entry(PROGRAM, "ros_sim", lambda cfg: run_sim(cfg) and None))

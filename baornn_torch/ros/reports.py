@@ -1,0 +1,98 @@
+"""What the node says on the bus, after each command is out: the measured tip and the foot of the
+perpendicular from P_rcm to the tool, and the status on /diagnostics (:class:`BusReport`); and the
+observers held until the next command is sent (:class:`AfterSend`)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import torch
+from omegaconf import DictConfig
+
+from ..rollout import Observer, Recorder
+from .link import RemoteArm
+from .messages import DiagnosticArray, DiagnosticStatus, Header, KeyValue, Point, PointStamped, Time
+
+
+def point_stamped(point: torch.Tensor, frame_id: str) -> PointStamped:
+    """``point`` (3,) as a PointStamped in ``frame_id``, stamped now."""
+    x, y, z = (float(v) for v in point.reshape(3))
+    return PointStamped(header=Header(stamp=Time.of_seconds(time.time()), frame_id=frame_id), point=Point(x=x, y=y, z=z))
+
+
+class BusReport(Observer):
+    """Each recorded step on the bus: the measured tip and the foot of the perpendicular from P_rcm to the
+    tool (PointStamped, sensor data), and every ``every`` steps a DiagnosticArray with d⊥, the tracking
+    error, the safety flags and the cycle time."""
+
+    def __init__(self, bus, cfg: DictConfig, recorder: Recorder, link: RemoteArm, safety) -> None:
+        ros = cfg.ros
+        self.tip = bus.writer(ros.tip_topic, PointStamped, "sensor_data")
+        self.foot = bus.writer(ros.foot_topic, PointStamped, "sensor_data")
+        self.status = bus.writer(ros.status_topic, DiagnosticArray, "default")
+        self.frame_id, self.every = ros.frame_id, int(ros.status_every)
+        self.recorder, self.link, self.safety = recorder, link, safety
+
+    def on_step(self, record) -> None:
+        """Publish the step's tip and foot, and every ``every`` steps the status."""
+        k = record.step
+        flange = self.recorder.buffers["flange"][k, 0]
+        tip = record.tip[0]
+        kappa = float(record.kappa[0])
+        self.tip.write(point_stamped(tip, self.frame_id))
+        self.foot.write(point_stamped(flange + kappa * (tip - flange), self.frame_id))
+        if k % self.every:
+            return
+        flags = 0 if record.flags is None else int(record.flags[0])
+        level = DiagnosticStatus.OK if flags == 0 else DiagnosticStatus.WARN
+        message = "tracking" if flags == 0 else self.safety.describe(record.flags[:1], flags)
+        ticks = self.link.ticks
+        cycle_ms = (ticks[-1][3] - ticks[-1][0]) * 1e3 if ticks else math.nan
+        values = {
+            "step": str(k),
+            "d_perp_mm": f"{float(record.d_perp[0]) * 1e3:.6f}",
+            "tracking_error_mm": f"{float(record.tracking_error[0]) * 1e3:.6f}",
+            "safety_flags": str(flags),
+            "cycle_ms": f"{cycle_ms:.4f}",
+            "missed_deadlines": str(self.link.missed),
+        }
+        status = DiagnosticStatus(
+            level=level,
+            name="baornn_ros: controller",
+            message=message,
+            hardware_id="baornn",
+            values=[KeyValue(key=key, value=value) for key, value in values.items()],
+        )
+        self.status.write(DiagnosticArray(header=Header(stamp=Time.of_seconds(time.time()), frame_id=self.frame_id), status=[status]))
+
+
+class AfterSend(Observer):
+    """Observers run once the next command is out (TensorBoard, the bus reports): their work never stands
+    between a joint state and its command."""
+
+    def __init__(self, link: RemoteArm, observers: list[Observer]) -> None:
+        self.observers, self.pending = observers, []
+        link.after_send.append(self.flush)
+
+    def on_step(self, record) -> None:
+        """Keep the step's record until the next command is out."""
+        self.pending.append(record)
+
+    def on_settled(self, report) -> None:
+        """Pass the start's report on."""
+        for observer in self.observers:
+            observer.on_settled(report)
+
+    def flush(self) -> None:
+        """Run the observers on the records kept (after a command is sent)."""
+        pending, self.pending = self.pending, []
+        for record in pending:
+            for observer in self.observers:
+                observer.on_step(record)
+
+    def on_end(self, rollout) -> None:
+        """Run what is kept, then end each observer."""
+        self.flush()
+        for observer in self.observers:
+            observer.on_end(rollout)
