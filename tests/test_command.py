@@ -6,6 +6,7 @@ import math
 import warnings
 
 import mujoco
+import numpy as np
 import pytest
 import torch
 
@@ -322,3 +323,114 @@ def test_a_mesh_that_cannot_be_found_is_dropped_with_one_warning(tmp_path):
     with pytest.warns(UserWarning, match=r"plant model arm.urdf: 1 mesh\(es\) not found \(package://elsewhere/missing.stl\)"):
         arm = build_arm_model(urdf, ["j1"], "flange", 0.1, (1, 0, 0), 0.1, RCM_POINT, 0.005, 0.001)
     assert arm.model.nmesh == 1  # the mesh found through package:// is in the model
+
+
+def test_reconcile_runs_the_servo_law_on_the_commands_the_arm_actually_had():
+    """A late command: the law ran its period with it, but the arm held the one before, and took the late one
+    up a period later. Reconciled, the law's state is that of a law fed what the arm had, period by period,
+    and its next inverse puts the arm where the controller wants it from there."""
+    import numpy as np
+
+    from baornn_torch.plant.servo_law import ServoLaw
+
+    m, dt = 3, 0.01
+    gains = dict(kp=np.full(m, 900.0), kd=np.full(m, 60.0), ki=np.zeros(m))
+
+    def law():
+        return ServoLaw(**gains, dt=dt, substeps=10)
+
+    limits = CommandLimits(torch.full((m,), -3.0, dtype=torch.float64), torch.full((m,), 3.0, dtype=torch.float64), None)
+    path = CommandPath(limits, None, 0, law())
+    start = torch.zeros(1, m, dtype=torch.float64)
+    path.reset(start)
+    sent = []
+    for pose in (0.01, 0.02):  # the first on time; the second late: the arm held the first, then took it up
+        sent.append(path(torch.full((1, m), pose, dtype=torch.float64), start).sent)  # the law's inverse of the pose
+        path.commit(sent[-1])
+    a, b = sent
+    assert path.reconcile([a, b]) and path.reconciled_periods == 2
+    c = path(torch.full((1, m), 0.03, dtype=torch.float64), start).sent
+    path.commit(c)
+    assert not path.reconcile([c])  # on time: nothing to change
+    truth = law()
+    truth.reset(start.numpy())
+    for command in (a, a, b, c):
+        truth.send(command.numpy())
+    assert np.allclose(path.law.q, truth.q, rtol=0, atol=1e-15) and np.allclose(path.law.v, truth.v, rtol=0, atol=1e-12)
+    # and not what the law believed before: a and b one period each, one period fewer
+    believed = law()
+    believed.reset(start.numpy())
+    for command in (a, b, c):
+        believed.send(command.numpy())
+    assert not np.allclose(believed.q, truth.q, atol=1e-6)
+
+
+def test_a_stall_is_reconciled_as_periods_held():
+    """Five periods passed while the node stood still: the arm held its last command through all of them."""
+    import numpy as np
+
+    from baornn_torch.plant.servo_law import ServoLaw
+
+    m = 2
+    law = ServoLaw(np.full(m, 900.0), np.full(m, 60.0), np.zeros(m), dt=0.01, substeps=10)
+    limits = CommandLimits(torch.full((m,), -3.0, dtype=torch.float64), torch.full((m,), 3.0, dtype=torch.float64), None)
+    path = CommandPath(limits, None, 0, law)
+    start = torch.zeros(1, m, dtype=torch.float64)
+    path.reset(start)
+    held = torch.full((1, m), 0.05, dtype=torch.float64)
+    path.commit(path(held, start).sent)
+    assert path.reconcile([held] * 5)
+    reference = ServoLaw(np.full(m, 900.0), np.full(m, 60.0), np.zeros(m), dt=0.01, substeps=10)
+    reference.reset(start.numpy())
+    for _ in range(5):
+        reference.send(held.numpy())
+    assert np.array_equal(path.law.q, reference.q) and np.array_equal(path.law.v, reference.v)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("report", [True, False], ids=["modelled", "unmodelled"])
+def test_a_held_period_is_modelled_as_held(tmp_path, monkeypatch, report):
+    """The servo law's inverse on the MuJoCo plant, the arm held on its command for three more periods at
+    one step (dt = 50 ms: a controller that stood still), reported as a free-running arm on a bus reports
+    its periods: modelled as held, the law is exact again at once, and d⊥ is back under 0.01 mm the step
+    after; unmodelled (the law ran one period where four passed), the next inverses are wrong and the
+    tool rings off the port for steps (0.1 to 0.66 mm, measured)."""
+    from hydra import compose, initialize_config_dir
+
+    from baornn_torch.app import run
+    from baornn_torch.config import register_configs
+    from baornn_torch.plant.mujoco_plant import MuJoCoPlant
+
+    command, advance = MuJoCoPlant.command, MuJoCoPlant.advance
+    seen = {"periods": 0, "last": None}
+
+    def stalling_command(self, theta):
+        seen["last"] = theta.clone()
+        command(self, theta)
+
+    def stalling_advance(self):
+        seen["periods"] += 1
+        out = advance(self)
+        if seen["periods"] == 250:  # past the hold and the lead-in, 50 steps into the path
+            for _ in range(3):
+                command(self, seen["last"])
+                out = advance(self)
+            if report:
+                out["periods"] = [seen["last"]] * 4
+        return out
+
+    monkeypatch.setattr(MuJoCoPlant, "command", stalling_command)
+    monkeypatch.setattr(MuJoCoPlant, "advance", stalling_advance)
+    register_configs()
+    with initialize_config_dir(config_dir=str(PROJECT_ROOT / "conf"), version_base="1.3"):
+        overrides = ["dt=0.05", "steps=200", "kinematics.compile_tick=false", "logging.tensorboard=false", "feasibility.check=off"]
+        cfg = compose("ros_node", overrides=overrides)
+    metrics = run(cfg, tmp_path)
+    d_perp = np.load(tmp_path / "rollout.npz")["d_perp"][:, 0] * 1e3
+    stalled = int(d_perp.argmax())
+    assert 0.1 < d_perp[stalled] < 1.0  # the arm settled on its held command, which leads the servo's lag
+    after = d_perp[stalled + 1 :]
+    if report:
+        assert after.max() < 0.01 and metrics["reconciled_periods"] == 4
+    else:
+        assert after[:5].max() > 0.05 and metrics["reconciled_periods"] == 0

@@ -22,6 +22,7 @@ STRUCTURAL_TABLES = {
     "| Figure 3 | eq. | class | what it does |",
     "| what | where | page |",
     "| mode | what the backward pass differentiates | graph kept | memory |",
+    "| ROS 2 side | Setup | Tested |",
 }
 #: a quoted output: a marker naming the command, then a fenced block of lines its output must contain
 QUOTED = re.compile(r"<!-- output: (?P<command>.+?) -->\s*```[a-z]*\n(?P<lines>.*?)```", re.DOTALL)

@@ -163,6 +163,32 @@ def test_the_shipped_dds_configuration_keeps_every_packet_on_loopback(monkeypatc
     assert dds_config() == "file:///lab/network.xml"  # a lab's own file is left alone
 
 
+def test_the_arm_periods_say_which_command_the_arm_had_in_each_period():
+    """States every 10 ms (stamps in ns); commands published in between, one late: the period it was meant
+    for ran on the command before, the late one was taken up in the next period (ahead of that period's
+    own, which the arm only held), and a period with none ran on the newest."""
+    from baornn_torch.ros.link import ArmPeriods
+
+    ms = 1_000_000
+    arm = ArmPeriods()
+    arm.state(0)  # the first state: the arm on its own start pose
+    assert arm.take() == [None]
+    c1, c2, c3, c4 = (np.full(2, v) for v in (1.0, 2.0, 3.0, 4.0))
+    arm.published(4 * ms, c1)  # on time for the period 0-10 ms
+    arm.state(10 * ms)
+    arm.published(21 * ms, c2)  # computed from the 10 ms state, published after the 20 ms one: late
+    arm.state(20 * ms)
+    arm.published(24 * ms, c3)  # on time, but behind c2 in the same period
+    arm.state(30 * ms)
+    arm.state(40 * ms)  # no command in 30-40 ms: the newest one taken, c3, held
+    arm.published(45 * ms, c4)
+    arm.state(50 * ms)
+    periods = arm.take()
+    expected = [c1, c1, c2, c3, c4]
+    assert len(periods) == len(expected) and all(np.array_equal(p, e) for p, e in zip(periods, expected, strict=True))
+    assert arm.held_periods == 2 and arm.take() == []
+
+
 def test_stop_on_signal_raises_on_sigint_even_where_it_was_ignored():
     """A program started in the background by a shell script inherits SIGINT ignored; the node and the sim
     take it back while they run, and give the old handler back after."""
@@ -309,6 +335,58 @@ def _wait_for(path, text: str, timeout: float) -> None:
     while text not in path.read_text():
         assert time.monotonic() < until, f"{text!r} not in {path.name}: {path.read_text()[-2000:]}"
         time.sleep(0.2)
+
+
+@pytest.mark.slow
+def test_on_a_free_running_sim_a_stalled_node_keeps_the_tool_through_the_port(tmp_path):
+    """baornn-ros against baornn-ros-sim free-running (MuJoCo: it never waits; a period without a command
+    holds the last), and the node stopped (SIGSTOP) for 0.2 s, four periods, on the path: the arm held its
+    command through them, the node's servo model ran them as held (never as though its commands had been
+    taken up), and the tool stayed through the port; no command was further from the arm's measured pose
+    than a period's θ̇_max·dt and the servo's lag. (Without the periods modelled as held, the tool rang off
+    the port's line for ten steps after the stall, 0.1 to 0.7 mm.)"""
+    from baornn_torch.kinematics import build_kinematics
+
+    domain, dt = _domain(), 0.05
+    node_log = tmp_path / "node.log"
+    sim = _spawn("sim", [f"ros.domain_id={domain}", f"dt={dt}", f"hydra.run.dir={tmp_path / 'sim'}"], (tmp_path / "sim.log").open("w"))
+    node = _spawn(
+        "node", [f"ros.domain_id={domain}", *COMMON, "ros.state_timeout=0.5", f"hydra.run.dir={tmp_path / 'node'}"], node_log.open("w")
+    )
+    try:
+        _wait_for(node_log, "approach:", 120)
+        time.sleep(2.0 + 3.0)  # through the lead-in (1 s) and 3 s into the path
+        node.send_signal(signal.SIGSTOP)
+        stopped = time.time_ns()
+        time.sleep(0.2)
+        node.send_signal(signal.SIGCONT)
+        assert node.wait(timeout=240) == 0, node_log.read_text()[-3000:]
+    finally:
+        for process in (sim, node):
+            if process.poll() is None:
+                process.send_signal(signal.SIGCONT)
+                process.send_signal(signal.SIGINT)
+        sim.wait(timeout=30)
+    metrics = json.loads((tmp_path / "node" / "metrics.json").read_text())
+    arrays = np.load(tmp_path / "node" / "rollout.npz")
+    assert metrics["steps_done"] == 200 and not metrics["state_gaps"]  # the stall is shorter than ros.state_timeout
+    # held through the stall, the arm settles on its last command, which leads the servo's lag and is not a
+    # pose through the port: d⊥ grows a little while the node stands (0.49 to 0.67 mm here, measured); from
+    # the step after, the model of the arm is exact again and the tool back on the port's line
+    assert metrics["incision_violation_steps"] == 0 and metrics["rcm_max_mm"] <= 1.0, metrics
+    d_perp = arrays["d_perp"][:, 0] * 1e3
+    off_line = np.flatnonzero(d_perp > 0.01)
+    assert len(off_line) <= 3 and off_line.max() - off_line.min() <= 2, d_perp[off_line]
+    # the stall's periods were run again on the command the arm held
+    assert metrics["reconciled_periods"] >= 3 and metrics["periods_held"] >= 3
+    state_ns = arrays["ros_tick_state_source_ns"]
+    after = np.flatnonzero(state_ns > stopped)[0]
+    assert (state_ns[after] - state_ns[after - 1]) >= 3 * dt * 1e9  # the tick after the stall: periods had passed
+    kin = build_kinematics("urdf/iiwa14.urdf", tool_length=0.3)
+    reach = kin.velocity_limit.numpy() * dt
+    command, received = arrays["ros_sent_command"], arrays["ros_received_position"]
+    measured = received[np.searchsorted(arrays["ros_received_source_ns"], state_ns)]
+    assert (np.abs(command - measured) <= reach + 0.01).all()  # within a period's reach (and the servo's lag) of the arm
 
 
 @pytest.mark.slow

@@ -187,6 +187,9 @@ class CommandPath:
         self._frozen: torch.Tensor | None = None
         self._offset: torch.Tensor | None = None  # the offset of the command being sent (set before each commit)
         self.clamped_steps = 0  # control periods × trials with a clamped joint (metrics.json: command_clamped_steps)
+        self._before_commit: dict | None = None  # with the law: its state before the last commit (reconcile() runs from it)
+        self._recent: list[tuple[torch.Tensor, torch.Tensor]] = []  # with the law: the last commands sent and their offsets
+        self.reconciled_periods = 0  # periods the law ran again on the command the arm actually had
 
     def reset(self, theta: torch.Tensor) -> None:
         """At rest at ``theta`` (B, m): the commands so far are all ``theta``."""
@@ -198,6 +201,7 @@ class CommandPath:
             self.compensation.reset(theta)
         if self.law is not None:
             self.law.reset(theta.detach().cpu().numpy())
+        self._before_commit, self._recent = None, []
 
     def _command(self, pose: torch.Tensor, offset: torch.Tensor, free) -> torch.Tensor:
         """What to send for the controller's ``pose`` and the compensation's ``offset``: their sum, or the
@@ -225,7 +229,35 @@ class CommandPath:
         """The command that left this period (after any reaction): the servo law runs the period with it,
         less the compensation's offset (the law models the commands it inverts)."""
         if self.law is not None:
+            self._before_commit = self.law.state()
+            self._recent = (self._recent + [(sent, self._offset)])[-8:]
             self.law.send((sent - self._offset).detach().cpu().numpy())
+
+    def reconcile(self, periods: list[torch.Tensor | None]) -> bool:
+        """The arm's periods since the last commit, each with the command it ran on (oldest first; None: its
+        own start pose, unknown) → whether the model of the arm had to change. The law ran one period with
+        the last command sent; where the arm ran on others (a late command: the previous one held; a stall:
+        several periods held), the law runs those periods again as they were, so the next inverse starts
+        from where the arm is, never from where a late command would have put it. The compensation's next
+        servo error is then taken against where the arm should be after those periods (the law's pose, or
+        the command it held), so a hold is not learnt as the servo's lag."""
+        if not self._sent or not periods:
+            return False
+        last = self._sent[-1]
+        if len(periods) == 1 and (periods[0] is None or torch.equal(periods[0], last)):
+            return False
+        if self.law is not None and self._before_commit is not None:
+            self.law.load_state(self._before_commit)
+            for command in periods:
+                command = last if command is None else command
+                offset = next((o for c, o in reversed(self._recent) if torch.equal(c, command)), torch.zeros_like(command))
+                self.law.send((command - offset).detach().cpu().numpy())
+            self._before_commit = None  # the periods are placed: the next commit's snapshot comes next
+            self._wanted[0] = torch.as_tensor(self.law.q).to(last)
+        else:
+            self._sent[0] = last if periods[-1] is None else periods[-1]
+        self.reconciled_periods += len(periods)
+        return True
 
     def __call__(self, pose: torch.Tensor, measured: torch.Tensor, saturated: torch.Tensor | None = None, count: bool = True) -> Command:
         """The command for the controller's ``pose`` given this period's ``measured`` joints; ``saturated``

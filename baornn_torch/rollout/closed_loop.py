@@ -65,7 +65,11 @@ class ClosedLoop:
 
     def summary(self) -> dict:
         """metrics.json's figures of the command path."""
-        return {"command_clamped_steps": self.commands.clamped_steps, "compensation_max_offset_rad": self.commands.largest_offset}
+        return {
+            "command_clamped_steps": self.commands.clamped_steps,
+            "compensation_max_offset_rad": self.commands.largest_offset,
+            "reconciled_periods": self.commands.reconciled_periods,
+        }
 
     def run_steps(self, network, state, recorder: Recorder, start: int, stop: int, observers: Sequence[Observer], record: bool):
         """Control steps ``start``..``stop-1``, each: measure, the controller's step, the command, the plant.
@@ -114,9 +118,7 @@ class ClosedLoop:
                 command = self.commands.replace(command, sent)
             self.commands.commit(command.sent)
             plant.command(command.sent)
-            out = plant.advance()
-            if self.faults is not None:
-                self.faults.sent(command.sent)
+            out = self.advance(command.sent)
             self._saturated = out.get("saturated")
             if not record:
                 recorder.state = state
@@ -145,6 +147,21 @@ class ClosedLoop:
             if safety is not None and safety.on_divergence == "stop":
                 self._stop_if_lost(k, geom.d_perp_sq.sqrt(), flags, network)
         return state
+
+    def advance(self, sent: torch.Tensor) -> dict:
+        """The plant's period with ``sent`` just out → its readings. A plant that knows which command the arm
+        ran on in each period since the last (a free-running arm on a bus: ``periods``) has the servo law
+        and the fault monitor run those periods as they were; any other ran one period on ``sent``."""
+        out = self.plant.advance()
+        periods = out.get("periods")
+        if periods is None:
+            periods = [sent]
+        else:
+            self.commands.reconcile(periods)
+        if self.faults is not None:
+            for command in periods:
+                self.faults.sent(sent if command is None else command)
+        return out
 
     def _stop_if_lost(self, k: int, d_perp: torch.Tensor, flags: torch.Tensor, network) -> None:
         """``safety.on_divergence=stop``: end the run (its steps so far are recorded) where the arm has
@@ -217,9 +234,7 @@ class ClosedLoop:
             sent = self.commands(theta, measured, self._saturated, count=False).sent
             self.commands.commit(sent)
             self.plant.command(sent)
-            self._saturated = self.plant.advance().get("saturated")
-            if self.faults is not None:
-                self.faults.sent(sent)
+            self._saturated = self.advance(sent).get("saturated")
 
     def restart(self, theta: torch.Tensor) -> None:
         """Start the command path and the loop's memories afresh at the arm's joints ``theta`` (B, m), where

@@ -65,7 +65,7 @@ def approach(network, recorder: Recorder, link: RemoteArm, target: torch.Tensor,
             command = loop.commands(pose, link.measure(), None, count=False)
             loop.commands.commit(command.sent)
             link.command(command.sent)
-            link.advance()
+            loop.advance(command.sent)
         state = cell.initial_state(link.measure(), target)
         how = f"in joint space (the tool was {d_perp * 1e3:.1f} mm off the port's line, or not through it), largest joint move {float(delta.abs().max()):.3f} rad"
     seconds = time.monotonic() - started

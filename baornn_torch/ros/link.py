@@ -70,6 +70,47 @@ class JointStateFilter:
         return positions, efforts, None
 
 
+class ArmPeriods:
+    """Which command the arm had in each of its periods, from the timing of its states and of the commands.
+
+    A free-running arm does not wait: each joint state ends one of its periods, and a command counts in the
+    period it arrives in. The arm follows the first command that arrived in a period (it takes it up at
+    once, as ``baornn-ros-sim`` does) and holds its newest command through a period in which none arrived.
+    So a command published after the state that closed its period was late: that period ran on the
+    previous command, and the late one was taken up in the next. Stamps are DDS source timestamps (the
+    sender's clock: the arm's for a state, this node's for a command, one clock on one machine; in a lab, a
+    synchronised one), or arrival times where a state carries none.
+    """
+
+    def __init__(self) -> None:
+        self.pending: list[tuple[int, np.ndarray]] = []  # (publication stamp [ns], command) not yet placed in a period
+        self.held: np.ndarray | None = None  # the newest command the arm has taken up (None: its own start pose)
+        self.closed: list[np.ndarray | None] = []  # per period closed since the last take(): the command it ran on
+        self.held_periods = 0  # periods in which no command arrived (the arm held), once commands flow
+
+    def published(self, stamp_ns: int, command: np.ndarray) -> None:
+        """A command left at ``stamp_ns``."""
+        self.pending.append((stamp_ns, command))
+
+    def state(self, stamp_ns: int) -> None:
+        """A joint state stamped ``stamp_ns`` closed one of the arm's periods: the commands published before it
+        arrived in that period (the first is the one followed, the newest the one held from then on)."""
+        arrived = [c for t, c in self.pending if t < stamp_ns]
+        self.pending = [(t, c) for t, c in self.pending if t >= stamp_ns]  # published after it: in the period it opens
+        if arrived:
+            followed, self.held = arrived[0], arrived[-1]
+        else:
+            followed = self.held
+            if self.held is not None:
+                self.held_periods += 1
+        self.closed.append(followed)
+
+    def take(self) -> list[np.ndarray | None]:
+        """The commands the arm ran on in each period closed since the last call, oldest first."""
+        closed, self.closed = self.closed, []
+        return closed
+
+
 class RemoteArm(Plant):
     """The robot behind ``/joint_states`` and a forward position controller's command topic.
 
@@ -127,6 +168,7 @@ class RemoteArm(Plant):
         self.received: list[tuple] = []  # (arrival monotonic, header stamp, source ns, positions)
         self.ticks: list[tuple] = []  # (tick start, state arrival, state source ns, publish monotonic, publish ns, deadline, command)
         self.missed = 0  # commands published after their period's deadline
+        self.arm = ArmPeriods()  # what the arm ran on, period by period
         self.after_send: list = []  # called after each command is out (the node's reports: off the state-to-command path)
 
     # -- the bus ---------------------------------------------------------------------------------------------
@@ -145,6 +187,7 @@ class RemoteArm(Plant):
             self.newest, self.newest_effort, self.arrival, self.source_ns, self.fresh = positions, efforts, now, source, True
             stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
             self.received.append((now, stamp, source, positions))
+            self.arm.state(source if source > 0 else int(now * 1e9))
 
     def _wait(self, until: float) -> None:
         remaining = until - time.monotonic()
@@ -180,24 +223,24 @@ class RemoteArm(Plant):
         return torch.as_tensor(self.newest, dtype=self.like.dtype, device=self.like.device).unsqueeze(0)
 
     def next_tick(self) -> torch.Tensor:
-        """Wait until the next tick is due and a fresh state has arrived → that state (1, m). A state arriving
-        within a quarter period before the schedule starts the tick at once; a later one starts it when it
-        comes, and the schedule goes on from there. Raises :class:`StateLost` after ``state_timeout`` without one."""
-        self.scheduled += self.dt
-        early = self.scheduled - 0.25 * self.dt
+        """Wait for the next tick's state → that state (1, m). The arm's states are the clock: a fresh state
+        that arrived at least three quarters of a period after the last one used starts the tick at once
+        (so states faster than ``dt`` give one tick per ``dt``), and the tick's period is counted from that
+        state's arrival, not from when the node came to look. Raises :class:`StateLost` after
+        ``state_timeout`` without one."""
+        earliest = self.used_arrival + 0.75 * self.dt
         while True:
             self.poll()
             now = time.monotonic()
-            if self.fresh and now >= early:
+            if self.fresh and self.arrival >= earliest:
                 break
             if now - self.arrival > self.state_timeout:
                 raise StateLost(
                     f"the newest joint state on {self.state_topic} is {(now - self.arrival) * 1e3:.0f} ms old, beyond "
                     f"ros.state_timeout ({self.state_timeout * 1e3:g} ms): no command is sent until states arrive again"
                 )
-            self._wait(early if self.fresh else self.arrival + self.state_timeout + 1e-4)
-        if now > self.scheduled:  # a late state: the tick's period starts when it came (the schedule follows the arm)
-            self.scheduled = now
+            self._wait(min(max(earliest, now + 1e-4), self.arrival + self.state_timeout + 1e-4))
+        self.scheduled = self.arrival
         return self._take_tick()
 
     # -- the Plant interface -----------------------------------------------------------------------------
@@ -219,6 +262,7 @@ class RemoteArm(Plant):
         values = theta[0].detach().cpu().double().numpy()
         self.writer.write(Float64MultiArray(layout=self.layout, data=values.tolist()))
         published, published_ns = time.monotonic(), time.time_ns()
+        self.arm.published(published_ns if self.used_source_ns > 0 else int(published * 1e9), values)
         deadline = self.scheduled + self.dt
         if published > deadline:
             self.missed += 1
@@ -238,11 +282,20 @@ class RemoteArm(Plant):
         torque = torch.full((1, m), math.nan, **like) if effort is None else torch.as_tensor(np.abs(effort), **like).unsqueeze(0)
         limit = torch.as_tensor(self.torque_limit, **like)
         sent = theta if self.last_sent is None else torch.as_tensor(self.last_sent, **like).unsqueeze(0)
-        return {"theta": theta, "torque": torque, "torque_fraction": (torque / limit).amax(-1), "servo_lag": (sent - theta).abs()}
+        periods = [None if c is None else torch.as_tensor(c, **like).unsqueeze(0) for c in self.arm.take()]
+        return {
+            "theta": theta,
+            "torque": torque,
+            "torque_fraction": (torque / limit).amax(-1),
+            "servo_lag": (sent - theta).abs(),
+            "periods": periods,
+        }
 
     def summary(self) -> dict:
         """metrics.json's figures of the bus: ticks, missed deadlines, states dropped, the cycle and the latency."""
-        return tick_figures(self.ticks, self.dt) | {"states_received": len(self.received), "states_rejected": self.rejected}
+        sources = np.array([r[2] for r in self.received], dtype=np.int64)
+        figures = tick_figures(self.ticks, self.dt, sources)
+        return figures | {"periods_held": self.arm.held_periods, "states_received": len(self.received), "states_rejected": self.rejected}
 
     def records(self) -> dict[str, np.ndarray]:
         """What was received and sent, with their stamps, for rollout.npz."""
@@ -264,18 +317,30 @@ class RemoteArm(Plant):
         }
 
 
-def tick_figures(ticks: list[tuple], dt: float) -> dict:
+def tick_figures(ticks: list[tuple], dt: float, sources: np.ndarray | None = None) -> dict:
     """The bus loop's timing from its ticks: the cycle (the node's own work, from taking the state to
     publishing its command), the latency (from the state's DDS source timestamp, the sender's write, to the
-    command's publication, on the same machine's clock), its excess over the cycle, and the missed deadlines."""
+    command's publication, on the same machine's clock), its excess over the cycle, and the missed deadlines.
+
+    A deadline is the arm's next state: a command published after the state that closed the period it was
+    computed for reached the arm a period late. With the states' source timestamps (``sources``, every
+    state received) that is read off the arm's own clock; without them, a command published more than
+    ``dt`` after its state arrived counts as missed."""
     if not ticks:
         return {"ticks": 0, "missed_deadlines": 0}
     start, arrival, source, published, published_ns, deadline = (np.array([t[i] for t in ticks]) for i in range(6))
     cycle = (published - start) * 1e3
+    missed = published > deadline
+    if sources is not None and len(sources) and (source > 0).all():
+        ordered = np.sort(sources)
+        following = np.searchsorted(ordered, source, side="right")  # each tick's state: the arm's next one
+        has_next = following < len(ordered)
+        next_state = np.where(has_next, ordered[np.minimum(following, len(ordered) - 1)], np.iinfo(np.int64).max)
+        missed = published_ns >= next_state
     figures = {
         "ticks": len(ticks),
-        "missed_deadlines": int((published > deadline).sum()),
-        "missed_deadline_fraction": float((published > deadline).mean()),
+        "missed_deadlines": int(missed.sum()),
+        "missed_deadline_fraction": float(missed.mean()),
         "cycle_p50_ms": float(np.percentile(cycle, 50)),
         "cycle_p99_ms": float(np.percentile(cycle, 99)),
         "cycle_max_ms": float(cycle.max()),
