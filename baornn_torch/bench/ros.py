@@ -1,15 +1,19 @@
 """The controller on a ROS 2 bus: ``baornn-ros`` against ``baornn-ros-sim`` (the MuJoCo plant) in two
 processes over loopback Cyclone DDS, beside the in-process closed loop on the same plant, path and controller.
 
-Rows {controller, transport ("dds, free-running sim" | "dds, lockstep sim" | "in-process"), dt, steps, overrides, time, steps_done, stopped,
-tracking_rms_mm, tracking_max_mm, rcm_max_mm, incision_violation_steps, command_clamped_steps, ticks,
-missed_deadlines, missed_deadline_fraction, cycle_p50_ms, cycle_p99_ms, latency_p50_ms, latency_p99_ms,
-latency_beyond_cycle_p50_ms, latency_beyond_cycle_p99_ms, approach_s, approach_mode, states_rejected, wall_s}.
+Rows {controller, transport ("dds, free-running sim" | "dds, free-running sim, node stopped 50 ms" |
+"dds, lockstep sim" | "in-process"), dt, steps, overrides, time, steps_done, stopped, tracking_rms_mm,
+tracking_max_mm, rcm_max_mm, incision_violation_steps, command_clamped_steps, ticks, missed_deadlines,
+missed_deadline_fraction, cycle_p50_ms, cycle_p99_ms, latency_p50_ms, latency_p99_ms,
+latency_beyond_cycle_p50_ms, latency_beyond_cycle_p99_ms, approach_s, approach_mode, ready_s,
+states_rejected, periods_held, reconciled_periods, wall_s}. ``ready_s``: from the node's start to its
+waiting for joint states (the experiment built and the tick compiled); the stall's row stops the node
+(SIGSTOP, then SIGCONT) for 50 ms, 5 s into the path, at 10 ms.
 
 The cycle is the node's own work on a tick (from taking the joint state to publishing its command, the
 controller's tick, the command path, the safety monitor and the record of the last step); the latency runs
 from the state's DDS source timestamp (the sim's write) to the command's publication, on one clock; a
-missed deadline is a command published more than dt after its tick started. A free-running sim publishes
+missed deadline is a command published after the arm's next state (its source timestamp, the sim's clock). A free-running sim publishes
 every dt and holds the last command when none came in the period, as a robot does; a lockstep sim waits
 for each period's command, so its rows show what the bus itself does to the loop, whatever the machine's
 load. Each path takes 10 s whatever dt: 1000 steps at 10 ms, 5000 at 2 ms. The in-process rows run the
@@ -37,7 +41,10 @@ HEADING = "## On a ROS 2 bus"
 CONTROLLERS = {
     "baornn_plus P=16 K=5 (the node's default)": [],
     "rcm_jacobian": ["controller=rcm_jacobian", "kinematics.compile_tick=false"],
+    "baornn_plus P=8 K=2 (a 2 ms budget)": ["controller.pairs=8", "controller.iterations_per_step=2"],
 }
+#: the controllers measured at one rate only
+ONLY_AT = {"baornn_plus P=8 K=2 (a 2 ms budget)": 0.002}
 #: (dt, steps): the same 10 s circle
 RATES = ((0.01, 1000), (0.002, 5000))
 ROW_KEYS = (
@@ -56,6 +63,8 @@ ROW_KEYS = (
     "latency_beyond_cycle_p50_ms",
     "latency_beyond_cycle_p99_ms",
     "states_rejected",
+    "periods_held",
+    "reconciled_periods",
     "wall_s",
 )
 
@@ -65,18 +74,23 @@ def run(mode: str, select) -> list[dict]:
     if mode == "tiny":
         specs = [("rcm_jacobian", 0.05, 20)]
     elif mode == "quick":
-        specs = [(name, 0.01, 1000) for name in CONTROLLERS]
+        specs = [(name, 0.01, 1000) for name in CONTROLLERS if ONLY_AT.get(name, 0.01) == 0.01]
     else:
-        specs = [(name, dt, steps) for dt, steps in RATES for name in CONTROLLERS]
+        specs = [(name, dt, steps) for dt, steps in RATES for name in CONTROLLERS if ONLY_AT.get(name, dt) == dt]
     rows = []
     for name, dt, steps in specs:
         for transport in TRANSPORTS:
+            if transport == STALLED and (mode == "tiny" or dt != 0.01):
+                continue  # the stall's row: at 10 ms
             if select.wants(name, transport):
                 rows.append(ros_row(name, transport, dt, steps))
     return rows
 
 
-TRANSPORTS = ("dds, free-running sim", "dds, lockstep sim", "in-process")
+STALLED = "dds, free-running sim, node stopped 50 ms"
+TRANSPORTS = ("dds, free-running sim", STALLED, "dds, lockstep sim", "in-process")
+#: the stall: SIGSTOP, then SIGCONT, this long after the path's start (its 1 s lead-in after the approach)
+STALL_AT_S, STALL_S = 5.0, 0.05
 
 
 def _domain() -> int:
@@ -90,9 +104,22 @@ def _spawn(program: str, args: list[str], log: Path):
     return subprocess.Popen([sys.executable, "-c", code, *args], stdout=log.open("w"), stderr=subprocess.STDOUT, env=env)
 
 
-def dds_run(overrides: list[str], dt: float, lockstep: bool, timeout: float = 1200.0) -> dict | str:
-    """``baornn-ros-sim`` and ``baornn-ros`` with ``overrides`` in two processes → the node's metrics, or the
-    tail of its log where it failed."""
+def _log_time(log: Path, text: str, process, timeout: float) -> float | None:
+    """Seconds until ``text`` is in ``log`` (polled every 20 ms), or None where ``process`` ended first."""
+    started = time.monotonic()
+    while time.monotonic() - started < timeout:
+        if log.is_file() and text in log.read_text():
+            return time.monotonic() - started
+        if process.poll() is not None:
+            return None
+        time.sleep(0.02)
+    return None
+
+
+def dds_run(overrides: list[str], dt: float, lockstep: bool, timeout: float = 1200.0, stall: bool = False) -> dict | str:
+    """``baornn-ros-sim`` and ``baornn-ros`` with ``overrides`` in two processes → the node's metrics (with
+    ``ready_s``, from its start to waiting for joint states), or the tail of its log where it failed.
+    ``stall``: the node stopped (SIGSTOP) for ``STALL_S`` at ``STALL_AT_S`` into the path."""
     domain = _domain()
     with tempfile.TemporaryDirectory() as out:
         out = Path(out)
@@ -100,6 +127,12 @@ def dds_run(overrides: list[str], dt: float, lockstep: bool, timeout: float = 12
         sim = _spawn("sim", sim_args, out / "sim.log")
         node = _spawn("node", [f"ros.domain_id={domain}", *overrides, f"hydra.run.dir={out / 'node'}"], out / "node.log")
         try:
+            ready = _log_time(out / "node.log", "waiting for joint states", node, timeout)
+            if stall and _log_time(out / "node.log", "approach:", node, timeout) is not None:
+                time.sleep(1.0 + STALL_AT_S)
+                node.send_signal(signal.SIGSTOP)
+                time.sleep(STALL_S)
+                node.send_signal(signal.SIGCONT)
             code = node.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             node.send_signal(signal.SIGINT)
@@ -116,6 +149,7 @@ def dds_run(overrides: list[str], dt: float, lockstep: bool, timeout: float = 12
         result = json.loads(metrics.read_text())
         log = (out / "node.log").read_text()
         result["log_approach"] = next((line for line in log.splitlines() if "approach:" in line), None)
+        result["ready_s"] = ready
         return result
 
 
@@ -124,7 +158,7 @@ def ros_row(name: str, transport: str, dt: float, steps: int) -> dict:
     overrides = [*QUIET, *CONTROLLERS[name], f"dt={dt}", f"steps={steps}"]
     started = time.perf_counter()
     if transport.startswith("dds"):
-        metrics = dds_run(overrides, dt, lockstep="lockstep" in transport)
+        metrics = dds_run(overrides, dt, lockstep="lockstep" in transport, stall=transport == STALLED)
     else:
         _, metrics = run_app([*overrides, "kinematics.compile_tick=false"], config_name="ros_node")
     row = {"controller": name, "transport": transport, "dt": dt, "steps": steps, "overrides": overrides, "time": now()}
@@ -137,6 +171,7 @@ def ros_row(name: str, transport: str, dt: float, steps: int) -> dict:
         stopped=metrics.get("stopped"),
         approach_s=approach.get("seconds"),
         approach_mode=approach.get("mode"),
+        ready_s=metrics.get("ready_s"),
         **{key: metrics.get(key) for key in ROW_KEYS},
     )
     row["wall_s"] = time.perf_counter() - started
@@ -154,8 +189,8 @@ def markdown(rows: list[dict]) -> list[str]:
         HEADING + " (baornn-ros against baornn-ros-sim over loopback DDS, two processes; errors of the simulated arm, mm; times ms)",
         "",
         "| controller | transport | dt | steps | tracking RMS | tracking max | RCM max | incision violations | clamped | "
-        "missed deadlines | cycle p50 | cycle p99 | latency p50 | latency p99 | latency beyond the cycle p99 |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "missed deadlines | periods held | cycle p50 | cycle p99 | latency p50 | latency p99 | latency beyond the cycle p99 | ready (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         if "error" in r:
@@ -170,7 +205,8 @@ def markdown(rows: list[dict]) -> list[str]:
         out.append(
             f"| {r['controller']} | {r['transport']} | {r['dt']} | {steps} | {mm(r['tracking_rms_mm'])} | {mm(r['tracking_max_mm'])} | "
             f"{mm(r['rcm_max_mm'])} | {number(r['incision_violation_steps'], 'd')} | {number(r['command_clamped_steps'], 'd')} | {missed} | "
-            f"{number(r['cycle_p50_ms'], '.2f')} | {number(r['cycle_p99_ms'], '.2f')} | {number(r['latency_p50_ms'], '.2f')} | "
-            f"{number(r['latency_p99_ms'], '.2f')} | {number(r['latency_beyond_cycle_p99_ms'], '.2f')} |"
+            f"{number(r.get('periods_held'), 'd')} | {number(r['cycle_p50_ms'], '.2f')} | {number(r['cycle_p99_ms'], '.2f')} | "
+            f"{number(r['latency_p50_ms'], '.2f')} | {number(r['latency_p99_ms'], '.2f')} | {number(r['latency_beyond_cycle_p99_ms'], '.2f')} | "
+            f"{number(r.get('ready_s'), '.1f')} |"
         )
     return out

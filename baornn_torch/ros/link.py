@@ -232,7 +232,9 @@ class RemoteArm(Plant):
         while True:
             self.poll()
             now = time.monotonic()
-            if self.fresh and self.arrival >= earliest:
+            # the arm's clock where the states carry it: after a stall, states queued in the reader all
+            # "arrive" at once when the node looks, but their source stamps are a period apart
+            if self.fresh and (self.arrival >= earliest or self.source_ns - self.used_source_ns >= 0.75 * self.dt * 1e9 > 0):
                 break
             if now - self.arrival > self.state_timeout:
                 raise StateLost(
