@@ -434,21 +434,3 @@ def test_a_held_period_is_modelled_as_held(tmp_path, monkeypatch, report):
         assert after.max() < 0.01 and metrics["reconciled_periods"] == 4
     else:
         assert after[:5].max() > 0.05 and metrics["reconciled_periods"] == 0
-
-
-def test_the_servo_laws_inverse_aims_at_the_periods_a_command_will_be_in_force():
-    """A node slower than the arm's period: its command is in force for two periods (held in the second),
-    after one more period on the command in flight. The inverse for that puts the joints at the wanted pose
-    at the end of the second period, as a law fed those periods one by one confirms."""
-    from baornn_torch.plant.servo_law import ServoLaw
-
-    m = 3
-    law = ServoLaw(np.full(m, 900.0), np.full(m, 60.0), np.full(m, 50.0), dt=0.01, substeps=10)
-    law.reset(np.zeros((1, m)))
-    law.send(np.full((1, m), 0.01))  # moving
-    in_flight, wanted = np.full((1, m), 0.02), np.array([[0.05, -0.02, 0.03]])
-    command = law.invert(wanted, law.free_response([in_flight], hold=2), hold=2)
-    assert np.allclose(law.reach(command, law.free_response([in_flight], hold=2), hold=2), wanted, rtol=0, atol=1e-14)
-    for sent in (in_flight, command, command):
-        law.send(sent)
-    assert np.allclose(law.q, wanted, rtol=0, atol=1e-12)

@@ -190,9 +190,6 @@ class CommandPath:
         self._before_commit: dict | None = None  # with the law: its state before the last commit (reconcile() runs from it)
         self._recent: list[tuple[torch.Tensor, torch.Tensor]] = []  # with the law: the last commands sent and their offsets
         self.reconciled_periods = 0  # periods the law ran again on the command the arm actually had
-        self._ahead: list[torch.Tensor] = []  # the commands the arm runs on before the one being computed reaches it
-        self._hold = 1  # the periods the command being computed will be in force
-        self.inverted_late = 0  # commands computed for a later period than the next (a node that knew it would be late)
 
     def reset(self, theta: torch.Tensor) -> None:
         """At rest at ``theta`` (B, m): the commands so far are all ``theta``."""
@@ -217,22 +214,16 @@ class CommandPath:
         against 0.011 mm and none with the offset outside, 0.013 mm with ``compensate``."""
         if self.law is None:
             return pose + offset
-        return torch.as_tensor(self.law.invert(pose.detach().cpu().numpy(), free, self._hold)).to(pose) + offset
+        return torch.as_tensor(self.law.invert(pose.detach().cpu().numpy(), free)).to(pose) + offset
 
     def _aim(self, sent: torch.Tensor, offset: torch.Tensor, free) -> torch.Tensor | None:
         if self.law is None:
             return None
-        return torch.as_tensor(self.law.reach((sent - offset).detach().cpu().numpy(), free, self._hold)).to(sent)
+        return torch.as_tensor(self.law.reach((sent - offset).detach().cpu().numpy(), free)).to(sent)
 
     def _free(self):
         """The servo law's free response this period (None without a law): one pass for the inverse and its forward."""
-        if self.law is None:
-            return None
-        return self.law.free_response([(c - self._offset_of(c)).detach().cpu().numpy() for c in self._ahead], self._hold)
-
-    def _offset_of(self, command: torch.Tensor) -> torch.Tensor:
-        """The compensation's offset ``command`` was sent with (the law models the commands it inverts, less it)."""
-        return next((o for c, o in reversed(self._recent) if torch.equal(c, command)), torch.zeros_like(command))
+        return None if self.law is None else self.law.free_response()
 
     def commit(self, sent: torch.Tensor) -> None:
         """The command that left this period (after any reaction): the servo law runs the period with it,
@@ -259,7 +250,8 @@ class CommandPath:
             self.law.load_state(self._before_commit)
             for command in periods:
                 command = last if command is None else command
-                self.law.send((command - self._offset_of(command)).detach().cpu().numpy())
+                offset = next((o for c, o in reversed(self._recent) if torch.equal(c, command)), torch.zeros_like(command))
+                self.law.send((command - offset).detach().cpu().numpy())
             self._before_commit = None  # the periods are placed: the next commit's snapshot comes next
             self._wanted[0] = torch.as_tensor(self.law.q).to(last)
         else:
@@ -267,23 +259,9 @@ class CommandPath:
         self.reconciled_periods += len(periods)
         return True
 
-    def __call__(
-        self,
-        pose: torch.Tensor,
-        measured: torch.Tensor,
-        saturated: torch.Tensor | None = None,
-        count: bool = True,
-        ahead=(),
-        hold: int = 1,
-    ) -> Command:
+    def __call__(self, pose: torch.Tensor, measured: torch.Tensor, saturated: torch.Tensor | None = None, count: bool = True) -> Command:
         """The command for the controller's ``pose`` given this period's ``measured`` joints; ``saturated``
-        (B, m) bool marks the joints whose torque saturated over the last period. A node that knows its
-        timing: ``ahead``, the commands the arm runs on, a period each, before this one reaches it (a late
-        command); ``hold``, the periods this one will be in force (a node slower than the arm's period).
-        With the law, the inverse aims at the end of the periods the command will be in force."""
-        self._ahead, self._hold = list(ahead), max(1, int(hold))
-        if self._ahead or self._hold > 1:
-            self.inverted_late += 1
+        (B, m) bool marks the joints whose torque saturated over the last period."""
         reached = self._sent[0] if self.law is None else self._wanted[0]  # what the arm should have reached by now
         error = reached - measured
         frozen = self._frozen if saturated is None else self._frozen | saturated

@@ -63,7 +63,6 @@ class ServoLaw:
             (zero, zero, zero, zero, one),
         ]
         self.coefficients = [self._period(target, start, q, v, i)[0] for q, v, i, start, target in terms]
-        self._gains: dict[int, np.ndarray] = {}
 
     def _period(self, target, start, q, v, integral):
         return advance(
@@ -82,48 +81,26 @@ class ServoLaw:
         self.previous = theta.copy()
         self.queue = [theta.copy() for _ in range(self.latency)]  # sent, not yet taken up
 
-    def free_response(self, ahead=(), hold: int = 1) -> np.ndarray:
+    def free_response(self) -> np.ndarray:
         """q at the end of the period the next command takes effect in, were that command 0: a·q + b·v + c·∫ + d·start.
-        ``ahead``: the commands (B, m) the arm runs on, one period each, before this one reaches it (a
-        command that will arrive late takes effect that many periods later); ``hold``: the periods the
-        command will be in force (a node that computes one command every two periods: 2), q at the end of
-        the last. It changes only when a period runs: :meth:`invert` and :meth:`reach` take it to spare a
-        second pass."""
+        It changes only when a period runs: :meth:`invert` and :meth:`reach` take it to spare a second pass."""
         q, v, integral, start = self.q, self.v, self.integral, self.previous
-        for queued in [*self.queue, *ahead]:  # the periods before this command takes effect
+        for queued in self.queue:  # the periods before this command takes effect
             q, v, integral = self._period(queued, start, q, v, integral)
             start = queued
         a, b, c, d, _ = self.coefficients
-        if hold == 1:
-            return a * q + b * v + c * integral + d * start
-        zero = np.zeros_like(q)
-        q, v, integral = self._period(zero, start, q, v, integral)  # the command's periods, were it 0
-        for _ in range(hold - 1):
-            q, v, integral = self._period(zero, zero, q, v, integral)
-        return q
+        return a * q + b * v + c * integral + d * start
 
-    def gain(self, hold: int = 1) -> np.ndarray:
-        """∂q/∂command at the end of the ``hold`` periods a command is in force (per joint; the law is linear)."""
-        if hold == 1:
-            return self.coefficients[4]
-        if hold not in self._gains:
-            one, zero = np.ones_like(self.kp), np.zeros_like(self.kp)
-            q, v, integral = self._period(one, zero, zero, zero, zero)
-            for _ in range(hold - 1):
-                q, v, integral = self._period(one, one, q, v, integral)
-            self._gains[hold] = q
-        return self._gains[hold]
-
-    def invert(self, desired: np.ndarray, free: np.ndarray | None = None, hold: int = 1) -> np.ndarray:
+    def invert(self, desired: np.ndarray, free: np.ndarray | None = None) -> np.ndarray:
         """The command (B, m) to send now so that, once the servo takes it up (``latency`` periods on),
-        the law puts the joints at ``desired`` (B, m) at the end of that period, or of the ``hold``
-        periods it will be in force (``free``: the matching :meth:`free_response`, if already at hand)."""
-        return (desired - (self.free_response(hold=hold) if free is None else free)) / self.gain(hold)
+        the law puts the joints at ``desired`` (B, m) at the end of that period (``free``: this period's
+        :meth:`free_response`, if already at hand)."""
+        return (desired - (self.free_response() if free is None else free)) / self.coefficients[4]
 
-    def reach(self, command: np.ndarray, free: np.ndarray | None = None, hold: int = 1) -> np.ndarray:
-        """Where the law puts the joints (B, m) at the end of the period(s) ``command`` is in force (the
+    def reach(self, command: np.ndarray, free: np.ndarray | None = None) -> np.ndarray:
+        """Where the law puts the joints (B, m) at the end of the period ``command`` takes effect in (the
         inverse's forward: ``reach(invert(x)) == x``)."""
-        return (self.free_response(hold=hold) if free is None else free) + self.gain(hold) * command
+        return (self.free_response() if free is None else free) + self.coefficients[4] * command
 
     def send(self, command: np.ndarray) -> None:
         """The command sent this period, and the period run: the law advances with what the servo takes up."""

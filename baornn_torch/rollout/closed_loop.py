@@ -69,7 +69,6 @@ class ClosedLoop:
             "command_clamped_steps": self.commands.clamped_steps,
             "compensation_max_offset_rad": self.commands.largest_offset,
             "reconciled_periods": self.commands.reconciled_periods,
-            "commands_aimed_late": self.commands.inverted_late,
         }
 
     def run_steps(self, network, state, recorder: Recorder, start: int, stop: int, observers: Sequence[Observer], record: bool):
@@ -111,8 +110,7 @@ class ClosedLoop:
                 measured_incision = evaluate(flange_m, tip_m, x_ref, port, 0.0).d_perp_sq.sqrt() > safety.incision_radius
                 flags = flags | measured_incision.int() * INCISION
             frozen = self._saturated if obs is None else self.faults.frozen(obs, self._saturated, self.commands, pose)
-            ahead = plant.commands_ahead() if hasattr(plant, "commands_ahead") else ()  # a free-running arm's
-            command = self.commands(pose, measured, frozen, count=record, ahead=ahead, hold=getattr(plant, "hold_periods", 1))
+            command = self.commands(pose, measured, frozen, count=record)
             if record and safety is not None:
                 command, flags = self.judge_command(command, pose, flags, x_aim, network, k)
             if obs is not None:

@@ -62,7 +62,7 @@ def approach(network, recorder: Recorder, link: RemoteArm, target: torch.Tensor,
         ticks = max(1, math.ceil(float((1.875 * delta.abs() / (speed * dt)).max())))
         for s in _quintic(ticks, theta):
             pose = theta + s * delta
-            command = loop.commands(pose, link.measure(), None, count=False, ahead=link.commands_ahead())
+            command = loop.commands(pose, link.measure(), None, count=False)
             loop.commands.commit(command.sent)
             link.command(command.sent)
             loop.advance(command.sent)

@@ -13,7 +13,6 @@ message is one log line and is dropped.
 
 from __future__ import annotations
 
-import collections
 import math
 import time
 
@@ -170,11 +169,6 @@ class RemoteArm(Plant):
         self.ticks: list[tuple] = []  # (tick start, state arrival, state source ns, publish monotonic, publish ns, deadline, command)
         self.missed = 0  # commands published after their period's deadline
         self.arm = ArmPeriods()  # what the arm ran on, period by period
-        self.cycles: collections.deque = collections.deque(maxlen=8)  # [s] the node's last cycles, state to command
-        self.late_periods = 0  # the arm's periods expected to close before this tick's command reaches it
-        self.hold_periods = 1  # the arm's periods this tick's command is expected to be in force
-        self.intervals: collections.deque = collections.deque(maxlen=8)  # the last intervals between ticks [periods]
-        self.last_tick_source_ns = 0
         self.after_send: list = []  # called after each command is out (the node's reports: off the state-to-command path)
 
     # -- the bus ---------------------------------------------------------------------------------------------
@@ -222,31 +216,7 @@ class RemoteArm(Plant):
     def _take_tick(self) -> torch.Tensor:
         self.tick_started = time.monotonic()
         self.used_arrival, self.used_source_ns, self.fresh = self.arrival, self.source_ns, False
-        # the arm's periods that will have closed before this tick's command reaches it: the time since the
-        # state was written (the arm's clock where it is known) and the node's recent cycle (its median)
-        waited = (time.time_ns() - self.source_ns) * 1e-9 if self.source_ns > 0 else self.tick_started - self.arrival
-        expected = float(np.median(self.cycles)) if self.cycles else 0.0
-        self.late_periods = min(3, max(0, int((waited + expected) // self.dt)))
-        # and the periods it will be in force: the node's recent interval between ticks, in the arm's periods
-        self.hold_periods = max(1, min(3, round(float(np.median(self.intervals))))) if self.intervals else 1
-        if self.used_source_ns > 0 and self.last_tick_source_ns > 0:
-            self.intervals.append((self.used_source_ns - self.last_tick_source_ns) * 1e-9 / self.dt)
-        self.last_tick_source_ns = self.used_source_ns
         return self.current()
-
-    def commands_ahead(self) -> list[torch.Tensor]:
-        """The commands (1, m) the arm will run on, a period each, before this tick's command reaches it
-        (``late_periods`` of them, by the arm's rule): the first one published and not yet taken up, then
-        the newest of those, or where none is in flight, the one it holds. Empty for a command on time."""
-        if not self.late_periods:
-            return []
-        in_flight = [c for _, c in self.arm.pending]
-        newest = in_flight[-1] if in_flight else self.arm.held
-        if newest is None:
-            return []
-        ahead = ([in_flight[0]] if in_flight else []) + [newest] * self.late_periods
-        like = dict(dtype=self.like.dtype, device=self.like.device)
-        return [torch.as_tensor(c, **like).unsqueeze(0) for c in ahead[: self.late_periods]]
 
     def current(self) -> torch.Tensor:
         """The newest good joint state as (1, m), in the robot's order."""
@@ -294,7 +264,6 @@ class RemoteArm(Plant):
         values = theta[0].detach().cpu().double().numpy()
         self.writer.write(Float64MultiArray(layout=self.layout, data=values.tolist()))
         published, published_ns = time.monotonic(), time.time_ns()
-        self.cycles.append(published - self.tick_started)
         self.arm.published(published_ns if self.used_source_ns > 0 else int(published * 1e9), values)
         deadline = self.scheduled + self.dt
         if published > deadline:
