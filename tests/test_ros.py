@@ -187,6 +187,8 @@ def test_the_arm_periods_say_which_command_the_arm_had_in_each_period():
     expected = [c1, c1, c2, c3, c4]
     assert len(periods) == len(expected) and all(np.array_equal(p, e) for p, e in zip(periods, expected, strict=True))
     assert arm.held_periods == 2 and arm.take() == []
+    # each command's lateness, in periods after the one it was computed for: c2 one, the others none
+    assert list(arm.lateness) == [0, 1, 0, 0] and arm.late_fraction() == 0.25
 
 
 def test_stop_on_signal_raises_on_sigint_even_where_it_was_ignored():

@@ -13,6 +13,7 @@ message is one log line and is dropped.
 
 from __future__ import annotations
 
+import collections
 import math
 import time
 
@@ -23,6 +24,13 @@ from ..errors import BAORNNError
 from ..plant import Plant
 from .bus import RateLimitedLog
 from .messages import Float64MultiArray, JointState, MultiArrayDimension, MultiArrayLayout
+
+#: the share of the last 16 commands late above which the arm's periods are not reconciled one by one: a
+#: dead-beat inverse that corrects every slip of a node that misses most periods corrects its own
+#: corrections. BAORNN+ free-running at 2 ms (three commands in four late) was stopped by the safety at
+#: 22.9 mm d⊥ reconciled (benchmarks/2026-12-22-ros-reconcile-all.json), and finished at 0.11 mm with each
+#: command modelled as taken up once (a one-off run)
+OVERLOADED = 0.25
 
 
 class StateLost(BAORNNError):
@@ -83,27 +91,35 @@ class ArmPeriods:
     """
 
     def __init__(self) -> None:
-        self.pending: list[tuple[int, np.ndarray]] = []  # (publication stamp [ns], command) not yet placed in a period
+        self.pending: list[tuple[int, np.ndarray, int]] = []  # (publication stamp [ns], command, its period) not yet placed
         self.held: np.ndarray | None = None  # the newest command the arm has taken up (None: its own start pose)
         self.closed: list[np.ndarray | None] = []  # per period closed since the last take(): the command it ran on
         self.held_periods = 0  # periods in which no command arrived (the arm held), once commands flow
+        self.count = 0  # the arm's periods closed so far: the one open now is meant for the next command
+        self.lateness: collections.deque = collections.deque(maxlen=16)  # the last commands' periods late, as observed
 
     def published(self, stamp_ns: int, command: np.ndarray) -> None:
-        """A command left at ``stamp_ns``."""
-        self.pending.append((stamp_ns, command))
+        """A command left at ``stamp_ns``, meant for the period open now."""
+        self.pending.append((stamp_ns, command, self.count))
 
     def state(self, stamp_ns: int) -> None:
         """A joint state stamped ``stamp_ns`` closed one of the arm's periods: the commands published before it
         arrived in that period (the first is the one followed, the newest the one held from then on)."""
-        arrived = [c for t, c in self.pending if t < stamp_ns]
-        self.pending = [(t, c) for t, c in self.pending if t >= stamp_ns]  # published after it: in the period it opens
+        arrived = [(c, meant) for t, c, meant in self.pending if t < stamp_ns]
+        self.pending = [entry for entry in self.pending if entry[0] >= stamp_ns]  # published after it: in the period it opens
         if arrived:
-            followed, self.held = arrived[0], arrived[-1]
+            followed, self.held = arrived[0][0], arrived[-1][0]
+            self.lateness.extend(self.count - meant for _, meant in arrived)
         else:
             followed = self.held
             if self.held is not None:
                 self.held_periods += 1
         self.closed.append(followed)
+        self.count += 1
+
+    def late_fraction(self) -> float:
+        """The share of the last commands that reached the arm a period or more late."""
+        return float(np.mean([late > 0 for late in self.lateness])) if self.lateness else 0.0
 
     def take(self) -> list[np.ndarray | None]:
         """The commands the arm ran on in each period closed since the last call, oldest first."""
@@ -169,6 +185,7 @@ class RemoteArm(Plant):
         self.ticks: list[tuple] = []  # (tick start, state arrival, state source ns, publish monotonic, publish ns, deadline, command)
         self.missed = 0  # commands published after their period's deadline
         self.arm = ArmPeriods()  # what the arm ran on, period by period
+        self.overloaded_ticks = 0  # ticks at which the periods were not reconciled: too many commands late
         self.after_send: list = []  # called after each command is out (the node's reports: off the state-to-command path)
 
     # -- the bus ---------------------------------------------------------------------------------------------
@@ -285,6 +302,9 @@ class RemoteArm(Plant):
         limit = torch.as_tensor(self.torque_limit, **like)
         sent = theta if self.last_sent is None else torch.as_tensor(self.last_sent, **like).unsqueeze(0)
         periods = [None if c is None else torch.as_tensor(c, **like).unsqueeze(0) for c in self.arm.take()]
+        if self.arm.late_fraction() >= OVERLOADED:  # slips too many to correct one by one: each command taken once, as sent
+            self.overloaded_ticks += 1
+            periods = None
         return {
             "theta": theta,
             "torque": torque,
@@ -297,7 +317,8 @@ class RemoteArm(Plant):
         """metrics.json's figures of the bus: ticks, missed deadlines, states dropped, the cycle and the latency."""
         sources = np.array([r[2] for r in self.received], dtype=np.int64)
         figures = tick_figures(self.ticks, self.dt, sources)
-        return figures | {"periods_held": self.arm.held_periods, "states_received": len(self.received), "states_rejected": self.rejected}
+        arm = {"periods_held": self.arm.held_periods, "overloaded_ticks": self.overloaded_ticks}
+        return figures | arm | {"states_received": len(self.received), "states_rejected": self.rejected}
 
     def records(self) -> dict[str, np.ndarray]:
         """What was received and sent, with their stamps, for rollout.npz."""
