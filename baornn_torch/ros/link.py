@@ -27,9 +27,9 @@ from .messages import Float64MultiArray, JointState, MultiArrayDimension, MultiA
 
 #: the share of the last 16 commands late above which the arm's periods are not reconciled one by one: a
 #: dead-beat inverse that corrects every slip of a node that misses most periods corrects its own
-#: corrections. BAORNN+ free-running at 2 ms (three commands in four late) was stopped by the safety at
-#: 22.9 mm d⊥ reconciled (benchmarks/2026-12-22-ros-reconcile-all.json), and finished at 0.11 mm with each
-#: command modelled as taken up once (a one-off run)
+#: corrections. BAORNN+ free-running at 2 ms (three commands in four late), reconciled, left the incision
+#: for 2402 of its 5000 steps, 22.9 mm d⊥ max (benchmarks/2026-12-22-ros-reconcile-all.json); with each
+#: command modelled as taken up once, none, 0.22 mm (benchmarks/2026-12-22-ros.json)
 OVERLOADED = 0.25
 
 
