@@ -269,8 +269,9 @@ def _run(cfg: DictConfig, parts: NodeParts, output_dir: Path, progress: dict, st
         rollout = recorder.rollout() if recorder.settle is not None else None
         if rollout is not None:
             reports.on_end(rollout)
-        metrics = _write(cfg, output_dir, recorder, network, kinematics, link, started, error, feasibility, approaches, gaps, stream)
-        metrics = _write_progress(output_dir, metrics, progress)
+        metrics = _write(
+            cfg, output_dir, rollout, network, kinematics, link, started, error, feasibility, approaches, gaps, stream, progress
+        )
         if tensorboard is not None:
             tensorboard.close()
     if error is not None and not isinstance(error, (KeyboardInterrupt, RunInterrupted)):
@@ -280,16 +281,11 @@ def _run(cfg: DictConfig, parts: NodeParts, output_dir: Path, progress: dict, st
     return metrics
 
 
-def _write_progress(output_dir: Path, metrics: dict, progress: dict) -> dict:
-    """metrics.json with how far the node got: whether a path step ran, and the stage it ended in."""
-    metrics = {"node": PROGRAM, "started": metrics.get("steps_done", 0) > 0, "stage": progress["stage"], **metrics}
-    write_json(output_dir / "metrics.json", metrics)
-    return metrics
-
-
-def _write(cfg, output_dir: Path, recorder, network, kinematics, link, started, error, feasibility, approaches, gaps, stream) -> dict:
-    """rollout.npz (what was received and sent, with their stamps, beside the rollout) → metrics.json's figures."""
-    rollout = recorder.rollout() if recorder.settle is not None else None
+def _write(
+    cfg, output_dir: Path, rollout, network, kinematics, link, started, error, feasibility, approaches, gaps, stream, progress: dict
+) -> dict:
+    """metrics.json, with how far the node got (whether a path step ran, the stage it ended in), and
+    rollout.npz (what was received and sent, with their stamps, beside the rollout)."""
     metrics = {"node": PROGRAM, "approach": approaches, "state_gaps": gaps, **link.summary()}
     if rollout is not None and rollout.steps_done > 0:
         metrics.update(
@@ -316,6 +312,8 @@ def _write(cfg, output_dir: Path, recorder, network, kinematics, link, started, 
     if rollout is not None:
         arrays = to_numpy(rollout) | arrays
     write_npz(output_dir / "rollout.npz", arrays)
+    metrics = {"node": PROGRAM, "started": steps_done > 0, "stage": progress["stage"], **metrics}
+    write_json(output_dir / "metrics.json", metrics)
     return metrics
 
 
