@@ -7,7 +7,11 @@ cell asks it for the callables to run and runs its own eager code where none is 
 
 from __future__ import annotations
 
+import os
+import time
 import warnings
+from pathlib import Path
+from typing import NamedTuple
 
 import torch
 
@@ -25,6 +29,13 @@ from .errors import ConfigError
 #: Pass ``options=`` (or ``mode=``) to :meth:`~baornn_torch.cell.BAORNNCell.compile_tick` for others,
 #: say Inductor's defaults for a large batch.
 TICK_INDUCTOR_OPTIONS = {"force_pointwise_cat": True, "max_pointwise_cat_inputs": 64, "cpp.simdlen": 0}
+
+
+def solve(matrix: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
+    """``torch.linalg.solve`` for matrices made positive definite by a damping term, less its error
+    check: in a compiled graph that check is a side effect, and Inductor stores no graph with one, so
+    every start would compile the tick anew. The same factorisation, the same bits."""
+    return torch.linalg.solve_ex(matrix, rhs).result
 
 
 class CompiledCell:
@@ -74,3 +85,47 @@ class CompiledCell:
         if "mode" not in options:
             options.setdefault("options", dict(TICK_INDUCTOR_OPTIONS))
         self.ticks[int(iterations)] = torch.compile(cell._whole_tick, **options)
+
+
+def use_compile_cache(folder: str | os.PathLike | None) -> Path:
+    """Store and look up compiled graphs under ``folder`` (None: ``TORCHINDUCTOR_CACHE_DIR``, else
+    Inductor's default under the system's temporary folder, which a reboot may empty) → the folder.
+
+    Inductor keys each stored graph by the graph, its options, the torch version and the CPU's
+    instruction set, so one folder serves every configuration and machine. Set it before the process's
+    first compile: Inductor reads it at each look-up, and this is its one setting."""
+    if folder is not None:
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(Path(folder).expanduser().absolute())
+    from torch._inductor.runtime.cache_dir_utils import cache_dir
+
+    return Path(cache_dir())
+
+
+class Build(NamedTuple):
+    """How a compiled piece came to be: ``seconds`` of tracing and compiling, its graphs ``built`` (and
+    stored), ``loaded`` from the cache, or built and not storable (``unstored``: a graph with a side
+    effect, which Inductor will not store)."""
+
+    seconds: float
+    built: int
+    loaded: int
+    unstored: int
+
+    @property
+    def verb(self) -> str:
+        """``loaded`` where every graph came from the cache, else ``built``."""
+        return "loaded" if self.loaded and not (self.built or self.unstored) else "built"
+
+
+def measured_build(first_calls) -> Build:
+    """Run ``first_calls()`` (the calls that compile) and count what Inductor's graph cache did meanwhile."""
+    from torch._dynamo.utils import counters
+
+    def count(kind: str) -> int:
+        return int(counters["inductor"][f"fxgraph_cache_{kind}"])
+
+    before = {kind: count(kind) for kind in ("miss", "hit", "bypass")}
+    started = time.perf_counter()
+    first_calls()
+    seconds = time.perf_counter() - started
+    return Build(seconds, *(count(kind) - before[kind] for kind in ("miss", "hit", "bypass")))

@@ -155,6 +155,9 @@ class KinematicsConfig:
     backend: str = "pk"  # pk | fused
     compile: bool = False  # torch.compile the cell step (fullgraph)
     compile_tick: bool = False  # torch.compile the whole control tick (per-step layer and K iterations, one graph): real-time loops
+    # where compiled graphs are stored and loaded from the next time (None: TORCHINDUCTOR_CACHE_DIR, else
+    # Inductor's default in the system's temporary folder)
+    compile_cache: str | None = None
 
 
 @dataclass
@@ -318,6 +321,7 @@ class RosConfig:
     approach_speed: float = 0.02  # [m/s] of the tip on an approach through the port (its peak: 1.5 ×)
     approach_joint_fraction: float = 0.25  # of θ̇_max: the peak joint speed of an approach in joint space (tool outside the port)
     max_tip_speed: float = 0.05  # [m/s] the fastest the streamed tip reference is followed: a point that jumps is gone after at this speed
+    build_only: bool = False  # build the compiled tick (into kinematics.compile_cache) and exit: nothing read or sent
 
 
 @dataclass

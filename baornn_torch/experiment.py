@@ -16,6 +16,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from . import presets
+from .compiled import use_compile_cache
 from .controllers import build_controller
 from .errors import ConfigError, finite_vector, require
 from .kinematics import Kinematics, build_kinematics
@@ -299,6 +300,8 @@ def build_controller_parts(cfg: DictConfig, kinematics: Kinematics, scene: Scene
     cell = build_controller(
         controller, kinematics, scene.rcm_point, seed=seed, keep_out=scene.avoided, incision_radius=scene.incision_radius
     )
+    if cfg.kinematics.compile or cfg.kinematics.get("compile_tick"):
+        use_compile_cache(cfg.kinematics.get("compile_cache"))
     if cfg.kinematics.compile:
         cell.compile()
     if cfg.kinematics.get("compile_tick"):

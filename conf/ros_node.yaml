@@ -20,13 +20,16 @@ dtype: float64
 device: cpu
 dt: 0.01
 # real time: BAORNN+ at its 1 kHz budget (16 pairs, 5 iterations), the fused FK, the whole tick compiled
-# (built once before the arm is commanded: minutes from a cold compile cache, seconds from a warm one)
+# (built before the arm is commanded, and stored: the next start of the configuration loads it;
+# baornn-ros ros.build_only=true builds it ahead of time)
 controller:
   pairs: 16
   iterations_per_step: 5
 kinematics:
   backend: fused
   compile_tick: true
+  # stored across reboots (the system's temporary folder may be emptied): the next start loads the tick
+  compile_cache: ~/.cache/baornn_torch/inductor
 logging:
   figures: false
   progress: false

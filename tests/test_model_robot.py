@@ -94,6 +94,26 @@ def test_a_weight_per_trial_is_the_model_built_with_that_weight(iiwa_fused):
         torch.testing.assert_close(passed, fixed, rtol=0, atol=1e-15)
 
 
+@pytest.mark.slow
+def test_the_compiled_step_can_be_stored_and_equals_the_eager_one(iiwa_fused):
+    """Compiled, the model robot's step is a graph Inductor can store (the solve's error check, a side
+    effect in the graph, made Inductor store no BAORNN+ tick, and every start of the node compile it
+    anew), and it gives the eager step's candidate."""
+    from baornn_torch.compiled import measured_build
+
+    torch._dynamo.reset()
+    theta, port, tip = on_the_path(iiwa_fused)
+    moved = tip + f64(0.001, 0.001, 0.0)
+    pose = iiwa_fused(theta)
+    damping = torch.full((1,), 1e-6, dtype=torch.float64)
+    robot = ModelRobot(iiwa_fused, 2.5)
+    args = (theta, pose.flange, pose.tip, moved[None], port[None], damping)
+    compiled, out = torch.compile(robot.propose, fullgraph=True), []
+    build = measured_build(lambda: out.append(compiled(*args)))
+    assert build.unstored == 0 and build.built + build.loaded == 1, build
+    torch.testing.assert_close(out[0], robot.propose(*args), rtol=0, atol=1e-12)
+
+
 def test_the_switch_puts_the_part_last_and_the_plus_preset_turns_it_on(iiwa_fused):
     _, port, _ = on_the_path(iiwa_fused)
     parts = [type(part) for part in baornn_plus(iiwa_fused, port, 2.5).per_step.parts]

@@ -214,7 +214,11 @@ def test_stop_on_signal_raises_on_sigint_even_where_it_was_ignored():
     "args, said, stage",
     [
         (["kinematics.compile_tick=false"], "waiting for joint states", "waiting for joint states"),
-        (["kinematics.compile_tick=true"], "building the compiled tick", "building the controller's tick"),
+        (
+            ["kinematics.compile_tick=true", "kinematics.compile_cache=CACHE"],
+            "building the compiled tick",
+            "building the controller's tick",
+        ),
     ],
     ids=["waiting", "building"],
 )
@@ -226,7 +230,14 @@ def test_sigint_at_any_moment_stops_the_node_and_writes_how_far_it_got(tmp_path,
     env = {k: v for k, v in os.environ.items() if k != "CYCLONEDDS_URI"}
     code = "import sys; from baornn_torch.ros.node import main; sys.argv = ['node', *sys.argv[1:]]; main()"
     node = subprocess.Popen(
-        [sys.executable, "-c", code, f"ros.domain_id={_domain()}", *args, f"hydra.run.dir={tmp_path / 'node'}"],
+        [
+            sys.executable,
+            "-c",
+            code,
+            f"ros.domain_id={_domain()}",
+            *(a.replace("CACHE", str(tmp_path / "cache")) for a in args),
+            f"hydra.run.dir={tmp_path / 'node'}",
+        ],
         stdout=log.open("w"),
         stderr=subprocess.STDOUT,
         env=env,
@@ -243,6 +254,38 @@ def test_sigint_at_any_moment_stops_the_node_and_writes_how_far_it_got(tmp_path,
     metrics = json.loads((tmp_path / "node" / "metrics.json").read_text())
     assert metrics["started"] is False and metrics["stage"] == stage and metrics["steps_done"] == 0
     assert metrics["stopped"] == "KeyboardInterrupt" and f"stopped while {stage}" in log.read_text()
+
+
+@pytest.mark.slow
+def test_a_tick_built_ahead_of_time_is_loaded_at_the_next_start(tmp_path):
+    """``ros.build_only``: the node builds its compiled tick (the paper's cell at a small budget, a small
+    graph; that BAORNN+'s layers can be stored is test_model_robot's), stores it in
+    ``kinematics.compile_cache``, reads and sends nothing, and says so; started again, it builds nothing:
+    every graph of the tick comes from that folder."""
+    cache, runs = tmp_path / "cache", []
+    code = "import sys; from baornn_torch.ros.node import main; sys.argv = ['node', *sys.argv[1:]]; main()"
+    small = [
+        "controller=baornn",
+        "controller.pairs=2",
+        "controller.iterations_per_step=1",
+        f"kinematics.compile_cache={cache}",
+        "ros.build_only=true",
+    ]
+    for start in ("first", "second"):
+        done = subprocess.run(
+            [sys.executable, "-c", code, f"ros.domain_id={_domain()}", *small, f"hydra.run.dir={tmp_path / start}"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert done.returncode == 0, done.stderr[-2000:]
+        runs.append((json.loads((tmp_path / start / "metrics.json").read_text()), done.stderr))
+    (first, said_first), (second, said_second) = runs
+    assert first["build_only"] and first["steps_done"] == 0 and first["tick_build"]["cache"] == str(cache)
+    graphs = first["tick_build"]["built"]
+    assert graphs >= 2 and first["tick_build"]["unstored"] == 0 and first["tick_build"]["how"] == "built"  # two ticks and the FK check
+    assert second["tick_build"]["loaded"] == graphs and second["tick_build"]["built"] == 0 and second["tick_build"]["how"] == "loaded"
+    assert "stored in" in said_first and "loaded from the compile cache" in said_second and "nothing was read or sent" in said_second
 
 
 # -- two processes over loopback DDS ---------------------------------------------------------------------------

@@ -20,6 +20,7 @@ import math
 
 import torch
 
+from ..compiled import solve
 from ..kinematics import Kinematics
 from ..objective import rcm_geometry
 from ..state import ControlStep
@@ -77,7 +78,7 @@ class ModelRobot:
         gradient = (jac.transpose(1, 2) @ r.unsqueeze(-1)).squeeze(-1)  # (B, m)
         mu = damping * normal.diagonal(dim1=1, dim2=2).amax(-1).clamp_min(1e-30)
         eye = torch.eye(m, dtype=theta.dtype, device=theta.device)
-        step = -torch.linalg.solve(normal + mu[:, None, None] * eye, gradient)
+        step = -solve(normal + mu[:, None, None] * eye, gradient)
         # a joint at a limit that the step pushes outward is held there, and the others solve without it
         # (solved every time, with no branch on the data, so a compiled tick has one graph: where no joint
         # is held, the second solve is the first to the last bit)
@@ -86,7 +87,7 @@ class ModelRobot:
             blocked = blocked | held
         free = (~blocked).to(theta)
         reduced = normal * free.unsqueeze(-1) * free.unsqueeze(-2) + torch.diag_embed(1.0 - free)
-        step = -torch.linalg.solve(reduced + (mu[:, None] * free).diag_embed(), gradient * free) * free
+        step = -solve(reduced + (mu[:, None] * free).diag_embed(), gradient * free) * free
         return kin.clamp(theta + step)
 
 

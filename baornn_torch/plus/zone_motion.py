@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import torch
 
+from ..compiled import solve
 from ..state import ControlStep
 from .per_step import Curvature, PerStepPart
 
@@ -108,7 +109,7 @@ class ZoneSelfMotion(PerStepPart):
         shortfall = torch.nan_to_num(shortfall * rows)
         eye = torch.eye(rates.shape[1], dtype=theta.dtype, device=theta.device)
         gram = rates @ rates.transpose(1, 2) + MIN_RATE**2 * eye
-        coefficients = (rates.transpose(1, 2) @ torch.linalg.solve(gram, shortfall.unsqueeze(-1))).squeeze(-1)  # (B, n)
+        coefficients = (rates.transpose(1, 2) @ solve(gram, shortfall.unsqueeze(-1))).squeeze(-1)  # (B, n)
         delta = (vectors @ coefficients.unsqueeze(-1)).squeeze(-1)
         size = torch.linalg.vector_norm(delta, dim=-1, keepdim=True)
         return delta * (MAX_STEP / size.clamp_min(MAX_STEP))

@@ -32,6 +32,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from ..cli import SignalsHeld, StopOnSignal, exit_at_once, hydra_entry
+from ..compiled import Build, measured_build, use_compile_cache
 from ..errors import ConfigError, RunInterrupted, require
 from ..experiment import build_experiment, experiment_kinematics, preflight
 from ..io import hydra_output_dir, write_json, write_npz
@@ -97,25 +98,41 @@ def check_ros(cfg: DictConfig) -> None:
     )
 
 
-def warm_up(network, experiment, steps: int = 3) -> None:
+def warm_up(network, experiment, steps: int = 3) -> Build:
     """A few control steps at the home pose, none sent, before the arm is commanded: a compiled tick
-    (``kinematics.compile_tick``) is built here, not in the middle of the path."""
-    started = time.monotonic()
+    (``kinematics.compile_tick``) is built here, or loaded from the compile cache, not in the middle of
+    the path → how (:class:`~baornn_torch.compiled.Build`)."""
     cell = network.cell
     directions = getattr(cell, "directions", None)
     drawn = None if directions is None else directions.get_state()  # the run draws the stream it would have
-    with torch.inference_mode():  # inference tensors, contiguous, as the loop's are: a compiled tick guards on both
-        target = experiment.start.expand(1, 3).clone()
-        state = cell.initial_state(experiment.home[:1].clone(), target)
-        for _ in range(steps):
-            state, _ = network.step(state, target)
-        if network.closed_loop is not None and network.closed_loop.tool_points is not None:
-            network.closed_loop.tool_points(state.theta.clone())
+
+    def first_steps() -> None:
+        with torch.inference_mode():  # inference tensors, contiguous, as the loop's are: a compiled tick guards on both
+            target = experiment.start.expand(1, 3).clone()
+            state = cell.initial_state(experiment.home[:1].clone(), target)
+            for _ in range(steps):  # the first tick has no previous pose, the next ones do: two graphs
+                state, _ = network.step(state, target)
+            if network.closed_loop is not None and network.closed_loop.tool_points is not None:
+                network.closed_loop.tool_points(state.theta.clone())
+
+    build = measured_build(first_steps)
     if drawn is not None:
         directions.set_state(drawn)
-    seconds = time.monotonic() - started
-    if seconds > 1:
-        say(f"the controller's tick was built in {seconds:.1f} s, before the arm is commanded")
+    return build
+
+
+def say_build(build: Build, cache: Path) -> None:
+    """One line: whether the tick was built or loaded, how long it took, and where it is stored."""
+    graphs = build.built + build.loaded + build.unstored
+    if not graphs:
+        return
+    if build.verb == "loaded":
+        say(f"the controller's tick was loaded from the compile cache in {build.seconds:.1f} s ({graphs} graphs, {cache})")
+        return
+    stored = (
+        f"stored in {cache}: the next start loads it" if not build.unstored else f"{build.unstored} of its {graphs} graphs cannot be stored"
+    )
+    say(f"the controller's tick was built in {build.seconds:.1f} s ({build.loaded} of {graphs} graphs from the cache), {stored}")
 
 
 class NodeParts(NamedTuple):
@@ -163,7 +180,10 @@ def build_node(cfg: DictConfig, output_dir: Path, progress: dict) -> NodeParts:
     if cfg.kinematics.get("compile_tick"):  # the loop's own FK checks compiled too (a few of them each tick)
         network.closed_loop.tool_points = torch.compile(experiment.kinematics.tool_points, fullgraph=True, dynamic=False)
         say("building the compiled tick (kinematics.compile_tick) before the arm is commanded")
-    warm_up(network, experiment)
+    build = warm_up(network, experiment)
+    if cfg.kinematics.get("compile_tick"):
+        say_build(build, use_compile_cache(None))
+        progress["tick_build"] = {**build._asdict(), "how": build.verb, "cache": str(use_compile_cache(None))}
     gc.freeze()  # what exists now is never collected: a full collection in the loop would cost a tick
     stream = streams(bus, cfg, experiment, RateLimitedLog(PROGRAM, time.monotonic))
     network.closed_loop.stream = stream
@@ -200,7 +220,23 @@ def run_node(cfg: DictConfig, output_dir: str | Path | None = None, stop=lambda:
                 write_json(output_dir / "metrics.json", metrics)
             say(f"stopped while {progress['stage']} ({_stopped(exc)}); nothing was sent; metrics in {output_dir}")
             return metrics
+        if cfg.ros.build_only:
+            return _built_only(parts, output_dir, progress, started)
         return _run(cfg, parts, output_dir, progress, started, stop)
+
+
+def _built_only(parts: NodeParts, output_dir: Path, progress: dict, started: float) -> dict:
+    """``ros.build_only``: the tick is built (and stored), nothing is read or sent; metrics.json says how."""
+    metrics = {"node": PROGRAM, "build_only": True, "started": False, "stage": "built", **_built(progress)}
+    metrics.update(steps_done=0, wall_s=time.perf_counter() - started)
+    write_json(output_dir / "metrics.json", metrics)
+    say(f"built in {metrics['wall_s']:.1f} s (ros.build_only): nothing was read or sent; metrics in {output_dir}")
+    return metrics
+
+
+def _built(progress: dict) -> dict:
+    """metrics.json's ``tick_build``, where a compiled tick was built or loaded."""
+    return {"tick_build": progress["tick_build"]} if "tick_build" in progress else {}
 
 
 def _stopped(error: BaseException) -> str:
@@ -312,7 +348,7 @@ def _write(
     if rollout is not None:
         arrays = to_numpy(rollout) | arrays
     write_npz(output_dir / "rollout.npz", arrays)
-    metrics = {"node": PROGRAM, "started": steps_done > 0, "stage": progress["stage"], **metrics}
+    metrics = {"node": PROGRAM, "started": steps_done > 0, "stage": progress["stage"], **_built(progress), **metrics}
     write_json(output_dir / "metrics.json", metrics)
     return metrics
 
