@@ -6,8 +6,10 @@ Rows {controller, transport ("dds, free-running sim" | "dds, free-running sim, n
 tracking_max_mm, rcm_max_mm, incision_violation_steps, command_clamped_steps, ticks, missed_deadlines,
 missed_deadline_fraction, cycle_p50_ms, cycle_p99_ms, latency_p50_ms, latency_p99_ms,
 latency_beyond_cycle_p50_ms, latency_beyond_cycle_p99_ms, approach_s, approach_mode, ready_s,
-states_rejected, periods_held, reconciled_periods, wall_s}. ``ready_s``: from the node's start to its
-waiting for joint states (the experiment built and the tick compiled); the stall's row stops the node
+tick_build, tick_build_s, states_rejected, periods_held, reconciled_periods, wall_s}. ``ready_s``: from the
+node's start to its waiting for joint states (the experiment built and the tick compiled, or loaded:
+``tick_build``, in ``tick_build_s``; the section's rows share one compile cache, empty at its start, so a
+configuration's first row builds its tick and the next ones load it); the stall's row stops the node
 (SIGSTOP, then SIGCONT) for 50 ms, 5 s into the path, at 10 ms.
 
 The cycle is the node's own work on a tick (from taking the joint state to publishing its command, the
@@ -78,12 +80,13 @@ def run(mode: str, select) -> list[dict]:
     else:
         specs = [(name, dt, steps) for dt, steps in RATES for name in CONTROLLERS if ONLY_AT.get(name, dt) == dt]
     rows = []
+    cache = tempfile.mkdtemp(prefix="baornn-bench-compile-")  # empty: each configuration's first start builds, the next load
     for name, dt, steps in specs:
         for transport in TRANSPORTS:
             if transport == STALLED and (mode == "tiny" or dt != 0.01):
                 continue  # the stall's row: at 10 ms
             if select.wants(name, transport):
-                rows.append(ros_row(name, transport, dt, steps))
+                rows.append(ros_row(name, transport, dt, steps, cache))
     return rows
 
 
@@ -153,9 +156,10 @@ def dds_run(overrides: list[str], dt: float, lockstep: bool, timeout: float = 12
         return result
 
 
-def ros_row(name: str, transport: str, dt: float, steps: int) -> dict:
-    """One row: the node over DDS, or the same config's in-process closed loop."""
-    overrides = [*QUIET, *CONTROLLERS[name], f"dt={dt}", f"steps={steps}"]
+def ros_row(name: str, transport: str, dt: float, steps: int, cache: str) -> dict:
+    """One row: the node over DDS, or the same config's in-process closed loop (``cache``: the compiled
+    ticks' folder, shared by the section's rows)."""
+    overrides = [*QUIET, *CONTROLLERS[name], f"dt={dt}", f"steps={steps}", f"kinematics.compile_cache={cache}"]
     started = time.perf_counter()
     if transport.startswith("dds"):
         metrics = dds_run(overrides, dt, lockstep="lockstep" in transport, stall=transport == STALLED)
@@ -172,6 +176,8 @@ def ros_row(name: str, transport: str, dt: float, steps: int) -> dict:
         approach_s=approach.get("seconds"),
         approach_mode=approach.get("mode"),
         ready_s=metrics.get("ready_s"),
+        tick_build=(metrics.get("tick_build") or {}).get("how"),  # built (and stored) or loaded, where the tick is compiled
+        tick_build_s=(metrics.get("tick_build") or {}).get("seconds"),
         **{key: metrics.get(key) for key in ROW_KEYS},
     )
     row["wall_s"] = time.perf_counter() - started
@@ -189,8 +195,8 @@ def markdown(rows: list[dict]) -> list[str]:
         HEADING + " (baornn-ros against baornn-ros-sim over loopback DDS, two processes; errors of the simulated arm, mm; times ms)",
         "",
         "| controller | transport | dt | steps | tracking RMS | tracking max | RCM max | incision violations | clamped | "
-        "missed deadlines | periods held | cycle p50 | cycle p99 | latency p50 | latency p99 | latency beyond the cycle p99 | ready (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "missed deadlines | periods held | cycle p50 | cycle p99 | latency p50 | latency p99 | latency beyond the cycle p99 | ready (s) | tick |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         if "error" in r:
@@ -207,6 +213,13 @@ def markdown(rows: list[dict]) -> list[str]:
             f"{mm(r['rcm_max_mm'])} | {number(r['incision_violation_steps'], 'd')} | {number(r['command_clamped_steps'], 'd')} | {missed} | "
             f"{number(r.get('periods_held'), 'd')} | {number(r['cycle_p50_ms'], '.2f')} | {number(r['cycle_p99_ms'], '.2f')} | "
             f"{number(r['latency_p50_ms'], '.2f')} | {number(r['latency_p99_ms'], '.2f')} | {number(r['latency_beyond_cycle_p99_ms'], '.2f')} | "
-            f"{number(r.get('ready_s'), '.1f')} |"
+            f"{number(r.get('ready_s'), '.1f')} | {_tick(r)} |"
         )
     return out
+
+
+def _tick(row: dict) -> str:
+    """How the row's compiled tick came to be: built or loaded, in how long (– where none is compiled)."""
+    if not row.get("tick_build"):
+        return "–"
+    return f"{row['tick_build']} in {row['tick_build_s']:.1f} s"
