@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import torch
 
+from .compiled import CompiledCell, solve
 from .controller import Controller
 from .errors import ConfigError, require
 from .kinematics import Kinematics
@@ -70,6 +71,26 @@ class JacobianController(Controller):
         self.register_buffer("rcm_point", torch.as_tensor(rcm_point, dtype=like.dtype, device=like.device))
         self.register_buffer("rcm_weight", torch.as_tensor(rcm_weight, dtype=like.dtype, device=like.device))
         self.gain, self.damping = float(gain), float(damping)
+        self.compiled = CompiledCell()  # its ticks, after compile_tick
+
+    def compile_tick(self, iterations: int, **options) -> JacobianController:
+        """Compile :meth:`tick` for ``iterations``: the K steps as one graph, built for one arm as the
+        BAORNN tick is (see :class:`~baornn_torch.compiled.CompiledCell`; ``options`` go to ``torch.compile``)."""
+        self.compiled.compile_tick(self, iterations, **options)
+        return self
+
+    def tick(self, state: JacobianState, x_ref: torch.Tensor, iterations: int, bounds=None):
+        """One real-time control tick: ``iterations`` steps against ``x_ref`` as one call → the state and
+        the number of accepted steps per trial (B,); compiled after :meth:`compile_tick`."""
+        return self.compiled.ticks.get(iterations, self._whole_tick)(state, x_ref, bounds, iterations)
+
+    def _whole_tick(self, state: JacobianState, x_ref: torch.Tensor, bounds, iterations: int):
+        """The K steps: what :meth:`compile_tick` compiles, as one graph."""
+        accepted = torch.zeros(state.theta.shape[0], dtype=torch.long, device=state.theta.device)
+        for _ in range(iterations):
+            state, info = self(state, x_ref, bounds)
+            accepted = accepted + info.accepted.long()
+        return state, accepted
 
     def _jacobians(self, theta: torch.Tensor):
         """Flange and tip positions (B, 3) and their position Jacobians (B, 3, m), from pk."""
@@ -92,7 +113,9 @@ class JacobianController(Controller):
             jac = jac * free.unsqueeze(1)
         rows = jac.shape[1]
         eye = torch.eye(rows, dtype=jac.dtype, device=jac.device)
-        y = torch.linalg.solve(jac @ jac.transpose(1, 2) + self.damping * eye, error.unsqueeze(-1))
+        gram = jac @ jac.transpose(1, 2) + self.damping * eye
+        # positive definite where damped: the solve without its error check, a graph Inductor can store
+        y = solve(gram, error.unsqueeze(-1)) if self.damping > 0 else torch.linalg.solve(gram, error.unsqueeze(-1))
         return (jac.transpose(1, 2) @ y).squeeze(-1)
 
     def _state(self, theta, x_ref, rcm_parameter=None):

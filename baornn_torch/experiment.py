@@ -308,7 +308,7 @@ def build_controller_parts(cfg: DictConfig, kinematics: Kinematics, scene: Scene
         require(
             hasattr(cell, "compile_tick"),
             ConfigError,
-            f"kinematics.compile_tick=true compiles a BAORNN-family tick; controller={controller.name} has none: set kinematics.compile_tick=false",
+            f"kinematics.compile_tick=true compiles a controller's tick (BAORNN's, BAORNN+'s, rcm_jacobian's, jmpi's); controller={controller.name} has none: set kinematics.compile_tick=false",
         )
         cell.compile_tick(int(controller.iterations_per_step))
     settle = cfg.settle

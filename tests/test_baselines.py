@@ -128,6 +128,41 @@ def test_compiled_baornn_plus_tick_equals_eager_tick(iiwa_fused):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("peer", [ExtendedJacobianRCM, JacobianPseudoInverse], ids=["rcm_jacobian", "jmpi"])
+def test_a_jacobian_peers_compiled_tick_equals_its_eager_steps_and_can_be_stored(iiwa_fused, peer):
+    """A Jacobian peer's tick (K = 2 steps, inside the velocity box of a real-time loop) compiled as one
+    graph gives its eager steps' poses along a moving reference, with one graph for every tick, and the
+    graph is one Inductor stores (the next start loads it)."""
+    from torch._dynamo.utils import counters
+
+    from baornn_torch.compiled import measured_build
+
+    torch._dynamo.reset()
+    counters.clear()
+    eager, compiled = peer(iiwa_fused, RCM, damping=1e-6), peer(iiwa_fused, RCM, damping=1e-6).compile_tick(2)
+    x_ref = f64(0.58, 0.02, 0.24)
+    reach = iiwa_fused.velocity_limit * 0.01
+
+    def along_the_reference() -> None:
+        state = eager.initial_state(f64(*READY)[None], x_ref)
+        for step in range(5):
+            target = x_ref + f64(0.0, 0.002, 0.0) * step
+            bounds = (state.theta - reach, state.theta + reach)
+            expected = state
+            for _ in range(2):
+                expected, _ = eager(expected, target, bounds)
+            got, accepted = compiled.tick(state, target, 2, bounds=bounds)
+            torch.testing.assert_close(got.theta, expected.theta, atol=1e-12, rtol=0)
+            torch.testing.assert_close(got.rcm_parameter, expected.rcm_parameter, atol=1e-12, rtol=0)
+            assert accepted.tolist() == [2]
+            state = expected
+
+    build = measured_build(along_the_reference)
+    assert build.unstored == 0 and build.built + build.loaded == 1, build
+    assert counters["stats"]["unique_graphs"] == 1
+
+
+@pytest.mark.slow
 def test_baseline_under_velocity_limits(iiwa):
     circle = Circle()
     ref = circle.reference(RCM, 200)

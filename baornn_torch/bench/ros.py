@@ -39,10 +39,10 @@ NAME = "ros"
 HEADING = "## On a ROS 2 bus"
 
 #: the node's controllers: BAORNN+ as baornn-ros runs it by default (16 pairs, 5 iterations, its tick
-#: compiled), and the Jacobian peer
+#: compiled), and the Jacobian peer (its tick compiled too)
 CONTROLLERS = {
     "baornn_plus P=16 K=5 (the node's default)": [],
-    "rcm_jacobian": ["controller=rcm_jacobian", "kinematics.compile_tick=false"],
+    "rcm_jacobian": ["controller=rcm_jacobian"],
     "baornn_plus P=8 K=2 (a 2 ms budget)": ["controller.pairs=8", "controller.iterations_per_step=2"],
 }
 #: the controllers measured at one rate only
@@ -73,8 +73,9 @@ ROW_KEYS = (
 
 def run(mode: str, select) -> list[dict]:
     """This section's rows at ``mode``'s sizes (``full``, ``quick`` or ``tiny``), the rows ``select`` wants."""
-    if mode == "tiny":
-        specs = [("rcm_jacobian", 0.05, 20)]
+    extra = []
+    if mode == "tiny":  # the suite's: eager, no tick to build
+        specs, extra = [("rcm_jacobian", 0.05, 20)], ["kinematics.compile_tick=false"]
     elif mode == "quick":
         specs = [(name, 0.01, 1000) for name in CONTROLLERS if ONLY_AT.get(name, 0.01) == 0.01]
     else:
@@ -86,7 +87,7 @@ def run(mode: str, select) -> list[dict]:
             if transport == STALLED and (mode == "tiny" or dt != 0.01):
                 continue  # the stall's row: at 10 ms
             if select.wants(name, transport):
-                rows.append(ros_row(name, transport, dt, steps, cache))
+                rows.append(ros_row(name, transport, dt, steps, cache, extra))
     return rows
 
 
@@ -156,10 +157,10 @@ def dds_run(overrides: list[str], dt: float, lockstep: bool, timeout: float = 12
         return result
 
 
-def ros_row(name: str, transport: str, dt: float, steps: int, cache: str) -> dict:
+def ros_row(name: str, transport: str, dt: float, steps: int, cache: str, extra=()) -> dict:
     """One row: the node over DDS, or the same config's in-process closed loop (``cache``: the compiled
-    ticks' folder, shared by the section's rows)."""
-    overrides = [*QUIET, *CONTROLLERS[name], f"dt={dt}", f"steps={steps}", f"kinematics.compile_cache={cache}"]
+    ticks' folder, shared by the section's rows; ``extra``: overrides after the controller's)."""
+    overrides = [*QUIET, *CONTROLLERS[name], *extra, f"dt={dt}", f"steps={steps}", f"kinematics.compile_cache={cache}"]
     started = time.perf_counter()
     if transport.startswith("dds"):
         metrics = dds_run(overrides, dt, lockstep="lockstep" in transport, stall=transport == STALLED)
