@@ -256,6 +256,18 @@ def test_sigint_at_any_moment_stops_the_node_and_writes_how_far_it_got(tmp_path,
     assert metrics["stopped"] == "KeyboardInterrupt" and f"stopped while {stage}" in log.read_text()
 
 
+def test_building_ahead_of_time_without_a_compiled_tick_is_refused_in_one_line():
+    from baornn_torch.bench.common import compose_config
+    from baornn_torch.errors import ConfigError
+    from baornn_torch.ros.node import check_ros
+
+    check_ros(compose_config("ros_node", ["ros.build_only=true"]))  # the default compiles its tick
+    with pytest.raises(
+        ConfigError, match=r"^ros.build_only=true builds the compiled tick, and kinematics.compile_tick=false compiles none"
+    ):
+        check_ros(compose_config("ros_node", ["ros.build_only=true", "kinematics.compile_tick=false"]))
+
+
 @pytest.mark.slow
 def test_a_tick_built_ahead_of_time_is_loaded_at_the_next_start(tmp_path):
     """``ros.build_only``: the node builds its compiled tick (the paper's cell at a small budget, a small

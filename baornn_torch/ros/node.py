@@ -92,6 +92,11 @@ def check_ros(cfg: DictConfig) -> None:
     require(int(ros.status_every) >= 1, ConfigError, f"ros.status_every must be >= 1 tick, got {ros.status_every}")
     require(int(cfg.trials) == 1, ConfigError, f"a robot is one trial: trials must be 1, got {cfg.trials}")
     require(
+        not ros.build_only or cfg.kinematics.get("compile_tick"),
+        ConfigError,
+        "ros.build_only=true builds the compiled tick, and kinematics.compile_tick=false compiles none: set it true, or run without ros.build_only",
+    )
+    require(
         not cfg.checkpoint_every and not cfg.get("resume"),
         ConfigError,
         "a node on a real arm cannot resume a checkpoint: checkpoint_every=0, no resume",
