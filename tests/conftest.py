@@ -34,6 +34,20 @@ def ur5e():
     return build_kinematics("urdf/ur5e.urdf", tool_length=0.20)
 
 
+_DOMAINS_DRAWN = [0]
+
+
+def dds_domain() -> int:
+    """A DDS domain no test running beside this one uses: each pytest-xdist worker draws from its own
+    slice of 100..219, in turn (two tests on one domain hear each other's arms: the node then tracks a
+    mixture of two robots)."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:]
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    size = max(1, 120 // max(1, workers))
+    _DOMAINS_DRAWN[0] += 1
+    return 100 + (int(worker) if worker.isdigit() else 0) * size % 120 + _DOMAINS_DRAWN[0] % size
+
+
 def f64(*values):
     return torch.tensor(values, dtype=torch.float64)
 

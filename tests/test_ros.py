@@ -25,6 +25,8 @@ from baornn_torch.ros import messages as msgs  # noqa: E402
 from baornn_torch.ros.bus import LOOPBACK_CONFIG, dds_config, host_addresses  # noqa: E402
 from baornn_torch.ros.link import JointStateFilter  # noqa: E402
 
+from .conftest import dds_domain  # noqa: E402
+
 #: the fields of each ROS 2 message, in order, as its .msg file gives them (ros2/common_interfaces,
 #: ros2/rcl_interfaces): name, ROS type
 MSG_FILES = {
@@ -309,7 +311,7 @@ COMMON = ["dt=0.05", "steps=200", "kinematics.compile_tick=false", "logging.tens
 
 def _domain() -> int:
     """A DDS domain of this test's own (parallel workers must not hear each other)."""
-    return 100 + (os.getpid() * 7 + int(time.time() * 1000)) % 120
+    return dds_domain()
 
 
 def _spawn(program: str, args: list[str], log):

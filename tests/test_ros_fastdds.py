@@ -26,6 +26,8 @@ pytest.importorskip("rclpy")
 
 from baornn_torch.ros.bus import CYCLONE_NS, FASTDDS_LOOPBACK_PROFILE, LOOPBACK_CONFIG, host_addresses, loopback_config  # noqa: E402
 
+from .conftest import dds_domain
+
 ROBOT = Path(__file__).resolve().parent / "rclpy_robot.py"
 NAMES = [f"iiwa_joint_{i}" for i in range(1, 8)]
 HOME = [0.0, 0.5, 0.0, -1.2, 0.0, 0.9, 0.0]
@@ -54,7 +56,7 @@ WHITELIST_ONLY = """<?xml version="1.0" encoding="UTF-8"?>
 
 def _domain() -> int:
     """A DDS domain of this test's own (parallel workers must not hear each other)."""
-    return 100 + (os.getpid() * 11 + int(time.time() * 1000)) % 120
+    return dds_domain()
 
 
 def _node(args: list[str], log: Path):

@@ -98,7 +98,9 @@ STALL_AT_S, STALL_S = 5.0, 0.05
 
 
 def _domain() -> int:
-    return 120 + os.getpid() % 100
+    """A DDS domain in 1..99: the test suite's DDS tests draw theirs from 100..219, so the section's tiny
+    run inside the suite never shares one with them."""
+    return 1 + os.getpid() % 99
 
 
 def _spawn(program: str, args: list[str], log: Path):
