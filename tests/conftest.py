@@ -5,6 +5,10 @@ import os
 # and in the app and benchmark runs the tests start as subprocesses (they inherit the environment).
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", os.environ["OMP_NUM_THREADS"])
+# Inductor builds a graph's C++ in a pool of one process per core: beside a worker that runs the ROS 2 node
+# against its sim (two processes of their own, paced by the clock) a pool can starve the node into slow
+# ticks (cycle p99 59 ms at dt 50 ms in a CI run whose lockstep test then tracked at 2.8 mm). One at a time.
+os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")
 
 import pytest  # noqa: E402
 import torch  # noqa: E402
