@@ -81,13 +81,14 @@ def run(mode: str, select) -> list[dict]:
     else:
         specs = [(name, dt, steps) for dt, steps in RATES for name in CONTROLLERS if ONLY_AT.get(name, dt) == dt]
     rows = []
-    cache = tempfile.mkdtemp(prefix="baornn-bench-compile-")  # empty: each configuration's first start builds, the next load
-    for name, dt, steps in specs:
-        for transport in TRANSPORTS:
-            if transport == STALLED and (mode == "tiny" or dt != 0.01):
-                continue  # the stall's row: at 10 ms
-            if select.wants(name, transport):
-                rows.append(ros_row(name, transport, dt, steps, cache, extra))
+    # empty: each configuration's first start builds its tick, the next ones load it; removed at the end
+    with tempfile.TemporaryDirectory(prefix="baornn-bench-compile-") as cache:
+        for name, dt, steps in specs:
+            for transport in TRANSPORTS:
+                if transport == STALLED and (mode == "tiny" or dt != 0.01):
+                    continue  # the stall's row: at 10 ms
+                if select.wants(name, transport):
+                    rows.append(ros_row(name, transport, dt, steps, cache, extra))
     return rows
 
 

@@ -187,8 +187,9 @@ def build_node(cfg: DictConfig, output_dir: Path, progress: dict) -> NodeParts:
         say("building the compiled tick (kinematics.compile_tick) before the arm is commanded")
     build = warm_up(network, experiment)
     if cfg.kinematics.get("compile_tick"):
-        say_build(build, use_compile_cache(None))
-        progress["tick_build"] = {**build._asdict(), "how": build.verb, "cache": str(use_compile_cache(None))}
+        cache = use_compile_cache(None)  # the folder in use (kinematics.compile_cache, set when the tick was made)
+        say_build(build, cache)
+        progress["tick_build"] = {**build._asdict(), "how": build.verb, "cache": str(cache)}
     gc.freeze()  # what exists now is never collected: a full collection in the loop would cost a tick
     stream = streams(bus, cfg, experiment, RateLimitedLog(PROGRAM, time.monotonic))
     network.closed_loop.stream = stream
