@@ -30,14 +30,27 @@ shift || true
 case "$command" in
     setup) setup ;;
     run) setup; exec "$VENV/bin/baornn" "$@" ;;
-    # two workers by default (pytest-xdist; PYTEST_WORKERS=0 runs in one process); --fast leaves out the
-    # tests marked slow (the edit loop's tier). Their times on 2 cores: docs/contributing.md
+    # two workers by default (pytest-xdist; PYTEST_WORKERS=0 runs in one process), then the tests marked
+    # realtime alone: the node against its sim or an rclpy robot, whose loop must not share the cores with
+    # other tests (beside two workers its deadlines slip and the tool rings off the port's line). --fast
+    # leaves out the tests marked slow (the edit loop's tier). Their times on 2 cores: docs/contributing.md
     test)
         setup
         args=()
+        fast=0
         for arg in "$@"; do
-            if [ "$arg" = "--fast" ]; then args+=(-m "not slow"); else args+=("$arg"); fi
+            if [ "$arg" = "--fast" ]; then fast=1; else args+=("$arg"); fi
         done
-        exec "$VENV/bin/python" -m pytest -n "${PYTEST_WORKERS:-auto}" --dist worksteal ${args[@]+"${args[@]}"} ;;
+        pytest=("$VENV/bin/python" -m pytest)
+        if [ "$fast" = 1 ]; then
+            exec "${pytest[@]}" -n "${PYTEST_WORKERS:-auto}" --dist worksteal -m "not slow" ${args[@]+"${args[@]}"}
+        fi
+        status=0
+        "${pytest[@]}" -n "${PYTEST_WORKERS:-auto}" --dist worksteal -m "not realtime" ${args[@]+"${args[@]}"} || status=$?
+        alone=0
+        "${pytest[@]}" -n 0 -m realtime ${args[@]+"${args[@]}"} || alone=$?
+        if [ "$alone" = 5 ]; then alone=0; fi # none of the tests asked for is marked realtime
+        if [ "$status" = 0 ]; then status=$alone; fi
+        exit "$status" ;;
     *) echo "usage: bash scripts/dev.sh {setup|run|test} [args]" >&2; exit 2 ;;
 esac

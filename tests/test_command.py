@@ -365,6 +365,72 @@ def test_reconcile_runs_the_servo_law_on_the_commands_the_arm_actually_had():
     assert not np.allclose(believed.q, truth.q, atol=1e-6)
 
 
+def test_the_measured_joints_tell_which_command_a_bus_arm_ran_on_where_the_timing_is_wrong():
+    """A command published before the state that closed its period, but taken up by the arm only after it
+    (its process set aside on a loaded machine): the timing says the arm ran on it, the joints measured at
+    the period's end say it held the one before, and the law runs the period on that one. Where the
+    measured joints agree with the timing, the timing's command stands."""
+    import numpy as np
+
+    from baornn_torch.plant.command import PeriodEnd
+    from baornn_torch.plant.servo_law import ServoLaw
+
+    m = 3
+    gains = dict(kp=np.full(m, 900.0), kd=np.full(m, 60.0), ki=np.zeros(m), dt=0.01, substeps=10)
+    limits = CommandLimits(torch.full((m,), -3.0, dtype=torch.float64), torch.full((m,), 3.0, dtype=torch.float64), None)
+    start = torch.zeros(1, m, dtype=torch.float64)
+
+    def arm_after(*commands):
+        truth = ServoLaw(**gains)
+        truth.reset(start.numpy())
+        for command in commands:
+            truth.send(command.numpy())
+        return torch.as_tensor(truth.q)
+
+    for held in (True, False):
+        path = CommandPath(limits, None, 0, ServoLaw(**gains))
+        path.reset(start)
+        a = path(torch.full((1, m), 0.01, dtype=torch.float64), start).sent
+        path.commit(a)
+        assert not path.reconcile([PeriodEnd(a, arm_after(a), (a,))])
+        b = path(torch.full((1, m), 0.02, dtype=torch.float64), arm_after(a)).sent
+        path.commit(b)
+        measured = arm_after(a, a) if held else arm_after(a, b)
+        assert path.reconcile([PeriodEnd(b, measured, (a, b))]) == held
+        assert torch.equal(path.ran[0], a if held else b) and path.reidentified_periods == int(held)
+        assert np.allclose(path.law.q, measured.numpy(), rtol=0, atol=1e-15)
+
+
+def test_where_the_arms_periods_are_not_known_the_next_command_is_the_pose_itself():
+    """A loop too late to place its commands in the arm's periods: the next command is the controller's
+    pose as it is (no lead, which held for longer than a period takes the arm past the pose; no offset,
+    learnt from those periods), the compensation learns nothing from it nor from the late one, the law
+    starts again from the measured joints, and the command after is the law's inverse again."""
+    from baornn_torch.plant.servo_law import ServoLaw
+
+    m = 3
+    law = ServoLaw(np.full(m, 900.0), np.full(m, 60.0), np.zeros(m), dt=0.01, substeps=10)
+    limits = CommandLimits(torch.full((m,), -3.0, dtype=torch.float64), torch.full((m,), 3.0, dtype=torch.float64), None)
+    path = CommandPath(limits, ServoCompensation(gain=0.5), 0, law)
+    start = torch.zeros(1, m, dtype=torch.float64)
+    path.reset(start)
+    for pose in (0.01, 0.02):
+        path.commit(path(torch.full((1, m), pose, dtype=torch.float64), start).sent)
+    level = path.compensation.state()["level"].clone()
+    assert level.abs().max() > 0  # it has learnt from the arm that did not move
+    measured = torch.full((1, m), 0.005, dtype=torch.float64)
+    path.lost_periods(measured)
+    assert np.array_equal(path.law.q, measured.numpy()) and not path.law.v.any()
+    pose = torch.full((1, m), 0.03, dtype=torch.float64)
+    command = path(pose, measured)
+    assert torch.equal(command.sent, pose) and not command.offset.any() and path.pose_commands == 1
+    path.commit(command.sent)
+    assert torch.equal(path.compensation.state()["level"], level)
+    after = path(torch.full((1, m), 0.04, dtype=torch.float64), measured)
+    assert torch.equal(path.compensation.state()["level"], level)  # the pose's own error is not the servo's either
+    assert not torch.allclose(after.sent, torch.full((1, m), 0.04, dtype=torch.float64)) and path.pose_commands == 1
+
+
 def test_a_stall_is_reconciled_as_periods_held():
     """Five periods passed while the node stood still: the arm held its last command through all of them."""
     import numpy as np

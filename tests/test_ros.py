@@ -174,7 +174,7 @@ def test_the_arm_periods_say_which_command_the_arm_had_in_each_period():
     ms = 1_000_000
     arm = ArmPeriods()
     arm.state(0)  # the first state: the arm on its own start pose
-    assert arm.take() == [None]
+    assert [p.timed for p in arm.take()] == [None]
     c1, c2, c3, c4 = (np.full(2, v) for v in (1.0, 2.0, 3.0, 4.0))
     arm.published(4 * ms, c1)  # on time for the period 0-10 ms
     arm.state(10 * ms)
@@ -185,7 +185,7 @@ def test_the_arm_periods_say_which_command_the_arm_had_in_each_period():
     arm.state(40 * ms)  # no command in 30-40 ms: the newest one taken, c3, held
     arm.published(45 * ms, c4)
     arm.state(50 * ms)
-    periods = arm.take()
+    periods = [p.timed for p in arm.take()]
     expected = [c1, c1, c2, c3, c4]
     assert len(periods) == len(expected) and all(np.array_equal(p, e) for p, e in zip(periods, expected, strict=True))
     assert arm.held_periods == 2 and arm.take() == []
@@ -306,7 +306,14 @@ def test_a_tick_built_ahead_of_time_is_loaded_at_the_next_start(tmp_path):
 
 #: slow enough for the eager controller on a loaded CI machine (the bench runs it compiled at 10 and 2 ms);
 #: the circle takes 10 s either way
-COMMON = ["dt=0.05", "steps=200", "kinematics.compile_tick=false", "logging.tensorboard=true"]
+COMMON = [
+    "dt=0.05",
+    "steps=200",
+    "kinematics.compile_tick=false",
+    "logging.tensorboard=true",
+    "controller.pairs=4",
+    "controller.iterations_per_step=2",
+]
 
 
 def _domain() -> int:
@@ -344,6 +351,7 @@ def _publish_bad_states(domain: int, running) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(tmp_path):
     """baornn-ros against baornn-ros-sim (MuJoCo, in lockstep: a busy CI machine's late commands are waited
     for) in two processes: the run directory is written, the circle is followed as the same controller
@@ -397,6 +405,7 @@ def _wait_for(path, text: str, timeout: float) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_on_a_free_running_sim_a_stalled_node_keeps_the_tool_through_the_port(tmp_path):
     """baornn-ros against baornn-ros-sim free-running (MuJoCo: it never waits; a period without a command
     holds the last), and the node stopped (SIGSTOP) for 0.2 s, four periods, on the path: the arm held its
@@ -454,6 +463,7 @@ def test_on_a_free_running_sim_a_stalled_node_keeps_the_tool_through_the_port(tm
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_a_killed_sim_stops_the_commands_and_a_restarted_one_is_approached_without_a_jump(tmp_path):
     """The sim killed mid-path: the node sends nothing once its newest state is older than
     ros.state_timeout, and says so; the sim restarted at its home pose: the node approaches the path
@@ -510,6 +520,7 @@ def test_a_killed_sim_stops_the_commands_and_a_restarted_one_is_approached_witho
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_a_streamed_reference_is_followed_and_points_out_of_reach_are_dropped(tmp_path):
     """ros.reference=topic: the tip follows the newest point on /baornn/tip_reference (a slow circle
     streamed by this process); a point beyond the tool's reach from the port and a NaN one are dropped

@@ -112,6 +112,7 @@ def test_the_configuration_adds_this_machines_addresses_for_unicast_only():
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_the_node_finds_and_commands_a_free_running_rclpy_robot_whoever_starts_first(tmp_path):
     """baornn-ros against a free-running rclpy robot on Fast DDS (its joints in its own order), with an
     rclpy reader of /diagnostics and /baornn/tip in it:
@@ -161,6 +162,7 @@ def test_the_node_finds_and_commands_a_free_running_rclpy_robot_whoever_starts_f
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_the_sim_is_read_and_commanded_by_an_rclpy_node_on_fast_dds(tmp_path):
     """baornn-ros-sim (Cyclone, loopback) and an rclpy controller on Fast DDS under the shipped Fast DDS
     profile (UDP on loopback, unicast discovery): the controller reads the sim's joint states and its
