@@ -174,7 +174,7 @@ def test_the_arm_periods_say_which_command_the_arm_had_in_each_period():
     ms = 1_000_000
     arm = ArmPeriods()
     arm.state(0)  # the first state: the arm on its own start pose
-    assert [p.timed for p in arm.take()] == [None]
+    assert arm.take() == [None]
     c1, c2, c3, c4 = (np.full(2, v) for v in (1.0, 2.0, 3.0, 4.0))
     arm.published(4 * ms, c1)  # on time for the period 0-10 ms
     arm.state(10 * ms)
@@ -185,7 +185,7 @@ def test_the_arm_periods_say_which_command_the_arm_had_in_each_period():
     arm.state(40 * ms)  # no command in 30-40 ms: the newest one taken, c3, held
     arm.published(45 * ms, c4)
     arm.state(50 * ms)
-    periods = [p.timed for p in arm.take()]
+    periods = arm.take()
     expected = [c1, c1, c2, c3, c4]
     assert len(periods) == len(expected) and all(np.array_equal(p, e) for p, e in zip(periods, expected, strict=True))
     assert arm.held_periods == 2 and arm.take() == []
@@ -306,14 +306,7 @@ def test_a_tick_built_ahead_of_time_is_loaded_at_the_next_start(tmp_path):
 
 #: slow enough for the eager controller on a loaded CI machine (the bench runs it compiled at 10 and 2 ms);
 #: the circle takes 10 s either way
-COMMON = [
-    "dt=0.05",
-    "steps=200",
-    "kinematics.compile_tick=false",
-    "logging.tensorboard=true",
-    "controller.pairs=4",
-    "controller.iterations_per_step=2",
-]
+COMMON = ["dt=0.05", "steps=200", "kinematics.compile_tick=false", "logging.tensorboard=true"]
 
 
 def _domain() -> int:

@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import numpy as np
 import torch
 
 from ..errors import ConfigError, require
@@ -166,16 +165,6 @@ class Command(NamedTuple):
         return self.sent - self.offset if self.aim is None else self.aim
 
 
-class PeriodEnd(NamedTuple):
-    """One of the arm's periods, as the bus saw it: the command its timing says the arm ran on (None: its
-    own start pose), the joints at its end (its state; None: not measured) and the commands it may have
-    run on instead, oldest first."""
-
-    timed: object  # np.ndarray (m,) or a tensor (1, m), or None
-    measured: object = None
-    candidates: tuple = ()
-
-
 class CommandPath:
     """Controller pose → command sent: compensation (optional), then :class:`CommandLimits`, with anti-windup.
 
@@ -201,12 +190,6 @@ class CommandPath:
         self._before_commit: dict | None = None  # with the law: its state before the last commit (reconcile() runs from it)
         self._recent: list[tuple[torch.Tensor, torch.Tensor]] = []  # with the law: the last commands sent and their offsets
         self.reconciled_periods = 0  # periods the law ran again on the command the arm actually had
-        self._as_pose = False  # the next command is the pose wanted itself: the arm's last periods are not known
-        self._unlearnt = 0  # the coming servo errors that are not the servo's (commands whose periods were not known)
-        self.pose_commands = 0  # commands sent as the pose wanted itself, the arm's periods not known (metrics.json)
-        self.reidentified_periods = 0  # a bus's periods whose command the measured joints told, not the timing
-        self._ran_last: torch.Tensor | None = None  # the command the arm ran on in the last period placed
-        self.ran: list = []  # the commands of the periods reconciled last
 
     def reset(self, theta: torch.Tensor) -> None:
         """At rest at ``theta`` (B, m): the commands so far are all ``theta``."""
@@ -219,21 +202,6 @@ class CommandPath:
         if self.law is not None:
             self.law.reset(theta.detach().cpu().numpy())
         self._before_commit, self._recent = None, []
-        self._as_pose, self._unlearnt = False, 0
-        self._ran_last = None
-
-    def lost_periods(self, measured: torch.Tensor) -> None:
-        """The arm's periods since the last commit are not known (a loop too late to place its commands in
-        them). The law's inverse leads each command for exactly one period, and a lead held longer takes
-        the arm past the pose wanted, off the port's line: so the next command is the pose wanted itself
-        (safe in whichever period it lands and however long it is held), without the compensation's
-        offset, which learnt from errors of those periods; the law starts again from the ``measured``
-        joints, and the compensation learns nothing from the errors of these commands."""
-        self._as_pose = True
-        self._unlearnt = self.latency + 2  # the errors of the late command and of the pose sent next
-        if self.law is not None:
-            self.law.restart(measured.detach().cpu().numpy(), (self._sent[-1] - self._offset).detach().cpu().numpy())
-            self._before_commit = None
 
     def _command(self, pose: torch.Tensor, offset: torch.Tensor, free) -> torch.Tensor:
         """What to send for the controller's ``pose`` and the compensation's ``offset``: their sum, or the
@@ -244,15 +212,11 @@ class CommandPath:
         dead-beat, and the compensation's own drift lead on top overshot: 0.055 mm on the default circle
         with 0.3 kg of unknown tool and 830 clamped commands (``benchmarks/2026-12-17-invert-before.json``),
         against 0.011 mm and none with the offset outside, 0.013 mm with ``compensate``."""
-        if self._as_pose:
-            return pose
         if self.law is None:
             return pose + offset
         return torch.as_tensor(self.law.invert(pose.detach().cpu().numpy(), free)).to(pose) + offset
 
     def _aim(self, sent: torch.Tensor, offset: torch.Tensor, free) -> torch.Tensor | None:
-        if self._as_pose:
-            return sent.clone()
         if self.law is None:
             return None
         return torch.as_tensor(self.law.reach((sent - offset).detach().cpu().numpy(), free)).to(sent)
@@ -264,82 +228,36 @@ class CommandPath:
     def commit(self, sent: torch.Tensor) -> None:
         """The command that left this period (after any reaction): the servo law runs the period with it,
         less the compensation's offset (the law models the commands it inverts)."""
-        self._as_pose = False
         if self.law is not None:
             self._before_commit = self.law.state()
             self._recent = (self._recent + [(sent, self._offset)])[-8:]
             self.law.send((sent - self._offset).detach().cpu().numpy())
 
-    def reconcile(self, periods: list) -> bool:
+    def reconcile(self, periods: list[torch.Tensor | None]) -> bool:
         """The arm's periods since the last commit, each with the command it ran on (oldest first; None: its
-        own start pose, unknown), or as the bus saw it (a :class:`PeriodEnd`: the
-        command its timing says, the joints measured at its end and the commands it may have run on
-        instead) → whether the model of the arm had to change. The law ran one period with the last
-        command sent; where the arm ran on others (a late command: the previous one held; a stall: several
-        periods held), the law runs those periods again as they were, so the next inverse starts from where
-        the arm is, never from where a late command would have put it. The compensation's next servo error
-        is then taken against where the arm should be after those periods (the law's pose, or the command
-        it held), so a hold is not learnt as the servo's lag."""
-        self.ran = [getattr(period, "timed", period) for period in periods]
+        own start pose, unknown) → whether the model of the arm had to change. The law ran one period with
+        the last command sent; where the arm ran on others (a late command: the previous one held; a stall:
+        several periods held), the law runs those periods again as they were, so the next inverse starts
+        from where the arm is, never from where a late command would have put it. The compensation's next
+        servo error is then taken against where the arm should be after those periods (the law's pose, or
+        the command it held), so a hold is not learnt as the servo's lag."""
         if not self._sent or not periods:
             return False
         last = self._sent[-1]
-        law = self.law if self._before_commit is not None else None
-        if law is not None:
-            believed = law.state()
-            law.load_state(self._before_commit)
-        ran = []
-        for period in periods:
-            command = self._ran_on(period, law)
-            command = last if command is None else command
-            ran.append(command)
-            if law is not None:
-                law.send((command - self._offset_of(command)).detach().cpu().numpy())
-        self.ran = ran
-        if len(ran) == 1 and torch.equal(ran[0], last):  # on time: the law's period stands
-            if law is not None:
-                law.load_state(believed)
+        if len(periods) == 1 and (periods[0] is None or torch.equal(periods[0], last)):
             return False
-        if law is not None:
+        if self.law is not None and self._before_commit is not None:
+            self.law.load_state(self._before_commit)
+            for command in periods:
+                command = last if command is None else command
+                offset = next((o for c, o in reversed(self._recent) if torch.equal(c, command)), torch.zeros_like(command))
+                self.law.send((command - offset).detach().cpu().numpy())
             self._before_commit = None  # the periods are placed: the next commit's snapshot comes next
-            self._wanted[0] = torch.as_tensor(law.q).to(last)
+            self._wanted[0] = torch.as_tensor(self.law.q).to(last)
         else:
-            self._sent[0] = ran[-1]
-        self.reconciled_periods += len(ran)
+            self._sent[0] = last if periods[-1] is None else periods[-1]
+        self.reconciled_periods += len(periods)
         return True
-
-    def _offset_of(self, command: torch.Tensor) -> torch.Tensor:
-        return next((o for c, o in reversed(self._recent) if torch.equal(c, command)), torch.zeros_like(command))
-
-    def _ran_on(self, period, law) -> torch.Tensor | None:
-        """The command the arm ran on in ``period``: as given, or of a bus's period the one whose what-if
-        under the servo law lands nearest the joints measured at its end. Timing's answer stands unless
-        another lands clearly nearer (under a quarter of its miss, and by more than 1 µrad): where the candidates
-        differ by less than the law's error, they differ by less than that at the tool too."""
-        if not isinstance(period, PeriodEnd):
-            return period
-        chosen = period.timed
-        # (a period the timing puts on the arm's start pose, before any command, is left to it: the law
-        # has no command of that period to run)
-        if law is not None and chosen is not None and period.measured is not None and not self.latency and period.candidates:
-            candidates = period.candidates
-            # the arm takes its commands up in order: none before the one it ran on in the period before
-            since = next((i for i, c in enumerate(candidates) if self._ran_last is not None and torch.equal(c, self._ran_last)), 0)
-            candidates = candidates[since:]
-            measured = period.measured.detach().cpu().numpy()
-
-            def miss(command: torch.Tensor) -> float:
-                target = (command - self._offset_of(command)).detach().cpu().numpy()
-                return float(np.abs(law.advance_from(target, law.previous)[0] - measured).max())
-
-            misses = [miss(c) for c in candidates]
-            best = int(np.argmin(misses))
-            timed = next((i for i, c in enumerate(candidates) if chosen is not None and torch.equal(c, chosen)), None)
-            if timed is None or misses[timed] > 4 * misses[best] + 1e-6:
-                chosen = candidates[best]
-                self.reidentified_periods += 1
-        self._ran_last = chosen
-        return chosen
 
     def __call__(self, pose: torch.Tensor, measured: torch.Tensor, saturated: torch.Tensor | None = None, count: bool = True) -> Command:
         """The command for the controller's ``pose`` given this period's ``measured`` joints; ``saturated``
@@ -347,13 +265,7 @@ class CommandPath:
         reached = self._sent[0] if self.law is None else self._wanted[0]  # what the arm should have reached by now
         error = reached - measured
         frozen = self._frozen if saturated is None else self._frozen | saturated
-        if self._unlearnt:
-            frozen, self._unlearnt = torch.ones_like(frozen), self._unlearnt - 1
-        if self._as_pose and count:
-            self.pose_commands += int(pose.shape[0])
         offset = torch.zeros_like(pose) if self.compensation is None else self.compensation.offset(error, frozen)
-        if self._as_pose:
-            offset = torch.zeros_like(pose)
         self._previous = self._sent[-1]
         wanted = pose + offset
         free = self._free()

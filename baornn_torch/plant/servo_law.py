@@ -81,14 +81,6 @@ class ServoLaw:
         self.previous = theta.copy()
         self.queue = [theta.copy() for _ in range(self.latency)]  # sent, not yet taken up
 
-    def restart(self, theta: np.ndarray, command: np.ndarray) -> None:
-        """At ``theta`` (B, m), at rest, with ``command`` (B, m) the servo's last: where the law cannot know
-        what the arm ran on, it starts again from what was measured."""
-        self.reset(theta)
-        command = np.asarray(command, dtype=float)
-        self.previous = command.copy()
-        self.queue = [command.copy() for _ in range(self.latency)]
-
     def free_response(self) -> np.ndarray:
         """q at the end of the period the next command takes effect in, were that command 0: a·q + b·v + c·∫ + d·start.
         It changes only when a period runs: :meth:`invert` and :meth:`reach` take it to spare a second pass."""

@@ -69,8 +69,6 @@ class ClosedLoop:
             "command_clamped_steps": self.commands.clamped_steps,
             "compensation_max_offset_rad": self.commands.largest_offset,
             "reconciled_periods": self.commands.reconciled_periods,
-            "reidentified_periods": self.commands.reidentified_periods,
-            "pose_commands": self.commands.pose_commands,
         }
 
     def run_steps(self, network, state, recorder: Recorder, start: int, stop: int, observers: Sequence[Observer], record: bool):
@@ -156,13 +154,10 @@ class ClosedLoop:
         and the fault monitor run those periods as they were; any other ran one period on ``sent``."""
         out = self.plant.advance()
         periods = out.get("periods")
-        if out.get("periods_unknown", False):
-            self.commands.lost_periods(out["theta"])
         if periods is None:
             periods = [sent]
         else:
             self.commands.reconcile(periods)
-            periods = self.commands.ran
         if self.faults is not None:
             for command in periods:
                 self.faults.sent(sent if command is None else command)

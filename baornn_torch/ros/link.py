@@ -22,7 +22,6 @@ import torch
 
 from ..errors import BAORNNError
 from ..plant import Plant
-from ..plant.command import PeriodEnd
 from .bus import RateLimitedLog
 from .messages import Float64MultiArray, JointState, MultiArrayDimension, MultiArrayLayout
 
@@ -80,7 +79,7 @@ class JointStateFilter:
 
 
 class ArmPeriods:
-    """Which command the arm had in each of its periods, as far as the timing of its states and of the commands tells.
+    """Which command the arm had in each of its periods, from the timing of its states and of the commands.
 
     A free-running arm does not wait: each joint state ends one of its periods, and a command counts in the
     period it arrives in. The arm follows the first command that arrived in a period (it takes it up at
@@ -89,20 +88,12 @@ class ArmPeriods:
     previous command, and the late one was taken up in the next. Stamps are DDS source timestamps (the
     sender's clock: the arm's for a state, this node's for a command, one clock on one machine; in a lab, a
     synchronised one), or arrival times where a state carries none.
-
-    Timing alone can be wrong by a period: a command published just before a state may reach the arm after
-    it (the arm's process set aside on a loaded machine: 14 of 321 periods, 3 to 30 ms before the state,
-    with two busy processes beside the node and the sim on 2 cores), and a stamp read after the write may
-    follow a state the command was in time for. So each closed period also carries what the state measured
-    and the commands the arm may have run on (:class:`~baornn_torch.plant.command.PeriodEnd`): the servo law's what-if of each says
-    which (:meth:`~baornn_torch.plant.command.CommandPath.reconcile`).
     """
 
     def __init__(self) -> None:
         self.pending: list[tuple[int, np.ndarray, int]] = []  # (publication stamp [ns], command, its period) not yet placed
         self.held: np.ndarray | None = None  # the newest command the arm has taken up (None: its own start pose)
-        self.recent: list[np.ndarray] = []  # the last commands placed in a period, oldest first
-        self.closed: list[PeriodEnd] = []  # per period closed since the last take()
+        self.closed: list[np.ndarray | None] = []  # per period closed since the last take(): the command it ran on
         self.held_periods = 0  # periods in which no command arrived (the arm held), once commands flow
         self.count = 0  # the arm's periods closed so far: the one open now is meant for the next command
         self.lateness: collections.deque = collections.deque(maxlen=16)  # the last commands' periods late, as observed
@@ -111,10 +102,9 @@ class ArmPeriods:
         """A command left at ``stamp_ns``, meant for the period open now."""
         self.pending.append((stamp_ns, command, self.count))
 
-    def state(self, stamp_ns: int, measured: np.ndarray | None = None) -> None:
-        """A joint state stamped ``stamp_ns`` (its joints ``measured``) closed one of the arm's periods: the
-        commands published before it arrived in that period (the first is the one followed, the newest the
-        one held from then on)."""
+    def state(self, stamp_ns: int) -> None:
+        """A joint state stamped ``stamp_ns`` closed one of the arm's periods: the commands published before it
+        arrived in that period (the first is the one followed, the newest the one held from then on)."""
         arrived = [(c, meant) for t, c, meant in self.pending if t < stamp_ns]
         self.pending = [entry for entry in self.pending if entry[0] >= stamp_ns]  # published after it: in the period it opens
         if arrived:
@@ -124,21 +114,15 @@ class ArmPeriods:
             followed = self.held
             if self.held is not None:
                 self.held_periods += 1
-        # what the arm may have run on: the command it held before (the timing's first one reached it
-        # late), those published in the period, and the next one out after the state (it reached the arm
-        # before the state was stamped, and its own stamp was read late)
-        placed = [c for c, _ in arrived]
-        candidates = self.recent[-1:] + placed + [c for _, c, _ in self.pending[:1]]
-        self.recent = (self.recent + placed)[-1:]
-        self.closed.append(PeriodEnd(followed, measured, candidates))
+        self.closed.append(followed)
         self.count += 1
 
     def late_fraction(self) -> float:
         """The share of the last commands that reached the arm a period or more late."""
         return float(np.mean([late > 0 for late in self.lateness])) if self.lateness else 0.0
 
-    def take(self) -> list[PeriodEnd]:
-        """The periods closed since the last call, oldest first."""
+    def take(self) -> list[np.ndarray | None]:
+        """The commands the arm ran on in each period closed since the last call, oldest first."""
         closed, self.closed = self.closed, []
         return closed
 
@@ -220,7 +204,7 @@ class RemoteArm(Plant):
             self.newest, self.newest_effort, self.arrival, self.source_ns, self.fresh = positions, efforts, now, source, True
             stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
             self.received.append((now, stamp, source, positions))
-            self.arm.state(source if source > 0 else int(now * 1e9), positions)
+            self.arm.state(source if source > 0 else int(now * 1e9))
 
     def _wait(self, until: float) -> None:
         remaining = until - time.monotonic()
@@ -317,13 +301,8 @@ class RemoteArm(Plant):
         torque = torch.full((1, m), math.nan, **like) if effort is None else torch.as_tensor(np.abs(effort), **like).unsqueeze(0)
         limit = torch.as_tensor(self.torque_limit, **like)
         sent = theta if self.last_sent is None else torch.as_tensor(self.last_sent, **like).unsqueeze(0)
-
-        def row(values):
-            return None if values is None else torch.as_tensor(values, **like).unsqueeze(0)
-
-        periods = [PeriodEnd(row(p.timed), row(p.measured), [row(c) for c in p.candidates]) for p in self.arm.take()]
-        unknown = self.arm.late_fraction() >= OVERLOADED  # slips too many to place the commands in the arm's periods
-        if unknown:
+        periods = [None if c is None else torch.as_tensor(c, **like).unsqueeze(0) for c in self.arm.take()]
+        if self.arm.late_fraction() >= OVERLOADED:  # slips too many to correct one by one: each command taken once, as sent
             self.overloaded_ticks += 1
             periods = None
         return {
@@ -332,7 +311,6 @@ class RemoteArm(Plant):
             "torque_fraction": (torque / limit).amax(-1),
             "servo_lag": (sent - theta).abs(),
             "periods": periods,
-            "periods_unknown": unknown,
         }
 
     def summary(self) -> dict:
