@@ -49,7 +49,9 @@ case "$command" in
         "${pytest[@]}" -n "${PYTEST_WORKERS:-auto}" --dist worksteal -m "not realtime" ${args[@]+"${args[@]}"} || status=$?
         alone=0
         "${pytest[@]}" -n 0 -m realtime ${args[@]+"${args[@]}"} || alone=$?
-        if [ "$alone" = 5 ]; then alone=0; fi # none of the tests asked for is marked realtime
+        # pytest's 5: no test collected, which one phase may well find among the tests asked for
+        if [ "$status" = 5 ] && [ "$alone" != 5 ]; then status=0; fi
+        if [ "$alone" = 5 ] && [ "$status" != 5 ]; then alone=0; fi
         if [ "$status" = 0 ]; then status=$alone; fi
         exit "$status" ;;
     *) echo "usage: bash scripts/dev.sh {setup|run|test} [args]" >&2; exit 2 ;;
