@@ -334,6 +334,7 @@ class SimConfig:
     publish_effort: bool = True  # JointState.effort: the period's peak |τ| (a physics plant only)
     lockstep: bool = False  # wait for each period's command before the period ends (a simulator's lockstep; a robot never waits)
     lockstep_timeout: float = 0.5  # [s] the longest wait for a command under lockstep before the last one is held
+    record: bool = False  # write sim.npz: per period, its end, the command the arm ran on and whether it was held (the truth a node's account is checked against)
 
 
 @dataclass

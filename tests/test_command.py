@@ -434,3 +434,55 @@ def test_a_held_period_is_modelled_as_held(tmp_path, monkeypatch, report):
         assert after.max() < 0.01 and metrics["reconciled_periods"] == 4
     else:
         assert after[:5].max() > 0.05 and metrics["reconciled_periods"] == 0
+
+
+def _arm_one_period(state, target, start, law):
+    """The servo's true period (the law's own equations, run outside the command path): (q, v, ∫) → at its end."""
+    from baornn_torch.plant.servo_law import advance
+
+    q, v, integral = state
+    return advance(target, start, q, v, integral, law.kp, law.kd, law.ki, law.dt, law.substeps)
+
+
+@pytest.mark.parametrize("catch_up", [False, True], ids=["in_flight", "caught_up"])
+def test_a_command_behind_a_late_one_is_inverted_for_the_period_it_is_taken_up_in(catch_up):
+    """A late command: the arm held the previous one through the period it was meant for, and takes it up in
+    the next. The command after it is inverted for the period after that, from where the late one puts
+    the arm: the arm then lands on the controller's pose exactly. Told of the late command either as in
+    flight when the next state came (``in_flight``) or by the states that came in while the next one was
+    computed (``caught_up``). Inverted as though the arm stood at its last state, it misses by a period's
+    motion."""
+    from baornn_torch.plant.servo_law import ServoLaw
+
+    m, dt = 2, 0.05
+    gains = (np.full(m, 400.0), np.full(m, 40.0), np.zeros(m))
+    limits = CommandLimits(torch.full((m,), -3.0, dtype=torch.float64), torch.full((m,), 3.0, dtype=torch.float64), None)
+    poses = [torch.tensor([[0.01 * k, -0.02 * k]], dtype=torch.float64) for k in range(1, 4)]
+
+    def landed(told: bool) -> np.ndarray:
+        law = ServoLaw(*gains, dt=dt, substeps=25)
+        path = CommandPath(limits, None, 0, law)
+        start = torch.zeros(1, m, dtype=torch.float64)
+        path.reset(start)
+        arm = (start.numpy(), np.zeros((1, m)), np.zeros((1, m)))
+        first = path(poses[0], start).sent
+        path.commit(first)
+        arm = _arm_one_period(arm, first.numpy(), start.numpy(), law)  # on time
+        assert not path.reconcile([first])  # as the law ran it
+        late = path(poses[1], torch.as_tensor(arm[0])).sent
+        path.commit(late)
+        arm = _arm_one_period(arm, first.numpy(), first.numpy(), law)  # the late one missed it: the first held
+        if told and not catch_up:
+            assert path.reconcile([first], in_flight=late)
+        else:
+            assert path.reconcile([first])  # what the state that closed the held period says
+        measured = torch.as_tensor(arm[0])
+        arm = _arm_one_period(arm, late.numpy(), first.numpy(), law)  # the late one, taken up
+        if told and catch_up:  # that period closed while the next command was computed
+            assert path.reconcile([late], since_measured=True)
+        behind = path(poses[2], measured).sent
+        path.commit(behind)
+        return _arm_one_period(arm, behind.numpy(), late.numpy(), law)[0]  # taken up in the period after the late one
+
+    assert np.allclose(landed(True), poses[2].numpy(), atol=1e-9, rtol=0)
+    assert np.abs(landed(False) - poses[2].numpy()).max() > 1e-3

@@ -58,6 +58,12 @@ class Plant:
         servo can saturate, ``saturated`` (B, m) bool, the joints whose torque hit its limit in the period."""
         raise NotImplementedError
 
+    def catch_up(self) -> dict | None:
+        """Just before a command is inverted: the arm's periods that closed while it was computed, as
+        :meth:`advance` reports them (``periods``, ``in_flight``), or None where the plant's periods wait for
+        the loop (every simulated plant)."""
+        return None
+
     def summary(self) -> dict:
         """Figures for metrics.json beyond the stacked records (none for the kinematic plant)."""
         return {}

@@ -190,6 +190,8 @@ class CommandPath:
         self._before_commit: dict | None = None  # with the law: its state before the last commit (reconcile() runs from it)
         self._recent: list[tuple[torch.Tensor, torch.Tensor]] = []  # with the law: the last commands sent and their offsets
         self.reconciled_periods = 0  # periods the law ran again on the command the arm actually had
+        self._reached_next: torch.Tensor | None = None  # the law's pose at a state that came in during the last command
+        self.ahead_ticks = 0  # commands inverted behind a late one still on its way (metrics.json: commands_behind_late)
 
     def reset(self, theta: torch.Tensor) -> None:
         """At rest at ``theta`` (B, m): the commands so far are all ``theta``."""
@@ -233,28 +235,56 @@ class CommandPath:
             self._recent = (self._recent + [(sent, self._offset)])[-8:]
             self.law.send((sent - self._offset).detach().cpu().numpy())
 
-    def reconcile(self, periods: list[torch.Tensor | None]) -> bool:
-        """The arm's periods since the last commit, each with the command it ran on (oldest first; None: its
-        own start pose, unknown) → whether the model of the arm had to change. The law ran one period with
-        the last command sent; where the arm ran on others (a late command: the previous one held; a stall:
-        several periods held), the law runs those periods again as they were, so the next inverse starts
-        from where the arm is, never from where a late command would have put it. The compensation's next
-        servo error is then taken against where the arm should be after those periods (the law's pose, or
-        the command it held), so a hold is not learnt as the servo's lag."""
-        if not self._sent or not periods:
+    def _bare(self, command: torch.Tensor) -> torch.Tensor:
+        """A command sent lately, less the compensation's offset it was sent with (what the law models)."""
+        offset = next((o for c, o in reversed(self._recent) if torch.equal(c, command)), torch.zeros_like(command))
+        return command - offset
+
+    def reconcile(
+        self, periods: list[torch.Tensor | None] | None, in_flight: torch.Tensor | None = None, since_measured: bool = False
+    ) -> bool:
+        """The arm's periods that closed since the last commit (or, ``since_measured``, since the last call:
+        while this period's command was computed), each with the command it ran on (oldest first; None: its
+        own start pose, unknown), and the command ``in_flight``: sent after the newest of those periods
+        closed, so the one the arm takes up in the open period → whether the model of the arm had to change.
+
+        The law ran one period with the last command sent; where the arm ran on others (a late command: the
+        previous one held; a stall: several periods held), the law runs those periods again as they were, so
+        the next inverse starts from where the arm is, never from where a late command would have put it.
+        A command in flight then runs the open period in the law (:attr:`ServoLaw.ahead`), and the next
+        command is inverted for the period after it: a node one period behind the arm leads the servo from
+        where its late command will have put it, not from where the arm was. The compensation's next servo
+        error is taken against where the arm should be when it was measured (the law's pose then, or the
+        command it held), so a hold is not learnt as the servo's lag. ``periods`` None: the periods are not
+        placed (too many commands late), each command is taken as run once, as sent."""
+        law = self.law
+        if periods is None or not self._sent:
+            if law is not None and law.ahead is not None:  # the one ahead is run as the period it was sent for
+                law.send(law.ahead)
+                law.ahead = None
+            self._before_commit = None
             return False
         last = self._sent[-1]
-        if len(periods) == 1 and (periods[0] is None or torch.equal(periods[0], last)):
+        replay = law is not None and self._before_commit is not None
+        was_ahead = replay and self._before_commit.get("ahead") is not None
+        if not periods or (len(periods) == 1 and (periods[0] is None or torch.equal(periods[0], last)) and not was_ahead):
+            self._before_commit = None  # the law ran the period as it was: it stands at its end
             return False
-        if self.law is not None and self._before_commit is not None:
-            self.law.load_state(self._before_commit)
+        if law is not None:
+            if replay:
+                law.load_state(self._before_commit)
+                self._before_commit = None  # the periods are placed: the next commit's snapshot comes next
+            law.ahead = None  # the periods as they ran
             for command in periods:
-                command = last if command is None else command
-                offset = next((o for c, o in reversed(self._recent) if torch.equal(c, command)), torch.zeros_like(command))
-                self.law.send((command - offset).detach().cpu().numpy())
-            self._before_commit = None  # the periods are placed: the next commit's snapshot comes next
-            self._wanted[0] = torch.as_tensor(self.law.q).to(last)
-        else:
+                law.send(self._bare(last if command is None else command).detach().cpu().numpy())
+            if not since_measured:
+                self._wanted[0] = torch.as_tensor(law.q).to(last)
+            else:  # where the arm should be at the newest state: the next period's measurement, if no newer one comes
+                self._reached_next = torch.as_tensor(law.q).to(last)
+            if in_flight is not None:
+                law.ahead = self._bare(in_flight).detach().cpu().numpy()
+                self.ahead_ticks += 1
+        elif not since_measured:
             self._sent[0] = last if periods[-1] is None else periods[-1]
         self.reconciled_periods += len(periods)
         return True
@@ -276,6 +306,8 @@ class CommandPath:
             self.clamped_steps += int(clamped.any(-1).sum())
         self._sent = (self._sent + [sent])[-(self.latency + 1) :]
         self._wanted = (self._wanted + [wanted])[-(self.latency + 1) :]
+        if self._reached_next is not None and self.latency == 0:  # placed while this command was computed
+            self._wanted[-1], self._reached_next = self._reached_next, None
         return Command(sent, clamped, error, offset, self._aim(sent, offset, free))
 
     def withdraw(self, command: Command, pose: torch.Tensor, rows: torch.Tensor) -> Command:

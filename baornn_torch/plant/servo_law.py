@@ -80,12 +80,15 @@ class ServoLaw:
         self.q, self.v, self.integral = theta.copy(), np.zeros_like(theta), np.zeros_like(theta)
         self.previous = theta.copy()
         self.queue = [theta.copy() for _ in range(self.latency)]  # sent, not yet taken up
+        # a command already on its way that the servo takes up in the open period, before the next one (a
+        # late command of a free-running arm's: see :meth:`CommandPath.reconcile`), or None
+        self.ahead: np.ndarray | None = None
 
     def free_response(self) -> np.ndarray:
         """q at the end of the period the next command takes effect in, were that command 0: a·q + b·v + c·∫ + d·start.
         It changes only when a period runs: :meth:`invert` and :meth:`reach` take it to spare a second pass."""
         q, v, integral, start = self.q, self.v, self.integral, self.previous
-        for queued in self.queue:  # the periods before this command takes effect
+        for queued in self.queue if self.ahead is None else [*self.queue, self.ahead]:  # the periods before this command takes effect
             q, v, integral = self._period(queued, start, q, v, integral)
             start = queued
         a, b, c, d, _ = self.coefficients
@@ -103,20 +106,26 @@ class ServoLaw:
         return (self.free_response() if free is None else free) + self.coefficients[4] * command
 
     def send(self, command: np.ndarray) -> None:
-        """The command sent this period, and the period run: the law advances with what the servo takes up."""
-        self.queue.append(np.asarray(command, dtype=float).copy())
+        """The command sent this period, and the period run: the law advances with what the servo takes up
+        (with a command :attr:`ahead`, that one: the one sent now is ahead of the next period instead)."""
+        command = np.asarray(command, dtype=float).copy()
+        if self.ahead is not None:
+            command, self.ahead = self.ahead, command
+        self.queue.append(command)
         target = self.queue.pop(0)
         self.q, self.v, self.integral = self._period(target, self.previous, self.q, self.v, self.integral)
         self.previous = target
 
     def state(self) -> dict:
         """What a checkpoint keeps: the law's joints, velocities, integrators, interpolation start and queue."""
-        return {"q": self.q, "v": self.v, "integral": self.integral, "previous": self.previous, "queue": list(self.queue)}
+        ahead = None if self.ahead is None else self.ahead.copy()
+        return {"q": self.q, "v": self.v, "integral": self.integral, "previous": self.previous, "queue": list(self.queue), "ahead": ahead}
 
     def load_state(self, state: dict) -> None:
         """Restore what :meth:`state` saved."""
         self.q, self.v, self.integral = state["q"].copy(), state["v"].copy(), state["integral"].copy()
         self.previous, self.queue = state["previous"].copy(), [q.copy() for q in state["queue"]]
+        self.ahead = None if state.get("ahead") is None else state["ahead"].copy()
 
 
 class LeadLaw(ServoLaw):

@@ -69,6 +69,7 @@ class ClosedLoop:
             "command_clamped_steps": self.commands.clamped_steps,
             "compensation_max_offset_rad": self.commands.largest_offset,
             "reconciled_periods": self.commands.reconciled_periods,
+            "commands_behind_late": self.commands.ahead_ticks,
         }
 
     def run_steps(self, network, state, recorder: Recorder, start: int, stop: int, observers: Sequence[Observer], record: bool):
@@ -110,6 +111,11 @@ class ClosedLoop:
                 measured_incision = evaluate(flange_m, tip_m, x_ref, port, 0.0).d_perp_sq.sqrt() > safety.incision_radius
                 flags = flags | measured_incision.int() * INCISION
             frozen = self._saturated if obs is None else self.faults.frozen(obs, self._saturated, self.commands, pose)
+            # a free-running arm's periods that closed while the step was computed, for the law's inverse (the
+            # compensation alone takes its reference at the next step's state, as before)
+            closed = plant.catch_up() if self.commands.law is not None else None
+            if closed is not None:
+                self.commands.reconcile(closed["periods"], closed["in_flight"], since_measured=True)
             command = self.commands(pose, measured, frozen, count=record)
             if record and safety is not None:
                 command, flags = self.judge_command(command, pose, flags, x_aim, network, k)
@@ -154,10 +160,10 @@ class ClosedLoop:
         and the fault monitor run those periods as they were; any other ran one period on ``sent``."""
         out = self.plant.advance()
         periods = out.get("periods")
+        if "periods" in out:  # None: the arm's periods not placed this time (the plant says why)
+            self.commands.reconcile(periods, out.get("in_flight"))
         if periods is None:
             periods = [sent]
-        else:
-            self.commands.reconcile(periods)
         if self.faults is not None:
             for command in periods:
                 self.faults.sent(sent if command is None else command)

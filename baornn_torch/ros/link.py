@@ -117,6 +117,11 @@ class ArmPeriods:
         self.closed.append(followed)
         self.count += 1
 
+    def in_flight(self) -> np.ndarray | None:
+        """The command the arm takes up in the period open now: the first one published after the newest
+        state closed its period (a late one, still on its way), or None (the next one sent is it)."""
+        return self.pending[0][1] if self.pending else None
+
     def late_fraction(self) -> float:
         """The share of the last commands that reached the arm a period or more late."""
         return float(np.mean([late > 0 for late in self.lateness])) if self.lateness else 0.0
@@ -301,17 +306,35 @@ class RemoteArm(Plant):
         torque = torch.full((1, m), math.nan, **like) if effort is None else torch.as_tensor(np.abs(effort), **like).unsqueeze(0)
         limit = torch.as_tensor(self.torque_limit, **like)
         sent = theta if self.last_sent is None else torch.as_tensor(self.last_sent, **like).unsqueeze(0)
-        periods = [None if c is None else torch.as_tensor(c, **like).unsqueeze(0) for c in self.arm.take()]
-        if self.arm.late_fraction() >= OVERLOADED:  # slips too many to correct one by one: each command taken once, as sent
-            self.overloaded_ticks += 1
-            periods = None
         return {
             "theta": theta,
             "torque": torque,
             "torque_fraction": (torque / limit).amax(-1),
             "servo_lag": (sent - theta).abs(),
-            "periods": periods,
+            **self._placed(like, count=True),
         }
+
+    def _placed(self, like: dict, count: bool) -> dict:
+        """The arm's periods closed since the last call, each with the command it ran on, and the command in
+        flight (both None when too many commands are late to place them: each is then taken once, as sent)."""
+        periods = [None if c is None else torch.as_tensor(c, **like).unsqueeze(0) for c in self.arm.take()]
+        in_flight = self.arm.in_flight()
+        in_flight = None if in_flight is None else torch.as_tensor(in_flight, **like).unsqueeze(0)
+        if self.arm.late_fraction() >= OVERLOADED:  # slips too many to correct one by one
+            self.overloaded_ticks += count
+            periods = in_flight = None
+        return {"periods": periods, "in_flight": in_flight}
+
+    def catch_up(self) -> dict | None:
+        """The states that came in while the tick was computed, taken (the next tick starts from the newest),
+        and the periods they closed: a command computed for longer than a period is inverted for the period
+        it will be taken up in, not the one its state began (on this 2-core machine at 50 ms, a node whose
+        cycle reached the period ran one period off the arm and rang the tool off the port's line, to a
+        safety stop at 11.7 mm)."""
+        self.poll()
+        if not self.arm.closed:
+            return None
+        return self._placed({"dtype": self.like.dtype, "device": self.like.device}, count=False)
 
     def summary(self) -> dict:
         """metrics.json's figures of the bus: ticks, missed deadlines, states dropped, the cycle and the latency."""

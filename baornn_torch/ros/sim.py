@@ -25,7 +25,7 @@ from omegaconf import DictConfig
 from ..cli import StopOnSignal, exit_at_once, hydra_entry
 from ..errors import ConfigError, RunInterrupted, finite_vector, require
 from ..experiment import build_experiment
-from ..io import hydra_output_dir, write_json
+from ..io import hydra_output_dir, write_json, write_npz
 from ..plant import KinematicPlant
 from ..rollout.settle import settle
 from .bus import Bus, RateLimitedLog, check_topic
@@ -91,18 +91,26 @@ def run_sim(cfg: DictConfig, output_dir: str | Path | None = None, stop=lambda: 
     log = RateLimitedLog(PROGRAM, time.monotonic)
     effort = [0.0] * m if bool(cfg.sim.publish_effort) and plant.name != "kinematic" else []
     figures = {"periods": 0, "commands": 0, "commands_rejected": 0, "periods_held": 0, "periods_waited": 0, "late_publications": 0}
-    lockstep, commanding = bool(cfg.sim.lockstep), False
+    lockstep, commanding, record = bool(cfg.sim.lockstep), False, bool(cfg.sim.record)
     require(
         math.isfinite(cfg.sim.lockstep_timeout) and cfg.sim.lockstep_timeout > 0,
         ConfigError,
         f"sim.lockstep_timeout must be > 0 s, got {cfg.sim.lockstep_timeout!r}",
     )
 
-    def publish(reading: torch.Tensor, torque) -> None:
+    applied, periods = held, []  # sim.record: what the period ran on; per period (published [ns], command run on, held, waited)
+
+    def publish(reading: torch.Tensor, torque, closed_ns: int) -> None:
+        """The state at the end of a period, stamped (its header and its DDS source timestamp) with the moment
+        the period closed: the sim's last look for a command. The period's physics runs after a look (a held
+        period's after the last), and a command arriving meanwhile is the next period's: stamped at the write
+        instead, the state said that command came in time (on this 2-core machine at 50 ms, 2 to 18 of about
+        200 periods placed wrong by the node, each followed by the tool ringing off the port's line)."""
         position = reading[0].detach().cpu().double().tolist()
-        stamp = Time.of_seconds(time.time())
+        stamp = Time(sec=closed_ns // 1_000_000_000, nanosec=closed_ns % 1_000_000_000)
         efforts = effort if not effort or torque is None else torque[0].detach().cpu().double().tolist()
-        writer.write(JointState(header=Header(stamp=stamp, frame_id=""), name=names, position=position, velocity=[], effort=efforts))
+        message = JointState(header=Header(stamp=stamp, frame_id=""), name=names, position=position, velocity=[], effort=efforts)
+        writer.write(message, timestamp=closed_ns)
 
     def newest_command():
         newest = None
@@ -126,7 +134,7 @@ def run_sim(cfg: DictConfig, output_dir: str | Path | None = None, stop=lambda: 
     )
     started = time.monotonic()
     anchor, k = started, 0
-    publish(plant.measure(), None)
+    publish(plant.measure(), None, time.time_ns())
     try:
         with StopOnSignal(interrupt=True):
             while not stop() and (duration is None or time.monotonic() - started < duration):
@@ -135,26 +143,32 @@ def run_sim(cfg: DictConfig, output_dir: str | Path | None = None, stop=lambda: 
                 patience = deadline + (cfg.sim.lockstep_timeout if lockstep and commanding else 0.0)
                 advanced, out = False, None
                 while True:
+                    looked_ns = time.time_ns()  # the period closes at its last look: a command after it is the next one's
                     command = newest_command()
                     if command is not None:
                         figures["commands"] += 1
                         held = torch.as_tensor(command, dtype=theta.dtype, device=theta.device).unsqueeze(0)
                         if not advanced:  # the command for this period: apply it now, publish at the period's end
+                            applied, taken = held, time.monotonic()
                             plant.command(held)
                             out, advanced = plant.advance(), True
                     now = time.monotonic()
                     if now >= deadline and (advanced or now >= patience):
                         break
                     waitset.wait(max(1, int(((deadline if now < deadline else patience) - now) * 1e9)))
+                closed_ns = looked_ns
                 commanding = advanced
-                if lockstep and now > deadline:  # the period waited: the clock goes on from its end
-                    figures["periods_waited"] += 1
+                waited = lockstep and advanced and taken > deadline  # its command came after its end: it waited
+                figures["periods_waited"] += waited
+                if lockstep and now > deadline:  # the clock goes on from the period's end
                     anchor, k = now - (k + 1) * dt, k
                 if not advanced:
                     figures["periods_held"] += 1
                     plant.command(held)
                     out = plant.advance()
-                publish(plant.measure(), out.get("torque"))
+                if record:
+                    periods.append((closed_ns, applied if advanced else held, not advanced, waited))
+                publish(plant.measure(), out.get("torque"), closed_ns)
                 k += 1
                 figures["periods"] += 1
                 if not lockstep and time.monotonic() > deadline + dt:  # a period behind: start the schedule again from now
@@ -166,7 +180,21 @@ def run_sim(cfg: DictConfig, output_dir: str | Path | None = None, stop=lambda: 
     say(f"stopped after {figures['wall_s']:.1f} s: {figures['commands']} commands, {figures['periods_held']} periods held")
     output_dir.mkdir(parents=True, exist_ok=True)
     write_json(output_dir / "sim.json", figures)
+    if record:
+        write_npz(output_dir / "sim.npz", period_records(periods, m))
     return figures
+
+
+def period_records(periods: list[tuple], m: int) -> dict[str, np.ndarray]:
+    """sim.npz's arrays (``sim.record``), one row per period: ``published_ns`` (the wall clock just before its
+    state was written), ``command`` (m, what the arm ran on), ``held`` (no command arrived in it) and
+    ``waited`` (lockstep: it waited past its end for its command)."""
+    return {
+        "published_ns": np.array([p[0] for p in periods], dtype=np.int64),
+        "command": np.array([p[1][0].detach().cpu().double().numpy() for p in periods], dtype=np.float64).reshape(-1, m),
+        "held": np.array([p[2] for p in periods], dtype=bool),
+        "waited": np.array([p[3] for p in periods], dtype=bool),
+    }
 
 
 def main() -> None:
