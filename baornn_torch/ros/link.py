@@ -13,7 +13,6 @@ message is one log line and is dropped.
 
 from __future__ import annotations
 
-import collections
 import math
 import time
 
@@ -24,13 +23,6 @@ from ..errors import BAORNNError
 from ..plant import Plant
 from .bus import RateLimitedLog
 from .messages import Float64MultiArray, JointState, MultiArrayDimension, MultiArrayLayout
-
-#: the share of the last 16 commands late above which the arm's periods are not reconciled one by one: a
-#: dead-beat inverse that corrects every slip of a node that misses most periods corrects its own
-#: corrections. BAORNN+ free-running at 2 ms (three commands in four late), reconciled, left the incision
-#: for 2402 of its 5000 steps, 22.9 mm d⊥ max (benchmarks/2026-12-22-ros-reconcile-all.json); with each
-#: command modelled as taken up once, none, 0.22 mm (benchmarks/2026-12-22-ros.json)
-OVERLOADED = 0.25
 
 
 class StateLost(BAORNNError):
@@ -91,40 +83,38 @@ class ArmPeriods:
     """
 
     def __init__(self) -> None:
-        self.pending: list[tuple[int, np.ndarray, int]] = []  # (publication stamp [ns], command, its period) not yet placed
+        self.pending: list[tuple[int, np.ndarray, int]] = []  # (publication stamp [ns], command, its number) not yet placed
         self.held: np.ndarray | None = None  # the newest command the arm has taken up (None: its own start pose)
+        self.held_number = -1  # its number among the commands sent (-1: the start pose)
         self.closed: list[np.ndarray | None] = []  # per period closed since the last take(): the command it ran on
+        self.ran_on: list[int] = []  # per period closed, the number of the command it ran on (-1: the start pose)
         self.held_periods = 0  # periods in which no command arrived (the arm held), once commands flow
-        self.count = 0  # the arm's periods closed so far: the one open now is meant for the next command
-        self.lateness: collections.deque = collections.deque(maxlen=16)  # the last commands' periods late, as observed
+        self.sent = 0  # commands published so far
 
     def published(self, stamp_ns: int, command: np.ndarray) -> None:
         """A command left at ``stamp_ns``, meant for the period open now."""
-        self.pending.append((stamp_ns, command, self.count))
+        self.pending.append((stamp_ns, command, self.sent))
+        self.sent += 1
 
     def state(self, stamp_ns: int) -> None:
         """A joint state stamped ``stamp_ns`` closed one of the arm's periods: the commands published before it
         arrived in that period (the first is the one followed, the newest the one held from then on)."""
-        arrived = [(c, meant) for t, c, meant in self.pending if t < stamp_ns]
+        arrived = [entry for entry in self.pending if entry[0] < stamp_ns]
         self.pending = [entry for entry in self.pending if entry[0] >= stamp_ns]  # published after it: in the period it opens
         if arrived:
-            followed, self.held = arrived[0][0], arrived[-1][0]
-            self.lateness.extend(self.count - meant for _, meant in arrived)
+            followed, number = arrived[0][1], arrived[0][2]
+            self.held, self.held_number = arrived[-1][1], arrived[-1][2]
         else:
-            followed = self.held
+            followed, number = self.held, self.held_number
             if self.held is not None:
                 self.held_periods += 1
         self.closed.append(followed)
-        self.count += 1
+        self.ran_on.append(number)
 
     def in_flight(self) -> np.ndarray | None:
         """The command the arm takes up in the period open now: the first one published after the newest
         state closed its period (a late one, still on its way), or None (the next one sent is it)."""
         return self.pending[0][1] if self.pending else None
-
-    def late_fraction(self) -> float:
-        """The share of the last commands that reached the arm a period or more late."""
-        return float(np.mean([late > 0 for late in self.lateness])) if self.lateness else 0.0
 
     def take(self) -> list[np.ndarray | None]:
         """The commands the arm ran on in each period closed since the last call, oldest first."""
@@ -190,7 +180,6 @@ class RemoteArm(Plant):
         self.ticks: list[tuple] = []  # (tick start, state arrival, state source ns, publish monotonic, publish ns, deadline, command)
         self.missed = 0  # commands published after their period's deadline
         self.arm = ArmPeriods()  # what the arm ran on, period by period
-        self.overloaded_ticks = 0  # ticks at which the periods were not reconciled: too many commands late
         self.after_send: list = []  # called after each command is out (the node's reports: off the state-to-command path)
 
     # -- the bus ---------------------------------------------------------------------------------------------
@@ -284,8 +273,13 @@ class RemoteArm(Plant):
     def command(self, theta: torch.Tensor) -> None:
         """Publish the command (1, m) in the robot's joint order, and time it."""
         values = theta[0].detach().cpu().double().numpy()
-        self.writer.write(Float64MultiArray(layout=self.layout, data=values.tolist()))
-        published, published_ns = time.monotonic(), time.time_ns()
+        message = Float64MultiArray(layout=self.layout, data=values.tolist())
+        # stamped before the write, as its DDS source timestamp: a command the arm took up in a period is
+        # then always stamped before that period's close (stamped after, a node descheduled between the write
+        # and the stamp placed it in the next period)
+        published_ns = time.time_ns()
+        self.writer.write(message, timestamp=published_ns)
+        published = time.monotonic()
         self.arm.published(published_ns if self.used_source_ns > 0 else int(published * 1e9), values)
         deadline = self.scheduled + self.dt
         if published > deadline:
@@ -311,19 +305,14 @@ class RemoteArm(Plant):
             "torque": torque,
             "torque_fraction": (torque / limit).amax(-1),
             "servo_lag": (sent - theta).abs(),
-            **self._placed(like, count=True),
+            **self._placed(like),
         }
 
-    def _placed(self, like: dict, count: bool) -> dict:
-        """The arm's periods closed since the last call, each with the command it ran on, and the command in
-        flight (both None when too many commands are late to place them: each is then taken once, as sent)."""
+    def _placed(self, like: dict) -> dict:
+        """The arm's periods closed since the last call, each with the command it ran on, and the command in flight."""
         periods = [None if c is None else torch.as_tensor(c, **like).unsqueeze(0) for c in self.arm.take()]
         in_flight = self.arm.in_flight()
-        in_flight = None if in_flight is None else torch.as_tensor(in_flight, **like).unsqueeze(0)
-        if self.arm.late_fraction() >= OVERLOADED:  # slips too many to correct one by one
-            self.overloaded_ticks += count
-            periods = in_flight = None
-        return {"periods": periods, "in_flight": in_flight}
+        return {"periods": periods, "in_flight": None if in_flight is None else torch.as_tensor(in_flight, **like).unsqueeze(0)}
 
     def catch_up(self) -> dict | None:
         """The states that came in while the tick was computed, taken (the next tick starts from the newest),
@@ -334,13 +323,13 @@ class RemoteArm(Plant):
         self.poll()
         if not self.arm.closed:
             return None
-        return self._placed({"dtype": self.like.dtype, "device": self.like.device}, count=False)
+        return self._placed({"dtype": self.like.dtype, "device": self.like.device})
 
     def summary(self) -> dict:
         """metrics.json's figures of the bus: ticks, missed deadlines, states dropped, the cycle and the latency."""
         sources = np.array([r[2] for r in self.received], dtype=np.int64)
         figures = tick_figures(self.ticks, self.dt, sources)
-        arm = {"periods_held": self.arm.held_periods, "overloaded_ticks": self.overloaded_ticks}
+        arm = {"periods_held": self.arm.held_periods}
         return figures | arm | {"states_received": len(self.received), "states_rejected": self.rejected}
 
     def records(self) -> dict[str, np.ndarray]:
@@ -353,6 +342,8 @@ class RemoteArm(Plant):
             "ros_received_stamp_s": np.array([r[1] for r in received], dtype=np.float64),
             "ros_received_source_ns": np.array([r[2] for r in received], dtype=np.int64),
             "ros_received_position": np.array([r[3] for r in received], dtype=np.float64).reshape(-1, m),
+            # per state, the command its period ran on as the node placed it (its row in ros_sent_command; -1: the start pose)
+            "ros_received_ran_on": np.array(self.arm.ran_on, dtype=np.int64),
             "ros_tick_start_s": np.array([t[0] for t in ticks], dtype=np.float64),
             "ros_tick_state_arrival_s": np.array([t[1] for t in ticks], dtype=np.float64),
             "ros_tick_state_source_ns": np.array([t[2] for t in ticks], dtype=np.int64),
