@@ -400,7 +400,10 @@ def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(
     sent, source = arrays["ros_sent_ns"], arrays["ros_tick_state_source_ns"]
     assert len(sent) == metrics["ticks"] == arrays["ros_sent_command"].shape[0] and (sent > source).all()
     assert np.isfinite(arrays["ros_received_position"]).all()
-    wrong, compared = _misplaced(tmp_path)  # in lockstep each period waits for its command: none can be misplaced
+    # once commands flow, a lockstep period waits for its command: none can be misplaced then (before, the
+    # sim's periods do not wait, and the node's first command was once delivered after the close of the
+    # period it was published in)
+    wrong, compared = _misplaced(tmp_path, after_first_command=True)
     assert wrong == 0 and compared >= 200, (wrong, compared)
     register_configs()
     with initialize_config_dir(config_dir=str(PROJECT_ROOT / "conf"), version_base="1.3"):
@@ -417,16 +420,18 @@ def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(
 STALL_MISSES = 6
 
 
-def _misplaced(tmp_path) -> tuple[int, int]:
+def _misplaced(tmp_path, after_first_command: bool = False) -> tuple[int, int]:
     """→ (periods the node placed on another command than the sim ran them on, periods compared): the
     node's ``ros_received_ran_on`` against the sim's own record (``sim.record``), matched by the state's
-    stamp, which is the sim's period close."""
+    stamp, which is the sim's period close; ``after_first_command``: only the periods after the first one
+    the sim ran on a command."""
     sim, node = np.load(tmp_path / "sim" / "sim.npz"), np.load(tmp_path / "node" / "rollout.npz")
     period_of = {int(stamp): i for i, stamp in enumerate(sim["published_ns"])}
+    first = int(np.flatnonzero(~sim["held"])[0]) if after_first_command else -1
     sent, compared, wrong = node["ros_sent_command"], 0, 0
     for stamp, number in zip(node["ros_received_source_ns"], node["ros_received_ran_on"], strict=True):
         period = period_of.get(int(stamp))
-        if period is None or number < 0:  # before the first command: the arm on its own pose
+        if period is None or number < 0 or period <= first:  # before the first command: the arm on its own pose
             continue
         compared += 1
         wrong += not np.array_equal(sent[number], sim["command"][period])
