@@ -267,7 +267,9 @@ class CommandPath:
         last = self._sent[-1]
         as_sent = len(periods) == 1 and (periods[0] is None or torch.equal(periods[0], last))  # one period, on the last command
         replay = law is not None and self._before_commit is not None  # else the law stands where the last call left it
-        if not periods or (as_sent and (law is None or (replay and self._before_commit.get("ahead") is None))):
+        if not periods:  # none closed (the newest state was taken while the last command was computed)
+            return False  # the snapshot stays: the next periods placed run from it
+        if as_sent and (law is None or (replay and self._before_commit.get("ahead") is None)):
             self._before_commit = None  # the law ran the period as it was: it stands at its end
             return False
         if law is not None:
