@@ -480,8 +480,8 @@ def test_on_a_free_running_sim_a_stalled_node_keeps_the_tool_through_the_port(tm
     metrics = json.loads((tmp_path / "node" / "metrics.json").read_text())
     arrays = np.load(tmp_path / "node" / "rollout.npz")
     # the stall alone is the subject: a node that misses deadlines beyond the stall's own is an overloaded
-    # node, which this machine cannot rule out (an eager tick 23 to 37 ms p50 at 50 ms on a noisy 2-core
-    # day; it then missed 5 to 98 deadlines a run, and 2 runs in 14 ended in safety stops, at 12.4 and 16.6 mm)
+    # node, which this machine cannot rule out (an eager tick 31 to 37 ms p50 at 50 ms on a noisy 2-core
+    # day; it then missed 6 to 92 deadlines a run, and 1 run in 6 ended in a safety stop, at 12.4 mm)
     if metrics["missed_deadlines"] > STALL_MISSES:
         pytest.skip(
             f"the node missed {metrics['missed_deadlines']} of {metrics['ticks']} deadlines (cycle {metrics['cycle_p50_ms']:.0f} ms p50, "

@@ -240,9 +240,7 @@ class CommandPath:
         offset = next((o for c, o in reversed(self._recent) if torch.equal(c, command)), torch.zeros_like(command))
         return command - offset
 
-    def reconcile(
-        self, periods: list[torch.Tensor | None] | None, in_flight: torch.Tensor | None = None, since_measured: bool = False
-    ) -> bool:
+    def reconcile(self, periods: list[torch.Tensor | None], in_flight: torch.Tensor | None = None, since_measured: bool = False) -> bool:
         """The arm's periods that closed since the last commit (or, ``since_measured``, since the last call:
         while this period's command was computed), each with the command it ran on (oldest first; None: its
         own start pose, unknown), and the command ``in_flight``: sent after the newest of those periods
@@ -255,14 +253,9 @@ class CommandPath:
         command is inverted for the period after it: a node one period behind the arm leads the servo from
         where its late command will have put it, not from where the arm was. The compensation's next servo
         error is taken against where the arm should be when it was measured (the law's pose then, or the
-        command it held), so a hold is not learnt as the servo's lag. ``periods`` None: the periods are not
-        placed (too many commands late), each command is taken as run once, as sent."""
+        command it held), so a hold is not learnt as the servo's lag."""
         law = self.law
-        if periods is None or not self._sent:
-            if law is not None and law.ahead is not None:  # the one ahead is run as the period it was sent for
-                law.send(law.ahead)
-                law.ahead = None
-            self._before_commit = None
+        if not self._sent:
             return False
         last = self._sent[-1]
         as_sent = len(periods) == 1 and (periods[0] is None or torch.equal(periods[0], last))  # one period, on the last command

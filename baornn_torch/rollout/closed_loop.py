@@ -160,10 +160,10 @@ class ClosedLoop:
         and the fault monitor run those periods as they were; any other ran one period on ``sent``."""
         out = self.plant.advance()
         periods = out.get("periods")
-        if "periods" in out:  # None: the arm's periods not placed this time (the plant says why)
-            self.commands.reconcile(periods, out.get("in_flight"))
         if periods is None:
             periods = [sent]
+        else:
+            self.commands.reconcile(periods, out.get("in_flight"))
         if self.faults is not None:
             for command in periods:
                 self.faults.sent(sent if command is None else command)
