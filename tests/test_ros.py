@@ -467,7 +467,7 @@ def test_on_a_free_running_sim_a_stalled_node_keeps_the_tool_through_the_port(tm
         _wait_for(node_log, "approach:", 120)
         time.sleep(2.0 + 3.0)  # through the lead-in (1 s) and 3 s into the path
         node.send_signal(signal.SIGSTOP)
-        stopped = time.time_ns()
+        stopped = time.monotonic()  # the node's tick starts are on the same system-wide clock
         time.sleep(0.2)
         node.send_signal(signal.SIGCONT)
         assert node.wait(timeout=240) == 0, node_log.read_text()[-3000:]
@@ -502,9 +502,12 @@ def test_on_a_free_running_sim_a_stalled_node_keeps_the_tool_through_the_port(tm
     assert metrics["incision_violation_steps"] == 0 and metrics["rcm_max_mm"] < 5.0, metrics
     # the stall's periods were run again on the command the arm held
     assert metrics["reconciled_periods"] >= 3 and metrics["periods_held"] >= 3
-    state_ns = arrays["ros_tick_state_source_ns"]
-    after = np.flatnonzero(state_ns > stopped)[0]
-    assert (state_ns[after] - state_ns[after - 1]) >= 3 * dt * 1e9  # the tick after the stall: periods had passed
+    # the first tick begun after the stall (not the first state stamped after it: the states the sim wrote while
+    # the node was stopped come in as the transport delivers them, and the first tick after may run on one that
+    # is not the newest; in CI two of four were there, the others came 20 ms later and were caught up mid-tick)
+    state_ns, started = arrays["ros_tick_state_source_ns"], arrays["ros_tick_start_s"]
+    after = np.flatnonzero(started > stopped)[0]
+    assert started[after] - started[after - 1] >= 0.2  # the stall fell between two ticks of the path
     # on the port's line before the stall, and from 2.5 s after it to the path's end (the ticks before the
     # path's are the approach's)
     d_perp = arrays["d_perp"][:, 0] * 1e3
