@@ -17,7 +17,9 @@ from ..errors import ConfigError, require
 QP_SOLVERS = {
     "daqp": ("daqp", "daqp", lambda tol: {"primal_tol": tol}),
     "proxsuite": ("proxqp", "proxsuite", lambda tol: {"eps_abs": tol, "eps_rel": 0.0}),
-    "osqp": ("osqp", "osqp", lambda tol: {"eps_abs": tol, "eps_rel": 0.0, "polish": True, "max_iter": 20000}),
+    # OSQP's ρ is adapted every 25 iterations: by default it picks the interval from the time its setup took,
+    # so the same problem ran differently on a busy machine (one ran 200000 iterations unsolved; 500 at 25)
+    "osqp": ("osqp", "osqp", lambda tol: {"eps_abs": tol, "eps_rel": 0.0, "polish": True, "max_iter": 20000, "adaptive_rho_interval": 25}),
 }
 
 
