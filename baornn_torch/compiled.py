@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import torch
 
-from .errors import ConfigError
+from .errors import ConfigError, require
 
 #: Inductor's options for a real-time tick, one arm (batch 1), where each of a tick's tensors holds a
 #: few dozen numbers and the cost is in the generated wrapper, not in arithmetic:
@@ -79,8 +79,19 @@ class CompiledCell:
         self.iteration_ran = True
         return result
 
-    def compile_tick(self, cell, iterations: int, **options) -> None:
-        """``torch.compile`` a whole control tick (per-step layer and K iterations) as one graph, with Inductor options for one arm."""
+    def compile_tick(self, cell, iterations: int, package: str | os.PathLike | None = None, **options) -> None:
+        """``torch.compile`` a whole control tick (per-step layer and K iterations) as one graph, with Inductor
+        options for one arm; with a ``package`` folder, compiled ahead of time instead and stored there
+        (:class:`~baornn_torch.packaged.PackagedGraph`: the next start loads it without tracing)."""
+        if package is not None:
+            from .packaged import PackagedGraph
+
+            inductor = options.pop("options", dict(TICK_INDUCTOR_OPTIONS))
+            require(not options, ConfigError, f"a tick compiled ahead of time takes Inductor's options alone, got {sorted(options)}")
+            self.ticks[int(iterations)] = PackagedGraph(
+                cell._whole_tick, cell, f"{type(cell).__name__}-tick{int(iterations)}", package, inductor
+            )
+            return
         options.setdefault("fullgraph", True)
         if "mode" not in options:
             options.setdefault("options", dict(TICK_INDUCTOR_OPTIONS))
@@ -118,14 +129,22 @@ class Build(NamedTuple):
 
 
 def measured_build(first_calls) -> Build:
-    """Run ``first_calls()`` (the calls that compile) and count what Inductor's graph cache did meanwhile."""
+    """Run ``first_calls()`` (the calls that compile) and count what Inductor's graph cache and the
+    packages compiled ahead of time (:mod:`~baornn_torch.packaged`) did meanwhile."""
     from torch._dynamo.utils import counters
 
-    def count(kind: str) -> int:
-        return int(counters["inductor"][f"fxgraph_cache_{kind}"])
+    from .packaged import COUNTS
 
-    before = {kind: count(kind) for kind in ("miss", "hit", "bypass")}
+    def count() -> tuple[int, int, int]:  # built, loaded, unstored: Inductor's cache and the packages together
+        graphs = counters["inductor"]
+        return (
+            graphs["fxgraph_cache_miss"] + COUNTS["built"],
+            graphs["fxgraph_cache_hit"] + COUNTS["loaded"],
+            graphs["fxgraph_cache_bypass"],
+        )
+
+    before = count()
     started = time.perf_counter()
     first_calls()
     seconds = time.perf_counter() - started
-    return Build(seconds, *(count(kind) - before[kind] for kind in ("miss", "hit", "bypass")))
+    return Build(seconds, *(int(after - earlier) for after, earlier in zip(count(), before, strict=True)))

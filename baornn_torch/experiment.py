@@ -20,6 +20,7 @@ from .compiled import use_compile_cache
 from .controllers import build_controller
 from .errors import ConfigError, finite_vector, require
 from .kinematics import Kinematics, build_kinematics
+from .packaged import PACKAGES
 from .planning import ReachOptions
 from .planning.feasibility import check_path
 from .plant import ServoCompensation, make_plant
@@ -301,7 +302,7 @@ def build_controller_parts(cfg: DictConfig, kinematics: Kinematics, scene: Scene
         controller, kinematics, scene.rcm_point, seed=seed, keep_out=scene.avoided, incision_radius=scene.incision_radius
     )
     if cfg.kinematics.compile or cfg.kinematics.get("compile_tick"):
-        use_compile_cache(cfg.kinematics.get("compile_cache"))
+        cache = use_compile_cache(cfg.kinematics.get("compile_cache"))
     if cfg.kinematics.compile:
         cell.compile()
     if cfg.kinematics.get("compile_tick"):
@@ -310,7 +311,8 @@ def build_controller_parts(cfg: DictConfig, kinematics: Kinematics, scene: Scene
             ConfigError,
             f"kinematics.compile_tick=true compiles a controller's tick (BAORNN's, BAORNN+'s, rcm_jacobian's, jmpi's); controller={controller.name} has none: set kinematics.compile_tick=false",
         )
-        cell.compile_tick(int(controller.iterations_per_step))
+        packages = cache / PACKAGES if cfg.kinematics.get("tick_package") else None
+        cell.compile_tick(int(controller.iterations_per_step), package=packages)
     settle = cfg.settle
     settle_cell = presets.settling(
         kinematics, scene.rcm_point, rcm_weight=settle.rcm_weight, pairs=settle.pairs, seed=seed + 10_000, keep_out=scene.avoided

@@ -28,6 +28,8 @@ controller:
 kinematics:
   backend: fused
   compile_tick: true
+  # compiled ahead of time and stored as a package: the next start loads it in milliseconds, tracing nothing
+  tick_package: true
   # stored across reboots (the system's temporary folder may be emptied): the next start loads the tick
   compile_cache: ~/.cache/baornn_torch/inductor
 logging:

@@ -292,9 +292,9 @@ def test_building_ahead_of_time_without_a_compiled_tick_is_refused_in_one_line()
 @pytest.mark.slow
 def test_a_tick_built_ahead_of_time_is_loaded_at_the_next_start(tmp_path):
     """``ros.build_only``: the node builds its compiled tick (the paper's cell at a small budget, a small
-    graph; that BAORNN+'s layers can be stored is test_model_robot's), stores it in
-    ``kinematics.compile_cache``, reads and sends nothing, and says so; started again, it builds nothing:
-    every graph of the tick comes from that folder."""
+    graph; that BAORNN+'s layers can be stored is test_model_robot's), compiled ahead of time and stored
+    in ``kinematics.compile_cache``, reads and sends nothing, and says so; started again, it builds
+    nothing: every graph of the tick comes from that folder."""
     cache, runs = tmp_path / "cache", []
     code = "import sys; from baornn_torch.ros.node import main; sys.argv = ['node', *sys.argv[1:]]; main()"
     small = [
@@ -319,6 +319,10 @@ def test_a_tick_built_ahead_of_time_is_loaded_at_the_next_start(tmp_path):
     assert graphs >= 2 and first["tick_build"]["unstored"] == 0 and first["tick_build"]["how"] == "built"  # two ticks and the FK check
     assert second["tick_build"]["loaded"] == graphs and second["tick_build"]["built"] == 0 and second["tick_build"]["how"] == "loaded"
     assert "stored in" in said_first and "loaded from the compile cache" in said_second and "nothing was read or sent" in said_second
+    # compiled ahead of time (the default's packages), each checked against the eager tick where it was made
+    packages = sorted(path.name for path in (cache / "packages").glob("*.pt2"))
+    assert len(packages) == graphs and any(name.startswith("BAORNNCell-tick1-") for name in packages), packages
+    assert "running eager" not in said_first + said_second and "built again" not in said_second
 
 
 # -- two processes over loopback DDS ---------------------------------------------------------------------------

@@ -1,0 +1,234 @@
+"""Graphs compiled ahead of time: a function exported (``torch.export``) and compiled by AOTInductor into a
+package stored in a folder, which the next start loads without tracing anything.
+
+``torch.compile`` stores its graphs too (Inductor's cache), but every start traces the function again
+(Dynamo) before it can look them up: 8 to 10 s for BAORNN+'s real-time tick. A package loads in
+milliseconds. A package is kept per input signature (shapes, dtypes, which optional inputs are None),
+and keyed by what its graph depends on: this library's code, the owner module's tensors and structure,
+torch's version and the CPU. What a key could still miss is caught at load: a package's first call is
+checked against the eager function on the same inputs, and one that disagrees is built again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import hashlib
+import logging
+import os
+import platform
+import warnings
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from .errors import require
+
+#: the packages' folder in a compile cache (``kinematics.compile_cache``)
+PACKAGES = "packages"
+
+#: the process's packages so far, by what happened (``compiled.measured_build`` reads them)
+COUNTS = {"built": 0, "loaded": 0}
+
+#: how far a package's outputs may be from the eager function's, per element: the same lowering as
+#: ``torch.compile``'s, so the two differ by rounding (7e-18 rad on BAORNN+'s tick)
+AGREEMENT = 1e-9
+
+
+class PackagedGraph:
+    """``fn`` (a method of ``owner``) compiled ahead of time, one package per input signature, stored in
+    ``folder`` as ``<name>-<key>.pt2``. Called as ``fn`` is; its arguments are tensors, None, NamedTuples
+    and tuples of them, and plain numbers (fixed in the graph: a new number is a new signature).
+
+    The first call of a signature runs ``fn`` eagerly, then loads the stored package (or builds and stores
+    it) and checks that it returns the same: a package that disagrees by more than :data:`AGREEMENT` is
+    built again, and a fresh build that disagrees falls back to eager, with a warning."""
+
+    def __init__(self, fn, owner: nn.Module, name: str, folder: str | os.PathLike, options: dict | None = None) -> None:
+        self.fn, self.owner, self.name = fn, owner, name
+        self.folder = Path(folder).expanduser()
+        self.options = dict(options or {})
+        # (arguments' structure, tensors' shapes and dtypes) → (the package's run, or None for eager; the output's structure)
+        self.signatures: dict[tuple, tuple] = {}
+
+    def __call__(self, *args):
+        tensors: list[torch.Tensor] = []
+        structure = _flatten(args, tensors)
+        signature = (structure, tuple((t.shape, t.dtype) for t in tensors))
+        known = self.signatures.get(signature)
+        if known is None:
+            return self._first_call(args, structure, tensors, signature)
+        run, out_structure = known
+        return self.fn(*args) if run is None else _unflatten(out_structure, iter(run(tensors)))
+
+    def _first_call(self, args, structure, tensors, signature):
+        expected = self.fn(*args)
+        expected_tensors: list[torch.Tensor] = []
+        out_structure = _flatten(expected, expected_tensors)
+        path = self.folder / f"{self.name}-{self._key(structure, tensors)}.pt2"
+        run = _load(path) if path.exists() else None
+        if run is not None and _agree(run(list(tensors)), expected_tensors):
+            COUNTS["loaded"] += 1
+        else:
+            if run is not None:
+                warnings.warn(f"the stored {self.name} at {path} disagrees with its eager function: built again", stacklevel=3)
+            run = self._build(path, structure, tensors)
+            COUNTS["built"] += 1
+            if not _agree(run(list(tensors)), expected_tensors):
+                warnings.warn(f"the {self.name} compiled ahead of time disagrees with its eager function: running eager", stacklevel=3)
+                run = None
+        self.signatures[signature] = (run, out_structure)
+        return expected
+
+    def _key(self, structure, tensors) -> str:
+        """What the graph depends on, hashed: the code, the owner, the inputs' signature, torch and the CPU."""
+        digest = hashlib.sha256()
+        for part in (_code_fingerprint(), _machine_fingerprint(), repr(self.owner), repr(structure), repr(sorted(self.options.items()))):
+            digest.update(part.encode())
+        digest.update(repr([(tuple(t.shape), t.dtype, t.device.type) for t in tensors]).encode())
+        for sub in self.owner.modules():  # the plain settings a graph fixes (a gain, a flag), which a module's repr may not show
+            digest.update(repr(sorted((k, v) for k, v in vars(sub).items() if isinstance(v, (bool, int, float, str)))).encode())
+        for tensor in _tensors_of(self.owner):
+            digest.update(repr((tuple(tensor.shape), tensor.dtype)).encode())
+            digest.update(tensor.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+        return digest.hexdigest()[:16]
+
+    def _build(self, path: Path, structure, tensors):
+        """Export ``fn`` over these inputs, compile it with AOTInductor and store the package (written
+        beside its place, then moved there: a reader never sees half a package) → its run."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(f"{path.stem}.{os.getpid()}.partial.pt2")
+        with torch.inference_mode(False), torch.no_grad(), _quiet():
+            # ordinary tensors (the loop's are inference tensors, which export does not take as inputs)
+            example = tuple(t.clone() for t in tensors)
+            program = torch.export.export(_FlatCall(self.fn, self.owner, structure), example, strict=False)
+            # a copy: AOTInductor adds its own settings to the dict it is given
+            torch._inductor.aoti_compile_and_package(program, package_path=str(partial), inductor_configs=dict(self.options))
+        os.replace(partial, path)
+        return _load(path)
+
+
+class _FlatCall(nn.Module):
+    """``fn`` over its arguments' tensors alone, in order, returning its output's tensors: a package's
+    interface is a flat tuple of tensors (the owner is a submodule, so its tensors are the graph's constants)."""
+
+    def __init__(self, fn, owner: nn.Module, structure) -> None:
+        super().__init__()
+        self.owner, self.fn, self.structure = owner, fn, structure
+
+    def forward(self, *tensors):
+        out: list[torch.Tensor] = []
+        _flatten(self.fn(*_unflatten(self.structure, iter(tensors))), out)
+        return tuple(out)
+
+
+#: a tensor's place in a structure (:func:`_flatten`)
+_TENSOR = "tensor"
+
+
+def _flatten(value, tensors: list):
+    """``value``'s tensors appended to ``tensors`` in order → its structure without them, hashable: tuples
+    (NamedTuples too) and lists nest, None and plain numbers are kept as they are. Faster than torch's
+    pytree, which a real-time tick would pay for at each call."""
+    if isinstance(value, torch.Tensor):
+        tensors.append(value)
+        return _TENSOR
+    if isinstance(value, (tuple, list)):
+        return (type(value), tuple(_flatten(item, tensors) for item in value))
+    require(
+        value is None or isinstance(value, (bool, int, float, str)),
+        TypeError,
+        f"a packaged graph takes tensors, tuples, None and numbers, got {type(value).__name__}",
+    )
+    return (None, value)
+
+
+def _unflatten(structure, tensors):
+    """The value :func:`_flatten` took apart, its tensors taken from the iterator ``tensors``."""
+    if structure is _TENSOR:
+        return next(tensors)
+    kind, content = structure
+    if kind is None:
+        return content
+    items = [_unflatten(item, tensors) for item in content]
+    return kind(*items) if hasattr(kind, "_fields") else kind(items)
+
+
+def _agree(got, expected) -> bool:
+    got = list(got)
+    if len(got) != len(expected):
+        return False
+    for a, b in zip(got, expected, strict=True):
+        if a.shape != b.shape or a.dtype != b.dtype:
+            return False
+        if a.is_floating_point():
+            if not torch.allclose(a, b, rtol=AGREEMENT, atol=AGREEMENT, equal_nan=True):
+                return False
+        elif not torch.equal(a, b):
+            return False
+    return True
+
+
+def _load(path: Path):
+    """A stored package's run (a list of input tensors → a list of output tensors), or None where it cannot
+    be loaded (written by another torch, cut short). The loader is called directly: the package's own
+    callable parses its input and output specs from JSON at every call."""
+    try:
+        with _quiet():
+            return torch._inductor.aoti_load_package(str(path)).loader.boxed_run
+    except Exception as exc:  # a package this torch cannot read is built again
+        warnings.warn(f"the stored graph {path} cannot be loaded ({type(exc).__name__}: {str(exc)[:200]}): built again", stacklevel=4)
+        return None
+
+
+def _tensors_of(module: nn.Module):
+    """Every tensor the module's graph may read: its parameters and buffers, and tensors kept as plain
+    attributes of its submodules (alone, or in a list, tuple or dict)."""
+    yield from module.parameters()
+    yield from module.buffers()
+    for sub in module.modules():
+        for value in vars(sub).values():
+            items = value.values() if isinstance(value, dict) else value if isinstance(value, (list, tuple)) else (value,)
+            yield from (item for item in items if isinstance(item, torch.Tensor) and not isinstance(item, nn.Parameter))
+
+
+@functools.cache
+def _code_fingerprint() -> str:
+    """This library's source, hashed: a change to any of its modules builds the packages again."""
+    digest = hashlib.sha256()
+    root = Path(__file__).parent
+    for source in sorted(root.rglob("*.py")):
+        digest.update(str(source.relative_to(root)).encode())
+        digest.update(source.read_bytes())
+    return digest.hexdigest()
+
+
+@functools.cache
+def _machine_fingerprint() -> str:
+    """torch's version and build, the platform and the CPU's model and instruction set (a package is
+    compiled for this CPU)."""
+    cpu = ""
+    with contextlib.suppress(OSError):
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        cpu = "|".join(next((line for line in lines if line.startswith(field)), "") for field in ("model name", "flags"))
+    return "|".join(
+        (torch.__version__, str(torch.version.git_version), platform.platform(), platform.machine(), platform.python_version(), cpu)
+    )
+
+
+@contextlib.contextmanager
+def _quiet():
+    """AOTInductor's notes on operators it runs through its fallback and on its CPU check: not the user's concern."""
+    loggers = [logging.getLogger(name) for name in ("torch._inductor.ir", "torch.export.pt2_archive._package", "torch._export")]
+    levels = [logger.level for logger in loggers]
+    for logger in loggers:
+        logger.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():  # and torch's notes to itself while it exports (deprecations inside torch)
+            warnings.simplefilter("ignore", FutureWarning)
+            warnings.filterwarnings("ignore", category=UserWarning, module=r"torch\.")
+            yield
+    finally:
+        for logger, level in zip(loggers, levels, strict=True):
+            logger.setLevel(level)
