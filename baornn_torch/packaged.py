@@ -31,9 +31,11 @@ PACKAGES = "packages"
 #: the process's packages so far, by what happened (``compiled.measured_build`` reads them)
 COUNTS = {"built": 0, "loaded": 0}
 
-#: how far a package's outputs may be from the eager function's, per element: the same lowering as
-#: ``torch.compile``'s, so the two differ by rounding (7e-18 rad on BAORNN+'s tick)
-AGREEMENT = 1e-9
+#: how far a package's outputs may be from the eager function's, as a fraction of each output's largest
+#: element (and 1e-12 besides): the same lowering as ``torch.compile``'s, so the two differ by rounding,
+#: amplified where an eigendecomposition takes it (BAORNN+'s antennae at P = 8, K = 2: 1.3e-7 on a scale of
+#: 4.7, its θ to the last bit); a stale package, made for another arm or setting, is off by far more
+AGREEMENT = 1e-6
 
 
 class PackagedGraph:
@@ -163,7 +165,8 @@ def _agree(got, expected) -> bool:
         if a.shape != b.shape or a.dtype != b.dtype:
             return False
         if a.is_floating_point():
-            if not torch.allclose(a, b, rtol=AGREEMENT, atol=AGREEMENT, equal_nan=True):
+            scale = float(b.abs().max()) if b.numel() else 0.0
+            if not torch.allclose(a, b, rtol=0.0, atol=AGREEMENT * scale + 1e-12, equal_nan=True):
                 return False
         elif not torch.equal(a, b):
             return False
