@@ -158,10 +158,8 @@ class KinematicsConfig:
     # where compiled graphs are stored and loaded from the next time (None: TORCHINDUCTOR_CACHE_DIR, else
     # Inductor's default in the system's temporary folder)
     compile_cache: str | None = None
-    # compile_tick ahead of time (torch.export and AOTInductor), stored as a package in compile_cache's
-    # packages/ folder: a start that finds it loads it in milliseconds, where torch.compile traces the tick
-    # again at each start (seconds) before it finds its graphs in the cache
-    tick_package: bool = False
+    # (torch.compile traces the tick again at each start, seconds, before it finds its graphs in the cache)
+    tick_package: bool = False  # compile_tick ahead of time (torch.export, AOTInductor), stored in compile_cache: loaded at a start
 
 
 @dataclass
