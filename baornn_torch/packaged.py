@@ -57,27 +57,31 @@ class PackagedGraph:
     def __call__(self, *args):
         tensors: list[torch.Tensor] = []
         structure = _flatten(args, tensors)
-        signature = (structure, tuple((t.shape, t.dtype) for t in tensors))
+        signature = (structure, tuple((t.shape, t.dtype, t.device) for t in tensors))
         known = self.signatures.get(signature)
         if known is None:
             return self._first_call(args, structure, tensors, signature)
         run, out_structure = known
-        return self.fn(*args) if run is None else _unflatten(out_structure, iter(run(tensors)))
+        if run is None:
+            return self.fn(*args)
+        # a package is built for dense inputs and does not check strides: a view (an expand, a slice) is copied
+        return _unflatten(out_structure, iter(run([t if t.is_contiguous() else t.contiguous() for t in tensors])))
 
     def _first_call(self, args, structure, tensors, signature):
         expected = self.fn(*args)
         expected_tensors: list[torch.Tensor] = []
         out_structure = _flatten(expected, expected_tensors)
         path = self.folder / f"{self.name}-{self._key(structure, tensors)}.pt2"
+        dense = [t.contiguous() for t in tensors]
         run = _load(path) if path.exists() else None
-        if run is not None and _agree(run(list(tensors)), expected_tensors):
+        if run is not None and _agree(run(list(dense)), expected_tensors):
             COUNTS["loaded"] += 1
         else:
             if run is not None:
                 warnings.warn(f"the stored {self.name} at {path} disagrees with its eager function: built again", stacklevel=3)
-            run = self._build(path, structure, tensors)
+            run = self._build(path, structure, dense)
             COUNTS["built"] += 1
-            if not _agree(run(list(tensors)), expected_tensors):
+            if run is None or not _agree(run(list(dense)), expected_tensors):
                 warnings.warn(f"the {self.name} compiled ahead of time disagrees with its eager function: running eager", stacklevel=3)
                 run = None
         self.signatures[signature] = (run, out_structure)

@@ -81,6 +81,9 @@ def test_a_graph_is_built_once_stored_and_loaded_by_the_next_start(tmp_path):
     with torch.inference_mode():  # the real-time loop's inference tensors
         assert torch.equal(second(pair, x, 2)[0].value, eager[0].value)
         assert torch.equal(second(*_inputs(), 2)[1], torch.tensor([6.0], dtype=torch.float64))  # (0+1+2)·2
+        # a view of the same shape (stride 0 here) is copied dense for the package, which does not check strides
+        view = torch.tensor([0.5], dtype=torch.float64).expand(3)
+        assert torch.equal(second(pair, view, 2)[0].value, torch.tensor([1.0, 2.5, 4.0], dtype=torch.float64))  # v·1.5 + 0.5·2
     assert packaged.COUNTS["built"] == built + 1 and packaged.COUNTS["loaded"] == loaded + 1
 
 
