@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from .errors import require
+from .errors import ConfigError, require
 
 #: the packages' folder in a compile cache (``kinematics.compile_cache``)
 PACKAGES = "packages"
@@ -68,7 +68,17 @@ class PackagedGraph:
         return _unflatten(out_structure, iter(run([t if t.is_contiguous() else t.contiguous() for t in tensors])))
 
     def _first_call(self, args, structure, tensors, signature):
+        before = {name: buffer.clone() for name, buffer in self.owner.named_buffers()}
         expected = self.fn(*args)
+        # a package keeps its module's buffers as its own constants: one the function changes (a counter
+        # stream's draw number) would change there, never in the module, whose state would then be wrong
+        changed = [name for name, buffer in self.owner.named_buffers() if not torch.equal(buffer, before[name])]
+        require(
+            not changed,
+            ConfigError,
+            f"{self.name} changes its module's buffers ({', '.join(changed)}), which a package would keep to itself: set "
+            "kinematics.tick_package=false (torch.compile changes them in the module), or controller.rng=generator (drawn outside the graph)",
+        )
         expected_tensors: list[torch.Tensor] = []
         out_structure = _flatten(expected, expected_tensors)
         path = self.folder / f"{self.name}-{self._key(structure, tensors)}.pt2"

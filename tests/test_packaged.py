@@ -101,3 +101,28 @@ def test_a_stored_package_that_cannot_be_read_or_disagrees_is_built_again(tmp_pa
     with pytest.warns(UserWarning, match="disagrees with its eager function: built again"):
         graph(pair, x, 2)
     assert torch.equal(graph(pair, x, 2)[0].value, torch.tensor([2.0, 4.5, 7.0], dtype=torch.float64))  # the package's run: 2.5 now
+
+
+class Counting(Scaled):
+    """Scaled, counting its calls in a buffer (as a counter stream counts its draws)."""
+
+    def __init__(self) -> None:
+        super().__init__(1.5)
+        self.register_buffer("calls", torch.zeros((), dtype=torch.int64))
+
+    def step(self, pair: Pair, x: torch.Tensor, k: int):
+        self.calls.add_(1)
+        return super().step(pair, x, k)
+
+
+def test_a_graph_that_changes_its_modules_buffers_is_refused_in_one_line(tmp_path):
+    """A package would keep the buffer as its own constant: the module's count would stay where it was."""
+    from baornn_torch.errors import ConfigError
+
+    module = Counting()
+    with pytest.raises(
+        ConfigError,
+        match=r"^counting changes its module's buffers \(calls\), which a package would keep to itself: set kinematics.tick_package=false",
+    ):
+        PackagedGraph(module.step, module, "counting", tmp_path)(*_inputs(), 2)
+    assert not list(tmp_path.glob("*.pt2"))
