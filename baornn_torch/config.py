@@ -318,7 +318,7 @@ class RosConfig:
     status_topic: str = "/diagnostics"  # diagnostic_msgs/msg/DiagnosticArray: d⊥, tracking, safety flags, cycle time
     status_every: int = 10  # ticks between status messages
     frame_id: str = "world"  # the frame of the points the node publishes and expects (the robot's base frame)
-    state_timeout: float = 0.1  # [s] a joint state older than this: no command is sent until states arrive again
+    state_timeout: float = 0.1  # [s] no new state this long after the newest and the last command: no command until states return
     start_timeout: float | None = None  # [s] to wait for the first joint state (None: until stopped)
     approach_speed: float = 0.02  # [m/s] of the tip on an approach through the port (its peak: 1.5 ×)
     approach_joint_fraction: float = 0.25  # of θ̇_max: the peak joint speed of an approach in joint space (tool outside the port)

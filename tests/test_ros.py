@@ -124,6 +124,74 @@ def _state(names, positions, stamp=1.0, effort=()):
     )
 
 
+class _Clock:
+    """The link's clock, advanced only by its waits: a test of timing that no machine's load can change."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def time_ns(self) -> int:
+        return int(self.now * 1e9)
+
+
+class _Bus:
+    """A bus whose one reader delivers each queued state at its own time on the clock, and whose waits
+    advance the clock to the next delivery or to their end."""
+
+    def __init__(self, clock: _Clock) -> None:
+        self.clock, self.queue, self.written = clock, [], []
+
+    def reader(self, *args):
+        return self
+
+    def writer(self, *args):
+        return self
+
+    def waitset(self, *args):
+        return self
+
+    def take(self, n: int) -> list:
+        due = [m for t, m in self.queue if t <= self.clock.now][:n]
+        self.queue = [(t, m) for t, m in self.queue if t > self.clock.now]
+        return due
+
+    def write(self, message, timestamp=None) -> None:
+        self.written.append(self.clock.now)
+
+    def wait(self, ns: int) -> None:
+        self.clock.now = min([self.clock.now + ns * 1e-9, *[t for t, _ in self.queue if t > self.clock.now]])
+
+
+def test_a_tick_slower_than_the_state_timeout_is_not_a_lost_stream(monkeypatch):
+    """An arm in lockstep answers each command with its next state: a tick of 0.15 s (a loaded machine)
+    with ros.state_timeout = 0.1 s waits for that answer; no answer within the timeout after the command is
+    a lost stream, and no command is built meanwhile."""
+    import torch
+
+    from baornn_torch.ros import link
+
+    clock = _Clock()
+    monkeypatch.setattr(link, "time", clock)
+    bus = _Bus(clock)
+    arm = link.RemoteArm(bus, NAMES, 0.05, torch.zeros(1, dtype=torch.float64), state_timeout=0.1)
+    bus.queue.append((clock.now, _state(NAMES, [0.1] * 7)))
+    arm.wait_first(1.0)
+    clock.now += 0.15  # the tick computed for longer than the timeout
+    arm.command(torch.zeros(1, 7, dtype=torch.float64))
+    bus.queue.append((clock.now + 0.03, _state(NAMES, [0.2] * 7)))  # the arm's answer, 30 ms after the command
+    theta = arm.next_tick()
+    assert torch.equal(theta, torch.full((1, 7), 0.2, dtype=torch.float64))
+    clock.now += 0.01
+    arm.command(theta)
+    sent = clock.now
+    with pytest.raises(link.StateLost, match=r"state_timeout \(100 ms\)"):  # no answer this time
+        arm.next_tick()
+    assert sent + 0.1 < clock.now <= sent + 0.1 + 1e-3 and bus.written == pytest.approx([sent - 0.04, sent], abs=1e-9)
+
+
 def test_joint_states_are_mapped_by_name_and_bad_ones_are_named():
     flt = JointStateFilter(NAMES)
     order = [3, 0, 6, 1, 5, 2, 4]  # the bus lists the joints in another order
@@ -386,7 +454,10 @@ def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(
     sim_args = [f"ros.domain_id={domain}", "dt=0.05", "sim.lockstep=true", "sim.lockstep_timeout=30", "sim.record=true"]
     sim_args.append(f"hydra.run.dir={tmp_path / 'sim'}")
     sim = _spawn("sim", sim_args, sim_log)
-    node = _spawn("node", [f"ros.domain_id={domain}", *COMMON, f"hydra.run.dir={tmp_path / 'node'}"], node_log)
+    # and a state timeout the sim's answer to a command never outlasts on a loaded machine (a gap would
+    # approach the path again from the arm's pose)
+    node_args = [f"ros.domain_id={domain}", *COMMON, "ros.state_timeout=1", f"hydra.run.dir={tmp_path / 'node'}"]
+    node = _spawn("node", node_args, node_log)
     try:
         _wait_for(tmp_path / "node.log", "joint states arrive", 180)  # the node reads the bus: now the bad ones
         _publish_bad_states(domain, lambda: node.poll() is None)
@@ -398,7 +469,7 @@ def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(
     metrics = json.loads((tmp_path / "node" / "metrics.json").read_text())
     arrays = np.load(tmp_path / "node" / "rollout.npz")
     assert (tmp_path / "node" / "tb").is_dir() and (tmp_path / "node" / "config.yaml").is_file()
-    assert metrics["steps_done"] == 200 and not metrics["partial"]
+    assert metrics["steps_done"] == 200 and not metrics["partial"] and not metrics["state_gaps"], metrics["state_gaps"]
     assert metrics["states_rejected"] >= 3 and "dropped a JointState" in (tmp_path / "node.log").read_text()
     # what was received and sent, with stamps: one command per tick, each from a state received before it
     sent, source = arrays["ros_sent_ns"], arrays["ros_tick_state_source_ns"]

@@ -175,6 +175,7 @@ class RemoteArm(Plant):
         self.tick_started = -math.inf
         self.used_arrival, self.used_source_ns = -math.inf, 0
         self.last_sent: np.ndarray | None = None
+        self.sent_at = -math.inf  # monotonic time the last command went out
         self.rejected = 0
         self.received: list[tuple] = []  # (arrival monotonic, header stamp, source ns, positions)
         self.ticks: list[tuple] = []  # (tick start, state arrival, state source ns, publish monotonic, publish ns, deadline, command)
@@ -247,12 +248,17 @@ class RemoteArm(Plant):
             # "arrive" at once when the node looks, but their source stamps are a period apart
             if self.fresh and (self.arrival >= earliest or self.source_ns - self.used_source_ns >= 0.75 * self.dt * 1e9 > 0):
                 break
-            if now - self.arrival > self.state_timeout:
+            # the wait counts from the newest state or the last command, whichever is later: an arm that waits
+            # for commands (a simulator's lockstep) sends its next state only after this tick's command, and a
+            # tick slower than the timeout is not a lost stream (a free-running arm's states queue meanwhile)
+            waiting_since = max(self.arrival, self.sent_at)
+            if now - waiting_since > self.state_timeout:
                 raise StateLost(
-                    f"the newest joint state on {self.state_topic} is {(now - self.arrival) * 1e3:.0f} ms old, beyond "
-                    f"ros.state_timeout ({self.state_timeout * 1e3:g} ms): no command is sent until states arrive again"
+                    f"the newest joint state on {self.state_topic} is {(now - self.arrival) * 1e3:.0f} ms old, and none came "
+                    f"within ros.state_timeout ({self.state_timeout * 1e3:g} ms) of it and of the last command: no command is "
+                    "sent until states arrive again"
                 )
-            self._wait(min(max(earliest, now + 1e-4), self.arrival + self.state_timeout + 1e-4))
+            self._wait(min(max(earliest, now + 1e-4), waiting_since + self.state_timeout + 1e-4))
         self.scheduled = self.arrival
         return self._take_tick()
 
@@ -279,7 +285,7 @@ class RemoteArm(Plant):
         # and the stamp placed it in the next period)
         published_ns = time.time_ns()
         self.writer.write(message, timestamp=published_ns)
-        published = time.monotonic()
+        published = self.sent_at = time.monotonic()
         self.arm.published(published_ns if self.used_source_ns > 0 else int(published * 1e9), values)
         deadline = self.scheduled + self.dt
         if published > deadline:
