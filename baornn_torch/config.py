@@ -154,12 +154,12 @@ class KinematicsConfig:
 
     backend: str = "pk"  # pk | fused
     compile: bool = False  # torch.compile the cell step (fullgraph)
-    compile_tick: bool = False  # torch.compile the whole control tick (per-step layer and K iterations, one graph): real-time loops
+    compile_tick: bool = False  # torch.compile the control tick (per-step layer and K iterations, one graph) and the loop's FK checks
     # where compiled graphs are stored and loaded from the next time (None: TORCHINDUCTOR_CACHE_DIR, else
     # Inductor's default in the system's temporary folder)
     compile_cache: str | None = None
-    # (torch.compile traces the tick again at each start, seconds, before it finds its graphs in the cache)
-    tick_package: bool = False  # compile_tick ahead of time (torch.export, AOTInductor), stored in compile_cache: loaded at a start
+    # (torch.compile traces the tick again at each start, for seconds, before it finds its stored graphs)
+    tick_package: bool = False  # compile_tick ahead of time (torch.export, AOTInductor), stored in compile_cache: loaded without tracing
 
 
 @dataclass

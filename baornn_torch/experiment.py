@@ -16,11 +16,11 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from . import presets
-from .compiled import use_compile_cache
+from .compiled import TICK_INDUCTOR_OPTIONS, use_compile_cache
 from .controllers import build_controller
 from .errors import ConfigError, finite_vector, require
 from .kinematics import Kinematics, build_kinematics
-from .packaged import PACKAGES
+from .packaged import PACKAGES, PackagedGraph
 from .planning import ReachOptions
 from .planning.feasibility import check_path
 from .plant import ServoCompensation, make_plant
@@ -424,7 +424,7 @@ def build_loop(cfg: DictConfig, controller: ControllerParts, parts: PlantParts, 
     )
     plant_cfg, plant = cfg.plant, parts.plant
     local = plant is not None and plant is parts.model  # the configured plant itself, not an arm on a bus
-    return UnrolledNetwork(
+    network = UnrolledNetwork(
         controller.cell,
         cfg.controller.iterations_per_step,
         settle_cell=controller.settle_cell,
@@ -441,6 +441,18 @@ def build_loop(cfg: DictConfig, controller: ControllerParts, parts: PlantParts, 
         monitor=parts.monitor,
         servo_law=parts.servo_law,
     )
+    if network.closed_loop is not None and cfg.kinematics.get("compile_tick"):  # its FK checks (a few each step) too
+        network.closed_loop.tool_points = compiled_tool_points(cfg, controller.cell.kinematics)
+    return network
+
+
+def compiled_tool_points(cfg: DictConfig, kinematics: Kinematics):
+    """The closed loop's FK check (flange and tip) compiled as the tick is: ahead of time
+    (``kinematics.tick_package``, in the compile cache's packages) or by ``torch.compile``."""
+    if cfg.kinematics.get("tick_package"):
+        folder = use_compile_cache(None) / PACKAGES
+        return PackagedGraph(kinematics.tool_points, kinematics, "tool_points", folder, dict(TICK_INDUCTOR_OPTIONS))
+    return torch.compile(kinematics.tool_points, fullgraph=True, dynamic=False)
 
 
 def build_lead_in(

@@ -32,13 +32,12 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from ..cli import SignalsHeld, StopOnSignal, exit_at_once, hydra_entry
-from ..compiled import TICK_INDUCTOR_OPTIONS, Build, measured_build, use_compile_cache
+from ..compiled import Build, measured_build, use_compile_cache
 from ..errors import ConfigError, RunInterrupted, require
 from ..experiment import build_experiment, experiment_kinematics, preflight
 from ..io import hydra_output_dir, write_json, write_npz
 from ..logging import TensorBoardObserver, to_numpy
 from ..metrics import compute_metrics, plant_metrics, zone_metrics
-from ..packaged import PACKAGES, PackagedGraph
 from ..rollout import Recorder
 from .approach import approach, start_path
 from .bus import Bus, RateLimitedLog, check_topic
@@ -127,15 +126,6 @@ def warm_up(network, experiment, steps: int = 3) -> Build:
     return build
 
 
-def compiled_tool_points(cfg: DictConfig, kinematics):
-    """The loop's FK check (flange and tip) compiled as the tick is: ahead of time (``kinematics.tick_package``)
-    or by ``torch.compile``."""
-    if cfg.kinematics.get("tick_package"):
-        folder = use_compile_cache(None) / PACKAGES
-        return PackagedGraph(kinematics.tool_points, kinematics, "tool_points", folder, dict(TICK_INDUCTOR_OPTIONS))
-    return torch.compile(kinematics.tool_points, fullgraph=True, dynamic=False)
-
-
 def say_build(build: Build, cache: Path) -> None:
     """One line: whether the tick was built or loaded, how long it took, and where it is stored."""
     graphs = build.built + build.loaded + build.unstored
@@ -192,8 +182,7 @@ def build_node(cfg: DictConfig, output_dir: Path, progress: dict) -> NodeParts:
         raise ConfigError(f"{feasibility['reason']} (feasibility.check=warn runs it anyway)")
     OmegaConf.save(cfg, output_dir / "config.yaml", resolve=True)
     progress["stage"] = "building the controller's tick"
-    if cfg.kinematics.get("compile_tick"):  # the loop's own FK checks compiled too (a few of them each tick)
-        network.closed_loop.tool_points = compiled_tool_points(cfg, experiment.kinematics)
+    if cfg.kinematics.get("compile_tick"):  # the tick and the loop's own FK checks (the experiment compiles both)
         say("building the compiled tick (kinematics.compile_tick) before the arm is commanded")
     build = warm_up(network, experiment)
     if cfg.kinematics.get("compile_tick"):
