@@ -535,8 +535,14 @@ def test_on_a_free_running_sim_a_stalled_node_keeps_the_tool_through_the_port(tm
     node_log = tmp_path / "node.log"
     sim_args = [f"ros.domain_id={domain}", f"dt={dt}", "sim.record=true", f"hydra.run.dir={tmp_path / 'sim'}"]
     sim = _spawn("sim", sim_args, (tmp_path / "sim.log").open("w"))
+    # the stall alone is the subject, so the node runs a budget that holds 50 ms on a loaded 2-core machine
+    # (the docs' 2 ms budget, P = 8, K = 2: its eager tick 10 ms here, the default's 18 ms; with the default,
+    # CI's node missed 40 of 296 deadlines at 30 ms p50 and the stall went untested)
+    budget = ["controller.pairs=8", "controller.iterations_per_step=2"]
     node = _spawn(
-        "node", [f"ros.domain_id={domain}", *COMMON, "ros.state_timeout=0.5", f"hydra.run.dir={tmp_path / 'node'}"], node_log.open("w")
+        "node",
+        [f"ros.domain_id={domain}", *COMMON, *budget, "ros.state_timeout=0.5", f"hydra.run.dir={tmp_path / 'node'}"],
+        node_log.open("w"),
     )
     try:
         _wait_for(node_log, "approach:", 120)
