@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import sys
+from pathlib import Path
 from typing import NamedTuple
 
 import torch
@@ -302,7 +303,7 @@ def build_controller_parts(cfg: DictConfig, kinematics: Kinematics, scene: Scene
         controller, kinematics, scene.rcm_point, seed=seed, keep_out=scene.avoided, incision_radius=scene.incision_radius
     )
     if cfg.kinematics.compile or cfg.kinematics.get("compile_tick"):
-        cache = use_compile_cache(cfg.kinematics.get("compile_cache"))
+        use_compile_cache(cfg.kinematics.get("compile_cache"))
     if cfg.kinematics.compile:
         cell.compile()
     if cfg.kinematics.get("compile_tick"):
@@ -311,8 +312,7 @@ def build_controller_parts(cfg: DictConfig, kinematics: Kinematics, scene: Scene
             ConfigError,
             f"kinematics.compile_tick=true compiles a controller's tick (BAORNN's, BAORNN+'s, rcm_jacobian's, jmpi's); controller={controller.name} has none: set kinematics.compile_tick=false",
         )
-        packages = cache / PACKAGES if cfg.kinematics.get("tick_package") else None
-        cell.compile_tick(int(controller.iterations_per_step), package=packages)
+        cell.compile_tick(int(controller.iterations_per_step), package=tick_packages(cfg))
     settle = cfg.settle
     settle_cell = presets.settling(
         kinematics, scene.rcm_point, rcm_weight=settle.rcm_weight, pairs=settle.pairs, seed=seed + 10_000, keep_out=scene.avoided
@@ -449,10 +449,16 @@ def build_loop(cfg: DictConfig, controller: ControllerParts, parts: PlantParts, 
 def compiled_tool_points(cfg: DictConfig, kinematics: Kinematics):
     """The closed loop's FK check (flange and tip) compiled as the tick is: ahead of time
     (``kinematics.tick_package``, in the compile cache's packages) or by ``torch.compile``."""
-    if cfg.kinematics.get("tick_package"):
-        folder = use_compile_cache(None) / PACKAGES
+    folder = tick_packages(cfg)
+    if folder is not None:
         return PackagedGraph(kinematics.tool_points, kinematics, "tool_points", folder, dict(TICK_INDUCTOR_OPTIONS))
     return torch.compile(kinematics.tool_points, fullgraph=True, dynamic=False)
+
+
+def tick_packages(cfg: DictConfig) -> Path | None:
+    """Where the pieces compiled ahead of time are stored (``kinematics.tick_package``): the compile cache's
+    ``packages`` folder (None without)."""
+    return use_compile_cache(None) / PACKAGES if cfg.kinematics.get("tick_package") else None
 
 
 def build_lead_in(

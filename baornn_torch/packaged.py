@@ -199,13 +199,18 @@ def _load(path: Path):
         return None
 
 
+_REGISTERED = frozenset({"_parameters", "_buffers", "_modules"})
+
+
 def _tensors_of(module: nn.Module):
     """Every tensor the module's graph may read: its parameters and buffers, and tensors kept as plain
     attributes of its submodules (alone, or in a list, tuple or dict)."""
     yield from module.parameters()
     yield from module.buffers()
     for sub in module.modules():
-        for value in vars(sub).values():
+        for name, value in vars(sub).items():
+            if name in _REGISTERED:  # the parameters and buffers above, and the submodules walked here
+                continue
             items = value.values() if isinstance(value, dict) else value if isinstance(value, (list, tuple)) else (value,)
             yield from (item for item in items if isinstance(item, torch.Tensor) and not isinstance(item, nn.Parameter))
 
