@@ -55,7 +55,7 @@ class ClosedLoop:
         # recorder's buffers before the step reads them; None: the path is known in advance
         self.stream = None
         # the FK of the loop's own checks (the measured arm, the command): the controller's kinematics, or a
-        # compiled copy of it where a real-time loop needs one (baornn-ros)
+        # compiled copy of it (kinematics.compile_tick)
         self.tool_points = None
 
     @property
