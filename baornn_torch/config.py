@@ -172,6 +172,8 @@ class SettleConfig:
     check_every: int = 200
     rcm_weight: float = 2.5  # Λ while inserting, whatever the experiment's Λ
     pairs: int = 8
+    # a stored start is found again only by a settling of the same cell, poses, target, options, code and machine
+    cache: str | None = None  # folder of settled starts: the same bits without the search (None: $BAORNN_SETTLE_CACHE if set, else off)
 
 
 @dataclass

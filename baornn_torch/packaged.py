@@ -12,17 +12,16 @@ checked against the eager function on the same inputs, and one that disagrees is
 from __future__ import annotations
 
 import contextlib
-import functools
 import hashlib
 import logging
 import os
-import platform
 import warnings
 from pathlib import Path
 
 import torch
 from torch import nn
 
+from . import fingerprint
 from .errors import ConfigError, require
 
 #: the packages' folder in a compile cache (``kinematics.compile_cache``)
@@ -100,7 +99,7 @@ class PackagedGraph:
     def _key(self, structure, tensors) -> str:
         """What the graph depends on, hashed: the code, the owner, the inputs' signature, torch and the CPU."""
         digest = hashlib.sha256()
-        for part in (_code_fingerprint(), _machine_fingerprint(), repr(self.owner), repr(structure), repr(sorted(self.options.items()))):
+        for part in (fingerprint.code(), fingerprint.machine(), repr(self.owner), repr(structure), repr(sorted(self.options.items()))):
             digest.update(part.encode())
         digest.update(repr([(tuple(t.shape), t.dtype, t.device.type) for t in tensors]).encode())
         for sub in self.owner.modules():  # the plain settings a graph fixes (a gain, a flag), which a module's repr may not show
@@ -213,30 +212,6 @@ def _tensors_of(module: nn.Module):
                 continue
             items = value.values() if isinstance(value, dict) else value if isinstance(value, (list, tuple)) else (value,)
             yield from (item for item in items if isinstance(item, torch.Tensor) and not isinstance(item, nn.Parameter))
-
-
-@functools.cache
-def _code_fingerprint() -> str:
-    """This library's source, hashed: a change to any of its modules builds the packages again."""
-    digest = hashlib.sha256()
-    root = Path(__file__).parent
-    for source in sorted(root.rglob("*.py")):
-        digest.update(str(source.relative_to(root)).encode())
-        digest.update(source.read_bytes())
-    return digest.hexdigest()
-
-
-@functools.cache
-def _machine_fingerprint() -> str:
-    """torch's version and build, the platform and the CPU's model and instruction set (a package is
-    compiled for this CPU)."""
-    cpu = ""
-    with contextlib.suppress(OSError):
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-        cpu = "|".join(next((line for line in lines if line.startswith(field)), "") for field in ("model name", "flags"))
-    return "|".join(
-        (torch.__version__, str(torch.version.git_version), platform.platform(), platform.machine(), platform.python_version(), cpu)
-    )
 
 
 @contextlib.contextmanager

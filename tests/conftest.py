@@ -1,4 +1,6 @@
 import os
+import shutil
+import tempfile
 
 # Two workers share two cores (scripts/dev.sh test): a second OpenMP thread per process buys nothing at
 # these sizes, and two processes' spinning thread pools slowed the suite several-fold. One thread here,
@@ -9,6 +11,12 @@ os.environ.setdefault("MKL_NUM_THREADS", os.environ["OMP_NUM_THREADS"])
 # against its sim (two processes of their own, paced by the clock) a pool can starve the node into slow
 # ticks (cycle p99 59 ms at dt 50 ms in a CI run whose lockstep test then tracked at 2.8 mm). One at a time.
 os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")
+# Most runs of the suite insert the tool from the same home to the same x_r(0) (4 to 9 s of settling each): the
+# first settles, the rest find its stored outcome, the same bits (settle.cache). One folder per session, made
+# here in pytest's own process before it starts its workers, which inherit it, as do the runs they start.
+_SETTLE_CACHE_MADE = "BAORNN_SETTLE_CACHE" not in os.environ
+if _SETTLE_CACHE_MADE:
+    os.environ["BAORNN_SETTLE_CACHE"] = tempfile.mkdtemp(prefix="baornn-settle-")
 
 import pytest  # noqa: E402
 import torch  # noqa: E402
@@ -16,6 +24,12 @@ import torch  # noqa: E402
 from baornn_torch.kinematics import build_kinematics  # noqa: E402
 
 torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
+
+
+def pytest_unconfigure(config):
+    if _SETTLE_CACHE_MADE and not hasattr(config, "workerinput"):  # the process that made it, after its workers
+        shutil.rmtree(os.environ["BAORNN_SETTLE_CACHE"], ignore_errors=True)
+
 
 #: The project's default scene (issue: all results are comparable on it).
 RCM_POINT = (0.55, 0.0, 0.35)

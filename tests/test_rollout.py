@@ -1,6 +1,8 @@
 """Trajectories, settling and the unrolled network, including the paper's qualitative result."""
 
+import importlib
 import math
+from dataclasses import replace
 
 import pytest
 import torch
@@ -14,6 +16,8 @@ from baornn_torch.trajectories import Circle, Line
 from .conftest import RCM_POINT, READY, f64
 
 RCM = f64(*RCM_POINT)
+#: the module (the package exports its function under the same name)
+settle_module = importlib.import_module("baornn_torch.rollout.settle")
 
 
 def test_circle_and_line_geometry():
@@ -53,6 +57,90 @@ def test_settles_from_home_with_kappa_below_zero(iiwa_fused):
     assert report.settled.all()
     assert (report.tracking_error <= 5e-5).all() and (report.d_perp <= 5e-5).all()
     assert ((report.kappa >= 0) & (report.kappa <= 1)).all()
+
+
+#: a quick insertion for the cache's tests (from READY, a few hundred iterations): what is stored is the point
+QUICK = SettleOptions(tracking_tolerance=2e-3, rcm_tolerance=2e-3, check_every=20)
+
+
+def _settled_twice(kinematics, folder, home, target, options=QUICK):
+    """Settle from ``home`` twice on fresh, equal cells with ``folder`` as the cache → both outcomes and the
+    streams' state after each."""
+    outcomes = []
+    for _ in range(2):
+        cell = settling(kinematics, RCM, seed=0)
+        state, report = settle(cell, home, target, replace(options, cache=folder))
+        outcomes.append((state, report, cell.directions.get_state()))
+    return outcomes
+
+
+def _same(a, b) -> bool:
+    return all((x is None and y is None) or torch.equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def test_a_stored_settling_is_found_again_with_the_same_bits_and_stream(iiwa_fused, tmp_path, monkeypatch):
+    home, target = f64(*READY).repeat(1, 1), Circle().start(RCM)
+    cell = settling(iiwa_fused, RCM, seed=0)
+    searched = settle(cell, home, target, QUICK)  # no cache
+    assert int(searched[1].iterations.max()) > 0
+    stream_after = cell.directions.get_state()
+    calls = []
+    real_search = settle_module._search
+    monkeypatch.setattr(settle_module, "_search", lambda *args: calls.append(1) or real_search(*args))
+    first, second = _settled_twice(iiwa_fused, tmp_path, home, target)
+    assert len(calls) == 1 and len(list(tmp_path.glob("settle-*.pt"))) == 1  # searched once, then found
+    for state, report, stream in (first, second):
+        assert _same(state, searched[0]) and _same(report, searched[1]) and torch.equal(stream, stream_after)
+    # the next iteration of a cell that found its start draws what it would have drawn after searching
+    again = settling(iiwa_fused, RCM, seed=0)
+    settle(again, home, target, replace(QUICK, cache=tmp_path))
+    assert torch.equal(again.directions(8, 1, torch.float64), cell.directions(8, 1, torch.float64))
+
+
+@pytest.mark.parametrize(
+    "change",
+    ["target", "home", "tolerance", "seed", "stream", "port"],
+)
+def test_anything_a_settling_depends_on_changes_its_key(iiwa_fused, tmp_path, change):
+    home, target, options = f64(*READY).repeat(1, 1), Circle().start(RCM), replace(QUICK, cache=tmp_path)
+    cell = settling(iiwa_fused, RCM, seed=0)
+    base = settle_module._stored_path(cell, home, target, options)
+    other = settling(iiwa_fused, RCM, seed=1 if change == "seed" else 0)
+    if change == "stream":
+        other.directions(8, 1, torch.float64)  # one draw further along
+    if change == "port":
+        other.set_rcm_point(RCM + f64(0.0, 0.0, 1e-12))
+    changed = {
+        "target": (other, home, target + 1e-12, options),
+        "home": (other, home + 1e-12, target, options),
+        "tolerance": (other, home, target, replace(options, rcm_tolerance=4e-5)),
+    }.get(change, (other, home, target, options))
+    assert settle_module._stored_path(*changed) != base
+    assert (
+        settle_module._stored_path(settling(iiwa_fused, RCM, seed=0), home, target, replace(options, cache=tmp_path / "x")).name
+        == base.name
+    )
+
+
+def test_a_stored_settling_that_cannot_be_read_or_does_not_fit_is_searched_again(iiwa_fused, tmp_path):
+    home, target, options = f64(*READY).repeat(1, 1), Circle().start(RCM), replace(QUICK, cache=tmp_path)
+    expected = settle(settling(iiwa_fused, RCM, seed=0), home, target, options)
+    (path,) = tmp_path.glob("settle-*.pt")
+    stored = torch.load(path, weights_only=True)
+    stored["state"] = (stored["state"][0] + 0.01, *stored["state"][1:])  # poses the kinematics does not put there
+    torch.save(stored, path)
+    with pytest.warns(UserWarning, match="does not match this settling; settling again"):
+        again = settle(settling(iiwa_fused, RCM, seed=0), home, target, options)
+    assert _same(again[0], expected[0]) and _same(again[1], expected[1])
+    path.write_bytes(b"not a file torch wrote")
+    with pytest.warns(UserWarning, match="cannot be read"):
+        again = settle(settling(iiwa_fused, RCM, seed=0), home, target, options)
+    assert _same(again[0], expected[0])
+    unwritable = tmp_path / "a-file"
+    unwritable.write_text("")
+    with pytest.warns(UserWarning, match="could not store the settled start"):
+        again = settle(settling(iiwa_fused, RCM, seed=0), home, target, replace(options, cache=unwritable))
+    assert _same(again[0], expected[0])
 
 
 def test_unreachable_scene_fails_with_clear_error(iiwa_fused):

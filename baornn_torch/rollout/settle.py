@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 import warnings
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
+from pathlib import Path
 
 import torch
 
+from .. import fingerprint
 from ..controller import Controller
 from ..errors import ConfigError, SettleError, require
-from ..layers import kappa_admissible
+from ..layers import RandomDirections, kappa_admissible
 from ..objective import evaluate
 from ..state import CellState
 from .records import SettleReport, _rows, _trial_list
@@ -29,6 +33,9 @@ class SettleOptions:
     restart_spread: float = 0.5  # std of the home-pose perturbation of a first restart [rad]; it grows with each
     # further restart of the same trial (× 1, 2, 3, ...), so a trial searches ever wider basins
     seed: int = 0  # seed of the restart perturbations
+    # a folder where each settling's outcome is stored, keyed by everything it depends on, and found again by
+    # the next settling of the same cell, poses, target and options on this machine (None: always searched)
+    cache: str | os.PathLike | None = None
 
     def __post_init__(self) -> None:
         for name in ("tracking_tolerance", "rcm_tolerance"):
@@ -55,6 +62,30 @@ def settle(
     Raises:
         SettleError: no trial settled within ``options.max_iterations``.
     """
+    stored = _stored_path(cell, theta_home, target, options) if options.cache is not None else None
+    found = _load(stored, cell, theta_home) if stored is not None and stored.exists() else None
+    if found is not None:
+        state, report = found
+    else:
+        state, report = _search(cell, theta_home, target, options)
+        if stored is not None:
+            _store(stored, cell, state, report)
+    batch, ok = theta_home.shape[0], report.settled
+    if not bool(ok.any()):
+        raise SettleError(
+            f"settling found no valid start for any of {batch} trial(s) within {options.max_iterations} iterations "
+            f"(best tracking error {float(report.tracking_error.min()) * 1e3:.3f} mm, "
+            f"best d_perp {float(report.d_perp.min()) * 1e3:.3f} mm; tolerances "
+            f"{options.tracking_tolerance * 1e3:g} mm / {options.rcm_tolerance * 1e3:g} mm): "
+            "check that x_r(0) is reachable with the tool through the RCM point, or raise settle.max_iterations"
+        )
+    if not bool(ok.all()):
+        warnings.warn(f"{_trial_list(~ok)} did not settle within {options.max_iterations} iterations; they run on unsettled", stacklevel=2)
+    return state, report
+
+
+def _search(cell: Controller, theta_home: torch.Tensor, target: torch.Tensor, options: SettleOptions) -> tuple[CellState, SettleReport]:
+    """The insertion itself: the cell's iterations, checked every ``options.check_every``, stalled trials restarted."""
     state = cell.initial_state(theta_home, target)
     batch = theta_home.shape[0]
     iterations = torch.full((batch,), options.max_iterations, dtype=torch.long, device=theta_home.device)
@@ -94,14 +125,56 @@ def settle(
         d_perp=geom.d_perp_sq.sqrt(),
         kappa=geom.kappa,
     )
-    if not bool(ok.any()):
-        raise SettleError(
-            f"settling found no valid start for any of {batch} trial(s) within {options.max_iterations} iterations "
-            f"(best tracking error {float(report.tracking_error.min()) * 1e3:.3f} mm, "
-            f"best d_perp {float(report.d_perp.min()) * 1e3:.3f} mm; tolerances "
-            f"{options.tracking_tolerance * 1e3:g} mm / {options.rcm_tolerance * 1e3:g} mm): "
-            "check that x_r(0) is reachable with the tool through the RCM point, or raise settle.max_iterations"
+    return state, report
+
+
+def _streams(cell: Controller) -> list:
+    """The cell's random direction streams (eq. 17), whose state settling advances."""
+    return [module for module in cell.modules() if isinstance(module, RandomDirections)]
+
+
+def _stored_path(cell: Controller, theta_home: torch.Tensor, target: torch.Tensor, options: SettleOptions) -> Path:
+    """Where this settling's outcome is stored: a hash of the code, the machine (a float result differs in
+    its last bits between CPUs), the cell's whole state (its random streams' too), the poses, the target and
+    the options."""
+    digest = hashlib.sha256()
+    digest.update((fingerprint.code() + fingerprint.machine()).encode())
+    fingerprint.update_with_state(digest, (cell, theta_home, target, astuple(options)[:-1]))
+    return Path(options.cache).expanduser() / f"settle-{digest.hexdigest()[:24]}.pt"
+
+
+def _store(path: Path, cell: Controller, state: CellState, report: SettleReport) -> None:
+    """Write the outcome and the streams' state after it beside its place, then move it there (a reader never
+    sees half a file). A folder that cannot be written costs the next run its search, never this run."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(f"{path.stem}.{os.getpid()}.partial")
+        torch.save({"state": tuple(state), "report": tuple(report), "streams": [s.get_state() for s in _streams(cell)]}, partial)
+        os.replace(partial, path)
+    except OSError as error:
+        warnings.warn(f"settle.cache: could not store the settled start at {path} ({error}); the next run searches again", stacklevel=3)
+
+
+def _load(path: Path, cell: Controller, theta_home: torch.Tensor) -> tuple[CellState, SettleReport] | None:
+    """The stored outcome, its streams restored to where the search left them; None (searched again) for a
+    file that cannot be read or whose poses are not where the cell's kinematics puts them."""
+    try:
+        data = torch.load(path, map_location=theta_home.device, weights_only=True)
+        state, report = CellState(*data["state"]), SettleReport(*data["report"])
+        streams = _streams(cell)
+        flange, tip = cell.kinematics.tool_points(state.theta)
+        usable = (
+            state.theta.shape == theta_home.shape
+            and state.theta.dtype == theta_home.dtype
+            and len(data["streams"]) == len(streams)
+            and bool(((tip - state.tip).abs().max() <= 1e-9) & ((flange - state.flange).abs().max() <= 1e-9))
         )
-    if not bool(ok.all()):
-        warnings.warn(f"{_trial_list(~ok)} did not settle within {options.max_iterations} iterations; they run on unsettled", stacklevel=2)
+    except Exception as error:  # noqa: BLE001 (any unreadable file is searched again, never a failed run)
+        warnings.warn(f"settle.cache: {path} cannot be read ({type(error).__name__}: {error}); settling again", stacklevel=3)
+        return None
+    if not usable:
+        warnings.warn(f"settle.cache: {path} does not match this settling; settling again", stacklevel=3)
+        return None
+    for stream, saved in zip(streams, data["streams"], strict=True):
+        stream.set_state(saved)
     return state, report
