@@ -136,6 +136,7 @@ def test_a_quoted_output_is_what_its_command_prints(command, lines, tmp_path):
             "HOME": str(tmp_path),
             "MPLBACKEND": "Agg",
             "OMP_NUM_THREADS": os.environ["OMP_NUM_THREADS"],  # one thread a process, as the suite runs (conftest.py)
+            "BAORNN_SETTLE_CACHE": os.environ["BAORNN_SETTLE_CACHE"],  # the session's settled starts (conftest.py)
         },
     )
     printed = [DURATION.sub("<s>", line.strip()) for line in (proc.stdout + proc.stderr).splitlines()]

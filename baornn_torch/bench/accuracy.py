@@ -9,6 +9,8 @@ wall time of one control step for the whole batch.
 
 from __future__ import annotations
 
+import functools
+import tempfile
 import time
 import warnings
 
@@ -19,7 +21,7 @@ from ..baselines import ExtendedJacobianRCM, JacobianPseudoInverse
 from ..errors import BAORNNError
 from ..kinematics import build_kinematics
 from ..qp import QPVFIController
-from ..rollout import UnrolledNetwork
+from ..rollout import SettleOptions, UnrolledNetwork
 from ..trajectories import Circle, Line
 from .common import HOME, PAPER_WEIGHT, RCM, mm, now
 from .peers import PinocchioRCMJacobian
@@ -31,6 +33,15 @@ SIZES = {
     "quick": dict(steps=200, seeds=2, ks=(5,), plus_seeds=None),
     "tiny": dict(steps=8, seeds=2, ks=(2,), plus_seeds=None),
 }
+
+
+@functools.cache
+def _settle_options() -> SettleOptions:
+    """The rows' settling, stored for the process (rows that settle alike, most of them, settle once; the same
+    bits): settling is outside every figure of this section."""
+    folder = tempfile.TemporaryDirectory(prefix="baornn-bench-settle-")
+    _settle_options.folder = folder  # removed when the process ends
+    return SettleOptions(cache=folder.name)
 
 
 def run(mode: str, select) -> list[dict]:
@@ -56,7 +67,7 @@ def pinocchio_accuracy(steps: int, trajectory: str = "circle") -> dict:
     kin = build_kinematics("urdf/iiwa14.urdf", backend="fused")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        state, _ = settle(settling(kin, rcm), torch.tensor(HOME, dtype=torch.float64)[None], path.start(rcm))
+        state, _ = settle(settling(kin, rcm), torch.tensor(HOME, dtype=torch.float64)[None], path.start(rcm), _settle_options())
     reference = path.reference(rcm, steps).numpy()
     q = state.theta[0].numpy().copy()
     flange, tip = peer.points(q)
@@ -186,7 +197,7 @@ def run_spec(spec: dict, steps: int, seeds: int) -> dict:
         cell = ExtendedJacobianRCM(kin, rcm, damping=1e-6)
     # a spec with a seed seeds the settling cell alike (else the settling cell keeps its own default seed)
     settle_cell = presets.settling(kin, rcm, seed=spec["seed"]) if "seed" in spec else None
-    net = UnrolledNetwork(cell, iterations_per_step=spec["iterations"], settle_cell=settle_cell)
+    net = UnrolledNetwork(cell, iterations_per_step=spec["iterations"], settle_cell=settle_cell, settle_options=_settle_options())
     lead = spec.get("lead_in", 0)
     lead_in = path.lead_in(rcm, steps, lead, spec.get("lead_in_profile", "ramp")) if lead else None
     reference = path.reference(rcm, steps).unsqueeze(1).expand(-1, seeds, 3)
