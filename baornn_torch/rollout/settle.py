@@ -6,7 +6,7 @@ import hashlib
 import math
 import os
 import warnings
-from dataclasses import astuple, dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import torch
@@ -139,7 +139,8 @@ def _stored_path(cell: Controller, theta_home: torch.Tensor, target: torch.Tenso
     the options."""
     digest = hashlib.sha256()
     digest.update((fingerprint.code() + fingerprint.machine()).encode())
-    fingerprint.update_with_state(digest, (cell, theta_home, target, astuple(options)[:-1]))
+    settings = {f.name: getattr(options, f.name) for f in fields(options) if f.name != "cache"}  # not where it is stored
+    fingerprint.update_with_state(digest, (cell, theta_home, target, settings))
     return Path(options.cache).expanduser() / f"settle-{digest.hexdigest()[:24]}.pt"
 
 
