@@ -33,6 +33,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from ..experiment import SETTLE_CACHE_VARIABLE
 from .common import QUIET, mm, now, number, run_app
 
 NAME = "ros"
@@ -105,7 +106,8 @@ def _domain() -> int:
 
 
 def _spawn(program: str, args: list[str], log: Path):
-    env = {k: v for k, v in os.environ.items() if k != "CYCLONEDDS_URI"}  # the shipped loopback configuration
+    # the shipped loopback configuration; and every start settles (its time to ready is a figure here)
+    env = {k: v for k, v in os.environ.items() if k not in ("CYCLONEDDS_URI", SETTLE_CACHE_VARIABLE)}
     env["PYTHONUNBUFFERED"] = "1"
     code = f"import sys; from baornn_torch.ros.{program} import main; sys.argv = ['{program}', *sys.argv[1:]]; main()"
     return subprocess.Popen([sys.executable, "-c", code, *args], stdout=log.open("w"), stderr=subprocess.STDOUT, env=env)
