@@ -14,7 +14,7 @@ import torch
 from .. import fingerprint
 from ..controller import Controller
 from ..errors import ConfigError, SettleError, require
-from ..layers import RandomDirections, kappa_admissible
+from ..layers import kappa_admissible
 from ..objective import evaluate
 from ..state import CellState
 from .records import SettleReport, _rows, _trial_list
@@ -128,11 +128,6 @@ def _search(cell: Controller, theta_home: torch.Tensor, target: torch.Tensor, op
     return state, report
 
 
-def _streams(cell: Controller) -> list:
-    """The cell's random direction streams (eq. 17), whose state settling advances."""
-    return [module for module in cell.modules() if isinstance(module, RandomDirections)]
-
-
 def _stored_path(cell: Controller, theta_home: torch.Tensor, target: torch.Tensor, options: SettleOptions) -> Path:
     """Where this settling's outcome is stored: a hash of the code, the machine (a float result differs in
     its last bits between CPUs), the cell's whole state (its random streams' too), the poses, the target and
@@ -145,29 +140,29 @@ def _stored_path(cell: Controller, theta_home: torch.Tensor, target: torch.Tenso
 
 
 def _store(path: Path, cell: Controller, state: CellState, report: SettleReport) -> None:
-    """Write the outcome and the streams' state after it beside its place, then move it there (a reader never
+    """Write the outcome and what the cell keeps beyond it (its direction stream's state after the search:
+    ``checkpoint_state``) beside its place, then move it there (a reader never
     sees half a file). A folder that cannot be written costs the next run its search, never this run."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         partial = path.with_name(f"{path.stem}.{os.getpid()}.partial")
-        torch.save({"state": tuple(state), "report": tuple(report), "streams": [s.get_state() for s in _streams(cell)]}, partial)
+        torch.save({"state": tuple(state), "report": tuple(report), "cell": cell.checkpoint_state()}, partial)
         os.replace(partial, path)
     except OSError as error:
         warnings.warn(f"settle.cache: could not store the settled start at {path} ({error}); the next run searches again", stacklevel=3)
 
 
 def _load(path: Path, cell: Controller, theta_home: torch.Tensor) -> tuple[CellState, SettleReport] | None:
-    """The stored outcome, its streams restored to where the search left them; None (searched again) for a
+    """The stored outcome, the cell restored to where the search left it; None (searched again) for a
     file that cannot be read or whose poses are not where the cell's kinematics puts them."""
     try:
         data = torch.load(path, map_location=theta_home.device, weights_only=True)
         state, report = CellState(*data["state"]), SettleReport(*data["report"])
-        streams = _streams(cell)
         flange, tip = cell.kinematics.tool_points(state.theta)
         usable = (
             state.theta.shape == theta_home.shape
             and state.theta.dtype == theta_home.dtype
-            and len(data["streams"]) == len(streams)
+            and set(data["cell"]) == set(cell.checkpoint_state())
             and bool(((tip - state.tip).abs().max() <= 1e-9) & ((flange - state.flange).abs().max() <= 1e-9))
         )
     except Exception as error:  # noqa: BLE001 (any unreadable file is searched again, never a failed run)
@@ -176,6 +171,5 @@ def _load(path: Path, cell: Controller, theta_home: torch.Tensor) -> tuple[CellS
     if not usable:
         warnings.warn(f"settle.cache: {path} does not match this settling; settling again", stacklevel=3)
         return None
-    for stream, saved in zip(streams, data["streams"], strict=True):
-        stream.set_state(saved)
+    cell.load_checkpoint_state(data["cell"])
     return state, report
