@@ -326,6 +326,7 @@ class RosConfig:
     approach_joint_fraction: float = 0.25  # of θ̇_max: the peak joint speed of an approach in joint space (tool outside the port)
     max_tip_speed: float = 0.05  # [m/s] the fastest the streamed tip reference is followed: a point that jumps is gone after at this speed
     build_only: bool = False  # build the compiled tick (into kinematics.compile_cache) and exit: nothing read or sent
+    command_every: int = 1  # the arm's periods (dt) per command: a node slower than the arm commands every n-th, the arm holding it
 
 
 @dataclass

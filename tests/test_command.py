@@ -387,6 +387,48 @@ def test_a_stall_is_reconciled_as_periods_held():
     assert np.array_equal(path.law.q, reference.q) and np.array_equal(path.law.v, reference.v)
 
 
+def test_a_command_held_for_several_periods_is_inverted_for_the_last_of_them():
+    """A node that commands every third period of a faster arm: the law at the command's period, held, runs the
+    arm's periods one by one (a command interpolated over the first, as the servo takes it up, then held), and
+    its inverse puts the joints where they are wanted at the end of the third. Where the node was a period late,
+    the periods run again as the arm had them, and the next inverse starts from there."""
+    import numpy as np
+
+    from baornn_torch.errors import ConfigError
+    from baornn_torch.plant.servo_law import ServoLaw
+
+    m = 3
+    gains = (np.array([2000.0, 1500.0, 500.0]), np.array([90.0, 77.0, 45.0]), np.zeros(m))
+    law = ServoLaw(*gains, dt=0.006, substeps=6).held(3)
+    assert (law.dt, law.substeps, law.hold) == (0.002, 2, 3)
+    arm = ServoLaw(*gains, dt=0.002, substeps=2)  # the arm: one of its periods per send
+    limits = CommandLimits(torch.full((m,), -3.0, dtype=torch.float64), torch.full((m,), 3.0, dtype=torch.float64), None)
+    path = CommandPath(limits, None, 0, law)
+    start = torch.zeros(1, m, dtype=torch.float64)
+    path.reset(start)
+    arm.reset(start.numpy())
+    for k, pose in enumerate((0.01, 0.025, 0.03, 0.028)):
+        wanted = torch.full((1, m), pose, dtype=torch.float64)
+        command = path(wanted, start).sent
+        path.commit(command)
+        ran = [command] * (4 if k == 1 else 3)  # the second command's successor was a period late: held 4 periods
+        for period in ran:
+            arm.send(period.numpy())
+        if k != 1:  # on time: the arm is where it was wanted, after the third period
+            assert np.allclose(arm.q, wanted.numpy(), rtol=0, atol=1e-15), (k, arm.q)
+        assert path.reconcile(ran)
+        assert np.allclose(path.law.q, arm.q, rtol=0, atol=1e-15) and np.allclose(path.law.v, arm.v, rtol=0, atol=1e-12)
+    # one period is not three: a command inverted for one period of the arm overshoots when held for three
+    once = ServoLaw(*gains, dt=0.002, substeps=2)
+    once.reset(start.numpy())
+    u = once.invert(np.full((1, m), 0.01))
+    for _ in range(3):
+        once.send(u)
+    assert np.abs(once.q - 0.01).max() > 1e-3
+    with pytest.raises(ConfigError, match="whole physics steps"):
+        ServoLaw(*gains, dt=0.006, substeps=6).held(4)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("report", [True, False], ids=["modelled", "unmodelled"])
 def test_a_held_period_is_modelled_as_held(tmp_path, monkeypatch, report):

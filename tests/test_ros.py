@@ -513,6 +513,19 @@ def _misplaced(tmp_path, after_first_command: bool = False) -> tuple[int, int]:
     return wrong, compared
 
 
+def _interrupt(sim, node) -> None:
+    """SIGINT to the sim and the node where they still run; the sim waited for."""
+    for process in (sim, node):
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+    sim.wait(timeout=30)
+
+
+def _node_results(tmp_path) -> tuple[dict, dict]:
+    """The node's metrics.json and rollout.npz in ``tmp_path / "node"``."""
+    return json.loads((tmp_path / "node" / "metrics.json").read_text()), np.load(tmp_path / "node" / "rollout.npz")
+
+
 def _wait_for(path, text: str, timeout: float) -> None:
     until = time.monotonic() + timeout
     while text not in path.read_text():
@@ -610,6 +623,76 @@ def test_on_a_free_running_sim_a_stalled_node_keeps_the_tool_through_the_port(tm
     assert (np.abs(command - measured) <= reach + 0.01).all()  # within a period's reach (and the servo's lag) of the arm
 
 
+@pytest.mark.parametrize("every", ["0", "-2"])  # not a whole number: the schema's one line, as for any int key
+def test_commanding_every_n_periods_takes_a_whole_number(every):
+    from baornn_torch.bench.common import compose_config
+    from baornn_torch.errors import ConfigError
+    from baornn_torch.ros.node import check_ros, control_config
+
+    cfg = compose_config("ros_node", ["ros.command_every=3", "dt=0.002", "steps=5000"])
+    check_ros(cfg)
+    control = control_config(cfg)  # the same path, sampled every third period of the arm's
+    assert control.dt == pytest.approx(0.006) and control.steps == 1667 and cfg.dt == 0.002
+    with pytest.raises(ConfigError, match=rf"^ros.command_every must be a whole number of the arm's periods >= 1, got {every}"):
+        check_ros(compose_config("ros_node", [f"ros.command_every={every}"]))
+
+
+@pytest.mark.slow
+@pytest.mark.realtime
+def test_a_node_commanding_every_second_period_keeps_the_tool_on_the_ports_line(tmp_path):
+    """A node slower than its arm commands every n-th of the arm's periods (``ros.command_every``), and the
+    free-running arm holds each command through the periods between: the node ticks on every second state,
+    its account of which command the arm ran on is the sim's own, and with its servo model holding each
+    command for two periods the tool is on the port's line at the end of each hold. (With the servo
+    compensation learning as fast as for one period, the commands rang up to the velocity clamp within ten
+    commands, d⊥ 154 mm; with the compensation off, a command taken up a period late left the next
+    measurement mid-hold, 0.3 to 1.5 mm off the line.)"""
+    from baornn_torch.kinematics import build_kinematics
+
+    domain, dt = _domain(), 0.05
+    node_log = tmp_path / "node.log"
+    sim_args = [f"ros.domain_id={domain}", f"dt={dt}", "sim.record=true", f"hydra.run.dir={tmp_path / 'sim'}"]
+    sim = _spawn("sim", sim_args, (tmp_path / "sim.log").open("w"))
+    budget = ["controller.pairs=8", "controller.iterations_per_step=2"]  # the stall test's: its eager tick holds 50 ms here
+    args = [f"ros.domain_id={domain}", f"dt={dt}", "steps=200", "ros.command_every=2", "kinematics.compile_tick=false", *budget]
+    node = _spawn("node", [*args, "logging.tensorboard=false", f"hydra.run.dir={tmp_path / 'node'}"], node_log.open("w"))
+    try:
+        assert node.wait(timeout=240) == 0, node_log.read_text()[-3000:]
+    finally:
+        _interrupt(sim, node)
+    metrics, arrays = _node_results(tmp_path)
+    assert "every 100 ms (2 of the arm's 50 ms periods" in node_log.read_text()
+    assert metrics["steps_done"] == 100 and not metrics["partial"] and not metrics["state_gaps"]  # 10 s of path, a command per 100 ms
+    state_ns, sent_ns = arrays["ros_tick_state_source_ns"], arrays["ros_sent_ns"]
+    assert np.median(np.diff(state_ns)) * 1e-9 == pytest.approx(2 * dt, rel=0.05)  # a tick on every second state
+    wrong, compared = _misplaced(tmp_path)
+    assert wrong <= compared // 50 and compared >= 200, (wrong, compared)
+    assert metrics["periods_held"] >= 0.4 * compared  # the arm held each command through the period between
+    assert metrics["incision_violation_steps"] == 0 and metrics["rcm_max_mm"] < 5.0, metrics
+    # and at every state the arm sent, mid-hold too (1.2 mm here, the servos' transient at 1.9 mm a command)
+    assert metrics["states_on_path"] >= 2 * 99 and metrics["incision_violation_states"] == 0, metrics
+    assert metrics["rcm_max_mm"] <= metrics["rcm_max_every_state_mm"] < 5.0
+    approach = metrics["approach"][0]
+    assert approach["tracking_error_mm"] < 0.1 and approach["d_perp_mm"] < 0.1, approach  # the path's start reached
+    # on the port's line where each command was taken up in its own state's period (it then held through the
+    # next, and the next tick's state ends its hold); a command that arrived a period late leaves that state
+    # mid-hold, the joints' servos partway and unequally to it, and the step after it (placed, as any late one)
+    sources = np.sort(arrays["ros_received_source_ns"])
+    own_period_end = sources[np.minimum(np.searchsorted(sources, state_ns, side="right"), len(sources) - 1)]
+    d_perp = arrays["d_perp"][:, 0] * 1e3
+    first_path_tick = len(state_ns) - len(d_perp)
+    on_time = np.ones(len(d_perp), dtype=bool)
+    for tick in np.flatnonzero(sent_ns >= own_period_end) - first_path_tick:
+        on_time[max(tick, 0) : max(tick + 2, 0)] = False
+    assert on_time.sum() >= 0.8 * len(d_perp) and d_perp[on_time].max() < 0.05, (on_time.sum(), d_perp)
+    # each command within one of the arm's periods' θ̇_max·dt (and the servo's lag) of the arm's pose: the
+    # servo takes a command's step within one of its own periods
+    reach = build_kinematics("urdf/iiwa14.urdf", tool_length=0.3).velocity_limit.numpy() * dt
+    command, received = arrays["ros_sent_command"], arrays["ros_received_position"]
+    measured = received[np.searchsorted(arrays["ros_received_source_ns"], state_ns)]
+    assert (np.abs(command - measured) <= reach + 0.01).all()
+
+
 @pytest.mark.slow
 @pytest.mark.realtime
 def test_a_killed_sim_stops_the_commands_and_a_restarted_one_is_approached_without_a_jump(tmp_path):
@@ -639,12 +722,8 @@ def test_a_killed_sim_stops_the_commands_and_a_restarted_one_is_approached_witho
         _wait_for(node_log_path, "joint states are back", 60)
         assert node.wait(timeout=240) == 0, node_log_path.read_text()[-3000:]
     finally:
-        for process in (sim, node):
-            if process.poll() is None:
-                process.send_signal(signal.SIGINT)
-        sim.wait(timeout=30)
-    metrics = json.loads((tmp_path / "node" / "metrics.json").read_text())
-    arrays = np.load(tmp_path / "node" / "rollout.npz")
+        _interrupt(sim, node)
+    metrics, arrays = _node_results(tmp_path)
     assert metrics["steps_done"] == 300 and len(metrics["state_gaps"]) == 1
     assert metrics["state_gaps"][0]["approach"]["mode"] == "joint_space"  # the restarted sim's arm is at home, the tool out
     sent_ns, command = arrays["ros_sent_ns"], arrays["ros_sent_command"]

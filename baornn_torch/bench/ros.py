@@ -3,7 +3,7 @@ processes over loopback Cyclone DDS, beside the in-process closed loop on the sa
 
 Rows {controller, transport ("dds, free-running sim" | "dds, free-running sim, node stopped 50 ms" |
 "dds, lockstep sim" | "in-process"), dt, steps, overrides, time, steps_done, stopped, tracking_rms_mm,
-tracking_max_mm, rcm_max_mm, incision_violation_steps, command_clamped_steps, ticks, missed_deadlines,
+tracking_max_mm, rcm_max_mm, rcm_max_every_state_mm, incision_violation_steps, incision_violation_states, command_clamped_steps, ticks, missed_deadlines,
 missed_deadline_fraction, cycle_p50_ms, cycle_p99_ms, latency_p50_ms, latency_p99_ms,
 latency_beyond_cycle_p50_ms, latency_beyond_cycle_p99_ms, approach_s, approach_mode, ready_s,
 tick_build, tick_build_s, states_rejected, periods_held, reconciled_periods, wall_s}. ``ready_s``: from the
@@ -19,7 +19,9 @@ missed deadline is a command published after the arm's next state (its source ti
 every dt and holds the last command when none came in the period, as a robot does; a lockstep sim waits
 for each period's command, so its rows show what the bus itself does to the loop, whatever the machine's
 load. Each path takes 10 s whatever dt: 1000 steps at 10 ms, 5000 at 2 ms. The in-process rows run the
-node's config through ``baornn`` eagerly (no compiled tick: their timing is not measured).
+node's config through ``baornn`` eagerly (no compiled tick: their timing is not measured). The RCM max is
+at the states the ticks used; ``rcm_max_every_state_mm`` at every state the sim sent on the path (a node that
+commands every n-th period sees the arm mid-hold between its ticks).
 """
 
 from __future__ import annotations
@@ -38,6 +40,9 @@ from .common import QUIET, mm, now, number, run_app
 
 NAME = "ros"
 HEADING = "## On a ROS 2 bus"
+#: the default controller commanding every third of the arm's periods, the arm holding each: free-running only
+#: (a lockstep sim waits for a command every period, and an in-process run has no faster arm)
+EVERY_THIRD = "baornn_plus P=16 K=5, a command every 3 periods"
 
 #: the node's controllers: BAORNN+ as baornn-ros runs it by default (16 pairs, 5 iterations, its tick
 #: compiled), and the Jacobian peer (its tick compiled too)
@@ -45,16 +50,19 @@ CONTROLLERS = {
     "baornn_plus P=16 K=5 (the node's default)": [],
     "rcm_jacobian": ["controller=rcm_jacobian"],
     "baornn_plus P=8 K=2 (a 2 ms budget)": ["controller.pairs=8", "controller.iterations_per_step=2"],
+    EVERY_THIRD: ["ros.command_every=3"],
 }
 #: the controllers measured at one rate only
-ONLY_AT = {"baornn_plus P=8 K=2 (a 2 ms budget)": 0.002}
+ONLY_AT = {"baornn_plus P=8 K=2 (a 2 ms budget)": 0.002, EVERY_THIRD: 0.002}
 #: (dt, steps): the same 10 s circle
 RATES = ((0.01, 1000), (0.002, 5000))
 ROW_KEYS = (
     "tracking_rms_mm",
     "tracking_max_mm",
     "rcm_max_mm",
+    "rcm_max_every_state_mm",
     "incision_violation_steps",
+    "incision_violation_states",
     "command_clamped_steps",
     "ticks",
     "missed_deadlines",
@@ -88,6 +96,8 @@ def run(mode: str, select) -> list[dict]:
             for transport in TRANSPORTS:
                 if transport == STALLED and (mode == "tiny" or dt != 0.01):
                     continue  # the stall's row: at 10 ms
+                if name == EVERY_THIRD and transport != TRANSPORTS[0]:
+                    continue
                 if select.wants(name, transport):
                     rows.append(ros_row(name, transport, dt, steps, cache, extra))
     return rows
@@ -200,15 +210,17 @@ def markdown(rows: list[dict]) -> list[str]:
     out = [
         HEADING + " (baornn-ros against baornn-ros-sim over loopback DDS, two processes; errors of the simulated arm, mm; times ms)",
         "",
-        "| controller | transport | dt | steps | tracking RMS | tracking max | RCM max | incision violations | clamped | "
+        "| controller | transport | dt | steps | tracking RMS | tracking max | RCM max | RCM max, every state | incision violations | clamped | "
         "missed deadlines | periods held | cycle p50 | cycle p99 | latency p50 | latency p99 | latency beyond the cycle p99 | ready (s) | tick |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         if "error" in r:
             out.append(f"| {r['controller']} | {r['transport']} | {r['dt']} | failed: {r['error']} |")
             continue
         steps = r["steps"] if not r.get("stopped") else f"{r['steps_done']} of {r['steps']} (stopped)"
+        if not r.get("stopped") and r.get("steps_done") not in (None, r["steps"]):  # commanding every n periods
+            steps = f"{r['steps_done']} commands over {r['steps']} periods"
         missed = (
             "–"
             if r["missed_deadlines"] is None
@@ -216,7 +228,7 @@ def markdown(rows: list[dict]) -> list[str]:
         )
         out.append(
             f"| {r['controller']} | {r['transport']} | {r['dt']} | {steps} | {mm(r['tracking_rms_mm'])} | {mm(r['tracking_max_mm'])} | "
-            f"{mm(r['rcm_max_mm'])} | {number(r['incision_violation_steps'], 'd')} | {number(r['command_clamped_steps'], 'd')} | {missed} | "
+            f"{mm(r['rcm_max_mm'])} | {mm(r.get('rcm_max_every_state_mm'))} | {number(r['incision_violation_steps'], 'd')} | {number(r['command_clamped_steps'], 'd')} | {missed} | "
             f"{number(r.get('periods_held'), 'd')} | {number(r['cycle_p50_ms'], '.2f')} | {number(r['cycle_p99_ms'], '.2f')} | "
             f"{number(r['latency_p50_ms'], '.2f')} | {number(r['latency_p99_ms'], '.2f')} | {number(r['latency_beyond_cycle_p99_ms'], '.2f')} | "
             f"{number(r.get('ready_s'), '.1f')} | {_tick(r)} |"

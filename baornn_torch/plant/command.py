@@ -258,7 +258,8 @@ class CommandPath:
         if not self._sent:
             return False
         last = self._sent[-1]
-        as_sent = len(periods) == 1 and (periods[0] is None or torch.equal(periods[0], last))  # one period, on the last command
+        # one period, on the last command, as the law ran it (a command held for several is always run again)
+        as_sent = len(periods) == 1 and (periods[0] is None or torch.equal(periods[0], last)) and getattr(law, "hold", 1) == 1
         replay = law is not None and self._before_commit is not None  # else the law stands where the last call left it
         if not periods:  # none closed (the newest state was taken while the last command was computed)
             return False  # the snapshot stays: the next periods placed run from it

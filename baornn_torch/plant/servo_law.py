@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import ConfigError, require
+
 
 def advance(target, start, q, v, integral, kp, kd, ki, dt: float, substeps: int, feedforward: bool = True, implicit_damping: bool = False):
     """One control period of the law from (q, v, ∫) with the command interpolated from ``start`` to
@@ -45,15 +47,28 @@ class ServoLaw:
         kp, kd, ki: per-joint gains (m,); ``feedforward``, ``implicit_damping``: as :func:`advance` takes them.
         dt: control period [s]; ``substeps``: physics steps per period; ``latency``: whole periods
             between sending a command and the servo taking it up.
+        hold: the servo's periods each command is held for (a node that commands every ``hold`` periods
+            of a faster arm, ``ros.command_every``): the inverse puts the joints at the pose wanted at the end
+            of the last of them. The state still runs period by period (:meth:`send` runs one).
     """
 
     def __init__(
-        self, kp, kd, ki, dt: float, substeps: int, latency: int = 0, feedforward: bool = True, implicit_damping: bool = False
+        self,
+        kp,
+        kd,
+        ki,
+        dt: float,
+        substeps: int,
+        latency: int = 0,
+        feedforward: bool = True,
+        implicit_damping: bool = False,
+        hold: int = 1,
     ) -> None:
         self.kp, self.kd, self.ki = (np.asarray(g, dtype=float) for g in (kp, kd, ki))
         self.dt, self.substeps, self.latency = float(dt), int(substeps), int(latency)
         self.feedforward, self.implicit_damping = bool(feedforward), bool(implicit_damping)
-        # the law is linear: q at a period's end = a·q + b·v + c·∫ + d·start + e·target, per joint
+        self.hold = int(hold)
+        # the law is linear: q at the end of a command's periods = a·q + b·v + c·∫ + d·start + e·target, per joint
         zero, one = np.zeros_like(self.kp), np.ones_like(self.kp)
         terms = [
             (one, zero, zero, zero, zero),
@@ -62,11 +77,31 @@ class ServoLaw:
             (zero, zero, zero, one, zero),
             (zero, zero, zero, zero, one),
         ]
-        self.coefficients = [self._period(target, start, q, v, i)[0] for q, v, i, start, target in terms]
+        self.coefficients = [self._held(target, start, q, v, i)[0] for q, v, i, start, target in terms]
 
     def _period(self, target, start, q, v, integral):
         return advance(
             target, start, q, v, integral, self.kp, self.kd, self.ki, self.dt, self.substeps, self.feedforward, self.implicit_damping
+        )
+
+    def _held(self, target, start, q, v, integral):
+        """A command's periods: interpolated from ``start`` in the first (as the servo takes it up), then held."""
+        q, v, integral = self._period(target, start, q, v, integral)
+        for _ in range(self.hold - 1):
+            q, v, integral = self._period(target, target, q, v, integral)
+        return q, v, integral
+
+    def held(self, hold: int) -> ServoLaw:
+        """This law's period as ``hold`` periods of a faster servo's, a command taken up in the first
+        (interpolated over it) and held through the rest: the law of an arm commanded every ``hold`` of its
+        periods, its state run period by period."""
+        require(
+            self.substeps % hold == 0,
+            ConfigError,
+            f"a command held for {hold} of the arm's periods needs whole physics steps in each: {self.substeps} in {hold} is not",
+        )
+        return ServoLaw(
+            self.kp, self.kd, self.ki, self.dt / hold, self.substeps // hold, self.latency, self.feedforward, self.implicit_damping, hold
         )
 
     def advance_from(self, target, start):
@@ -85,7 +120,8 @@ class ServoLaw:
         self.ahead: np.ndarray | None = None
 
     def free_response(self) -> np.ndarray:
-        """q at the end of the period the next command takes effect in, were that command 0: a·q + b·v + c·∫ + d·start.
+        """q at the end of the period the next command takes effect in (of its ``hold`` periods, the last),
+        were that command 0: a·q + b·v + c·∫ + d·start.
         It changes only when a period runs: :meth:`invert` and :meth:`reach` take it to spare a second pass."""
         q, v, integral, start = self.q, self.v, self.integral, self.previous
         for queued in self.queue if self.ahead is None else [*self.queue, self.ahead]:  # the periods before this command takes effect
@@ -96,13 +132,13 @@ class ServoLaw:
 
     def invert(self, desired: np.ndarray, free: np.ndarray | None = None) -> np.ndarray:
         """The command (B, m) to send now so that, once the servo takes it up (``latency`` periods on),
-        the law puts the joints at ``desired`` (B, m) at the end of that period (``free``: this period's
-        :meth:`free_response`, if already at hand)."""
+        the law puts the joints at ``desired`` (B, m) at the end of that period, the last of its ``hold``
+        (``free``: this period's :meth:`free_response`, if already at hand)."""
         return (desired - (self.free_response() if free is None else free)) / self.coefficients[4]
 
     def reach(self, command: np.ndarray, free: np.ndarray | None = None) -> np.ndarray:
-        """Where the law puts the joints (B, m) at the end of the period ``command`` takes effect in (the
-        inverse's forward: ``reach(invert(x)) == x``)."""
+        """Where the law puts the joints (B, m) at the end of the period ``command`` takes effect in, the
+        last of its ``hold`` (the inverse's forward: ``reach(invert(x)) == x``)."""
         return (self.free_response() if free is None else free) + self.coefficients[4] * command
 
     def send(self, command: np.ndarray) -> None:
@@ -155,6 +191,15 @@ class LeadLaw(ServoLaw):
         self.inverse_dynamics = inverse_dynamics  # (x, ẋ, ẍ) each (B, m) → M(x) ẍ + c(x, ẋ) (B, m) [N m]
         # du/dx_k of the inverse, per joint (the per-joint law's): reach() undoes a clamp through it
         self.gain = 1 + 1.5 * (self.kd / self.kp) / self.dt + (1 / self.kp) / self.dt**2
+
+    def held(self, hold: int) -> ServoLaw:
+        """Refused beyond one period: this inverse differentiates the wanted poses over the servo's period."""
+        if hold == 1:
+            return self
+        raise ConfigError(
+            f"a command held for {hold} of the arm's periods (ros.command_every={hold}) needs the project's servo law, and an "
+            "MJCF arm's own position actuators have none: ros.command_every=1, or plant=kinematic plant.feedback=compensate"
+        )
 
     def reset(self, theta: np.ndarray) -> None:
         """At rest at ``theta`` (B, m): every wanted pose so far ``theta``."""

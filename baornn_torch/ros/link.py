@@ -128,7 +128,9 @@ class RemoteArm(Plant):
     Args:
         bus: the :class:`~baornn_torch.ros.bus.Bus`.
         joint_names: the robot's joints as the bus names them, in the robot model's order.
-        dt: the control period [s].
+        dt: the arm's period [s].
+        every: the arm's periods per command (``ros.command_every``): a tick starts on every ``every``-th state,
+            and its command is due before the state after them.
         like: a tensor whose dtype and device the joints take.
         state_topic, command_topic: the ROS topics.
         state_timeout: [s] the oldest state a command may be built from.
@@ -152,8 +154,9 @@ class RemoteArm(Plant):
         state_qos: str = "default",
         extra_joints: str = "reject",
         program: str = "baornn-ros",
+        every: int = 1,
     ) -> None:
-        self.bus, self.dt, self.like = bus, float(dt), like
+        self.bus, self.dt, self.like, self.every = bus, float(dt), like, int(every)
         self.joint_names = list(joint_names)
         self.state_topic, self.command_topic = state_topic, command_topic
         self.state_timeout = float(state_timeout)
@@ -236,17 +239,18 @@ class RemoteArm(Plant):
 
     def next_tick(self) -> torch.Tensor:
         """Wait for the next tick's state → that state (1, m). The arm's states are the clock: a fresh state
-        that arrived at least three quarters of a period after the last one used starts the tick at once
-        (so states faster than ``dt`` give one tick per ``dt``), and the tick's period is counted from that
-        state's arrival, not from when the node came to look. Raises :class:`StateLost` after
-        ``state_timeout`` without one."""
-        earliest = self.used_arrival + 0.75 * self.dt
+        that arrived at least three quarters of a period after the last one used (with ``every``, of the
+        last of its periods) starts the tick at once (so states faster than ``dt`` give one tick per ``dt``),
+        and the tick's period is counted from that state's arrival, not from when the node came to look.
+        Raises :class:`StateLost` after ``state_timeout`` without one."""
+        spacing = (self.every - 0.25) * self.dt
+        earliest = self.used_arrival + spacing
         while True:
             self.poll()
             now = time.monotonic()
             # the arm's clock where the states carry it: after a stall, states queued in the reader all
             # "arrive" at once when the node looks, but their source stamps are a period apart
-            if self.fresh and (self.arrival >= earliest or self.source_ns - self.used_source_ns >= 0.75 * self.dt * 1e9 > 0):
+            if self.fresh and (self.arrival >= earliest or self.source_ns - self.used_source_ns >= spacing * 1e9 > 0):
                 break
             # the wait counts from the newest state or the last command, whichever is later: an arm that waits
             # for commands (a simulator's lockstep) sends its next state only after this tick's command, and a
@@ -287,7 +291,7 @@ class RemoteArm(Plant):
         self.writer.write(message, timestamp=published_ns)
         published = self.sent_at = time.monotonic()
         self.arm.published(published_ns if self.used_source_ns > 0 else int(published * 1e9), values)
-        deadline = self.scheduled + self.dt
+        deadline = self.scheduled + self.every * self.dt
         if published > deadline:
             self.missed += 1
         self.last_sent = values
@@ -334,7 +338,7 @@ class RemoteArm(Plant):
     def summary(self) -> dict:
         """metrics.json's figures of the bus: ticks, missed deadlines, states dropped, the cycle and the latency."""
         sources = np.array([r[2] for r in self.received], dtype=np.int64)
-        figures = tick_figures(self.ticks, self.dt, sources)
+        figures = tick_figures(self.ticks, self.dt, sources, self.every)
         arm = {"periods_held": self.arm.held_periods}
         return figures | arm | {"states_received": len(self.received), "states_rejected": self.rejected}
 
@@ -360,15 +364,16 @@ class RemoteArm(Plant):
         }
 
 
-def tick_figures(ticks: list[tuple], dt: float, sources: np.ndarray | None = None) -> dict:
+def tick_figures(ticks: list[tuple], dt: float, sources: np.ndarray | None = None, every: int = 1) -> dict:
     """The bus loop's timing from its ticks: the cycle (the node's own work, from taking the state to
     publishing its command), the latency (from the state's DDS source timestamp, the sender's write, to the
     command's publication, on the same machine's clock), its excess over the cycle, and the missed deadlines.
 
-    A deadline is the arm's next state: a command published after the state that closed the period it was
-    computed for reached the arm a period late. With the states' source timestamps (``sources``, every
-    state received) that is read off the arm's own clock; without them, a command published more than
-    ``dt`` after its state arrived counts as missed."""
+    A deadline is the arm's next state (with ``every``, the state the next tick is due on): a command
+    published after the state that closed the period it was computed for reached the arm a period late.
+    With the states' source timestamps (``sources``, every state received) that is read off the arm's own
+    clock; without them, a command published more than ``every · dt`` after its state arrived counts as
+    missed."""
     if not ticks:
         return {"ticks": 0, "missed_deadlines": 0}
     start, arrival, source, published, published_ns, deadline = (np.array([t[i] for t in ticks]) for i in range(6))
@@ -376,7 +381,7 @@ def tick_figures(ticks: list[tuple], dt: float, sources: np.ndarray | None = Non
     missed = published > deadline
     if sources is not None and len(sources) and (source > 0).all():
         ordered = np.sort(sources)
-        following = np.searchsorted(ordered, source, side="right")  # each tick's state: the arm's next one
+        following = np.searchsorted(ordered, source, side="right") + every - 1  # each tick's state: the arm's next due
         has_next = following < len(ordered)
         next_state = np.where(has_next, ordered[np.minimum(following, len(ordered) - 1)], np.iinfo(np.int64).max)
         missed = published_ns >= next_state

@@ -12,7 +12,8 @@ plant. The node
 2. waits for the first joint state, and approaches the path's start from wherever the arm is
    (:mod:`.approach`);
 3. runs the path (or the streamed reference, :mod:`.streams`) at ``dt``, one command per fresh joint
-   state, its reports on the bus after each command (:mod:`.reports`);
+   state (or per ``ros.command_every`` of the arm's periods, :func:`control_config`), its reports on the
+   bus after each command (:mod:`.reports`);
 4. on a state older than ``ros.state_timeout``, sends nothing, says so, waits for states, approaches the
    path again from the arm's pose and goes on from the step it stopped at;
 5. on SIGINT or SIGTERM, at any of these moments, or at the path's end, stops sending and writes its run
@@ -42,7 +43,7 @@ from ..rollout import Recorder
 from .approach import approach, start_path
 from .bus import Bus, RateLimitedLog, check_topic
 from .link import RemoteArm, StateLost
-from .reports import AfterSend, BusReport
+from .reports import AfterSend, BusReport, every_state_figures
 from .streams import StreamedPath, streams
 
 PROGRAM = "baornn-ros"
@@ -90,6 +91,8 @@ def check_ros(cfg: DictConfig) -> None:
         f"ros.approach_joint_fraction must be <= 1 (of θ̇_max), got {ros.approach_joint_fraction}",
     )
     require(int(ros.status_every) >= 1, ConfigError, f"ros.status_every must be >= 1 tick, got {ros.status_every}")
+    every = ros.get("command_every", 1)  # an int by the schema
+    require(every >= 1, ConfigError, f"ros.command_every must be a whole number of the arm's periods >= 1, got {every!r}")
     require(int(cfg.trials) == 1, ConfigError, f"a robot is one trial: trials must be 1, got {cfg.trials}")
     require(
         not ros.build_only or cfg.kinematics.get("compile_tick"),
@@ -101,6 +104,43 @@ def check_ros(cfg: DictConfig) -> None:
         ConfigError,
         "a node on a real arm cannot resume a checkpoint: checkpoint_every=0, no resume",
     )
+
+
+def control_config(cfg: DictConfig) -> DictConfig:
+    """The experiment's config: ``cfg`` itself, or, for a node that commands every ``n = ros.command_every``
+    of the arm's periods (``dt``, the arm's), the path sampled every n·dt over the same duration (``steps``
+    over n). The servo law and the command limits stay the arm's (:func:`held_commands`)."""
+    every = int(cfg.ros.get("command_every", 1))
+    if every == 1:
+        return cfg
+    control = cfg.copy()
+    control.dt = every * float(cfg.dt)
+    if control.steps is not None:
+        control.steps = max(1, math.ceil(int(cfg.steps) / every))
+    return control
+
+
+#: the servo compensation's level gain per command at most, for a held command. The level learns the law's
+#: error less its own offset's effect, which the arm shows by the hold's end in full or more (1.07 to 1.11 of
+#: the offset at 100 ms commands on the project's servo), so the level runs 1 − γ(1 + E) on itself each
+#: command: −0.05 at γ = 1/2. The drift lead is off: over a window of a few commands it feeds the same loop
+#: (at 100 ms commands, the default τ and window, γ = 0.999, rang to the clamp within ten commands, d⊥ 154 mm;
+#: γ = 1 − e⁻¹ with the lead rang to 3.7 mm after a command taken up a period late)
+HELD_LEVEL_GAIN = 0.5
+
+
+def held_commands(experiment, every: int) -> None:
+    """A node commanding every ``every`` of the arm's periods: its servo law (the model's, at the command's
+    period) runs those periods one by one and holds each command through them, and the compensation's
+    level learns no faster than :data:`HELD_LEVEL_GAIN`, without the drift lead. The command limits are already the arm's
+    (θ̇_max per period of :class:`RemoteArm`'s): the servo takes a command's step within one of its own
+    periods, so a command moves at most θ̇_max·dt from the last."""
+    commands = experiment.network.closed_loop.commands
+    if commands.law is not None:
+        commands.law = commands.law.held(every)
+    compensation = commands.compensation
+    if compensation is not None:
+        compensation.gain, compensation.window = min(compensation.gain, HELD_LEVEL_GAIN), 0
 
 
 def warm_up(network, experiment, steps: int = 3) -> Build:
@@ -161,6 +201,7 @@ def build_node(cfg: DictConfig, output_dir: Path, progress: dict) -> NodeParts:
     progress["stage"] = "building the experiment"
     model = experiment_kinematics(cfg)  # the arm's model first (its joint names and limits), then the link
     names = joint_names(cfg, model.joint_names)
+    every = int(cfg.ros.get("command_every", 1))
     link = RemoteArm(
         bus,
         names,
@@ -172,11 +213,15 @@ def build_node(cfg: DictConfig, output_dir: Path, progress: dict) -> NodeParts:
         torque_limit=limits if len(limits := list(cfg.plant.torque_limit)) == len(names) else None,  # the iiwa's defaults fit no other arm
         state_qos=cfg.ros.state_qos,
         extra_joints=cfg.ros.extra_joints,
+        every=every,
     )
-    experiment = build_experiment(cfg, plant=link)
+    control = control_config(cfg)
+    experiment = build_experiment(control, plant=link)
+    if every > 1:
+        held_commands(experiment, every)
     network = experiment.network
     progress["stage"] = "checking the path's feasibility"
-    feasibility = None if cfg.ros.reference == "topic" else preflight(cfg, experiment)
+    feasibility = None if cfg.ros.reference == "topic" else preflight(control, experiment)
     if feasibility is not None and not feasibility["feasible"] and cfg.feasibility.check == "refuse":
         write_json(output_dir / "metrics.json", {"refused": True, "feasibility": feasibility})
         raise ConfigError(f"{feasibility['reason']} (feasibility.check=warn runs it anyway)")
@@ -190,7 +235,7 @@ def build_node(cfg: DictConfig, output_dir: Path, progress: dict) -> NodeParts:
         say_build(build, cache)
         progress["tick_build"] = {**build._asdict(), "how": build.verb, "cache": str(cache)}
     gc.freeze()  # what exists now is never collected: a full collection in the loop would cost a tick
-    stream = streams(bus, cfg, experiment, RateLimitedLog(PROGRAM, time.monotonic))
+    stream = streams(bus, control, experiment, RateLimitedLog(PROGRAM, time.monotonic))
     network.closed_loop.stream = stream
     recorder = Recorder()
     recorder.moving_port = (experiment.port is not None and experiment.port.steps is not None) or cfg.ros.port == "topic"
@@ -270,7 +315,8 @@ def _run(cfg: DictConfig, parts: NodeParts, output_dir: Path, progress: dict, st
                 reference, kinematics.n_joints, experiment.rcm_point[None] if port_steps is None else port_steps
             )
             link.wait_first(cfg.ros.start_timeout, stop)
-            say(f"joint states arrive; commanding {cfg.ros.command_topic} every {cfg.dt * 1e3:g} ms")
+            every = f" ({link.every} of the arm's {cfg.dt * 1e3:g} ms periods, the arm holding each)" if link.every > 1 else ""
+            say(f"joint states arrive; commanding {cfg.ros.command_topic} every {network.dt * 1e3:g} ms{every}")
             if stream is not None:
                 progress["stage"] = "waiting for the first streamed point"
                 stream.wait_first(stop, say)
@@ -330,10 +376,12 @@ def _write(
     metrics = {"node": PROGRAM, "approach": approaches, "state_gaps": gaps, **link.summary()}
     if rollout is not None and rollout.steps_done > 0:
         metrics.update(
-            compute_metrics(rollout, cfg.scene.incision_radius, kinematics.lower, kinematics.upper, kinematics.velocity_limit, cfg.dt)
+            compute_metrics(rollout, cfg.scene.incision_radius, kinematics.lower, kinematics.upper, kinematics.velocity_limit, network.dt)
         )
-        metrics.update(plant_metrics(rollout, link, kinematics, cfg.dt, cfg.plant.feedback, network.loop_wall_s, network.closed_loop))
+        metrics.update(plant_metrics(rollout, link, kinematics, network.dt, cfg.plant.feedback, network.loop_wall_s, network.closed_loop))
         metrics.update(zone_metrics(rollout, network.keep_out, kinematics))
+        if not gaps:  # an approach after a gap sends ticks between the path's: its steps are not one run of ticks
+            metrics.update(every_state_figures(link, rollout, kinematics, cfg.scene.incision_radius))
         metrics.update(network.cell.summary(rollout))
     if stream is not None:
         metrics.update(stream.summary())
@@ -342,7 +390,7 @@ def _write(
         controller=cfg.controller.name,
         trajectory=cfg.trajectory.kind if cfg.ros.reference == "trajectory" else "topic",
         steps_done=steps_done,
-        partial=steps_done < int(cfg.steps),
+        partial=rollout is None or steps_done < rollout.theta.shape[0],
         wall_s=time.perf_counter() - started,
     )
     if feasibility is not None:

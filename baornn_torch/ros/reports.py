@@ -1,15 +1,18 @@
 """What the node says on the bus, after each command is out: the measured tip and the foot of the
-perpendicular from P_rcm to the tool, and the status on /diagnostics (:class:`BusReport`); and the
-observers held until the next command is sent (:class:`AfterSend`)."""
+perpendicular from P_rcm to the tool, and the status on /diagnostics (:class:`BusReport`); the
+observers held until the next command is sent (:class:`AfterSend`); and, at the end, the tool at every
+state the arm sent (:func:`every_state_figures`)."""
 
 from __future__ import annotations
 
 import math
 import time
 
+import numpy as np
 import torch
 from omegaconf import DictConfig
 
+from ..objective import evaluate
 from ..rollout import Observer, Recorder
 from .link import RemoteArm
 from .messages import DiagnosticArray, DiagnosticStatus, Header, KeyValue, Point, PointStamped, Time
@@ -96,3 +99,27 @@ class AfterSend(Observer):
         self.flush()
         for observer in self.observers:
             observer.on_end(rollout)
+
+
+def every_state_figures(link: RemoteArm, rollout, kinematics, incision_radius: float) -> dict:
+    """d⊥ at every joint state the arm sent while the path ran, not only at those a tick used: between its
+    ticks a node that commands every n-th period (``ros.command_every``) sees the arm mid-hold, its joints'
+    servos partway and unequally to the command, where the tool is off the port's line (metrics.json's
+    ``rcm_max_mm`` is at the ticks' states). Each state against the port of the path step it fell in."""
+    steps = rollout.steps_done
+    path_ticks = link.ticks[len(link.ticks) - steps :] if steps else []
+    if not path_ticks:
+        return {}
+    arrivals = np.array([tick[1] for tick in path_ticks])  # each path step's state, taken at its tick
+    last = max(arrivals[-1], link.used_arrival)  # the last step's own measurement: the state its wait took
+    received = [r for r in link.received if arrivals[0] <= r[0] <= last]
+    theta = torch.as_tensor(np.array([r[3] for r in received]), dtype=rollout.theta.dtype)
+    step = np.searchsorted(arrivals, [r[0] for r in received], side="right") - 1
+    port = rollout.rcm_point[torch.as_tensor(step), 0].to(theta)
+    flange, tip = kinematics.tool_points(theta)
+    d_perp = evaluate(flange, tip, tip, port, 0.0).d_perp_sq.sqrt()
+    return {
+        "states_on_path": len(received),
+        "rcm_max_every_state_mm": float(d_perp.max()) * 1e3,
+        "incision_violation_states": int((d_perp > incision_radius).sum()),
+    }
