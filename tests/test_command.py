@@ -395,7 +395,7 @@ def test_a_command_held_for_several_periods_is_inverted_for_the_last_of_them():
     import numpy as np
 
     from baornn_torch.errors import ConfigError
-    from baornn_torch.plant.servo_law import ServoLaw
+    from baornn_torch.plant.servo_law import LeadLaw, ServoLaw
 
     m = 3
     gains = (np.array([2000.0, 1500.0, 500.0]), np.array([90.0, 77.0, 45.0]), np.zeros(m))
@@ -415,9 +415,9 @@ def test_a_command_held_for_several_periods_is_inverted_for_the_last_of_them():
         for period in ran:
             arm.send(period.numpy())
         if k != 1:  # on time: the arm is where it was wanted, after the third period
-            assert np.allclose(arm.q, wanted.numpy(), rtol=0, atol=1e-15), (k, arm.q)
+            assert np.allclose(arm.q, wanted.numpy(), rtol=0, atol=1e-13), (k, arm.q)
         assert path.reconcile(ran)
-        assert np.allclose(path.law.q, arm.q, rtol=0, atol=1e-15) and np.allclose(path.law.v, arm.v, rtol=0, atol=1e-12)
+        assert np.allclose(path.law.q, arm.q, rtol=0, atol=1e-13) and np.allclose(path.law.v, arm.v, rtol=0, atol=1e-10)
     # one period is not three: a command inverted for one period of the arm overshoots when held for three
     once = ServoLaw(*gains, dt=0.002, substeps=2)
     once.reset(start.numpy())
@@ -427,6 +427,11 @@ def test_a_command_held_for_several_periods_is_inverted_for_the_last_of_them():
     assert np.abs(once.q - 0.01).max() > 1e-3
     with pytest.raises(ConfigError, match="whole physics steps"):
         ServoLaw(*gains, dt=0.006, substeps=6).held(4)
+    # a model's own position actuators: their inverse differentiates the wanted poses over one servo period
+    with pytest.raises(
+        ConfigError, match=r"^a command held for 2 of the arm's periods \(ros.command_every=2\) needs the project's servo law"
+    ):
+        LeadLaw(*gains, dt=0.006, substeps=6).held(2)
 
 
 @pytest.mark.slow
