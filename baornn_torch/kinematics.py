@@ -477,19 +477,25 @@ class Kinematics(nn.Module):
 
     def tool_points(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Flange and tip (B, 3) each: the two points the objective needs, with the least work."""
-        if self.backend == "fused" and self._structured is not None:
+        if self.backend == "fused":
+            return self.fused_tool_points(q)
+        frames = self._chain.forward_kinematics_tensor(q, analytical_grad=False)[self._end_frame]
+        flange = frames[:, :3, 3]
+        return flange, flange + frames[:, :3, :3] @ self.tool_offset
+
+    def fused_tool_points(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`tool_points` on the fused product whatever the backend: the same points to rounding (a few
+        1e-16 m) at a fraction of pk's cost, for the checks around a controller (the measured arm, the
+        command) that need not repeat its FK's last bits."""
+        if self._structured is not None:
             cols, pos = self._structured_chain(q)
             # both offsets are taken from the last joint's origin
             flange, tip = (_add_columns(pos, cols, terms) for terms in self._structured_end)
             return flange.transpose(0, 1), tip.transpose(0, 1)
-        if self.backend == "fused":
-            _, rot, pos = self._fused_chain(q, keep_joints=False)
-            ends = torch.stack([self._fused_end_trans, self._fused_end_trans + self._fused_end_rot @ self.tool_offset], dim=1)
-            points = pos[:, None, :] + (rot[:, :, None, :] * ends[None, :, :, None]).sum(1)  # (3, 2, B)
-            return points[:, 0].transpose(0, 1), points[:, 1].transpose(0, 1)
-        frames = self._chain.forward_kinematics_tensor(q, analytical_grad=False)[self._end_frame]
-        flange = frames[:, :3, 3]
-        return flange, flange + frames[:, :3, :3] @ self.tool_offset
+        _, rot, pos = self._fused_chain(q, keep_joints=False)
+        ends = torch.stack([self._fused_end_trans, self._fused_end_trans + self._fused_end_rot @ self.tool_offset], dim=1)
+        points = pos[:, None, :] + (rot[:, :, None, :] * ends[None, :, :, None]).sum(1)  # (3, 2, B)
+        return points[:, 0].transpose(0, 1), points[:, 1].transpose(0, 1)
 
     def joint_axes(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Each joint's origin and unit axis in the base frame (B, m, 3) each, the flange (B, 3) and the tool

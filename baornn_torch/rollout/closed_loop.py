@@ -54,8 +54,9 @@ class ClosedLoop:
         # a streamed reference (baornn-ros, ros.reference=topic): writes each step's x_r and P_rcm into the
         # recorder's buffers before the step reads them; None: the path is known in advance
         self.stream = None
-        # the FK of the loop's own checks (the measured arm, the command): the controller's kinematics, or a
-        # compiled copy of it (kinematics.compile_tick)
+        # the FK of the loop's own checks (the measured arm, the command, the recorded pose): the controller's
+        # arm on the fused product (several times pk's speed: a few of these each step were a sixth of a MuJoCo
+        # run's time), or a compiled copy of it (kinematics.compile_tick)
         self.tool_points = None
 
     @property
@@ -83,7 +84,7 @@ class ClosedLoop:
         """
         plant, cell, safety = self.plant, network.cell, network.safety
         if self.tool_points is None:
-            self.tool_points = cell.kinematics.tool_points
+            self.tool_points = cell.kinematics.fused_tool_points
         for k in range(start, stop):
             started = time.perf_counter()
             x_ref, x_aim = self.references(recorder, k, record, plant.lookahead)
