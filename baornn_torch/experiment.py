@@ -9,7 +9,6 @@ imports this module; it imports none of them.
 from __future__ import annotations
 
 import math
-import os
 import sys
 from pathlib import Path
 from typing import NamedTuple
@@ -33,8 +32,6 @@ from .scene import PATH_FRAMES, PortMotion, PortPath, port_path
 from .trajectories import LEAD_IN_PROFILES, Spiral, make_trajectory
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
-#: where settled starts are stored when settle.cache is not set (the test suite shares its runs' starts this way)
-SETTLE_CACHE_VARIABLE = "BAORNN_SETTLE_CACHE"
 #: plant.feedback: how the measured joints close the loop around a physics plant
 FEEDBACK = ("compensate", "rebase", "invert", "none")
 #: feasibility.check: what an unreachable path does to a run
@@ -326,7 +323,7 @@ def build_controller_parts(cfg: DictConfig, kinematics: Kinematics, scene: Scene
         max_iterations=settle.max_iterations,
         check_every=settle.check_every,
         seed=seed,
-        cache=settle.get("cache") or os.environ.get(SETTLE_CACHE_VARIABLE) or None,
+        cache=settle.get("cache") or None,  # None: $BAORNN_SETTLE_CACHE if set (rollout.settle)
     )
     return ControllerParts(cell, settle_cell, options, _rcm_schedule(cfg, cell, scene.incision_radius))
 

@@ -89,16 +89,15 @@ def test_the_controller_step_builds_the_configured_cell_and_its_settling():
     assert build_controller_parts(make(), robot.kinematics, build_scene(make(), robot.kinematics)).rcm_schedule is None
 
 
-def test_settled_starts_are_stored_where_settle_cache_or_else_the_environment_says(tmp_path, monkeypatch):
+def test_settled_starts_are_stored_where_settle_cache_says_or_else_where_the_environment_does(tmp_path, monkeypatch):
     def folder(*overrides):
         cfg = make(*overrides)
         robot = build_robot(cfg)
         return build_controller_parts(cfg, robot.kinematics, build_scene(cfg, robot.kinematics)).settle_options.cache
 
+    # an unset settle.cache leaves it to the settling, which reads $BAORNN_SETTLE_CACHE (tests/test_rollout.py)
     monkeypatch.setenv("BAORNN_SETTLE_CACHE", str(tmp_path / "from-env"))
-    assert folder(f"settle.cache={tmp_path / 'set'}") == str(tmp_path / "set") and folder() == str(tmp_path / "from-env")
-    monkeypatch.delenv("BAORNN_SETTLE_CACHE")
-    assert folder() is None
+    assert folder(f"settle.cache={tmp_path / 'set'}") == str(tmp_path / "set") and folder() is None
 
 
 def test_the_plant_step_closes_the_loop_as_plant_feedback_says():

@@ -39,6 +39,7 @@ def _cfg(*overrides):
             overrides=[
                 "plant=mujoco",
                 "controller=rcm_jacobian",
+                "kinematics.backend=fused",  # what these runs check is in joint space; the fused FK is several times pk's speed
                 "logging.tensorboard=false",
                 "logging.figures=false",
                 "feasibility.check=off",
@@ -303,6 +304,7 @@ def test_a_mujoco_run_killed_mid_run_resumes_bit_identically(tmp_path, feedback)
     args = [
         "plant=mujoco",
         "controller=rcm_jacobian",
+        "kinematics.backend=fused",
         "steps=700",
         "checkpoint_every=100",
         "plant.sensor_noise=1e-5",

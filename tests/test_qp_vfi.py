@@ -209,7 +209,9 @@ def test_a_qp_no_step_can_satisfy_holds_the_pose_is_counted_and_flagged(tmp_path
     the segment between them stays inside whatever the joints do, and no step meets that zone's row."""
     shoulder = "{kind: sphere, name: pillar, center: [0.0, 0.0, 0.25], radius: 0.05, margin: 0.0}"
     with pytest.warns(UserWarning, match="no step meets the controller's hard constraints"):
-        metrics = run(make(["controller=qp_vfi", "steps=6", "trials=2", f"scene.keep_out=[{shoulder}]", *QUIET]), tmp_path)
+        # the fused FK: the insertion beside an unclearable zone searches 5600 iterations, at pk's speed 29 s
+        overrides = ["controller=qp_vfi", "steps=6", "trials=2", "kinematics.backend=fused", f"scene.keep_out=[{shoulder}]", *QUIET]
+        metrics = run(make(overrides), tmp_path)
     assert metrics["qp_infeasible_steps"] == 12 and metrics["safety"]["unsolved_flags"] == 12
     assert metrics["acceptance_rate"] == 0.0 and metrics["qp_solver"] == "daqp" and metrics["qp_solver_tolerance"] == 1e-9
     import numpy as np

@@ -81,6 +81,7 @@ def _same(a, b) -> bool:
 def test_a_stored_settling_is_found_again_with_the_same_bits_and_stream(iiwa_fused, tmp_path, monkeypatch):
     home, target = f64(*READY).repeat(1, 1), Circle().start(RCM)
     cell = settling(iiwa_fused, RCM, seed=0)
+    monkeypatch.delenv("BAORNN_SETTLE_CACHE", raising=False)
     searched = settle(cell, home, target, QUICK)  # no cache
     assert int(searched[1].iterations.max()) > 0
     stream_after = cell.directions.get_state()
@@ -95,6 +96,21 @@ def test_a_stored_settling_is_found_again_with_the_same_bits_and_stream(iiwa_fus
     again = settling(iiwa_fused, RCM, seed=0)
     settle(again, home, target, replace(QUICK, cache=tmp_path))
     assert torch.equal(again.directions(8, 1, torch.float64), cell.directions(8, 1, torch.float64))
+
+
+def test_without_a_cache_given_the_environments_folder_is_used_and_without_either_none(iiwa_fused, tmp_path, monkeypatch):
+    home, target = f64(*READY).repeat(1, 1), Circle().start(RCM)
+    monkeypatch.setenv("BAORNN_SETTLE_CACHE", str(tmp_path / "from-env"))
+    given = settle(settling(iiwa_fused, RCM, seed=0), home, target, replace(QUICK, cache=tmp_path / "given"))
+    assert len(list((tmp_path / "given").glob("settle-*.pt"))) == 1 and not (tmp_path / "from-env").exists()
+    from_env = settle(settling(iiwa_fused, RCM, seed=0), home, target, QUICK)
+    assert len(list((tmp_path / "from-env").glob("settle-*.pt"))) == 1 and _same(from_env[0], given[0])
+    monkeypatch.delenv("BAORNN_SETTLE_CACHE")
+    calls = []
+    real_search = settle_module._search
+    monkeypatch.setattr(settle_module, "_search", lambda *args: calls.append(1) or real_search(*args))
+    settle(settling(iiwa_fused, RCM, seed=0), home, target, QUICK)
+    assert calls == [1] and len(list(tmp_path.rglob("settle-*.pt"))) == 2  # searched, stored nowhere
 
 
 @pytest.mark.parametrize(

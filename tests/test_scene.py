@@ -290,6 +290,8 @@ def test_the_clinical_presets_run_from_the_cli_as_one_multirun(tmp_path):
             "experiment=clinical_breathing,clinical_spiral,clinical_anatomy,clinical_fixture,clinical_all",
             "controller=rcm_jacobian",
             "steps=30",
+            # the fused FK: the presets' settled starts are then the replay test's and the QP tests' (one search each)
+            "kinematics.backend=fused",
             "logging.figures=false",
             "logging.tensorboard=false",
             "feasibility.check=off",

@@ -35,7 +35,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..experiment import SETTLE_CACHE_VARIABLE
+from ..rollout.settle import SETTLE_CACHE_VARIABLE
 from .common import QUIET, mm, now, number, run_app
 
 NAME = "ros"

@@ -19,6 +19,9 @@ from ..objective import evaluate
 from ..state import CellState
 from .records import SettleReport, _rows, _trial_list
 
+#: where settled starts are stored when no cache is given (the test suite shares its runs' starts this way)
+SETTLE_CACHE_VARIABLE = "BAORNN_SETTLE_CACHE"
+
 
 @dataclass
 class SettleOptions:
@@ -34,7 +37,8 @@ class SettleOptions:
     # further restart of the same trial (× 1, 2, 3, ...), so a trial searches ever wider basins
     seed: int = 0  # seed of the restart perturbations
     # a folder where each settling's outcome is stored, keyed by everything it depends on, and found again by
-    # the next settling of the same cell, poses, target and options on this machine (None: always searched)
+    # the next settling of the same cell, poses, target and options on this machine (None: $BAORNN_SETTLE_CACHE
+    # if set, else always searched)
     cache: str | os.PathLike | None = None
 
     def __post_init__(self) -> None:
@@ -62,7 +66,7 @@ def settle(
     Raises:
         SettleError: no trial settled within ``options.max_iterations``.
     """
-    stored = _stored_path(cell, theta_home, target, options) if options.cache is not None else None
+    stored = _stored_path(cell, theta_home, target, options) if _cache_folder(options) is not None else None
     found = _load(stored, cell, theta_home) if stored is not None and stored.exists() else None
     if found is not None:
         state, report = found
@@ -128,6 +132,11 @@ def _search(cell: Controller, theta_home: torch.Tensor, target: torch.Tensor, op
     return state, report
 
 
+def _cache_folder(options: SettleOptions):
+    """The folder of stored settlings: ``options.cache``, else $BAORNN_SETTLE_CACHE, else None (searched)."""
+    return options.cache if options.cache is not None else os.environ.get(SETTLE_CACHE_VARIABLE) or None
+
+
 def _stored_path(cell: Controller, theta_home: torch.Tensor, target: torch.Tensor, options: SettleOptions) -> Path:
     """Where this settling's outcome is stored: a hash of the code, the machine (a float result differs in
     its last bits between CPUs), the cell's whole state (its random streams' too), the poses, the target and
@@ -136,7 +145,7 @@ def _stored_path(cell: Controller, theta_home: torch.Tensor, target: torch.Tenso
     digest.update((fingerprint.code() + fingerprint.machine()).encode())
     settings = {f.name: getattr(options, f.name) for f in fields(options) if f.name != "cache"}  # not where it is stored
     fingerprint.update_with_state(digest, (cell, theta_home, target, settings))
-    return Path(options.cache).expanduser() / f"settle-{digest.hexdigest()[:24]}.pt"
+    return Path(_cache_folder(options)).expanduser() / f"settle-{digest.hexdigest()[:24]}.pt"
 
 
 def _store(path: Path, cell: Controller, state: CellState, report: SettleReport) -> None:
