@@ -1,6 +1,10 @@
 import os
+import shlex
 import shutil
+import subprocess
+import sys
 import tempfile
+from pathlib import Path
 
 # Two workers share two cores (scripts/dev.sh test): a second OpenMP thread per process buys nothing at
 # these sizes, and two processes' spinning thread pools slowed the suite several-fold. One thread here,
@@ -50,6 +54,52 @@ def iiwa_fused():
 @pytest.fixture(scope="session")
 def ur5e():
     return build_kinematics("urdf/ur5e.urdf", tool_length=0.20)
+
+
+#: the default run as the pages quote it: the paper's cell at Λ = 2.5, K = 30 over the 1000-step circle (Figure 8)
+DEFAULT_RUN = "python scripts/run.py hydra.run.dir={tmp}"
+PROJECT = Path(__file__).resolve().parent.parent
+
+
+def run_documented(command: str, folder: Path) -> subprocess.CompletedProcess:
+    """A command as a page gives it (``python …``, ``{tmp}`` standing for ``folder``/run), run as a reader would
+    from the project's root: a bare environment but for the suite's one thread a process and settled starts."""
+    argv = shlex.split(command.replace("{tmp}", str(folder / "run")))
+    assert argv[0] == "python"
+    return subprocess.run(
+        [sys.executable, *argv[1:]],
+        capture_output=True,
+        text=True,
+        cwd=PROJECT,
+        timeout=600,
+        env={
+            "PATH": "/usr/bin:/bin",
+            "PYTHONPATH": str(PROJECT),
+            "HOME": str(folder),
+            "MPLBACKEND": "Agg",
+            "OMP_NUM_THREADS": os.environ["OMP_NUM_THREADS"],
+            "BAORNN_SETTLE_CACHE": os.environ["BAORNN_SETTLE_CACHE"],
+        },
+    )
+
+
+@pytest.fixture(scope="session")
+def default_run(tmp_path_factory):
+    """The default run, once a session (its 30 000 iterations are the suite's longest single run): the pages'
+    quoted line and the paper's Figure 8 are both checked on it. → (its return code, what it printed, its
+    run folder). The workers share it through a lock: the first runs it, the others wait and read it."""
+    from filelock import FileLock
+
+    base = tmp_path_factory.getbasetemp()
+    shared = (base.parent if "PYTEST_XDIST_WORKER" in os.environ else base) / "default-run"
+    with FileLock(f"{shared}.lock"):
+        record = shared / "printed.txt"
+        if not record.exists():
+            shared.mkdir(exist_ok=True)
+            proc = run_documented(DEFAULT_RUN, shared)
+            (shared / "returncode").write_text(str(proc.returncode))
+            record.write_text(proc.stdout + proc.stderr)
+    return int((shared / "returncode").read_text()), record.read_text(), shared / "run"
 
 
 _DOMAINS_DRAWN = [0]

@@ -3,14 +3,13 @@ complete, and every output a page quotes reproduced by running its command (so a
 drifts fails here)."""
 
 import ast
-import os
 import re
-import shlex
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from .conftest import DEFAULT_RUN, run_documented
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGES = sorted((ROOT / "docs").glob("*.md")) + [ROOT / "README.md"]
@@ -121,25 +120,13 @@ def quoted_outputs():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("command, lines", quoted_outputs())
-def test_a_quoted_output_is_what_its_command_prints(command, lines, tmp_path):
-    argv = shlex.split(command.replace("{tmp}", str(tmp_path / "run")))
-    assert argv[0] == "python"
-    proc = subprocess.run(
-        [sys.executable, *argv[1:]],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=600,
-        env={
-            "PATH": "/usr/bin:/bin",
-            "PYTHONPATH": str(ROOT),
-            "HOME": str(tmp_path),
-            "MPLBACKEND": "Agg",
-            "OMP_NUM_THREADS": os.environ["OMP_NUM_THREADS"],  # one thread a process, as the suite runs (conftest.py)
-            "BAORNN_SETTLE_CACHE": os.environ["BAORNN_SETTLE_CACHE"],  # the session's settled starts (conftest.py)
-        },
-    )
-    printed = [DURATION.sub("<s>", line.strip()) for line in (proc.stdout + proc.stderr).splitlines()]
+def test_a_quoted_output_is_what_its_command_prints(command, lines, tmp_path, request):
+    if command == DEFAULT_RUN:  # the suite's one default run, which the paper's Figure 8 test reads too
+        _, output, _ = request.getfixturevalue("default_run")
+    else:
+        proc = run_documented(command, tmp_path)
+        output = proc.stdout + proc.stderr
+    printed = [DURATION.sub("<s>", line.strip()) for line in output.splitlines()]
     factor = CHAOTIC_OUTPUTS.get(command)
     for line in lines:
         quoted = DURATION.sub("<s>", line.strip())

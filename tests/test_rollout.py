@@ -180,22 +180,30 @@ def test_rollout_shapes_and_records(iiwa_fused):
 
 
 @pytest.mark.slow
-def test_paper_qualitative_result_on_the_circle(iiwa_fused):
-    """Figures 6 and 8: Λ = 0 leaves the 5 mm incision region, Λ = 2.5 stays inside after settling.
-
-    Both trials run in one batch (Λ per trial) on the same budget, K = 30 iterations at each of 1000
-    steps: at K = 20 the paper's cell lags to 4-5 mm of d⊥ on some seeds, too close to the 5 mm radius to
-    be a robust check (at K = 30, seeds 0-2: 50 mm at Λ = 0, 3.0-3.3 mm at Λ = 2.5).
-    """
+def test_paper_figure_6_without_the_rcm_term_the_tool_leaves_the_incision(iiwa_fused):
+    """Figure 6: Λ = 0 leaves the 5 mm incision region. The first 100 steps of the 1000-step circle at K = 30
+    (d⊥ passes 5 mm at step 29 for seeds 0-2, and reaches 40 mm by step 300)."""
     circle = Circle()
-    ref = circle.reference(RCM, 1000)
-    cell = compose(iiwa_fused, RCM, rcm_weight=f64(0.0, 2.5), seed=0)
-    out = UnrolledNetwork(cell, iterations_per_step=30)(f64(*READY).repeat(2, 1), ref, circle.start(RCM))
-    assert out.settle.settled.all() and out.settle.d_perp.max() < 5e-5
-    d_perp_max = dict(zip((0.0, 2.5), out.d_perp.max(dim=0).values.tolist(), strict=True))
-    assert d_perp_max[0.0] > 0.005  # Figure 6(e): red region
-    assert d_perp_max[2.5] < 0.005  # Figure 8(e): all green
-    assert math.isfinite(d_perp_max[2.5])
+    cell = compose(iiwa_fused, RCM, rcm_weight=0.0, seed=0)
+    out = UnrolledNetwork(cell, iterations_per_step=30)(f64(*READY)[None], circle.reference(RCM, 1000)[:100], circle.start(RCM))
+    assert out.settle.settled.all() and out.settle.d_perp.max() < 5e-5  # it starts through the incision
+    assert out.d_perp.max() > 0.005  # Figure 6(e): red region
+
+
+@pytest.mark.slow
+def test_paper_figure_8_the_default_run_keeps_the_tool_in_the_incision(default_run):
+    """Figure 8: Λ = 2.5 stays inside after settling: the default run (the paper's cell at K = 30 over the
+    1000-step circle; at K = 20 it lags to 4-5 mm of d⊥ on some seeds, too close to the 5 mm radius to be a
+    robust check; at K = 30 the pages quote 3.51 mm). The run the pages quote, run once for both."""
+    import json
+
+    returncode, printed, folder = default_run
+    assert returncode == 0, printed[-2000:]
+    metrics = json.loads((folder / "metrics.json").read_text())
+    assert metrics["rcm_weight"] == 2.5 and metrics["iterations_per_step"] == 30 and metrics["steps"] == 1000
+    assert metrics["settle"]["rcm_mm"] < 0.05 and metrics["partial"] is False
+    assert math.isfinite(metrics["rcm_max_mm"]) and metrics["rcm_max_mm"] < 5.0  # Figure 8(e): all green
+    assert metrics["incision_violation_steps"] == 0
 
 
 def test_trial_lists_in_warnings_stay_short():
