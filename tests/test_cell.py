@@ -72,6 +72,7 @@ def test_accepted_states_keep_kappa_in_range(iiwa):
         assert ((info.kappa >= 0) & (info.kappa <= 1)).all()
 
 
+@pytest.mark.slow
 def test_lambda0_converges_on_static_target(iiwa):
     # a target reachable with the tool through the incision (1 cm beside the ready tip)
     cell = compose(iiwa, RCM_POINT, rcm_weight=0.0, seed=3)
@@ -127,6 +128,7 @@ def test_float32_cell_runs(iiwa):
     assert state.theta.dtype == torch.float32 and (history[1:] <= history[:-1]).all()
 
 
+@pytest.mark.slow
 def test_second_arm_cell_converges(ur5e):
     q0 = f64(0.0, -1.2, 1.6, -1.9, -1.57, 0.0).repeat(4, 1)
     pose = ur5e(q0)

@@ -73,6 +73,7 @@ def test_bad_kind_and_state_are_refused():
         RandomDirections(7).set_state(torch.tensor(3))
 
 
+@pytest.mark.slow
 def test_counter_cell_keeps_theorem_1_and_reaches_a_static_target(iiwa):
     x_ref = f64(0.58, 0.02, 0.24)
     cell = compose(iiwa, RCM_POINT, rcm_weight=2.5, pairs=4, adaptive_step=True, seed=3, rng="counter")

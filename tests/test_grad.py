@@ -200,6 +200,7 @@ def _graph_size(tensor) -> int:
     return len(seen)
 
 
+@pytest.mark.slow
 def test_each_mode_keeps_the_graph_it_says(iiwa):
     """implicit: a graph that does not grow with K; unrolled: one that does; none: no graph at all."""
     port = f64(*RCM_POINT)
@@ -217,6 +218,7 @@ def test_each_mode_keeps_the_graph_it_says(iiwa):
     assert not joints.requires_grad and not state.theta.requires_grad
 
 
+@pytest.mark.slow
 def test_truncation_cuts_the_unrolled_graph_every_n_steps(iiwa):
     port = f64(*RCM_POINT)
     paths = Circle().reference(port, 200)[:4].unsqueeze(0)
@@ -321,6 +323,7 @@ def test_the_port_search_by_gradient_descends_and_reports_the_cost_of_real_rollo
     assert float(again[0]) == pytest.approx(found["cost"], rel=1e-9)  # the reported cost is that port's rollout
 
 
+@pytest.mark.slow
 def test_a_module_upstream_of_baornn_plus_trains_on_its_gradients(tmp_path):
     """The docs' training example at a tiny size: the upstream module's last layer starts at zero and is moved
     by the controller's gradients; the losses are finite and on TensorBoard."""

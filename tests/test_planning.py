@@ -104,6 +104,7 @@ def test_narrowing_the_joint_limits_never_adds_reachable_targets(iiwa_fused):
     assert int(narrow.sum()) < int(wide.sum())  # and the narrowing bites, so the test can fail
 
 
+@pytest.mark.slow
 def test_small_grid_agrees_with_the_jacobian_baseline(iiwa):
     port = f64(*RCM_POINT)
     targets = target_grid([0.55, 0.0, 0.27], [0.12, 0.12, 0.04], [3, 3, 2])  # the shallow layer holds "no"s
@@ -130,6 +131,7 @@ def test_the_pool_gives_the_same_verdicts_in_small_batches(iiwa_fused):
     assert torch.equal(whole, pooled)
 
 
+@pytest.mark.slow
 def test_a_float32_model_is_searched_in_float64_with_the_same_verdicts(iiwa_fused, tmp_path):
     port = f64(*RCM_POINT)
     targets = target_grid([0.55, 0.0, 0.27], [0.12, 0.12, 0.04], [3, 3, 2])
@@ -180,6 +182,7 @@ def test_check_path_finds_the_first_unreachable_step(iiwa_fused):
 # --- the pre-flight check in a run -------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_the_default_run_passes_the_check(tmp_path):
     cfg = make(overrides=["steps=40", "controller.iterations_per_step=2", "logging.tensorboard=false", "logging.figures=false"])
     metrics = run(cfg, tmp_path)

@@ -124,6 +124,7 @@ def test_ideal_servo_follows_the_commanded_joints_to_micrometres(iiwa_fused):
     assert (stiff.tracking_error - kinematic.tracking_error).abs().max() < 2e-6
 
 
+@pytest.mark.slow
 def test_kinematic_plant_is_the_rollout_without_a_plant(iiwa_fused):
     circle = Circle()
     runs = [

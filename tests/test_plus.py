@@ -227,6 +227,7 @@ def test_ramp_lead_in_accelerates_from_rest_into_the_path():
         lead_in_times(steps, lead, "jerk")
 
 
+@pytest.mark.slow
 def test_velocity_limits_are_never_exceeded(iiwa_fused):
     dt = 0.002
     cell = compose(iiwa_fused, RCM, rcm_weight=2.5, pairs=8, adaptive_step=True, predictive=True, seed=1)
@@ -290,6 +291,7 @@ def test_adaptive_rcm_weight_rule():
     assert new[0] == 10.0 and new[1] == 1.0 and new[2] == 0.5  # bounded both ways; unchanged in between
 
 
+@pytest.mark.slow
 def test_baornn_plus_resumes_from_a_checkpoint_bit_identically(iiwa_fused, tmp_path):
     from baornn_torch.rollout import Recorder
 

@@ -1,5 +1,6 @@
 """Guarantees of the cell, property-tested with hypothesis over states, references, Λ, seeds, dtypes."""
 
+import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -55,6 +56,7 @@ def start(cell, theta, x_ref):
     return cell.begin_control_step(cell.initial_state(theta, x_ref), x_ref)[0]
 
 
+@pytest.mark.slow
 @PROPERTY
 @given(cases)
 def test_invariants_hold_along_any_run(case):
@@ -77,6 +79,7 @@ def test_invariants_hold_along_any_run(case):
         state = new
 
 
+@pytest.mark.slow
 @PROPERTY
 @given(cases)
 def test_same_seed_same_result(case):

@@ -252,6 +252,7 @@ def test_a_virtual_fixture_keeps_the_tool_out_and_rejoins_the_path(tmp_path):
     assert metrics["tracking_max_outside_fixture_mm"] <= 0.05
 
 
+@pytest.mark.slow
 def test_its_run_resumes_from_a_checkpoint_bit_identically(iiwa, tmp_path):
     from baornn_torch.rollout import Recorder, UnrolledNetwork
     from baornn_torch.trajectories import Circle

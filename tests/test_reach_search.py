@@ -91,6 +91,7 @@ def test_no_pose_that_reaches_is_ever_ruled_out(iiwa_fused):
     assert not bool(proof.ruled_out.any())
 
 
+@pytest.mark.slow
 def test_every_proven_no_survives_a_four_times_larger_search(iiwa_fused):
     port = f64(*RCM_POINT)
     targets = target_grid([0.55, 0.0, 0.25], [0.12, 0.12, 0.08], [5, 5, 3])  # the bench's reach map

@@ -204,6 +204,7 @@ def _run(tmp_path, *overrides):
         return run(_cfg(*overrides), output_dir=tmp_path)
 
 
+@pytest.mark.slow
 def test_a_hand_written_csv_in_mm_at_30_hz_runs_for_its_own_length(tmp_path, capfd):
     t = np.arange(91) / 30.0
     path = _csv(tmp_path / "hand.csv", t, _wave(t))
@@ -239,6 +240,7 @@ def test_the_shipped_recording_is_followed_to_the_targets(tmp_path):
     assert metrics["tracking_max_mm"] <= 0.03 and metrics["rcm_max_mm"] <= 0.03 and metrics["incision_violation_steps"] == 0
 
 
+@pytest.mark.slow
 def test_the_recording_is_the_app_s_path_and_moves_with_a_breathing_port(tmp_path):
     from baornn_torch.experiment import build_experiment
 

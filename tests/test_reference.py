@@ -46,6 +46,7 @@ def kinematics():
 
 
 @pytest.mark.parametrize("case", SMOOTH)
+@pytest.mark.slow
 def test_smooth_case_equals_the_recorded_reference_to_rounding(kinematics, case):
     fresh, recorded = record.CASES[case](*kinematics), REFERENCE[case]
     assert fresh.keys() == recorded.keys()

@@ -35,6 +35,7 @@ def monitored(iiwa_fused, policy, weight=0.0, steps=40):
     return recorder, None
 
 
+@pytest.mark.slow
 def test_hold_keeps_the_arm_still_until_the_constraint_holds_again(iiwa_fused):
     recorder, _ = monitored(iiwa_fused, "hold")  # Λ = 0: the tool drifts out of the incision
     out = recorder.rollout()
@@ -55,6 +56,7 @@ def test_stop_raises_and_keeps_the_steps_done(iiwa_fused):
     assert (out.safety_flags[out.steps_done - 1] & INCISION).any()
 
 
+@pytest.mark.slow
 def test_warn_flags_without_changing_the_motion(iiwa_fused):
     with pytest.warns(UserWarning, match="left the incision"):
         warned, _ = monitored(iiwa_fused, "warn")
@@ -119,6 +121,7 @@ def test_killed_run_leaves_partial_results_and_resumes_bit_identically(tmp_path)
     np.testing.assert_array_equal(a["d_perp"], b["d_perp"])
 
 
+@pytest.mark.slow
 def test_python_memory_does_not_grow_with_steps(iiwa_fused):
     cell = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=0)
     net = UnrolledNetwork(cell, iterations_per_step=1)

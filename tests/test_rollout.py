@@ -45,6 +45,7 @@ def test_bad_trajectories():
         Line(start_offset=(0, 0, 0), end_offset=(0, 0, 0))
 
 
+@pytest.mark.slow
 def test_settles_from_home_with_kappa_below_zero(iiwa_fused):
     # all joints at zero: the tool points up from z = 1.306 m, so P_rcm lies behind the flange (κ < 0)
     home = torch.zeros(3, 7, dtype=torch.float64)
@@ -98,6 +99,7 @@ def test_a_stored_settling_is_found_again_with_the_same_bits_and_stream(iiwa_fus
     assert torch.equal(again.directions(8, 1, torch.float64), cell.directions(8, 1, torch.float64))
 
 
+@pytest.mark.slow
 def test_without_a_cache_given_the_environments_folder_is_used_and_without_either_none(iiwa_fused, tmp_path, monkeypatch):
     home, target = f64(*READY).repeat(1, 1), Circle().start(RCM)
     monkeypatch.setenv("BAORNN_SETTLE_CACHE", str(tmp_path / "from-env"))
@@ -138,6 +140,7 @@ def test_anything_a_settling_depends_on_changes_its_key(iiwa_fused, tmp_path, ch
     )
 
 
+@pytest.mark.slow
 def test_a_stored_settling_that_cannot_be_read_or_does_not_fit_is_searched_again(iiwa_fused, tmp_path):
     home, target, options = f64(*READY).repeat(1, 1), Circle().start(RCM), replace(QUICK, cache=tmp_path)
     expected = settle(settling(iiwa_fused, RCM, seed=0), home, target, options)
@@ -166,6 +169,7 @@ def test_unreachable_scene_fails_with_clear_error(iiwa_fused):
         settle(cell, f64(*READY).repeat(2, 1), Circle().start(far), SettleOptions(max_iterations=400))
 
 
+@pytest.mark.slow
 def test_rollout_shapes_and_records(iiwa_fused):
     cell = compose(iiwa_fused, RCM, rcm_weight=2.5, seed=1)
     net = UnrolledNetwork(cell, iterations_per_step=3)

@@ -50,6 +50,7 @@ def ur5e_run(tmp_path_factory):
 
 
 @pytest.mark.parametrize("which, urdf, tool", [("iiwa_run", "urdf/iiwa14.urdf", 0.30), ("ur5e_run", "urdf/ur5e.urdf", 0.20)])
+@pytest.mark.slow
 def test_replay_poses_are_the_project_fk_of_the_rollout(request, which, urdf, tool):
     run_dir = request.getfixturevalue(which)
     replay = build_replay(load_run(run_dir), frames=7)
@@ -86,6 +87,7 @@ def test_urdf_visuals_are_read_in_their_link_frames():
     assert base.kind == "cylinder" and base.size == (0.09, 0.1575) and np.allclose(base.origin[:3, 3], [0, 0, 0.07875])
 
 
+@pytest.mark.slow
 def test_a_physics_run_shows_the_commanded_arm_as_a_ghost(tmp_path):
     # so short a lead-in takes the tool out of the incision (the default stop would end the run): this test is about the ghost
     overrides = [
@@ -133,6 +135,7 @@ def test_frames_zero_exits_with_one_line(iiwa_run):
     assert proc.stderr.strip().splitlines() == ["baornn-view: error: --frames must be an integer >= 1, got 0"]
 
 
+@pytest.mark.slow
 def test_multirun_jobs_are_picked_or_laid_side_by_side(tmp_path, iiwa_run):
     for job in ("0", "1"):
         shutil.copytree(iiwa_run, tmp_path / job)
