@@ -663,7 +663,7 @@ def test_a_node_commanding_every_second_period_keeps_the_tool_on_the_ports_line(
     metrics, arrays = _node_results(tmp_path)
     assert "every 100 ms (2 of the arm's 50 ms periods" in node_log.read_text()
     assert metrics["steps_done"] == 100 and not metrics["partial"] and not metrics["state_gaps"]  # 10 s of path, a command per 100 ms
-    state_ns, sent_ns = arrays["ros_tick_state_source_ns"], arrays["ros_sent_ns"]
+    state_ns = arrays["ros_tick_state_source_ns"]
     assert np.median(np.diff(state_ns)) * 1e-9 == pytest.approx(2 * dt, rel=0.05)  # a tick on every second state
     wrong, compared = _misplaced(tmp_path)
     assert wrong <= compared // 50 and compared >= 200, (wrong, compared)
@@ -677,21 +677,32 @@ def test_a_node_commanding_every_second_period_keeps_the_tool_on_the_ports_line(
     assert approach["tracking_error_mm"] < 0.1 and approach["d_perp_mm"] < 0.1, approach  # the path's start reached
     # on the port's line where each command was taken up in its own state's period (it then held through the
     # next, and the next tick's state ends its hold); a command that arrived a period late leaves that state
-    # mid-hold, the joints' servos partway and unequally to it, and the step after it (placed, as any late one)
-    sources = np.sort(arrays["ros_received_source_ns"])
-    own_period_end = sources[np.minimum(np.searchsorted(sources, state_ns, side="right"), len(sources) - 1)]
+    # mid-hold, the joints' servos partway and unequally to it, and the two steps after it: the step placed on
+    # what the arm had, and the compensation's level, which learned half the late step's error and halves it
+    # again at each command (1.5 mm a step late, 0.07 mm two commands on, 0.01 mm three). Late by the sim's own
+    # record (the period each command first ran in), not by the node's clock: sent 0.2 to 1.4 ms before its
+    # period closed, a command still reached the sim after it.
     d_perp = arrays["d_perp"][:, 0] * 1e3
     first_path_tick = len(state_ns) - len(d_perp)
+    sim = np.load(tmp_path / "sim" / "sim.npz")
+    period_of = {int(stamp): i for i, stamp in enumerate(sim["published_ns"])}
+    runs = [np.flatnonzero((sim["command"] == sent).all(axis=1)) for sent in arrays["ros_sent_command"]]
+    late = [  # the tick's command not first run in the period right after the tick's state
+        int(stamp) not in period_of
+        or not (ran > period_of[int(stamp)]).any()
+        or ran[ran > period_of[int(stamp)]][0] != period_of[int(stamp)] + 1
+        for stamp, ran in zip(state_ns, runs, strict=True)
+    ]
     on_time = np.ones(len(d_perp), dtype=bool)
-    for tick in np.flatnonzero(sent_ns >= own_period_end) - first_path_tick:
-        on_time[max(tick, 0) : max(tick + 2, 0)] = False
+    for tick in np.flatnonzero(late) - first_path_tick:
+        on_time[max(tick, 0) : max(tick + 3, 0)] = False
     # each command within one of the arm's periods' θ̇_max·dt (and the servo's lag) of the arm's pose: the
     # servo takes a command's step within one of its own periods
     reach = build_kinematics("urdf/iiwa14.urdf", tool_length=0.3).velocity_limit.numpy() * dt
     command, received = arrays["ros_sent_command"], arrays["ros_received_position"]
     measured = received[np.searchsorted(arrays["ros_received_source_ns"], state_ns)]
     assert (np.abs(command - measured) <= reach + 0.01).all()
-    if on_time.sum() < 0.8 * len(d_perp):  # a node whose tick outlasts the arm's period on a loaded machine
+    if on_time.sum() < 0.7 * len(d_perp):  # a tick in ten late: a node whose tick outlasts the arm's period on a loaded machine
         pytest.skip(
             f"{len(d_perp) - on_time.sum()} of {len(d_perp)} path steps followed a command taken up a period late (cycle "
             f"{metrics['cycle_p50_ms']:.0f} ms p50 at {dt * 1e3:g} ms): the port's line at the holds' ends is not tested alone"
