@@ -84,7 +84,8 @@ class ClosedLoop:
         """
         plant, cell, safety = self.plant, network.cell, network.safety
         if self.tool_points is None:
-            self.tool_points = cell.kinematics.fused_tool_points
+            kinematics = cell.kinematics  # a controller's own kinematics module may have no fused product
+            self.tool_points = getattr(kinematics, "fused_tool_points", kinematics.tool_points)
         for k in range(start, stop):
             started = time.perf_counter()
             x_ref, x_aim = self.references(recorder, k, record, plant.lookahead)
