@@ -25,7 +25,7 @@ if _SETTLE_CACHE_MADE:
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from baornn_torch.kinematics import build_kinematics  # noqa: E402
+from baornn_torch.kinematics import PROJECT_ROOT, build_kinematics  # noqa: E402
 
 torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
@@ -58,7 +58,6 @@ def ur5e():
 
 #: the default run as the pages quote it: the paper's cell at Λ = 2.5, K = 30 over the 1000-step circle (Figure 8)
 DEFAULT_RUN = "python scripts/run.py hydra.run.dir={tmp}"
-PROJECT = Path(__file__).resolve().parent.parent
 
 
 def run_documented(command: str, folder: Path) -> subprocess.CompletedProcess:
@@ -70,11 +69,11 @@ def run_documented(command: str, folder: Path) -> subprocess.CompletedProcess:
         [sys.executable, *argv[1:]],
         capture_output=True,
         text=True,
-        cwd=PROJECT,
+        cwd=PROJECT_ROOT,
         timeout=600,
         env={
             "PATH": "/usr/bin:/bin",
-            "PYTHONPATH": str(PROJECT),
+            "PYTHONPATH": str(PROJECT_ROOT),
             "HOME": str(folder),
             "MPLBACKEND": "Agg",
             "OMP_NUM_THREADS": os.environ["OMP_NUM_THREADS"],

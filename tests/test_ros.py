@@ -192,6 +192,35 @@ def test_a_tick_slower_than_the_state_timeout_is_not_a_lost_stream(monkeypatch):
     assert sent + 0.1 < clock.now <= sent + 0.1 + 1e-3 and bus.written == pytest.approx([sent - 0.04, sent], abs=1e-9)
 
 
+def test_commanding_every_second_period_a_tick_starts_on_the_state_that_ends_the_hold(monkeypatch):
+    """With ``ros.command_every=2`` the arm holds each command for two of its periods, and the next tick
+    starts on the state that closes the second: not on the first, when the node comes to read it late (it
+    arrives three quarters of a period past the last tick's) or when the arm's period ran long; the hold's
+    end measured mid-hold was 1.5 mm off the port's line."""
+    import torch
+
+    from baornn_torch.ros import link
+
+    clock = _Clock()
+    monkeypatch.setattr(link, "time", clock)
+    bus = _Bus(clock)
+    arm = link.RemoteArm(bus, NAMES, 0.05, torch.zeros(1, dtype=torch.float64), state_timeout=0.5, every=2)
+    start = clock.now
+    bus.queue.append((start, _state(NAMES, [0.0] * 7)))
+    arm.wait_first(1.0)
+    bus.queue += [(start + 0.05, _state(NAMES, [0.1] * 7)), (start + 0.10, _state(NAMES, [0.2] * 7))]
+    clock.now = start + 0.09  # the tick took 90 ms: the first state waits, unread, for 40 ms
+    arm.command(torch.zeros(1, 7, dtype=torch.float64))
+    theta = arm.next_tick()
+    assert theta[0, 0].item() == 0.2 and clock.now == pytest.approx(start + 0.10)
+    held = clock.now
+    arm.command(theta)
+    bus.queue += [(held + 0.09, _state(NAMES, [0.3] * 7)), (held + 0.14, _state(NAMES, [0.4] * 7))]  # a 90 ms period
+    theta = arm.next_tick()
+    assert theta[0, 0].item() == 0.4 and clock.now == pytest.approx(held + 0.14)
+    assert len(bus.written) == 2  # and nothing sent while waiting
+
+
 def test_joint_states_are_mapped_by_name_and_bad_ones_are_named():
     flt = JointStateFilter(NAMES)
     order = [3, 0, 6, 1, 5, 2, 4]  # the bus lists the joints in another order
@@ -495,13 +524,19 @@ def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(
 STALL_MISSES = 6
 
 
+def _sim_record(tmp_path) -> tuple[dict, dict[int, int]]:
+    """The sim's own record (``sim.record``) in ``tmp_path / "sim"``, and each of its states' stamps (its
+    period's close) → that period's number."""
+    sim = np.load(tmp_path / "sim" / "sim.npz")
+    return sim, {int(stamp): i for i, stamp in enumerate(sim["published_ns"])}
+
+
 def _misplaced(tmp_path, after_first_command: bool = False) -> tuple[int, int]:
     """→ (periods the node placed on another command than the sim ran them on, periods compared): the
     node's ``ros_received_ran_on`` against the sim's own record (``sim.record``), matched by the state's
     stamp, which is the sim's period close; ``after_first_command``: only the periods after the first one
     the sim ran on a command."""
-    sim, node = np.load(tmp_path / "sim" / "sim.npz"), np.load(tmp_path / "node" / "rollout.npz")
-    period_of = {int(stamp): i for i, stamp in enumerate(sim["published_ns"])}
+    (sim, period_of), node = _sim_record(tmp_path), np.load(tmp_path / "node" / "rollout.npz")
     first = int(np.flatnonzero(~sim["held"])[0]) if after_first_command else -1
     sent, compared, wrong = node["ros_sent_command"], 0, 0
     for stamp, number in zip(node["ros_received_source_ns"], node["ros_received_ran_on"], strict=True):
@@ -654,7 +689,10 @@ def test_a_node_commanding_every_second_period_keeps_the_tool_on_the_ports_line(
     sim_args = [f"ros.domain_id={domain}", f"dt={dt}", "sim.record=true", f"hydra.run.dir={tmp_path / 'sim'}"]
     sim = _spawn("sim", sim_args, (tmp_path / "sim.log").open("w"))
     budget = ["controller.pairs=8", "controller.iterations_per_step=2"]  # the stall test's: its eager tick holds 50 ms here
-    args = [f"ros.domain_id={domain}", f"dt={dt}", "steps=200", "ros.command_every=2", "kinematics.compile_tick=false", *budget]
+    # the sim shares the two cores with the node: on a loaded machine its periods ran to 210 ms (the arm's
+    # own stall; a lost stream is the killed-sim test's)
+    args = [f"ros.domain_id={domain}", f"dt={dt}", "steps=200", "ros.command_every=2", "ros.state_timeout=0.5"]
+    args += ["kinematics.compile_tick=false", *budget]
     node = _spawn("node", [*args, "logging.tensorboard=false", f"hydra.run.dir={tmp_path / 'node'}"], node_log.open("w"))
     try:
         assert node.wait(timeout=240) == 0, node_log.read_text()[-3000:]
@@ -684,15 +722,13 @@ def test_a_node_commanding_every_second_period_keeps_the_tool_on_the_ports_line(
     # period closed, a command still reached the sim after it.
     d_perp = arrays["d_perp"][:, 0] * 1e3
     first_path_tick = len(state_ns) - len(d_perp)
-    sim = np.load(tmp_path / "sim" / "sim.npz")
-    period_of = {int(stamp): i for i, stamp in enumerate(sim["published_ns"])}
-    runs = [np.flatnonzero((sim["command"] == sent).all(axis=1)) for sent in arrays["ros_sent_command"]]
-    late = [  # the tick's command not first run in the period right after the tick's state
-        int(stamp) not in period_of
-        or not (ran > period_of[int(stamp)]).any()
-        or ran[ran > period_of[int(stamp)]][0] != period_of[int(stamp)] + 1
-        for stamp, ran in zip(state_ns, runs, strict=True)
-    ]
+    sim, period_of = _sim_record(tmp_path)
+    late = []
+    for stamp, sent in zip(state_ns, arrays["ros_sent_command"], strict=True):
+        period = period_of.get(int(stamp))
+        ran = np.flatnonzero((sim["command"] == sent).all(axis=1))  # the periods the arm ran on the tick's command
+        after = ran[ran > period] if period is not None else ran[:0]
+        late.append(len(after) == 0 or after[0] != period + 1)  # not first run in the period after the tick's state
     on_time = np.ones(len(d_perp), dtype=bool)
     for tick in np.flatnonzero(late) - first_path_tick:
         on_time[max(tick, 0) : max(tick + 3, 0)] = False
@@ -707,7 +743,10 @@ def test_a_node_commanding_every_second_period_keeps_the_tool_on_the_ports_line(
             f"{len(d_perp) - on_time.sum()} of {len(d_perp)} path steps followed a command taken up a period late (cycle "
             f"{metrics['cycle_p50_ms']:.0f} ms p50 at {dt * 1e3:g} ms): the port's line at the holds' ends is not tested alone"
         )
-    assert d_perp[on_time].max() < 0.05, (on_time.sum(), d_perp)
+    over = np.flatnonzero(on_time & (d_perp >= 0.05))
+    assert not len(over), (
+        f"path steps {over.tolist()} at {d_perp[over]} mm; late ticks at steps {(np.flatnonzero(late) - first_path_tick).tolist()}"
+    )
 
 
 @pytest.mark.slow

@@ -174,6 +174,7 @@ class RemoteArm(Plant):
         self.arrival = -math.inf  # monotonic time the newest good state was taken
         self.source_ns = 0  # its DDS source timestamp (the sender's clock) [ns]
         self.fresh = False  # a good state has arrived since the last tick took one
+        self.states_since_tick = 0  # good states since the last tick took one: the arm's periods closed since
         self.scheduled = -math.inf  # the monotonic time the coming tick is due
         self.tick_started = -math.inf
         self.used_arrival, self.used_source_ns = -math.inf, 0
@@ -200,6 +201,7 @@ class RemoteArm(Plant):
                 continue
             source = int(getattr(getattr(msg, "sample_info", None), "source_timestamp", 0) or 0)
             self.newest, self.newest_effort, self.arrival, self.source_ns, self.fresh = positions, efforts, now, source, True
+            self.states_since_tick += 1
             stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
             self.received.append((now, stamp, source, positions))
             self.arm.state(source if source > 0 else int(now * 1e9))
@@ -231,6 +233,7 @@ class RemoteArm(Plant):
     def _take_tick(self) -> torch.Tensor:
         self.tick_started = time.monotonic()
         self.used_arrival, self.used_source_ns, self.fresh = self.arrival, self.source_ns, False
+        self.states_since_tick = 0
         return self.current()
 
     def current(self) -> torch.Tensor:
@@ -241,7 +244,8 @@ class RemoteArm(Plant):
         """Wait for the next tick's state → that state (1, m). The arm's states are the clock: a fresh state
         that arrived at least three quarters of a period after the last one used (with ``every``, of the
         last of its periods) starts the tick at once (so states faster than ``dt`` give one tick per ``dt``),
-        and the tick's period is counted from that state's arrival, not from when the node came to look.
+        once ``every`` states have come since the last tick's (each closes one of the arm's periods), and the
+        tick's period is counted from that state's arrival, not from when the node came to look.
         Raises :class:`StateLost` after ``state_timeout`` without one."""
         spacing = (self.every - 0.25) * self.dt
         earliest = self.used_arrival + spacing
@@ -250,7 +254,11 @@ class RemoteArm(Plant):
             now = time.monotonic()
             # the arm's clock where the states carry it: after a stall, states queued in the reader all
             # "arrive" at once when the node looks, but their source stamps are a period apart
-            if self.fresh and (self.arrival >= earliest or self.source_ns - self.used_source_ns >= spacing * 1e9 > 0):
+            spaced = self.arrival >= earliest or self.source_ns - self.used_source_ns >= spacing * 1e9 > 0
+            # and with ``every``, each command held for that many of the arm's periods: that many states, as the
+            # servo model holds it (by time alone, a node that read a state late, or an arm whose period ran
+            # long, ticked one period after the last and measured the arm mid-hold, 1.5 mm off the port's line)
+            if self.fresh and spaced and self.states_since_tick >= self.every:
                 break
             # the wait counts from the newest state or the last command, whichever is later: an arm that waits
             # for commands (a simulator's lockstep) sends its next state only after this tick's command, and a
@@ -262,7 +270,8 @@ class RemoteArm(Plant):
                     f"within ros.state_timeout ({self.state_timeout * 1e3:g} ms) of it and of the last command: no command is "
                     "sent until states arrive again"
                 )
-            self._wait(min(max(earliest, now + 1e-4), waiting_since + self.state_timeout + 1e-4))
+            # until the tick's earliest start, then until the timeout: a state's arrival wakes the wait set
+            self._wait(min(earliest if now < earliest else math.inf, waiting_since + self.state_timeout + 1e-4))
         self.scheduled = self.arrival
         return self._take_tick()
 
