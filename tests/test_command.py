@@ -81,6 +81,21 @@ def blocked_joint(compensation, limits, steps=60, stuck=0.9):
     return torch.stack(sent), path
 
 
+def test_a_compensation_for_held_commands_learns_at_most_half_a_step_and_leads_no_drift():
+    """For a command held over several of the arm's periods the level's gain is capped at 1/2 and the drift
+    lead is off (a level that adopts the hold's transient in full, or a lead over a few commands, rang);
+    a slower level keeps its gain, and the compensation it came from is unchanged."""
+    fast = ServoCompensation.for_period(0.1, 0.015, 0.2, max_offset=0.05)  # γ = 1 − e^(−0.1/0.015) ≈ 0.9987
+    held = fast.held()
+    assert held.gain == 0.5 and held.window == 0 and held.max_offset == 0.05 and held.anti_windup
+    assert fast.gain == pytest.approx(1 - math.exp(-0.1 / 0.015)) and fast.window == 2
+    slow = ServoCompensation.for_period(0.01, 0.1, 0.2).held()
+    assert slow.gain == pytest.approx(1 - math.exp(-0.1)) and slow.window == 0
+    held.reset(torch.zeros(1, 2, dtype=torch.float64))
+    error = torch.tensor([[0.02, -0.01]], dtype=torch.float64)
+    assert torch.allclose(held.offset(error), 0.5 * error)  # half the error at the first command, no lead
+
+
 def test_a_blocked_joint_winds_the_old_compensation_past_its_limit_and_not_the_new():
     free = CommandLimits(-INF, INF, None)
     old, _ = blocked_joint(ServoCompensation(gain=0.5, anti_windup=False), free)

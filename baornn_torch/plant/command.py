@@ -17,6 +17,14 @@ import torch
 
 from ..errors import ConfigError, require
 
+#: the servo compensation's level gain per command at most, for a held command. The level learns the law's
+#: error less its own offset's effect, which the arm shows by the hold's end in full or more (1.07 to 1.11 of
+#: the offset at 100 ms commands on the project's servo), so the level runs 1 − γ(1 + E) on itself each
+#: command: −0.05 at γ = 1/2. The drift lead is off: over a window of a few commands it feeds the same loop
+#: (at 100 ms commands, the default τ and window, γ = 0.999, rang to the clamp within ten commands, d⊥ 154 mm;
+#: γ = 1 − e⁻¹ with the lead rang to 3.7 mm after a command taken up a period late)
+HELD_LEVEL_GAIN = 0.5
+
 
 class ServoCompensation:
     """What the closed loop adds to the controller's pose: the servo's own error, measured and led.
@@ -73,6 +81,13 @@ class ServoCompensation:
         )
         gain = 1 - math.exp(-dt / tau) if tau > 0 else 0.0
         return cls(gain, latency_cycles, round(window_s / dt) if gain > 0 else 0, max_offset, anti_windup)
+
+    def held(self) -> ServoCompensation:
+        """This compensation for commands each held over several of the arm's periods (``ros.command_every``):
+        its level learns no faster than :data:`HELD_LEVEL_GAIN`, and without the drift lead."""
+        held = ServoCompensation(min(self.gain, HELD_LEVEL_GAIN), self.latency, 0, 0.1, self.anti_windup)
+        held.max_offset = self.max_offset
+        return held
 
     def reset(self, theta: torch.Tensor) -> None:
         """Forget what was learnt and start at ``theta``."""

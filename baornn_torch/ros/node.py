@@ -91,7 +91,7 @@ def check_ros(cfg: DictConfig) -> None:
         f"ros.approach_joint_fraction must be <= 1 (of θ̇_max), got {ros.approach_joint_fraction}",
     )
     require(int(ros.status_every) >= 1, ConfigError, f"ros.status_every must be >= 1 tick, got {ros.status_every}")
-    every = ros.get("command_every", 1)  # an int by the schema
+    every = command_every(cfg)
     require(every >= 1, ConfigError, f"ros.command_every must be a whole number of the arm's periods >= 1, got {every!r}")
     require(int(cfg.trials) == 1, ConfigError, f"a robot is one trial: trials must be 1, got {cfg.trials}")
     require(
@@ -106,11 +106,16 @@ def check_ros(cfg: DictConfig) -> None:
     )
 
 
+def command_every(cfg: DictConfig) -> int:
+    """``ros.command_every``: the arm's periods per command (an int by the schema; 1 where a config has none)."""
+    return int(cfg.ros.get("command_every", 1))
+
+
 def control_config(cfg: DictConfig) -> DictConfig:
     """The experiment's config: ``cfg`` itself, or, for a node that commands every ``n = ros.command_every``
     of the arm's periods (``dt``, the arm's), the path sampled every n·dt over the same duration (``steps``
     over n). The servo law and the command limits stay the arm's (:func:`held_commands`)."""
-    every = int(cfg.ros.get("command_every", 1))
+    every = command_every(cfg)
     if every == 1:
         return cfg
     control = cfg.copy()
@@ -120,27 +125,17 @@ def control_config(cfg: DictConfig) -> DictConfig:
     return control
 
 
-#: the servo compensation's level gain per command at most, for a held command. The level learns the law's
-#: error less its own offset's effect, which the arm shows by the hold's end in full or more (1.07 to 1.11 of
-#: the offset at 100 ms commands on the project's servo), so the level runs 1 − γ(1 + E) on itself each
-#: command: −0.05 at γ = 1/2. The drift lead is off: over a window of a few commands it feeds the same loop
-#: (at 100 ms commands, the default τ and window, γ = 0.999, rang to the clamp within ten commands, d⊥ 154 mm;
-#: γ = 1 − e⁻¹ with the lead rang to 3.7 mm after a command taken up a period late)
-HELD_LEVEL_GAIN = 0.5
-
-
 def held_commands(experiment, every: int) -> None:
     """A node commanding every ``every`` of the arm's periods: its servo law (the model's, at the command's
     period) runs those periods one by one and holds each command through them, and the compensation's
-    level learns no faster than :data:`HELD_LEVEL_GAIN`, without the drift lead. The command limits are already the arm's
+    level learns more slowly (:meth:`~baornn_torch.plant.command.ServoCompensation.held`). The command limits are already the arm's
     (θ̇_max per period of :class:`RemoteArm`'s): the servo takes a command's step within one of its own
     periods, so a command moves at most θ̇_max·dt from the last."""
     commands = experiment.network.closed_loop.commands
     if commands.law is not None:
         commands.law = commands.law.held(every)
-    compensation = commands.compensation
-    if compensation is not None:
-        compensation.gain, compensation.window = min(compensation.gain, HELD_LEVEL_GAIN), 0
+    if commands.compensation is not None:
+        commands.compensation = commands.compensation.held()
 
 
 def warm_up(network, experiment, steps: int = 3) -> Build:
@@ -201,7 +196,7 @@ def build_node(cfg: DictConfig, output_dir: Path, progress: dict) -> NodeParts:
     progress["stage"] = "building the experiment"
     model = experiment_kinematics(cfg)  # the arm's model first (its joint names and limits), then the link
     names = joint_names(cfg, model.joint_names)
-    every = int(cfg.ros.get("command_every", 1))
+    every = command_every(cfg)
     link = RemoteArm(
         bus,
         names,
