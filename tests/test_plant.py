@@ -321,3 +321,43 @@ def test_a_seed_reproduces_a_noisy_closed_loop_run_exactly(iiwa_fused):
     assert torch.equal(a.plant["measured"], b.plant["measured"]) and torch.equal(a.theta, b.theta)
     assert not torch.equal(a.plant["measured"], c.plant["measured"])
     assert a.d_perp.max() < 0.005  # the tool stays inside the 5 mm incision
+
+
+@pytest.mark.slow
+def test_a_deferred_record_follows_the_next_command_changes_nothing_and_never_delays_a_stop(iiwa_fused):
+    """``baornn-ros`` records each step once the next step's command is out (``defer_records``): step k's
+    record comes after command k + 1, the last step's at the loop's end, and the rollout is the in-process
+    order's to the bit; a step that calls for a safety stop is recorded at once, before any other command."""
+    from baornn_torch.errors import RunInterrupted
+    from baornn_torch.rollout import Observer, SafetyMonitor
+
+    circle, steps, events = Circle(), 6, []
+
+    class Logged(Observer):
+        def on_step(self, record) -> None:
+            events.append(f"R{record.step}")
+
+    def run(defer: bool, safety=None):
+        plant = plant_for(iiwa_fused)
+        compensation = ServoCompensation.for_period(0.01, 0.015, 0.2)
+        net = UnrolledNetwork(paper(iiwa_fused, RCM, 2.5, seed=1), 2, plant=plant, compensation=compensation, safety=safety)
+        net.closed_loop.defer_records = defer
+        send = plant.command
+        plant.command = lambda theta: (events.append("C"), send(theta))
+        events.clear()
+        out = net(HOME, circle.reference(RCM, steps), circle.start(RCM), observers=[Logged()])
+        return out, events[-2 * steps :]
+
+    first, order = run(False)
+    assert order == [event for k in range(steps) for event in ("C", f"R{k}")]
+    deferred, order = run(True)
+    assert order == ["C", "C", "R0", "C", "R1", "C", "R2", "C", "R3", "C", "R4", "R5"]
+    for name in ("theta", "tracking_error", "d_perp", "safety_flags"):
+        assert torch.equal(getattr(first, name), getattr(deferred, name)), name
+    assert first.plant.keys() == deferred.plant.keys()
+    for name, recorded in first.plant.items():  # (the fault monitor's residual is NaN where there is none)
+        assert torch.equal(recorded.nan_to_num(), deferred.plant[name].nan_to_num()), name
+    with warnings.catch_warnings(), pytest.raises(RunInterrupted, match="safety stop at control step 0"):
+        warnings.simplefilter("ignore")  # the step's own: it left the 1e-12 m incision
+        run(True, SafetyMonitor(incision_radius=1e-12, on_divergence="stop"))  # d⊥ ~1e-10 m: past twice the radius
+    assert events[-2:] == ["C", "R0"]

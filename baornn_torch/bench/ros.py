@@ -12,8 +12,8 @@ node's start to its waiting for joint states (the experiment built and the tick 
 configuration's first row builds its tick and the next ones load it); the stall's row stops the node
 (SIGSTOP, then SIGCONT) for 50 ms, 5 s into the path, at 10 ms.
 
-The cycle is the node's own work on a tick (from taking the joint state to publishing its command, the
-controller's tick, the command path, the safety monitor and the record of the last step); the latency runs
+The cycle is the node's own work on a tick (from taking the joint state to publishing its command: the
+controller's tick, the command path and the safety monitor; the last step's record comes after); the latency runs
 from the state's DDS source timestamp (the sim's write) to the command's publication, on one clock; a
 missed deadline is a command published after the arm's next state (its source timestamp, the sim's clock). A free-running sim publishes
 every dt and holds the last command when none came in the period, as a robot does; a lockstep sim waits

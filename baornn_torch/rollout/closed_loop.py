@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch
 
@@ -18,7 +19,29 @@ from ..objective import evaluate
 from ..plant.command import Command, CommandLimits, CommandPath
 from .faults import FaultReaction
 from .records import Observer, Recorder
-from .safety import CLAMPED, COMMAND_INCISION, DIVERGED, HELD, INCISION, DivergenceGuard
+from .safety import CLAMPED, COMMAND_INCISION, DIVERGED, HELD, INCISION, VIOLATIONS, DivergenceGuard
+
+
+class StepDone(NamedTuple):
+    """A control step of the closed loop done, its record still to write: the plant's readings ``out`` at the
+    period's end (its tool at ``flange``, ``tip``; ``geom`` against ``x_ref``), the command sent, the joints
+    measured at the step's start (``obs``: the fault monitor's observation), the controller's state, the
+    safety flags, Λ, the acceptance rate, and the safety stop the step calls for (or None)."""
+
+    k: int
+    out: dict
+    flange: torch.Tensor
+    tip: torch.Tensor
+    geom: object
+    command: object
+    measured: torch.Tensor
+    obs: object
+    state: object
+    flags: torch.Tensor | None
+    x_ref: torch.Tensor
+    weight: torch.Tensor
+    acceptance: torch.Tensor
+    lost: str | None
 
 
 class ClosedLoop:
@@ -58,6 +81,11 @@ class ClosedLoop:
         # arm on the fused product (several times pk's speed: a few of these each step were a sixth of a MuJoCo
         # run's time), or a compiled copy of it (kinematics.compile_tick)
         self.tool_points = None
+        # record each step after the next step's command is out (baornn-ros: the record is off the path from a
+        # joint state to its command); in process the record comes first, since a checkpoint taken in a
+        # step's record must see the controller and the command path as that step left them
+        self.defer_records = False
+        self._pending: tuple | None = None  # (network, recorder, observers, StepDone) of a step whose record waits
 
     @property
     def compensation(self):
@@ -82,79 +110,109 @@ class ClosedLoop:
         ``hold`` the last safe pose is sent instead), then the command itself (:meth:`judge_command`), and
         flags an incision violation of the measured arm too.
         """
-        plant, cell, safety = self.plant, network.cell, network.safety
         if self.tool_points is None:
-            kinematics = cell.kinematics  # a controller's own kinematics module may have no fused product
+            kinematics = network.cell.kinematics  # a controller's own kinematics module may have no fused product
             self.tool_points = getattr(kinematics, "fused_tool_points", kinematics.tool_points)
-        for k in range(start, stop):
-            started = time.perf_counter()
-            x_ref, x_aim = self.references(recorder, k, record, plant.lookahead)
-            port = network.port_at(recorder, k, record) if recorder.moving_port else cell.rcm_point  # P_rcm at x_r(k)
-            network.move_port(recorder, k, record, plant.lookahead)  # the controller aims at the port it will meet
-            if record and k == 0:
-                plant.origin = plant.period  # fault times count from the start of the path
-            obs = None
-            if self.faults is None:
-                measured = plant.measure()
-            else:  # stale and outlying readings replaced by the servo model's prediction; locked joints taken out
-                measured, obs = self.faults.measure(k, record, observers)
-                state = self.faults.adjust(obs, network, state, measured, x_aim, k, observers)
-            if self.rebase:
-                state = cell.rebase(state, measured, x_aim)
-            state, acceptance = network.step(state, x_aim)
-            weight = cell.rcm_weight
-            solution = evaluate(state.flange, state.tip, x_aim, cell.rcm_point, weight)
-            network.schedule_rcm_weight(weight, solution)
-            pose = state.theta
-            flags = None
-            if record and safety is not None:
-                (pose, _, _), flags = network.judge(state, solution, x_aim, recorder, k)
-                flange_m, tip_m = self.tool_points(measured)
-                measured_incision = evaluate(flange_m, tip_m, x_ref, port, 0.0).d_perp_sq.sqrt() > safety.incision_radius
-                flags = flags | measured_incision.int() * INCISION
-            frozen = self._saturated if obs is None else self.faults.frozen(obs, self._saturated, self.commands, pose)
-            # a free-running arm's periods that closed while the step was computed, for the law's inverse (the
-            # compensation alone takes its reference at the next step's state, as before)
-            closed = plant.catch_up() if self.commands.law is not None else None
-            if closed is not None:
-                self.commands.reconcile(closed["periods"], closed["in_flight"], since_measured=True)
-            command = self.commands(pose, measured, frozen, count=record)
-            if record and safety is not None:
-                command, flags = self.judge_command(command, pose, flags, x_aim, network, k)
-            if obs is not None:
-                sent, flags = self.faults.react(command.sent, obs, flags, safety, k, observers)
-                command = self.commands.replace(command, sent)
-            self.commands.commit(command.sent)
-            plant.command(command.sent)
-            out = self.advance(command.sent)
-            self._saturated = out.get("saturated")
-            if not record:
-                recorder.state = state
-                continue
-            self.wall_s += time.perf_counter() - started
-            flange, tip = self.tool_points(out["theta"])
-            geom = evaluate(flange, tip, x_ref, port, weight)
-            for name, value in (
-                ("commanded", command.sent),
-                ("measured", measured),
-                ("torque", out["torque"]),
-                ("servo_lag", out["servo_lag"]),
-            ):
-                recorder.buffers[name][k] = value
-            if obs is not None:
-                recorder.buffers["residual"][k] = torch.as_tensor(obs.residual, dtype=measured.dtype, device=measured.device)
-            readings = {
-                "torque_fraction": out["torque_fraction"],
-                "servo_lag_rad": out["servo_lag"].amax(-1),
-                "command_gap_mm": torch.linalg.vector_norm(self.tool_points(command.sent)[1] - tip, dim=-1) * 1e3,
-                "compensation_offset_rad": command.offset.abs().amax(-1),
-            }
-            network.record_step(
-                k, (out["theta"], tip, flange), geom, weight, x_ref, acceptance, recorder, observers, state, flags, readings
-            )
-            if safety is not None and safety.on_divergence == "stop":
-                self._stop_if_lost(k, geom.d_perp_sq.sqrt(), flags, network)
+        try:
+            for k in range(start, stop):
+                state = self._step(network, state, recorder, k, record, observers)
+        finally:
+            self._record_pending()  # the last step's, or the one before a stop or a lost stream
         return state
+
+    def _record_pending(self) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            self._record(*pending)
+
+    def _step(self, network, state, recorder: Recorder, k: int, record: bool, observers):
+        """Control step ``k`` → the controller's state; its record now, or after the next step's command
+        (``defer_records``)."""
+        plant, cell, safety = self.plant, network.cell, network.safety
+        started = time.perf_counter()
+        x_ref, x_aim = self.references(recorder, k, record, plant.lookahead)
+        port = network.port_at(recorder, k, record) if recorder.moving_port else cell.rcm_point  # P_rcm at x_r(k)
+        network.move_port(recorder, k, record, plant.lookahead)  # the controller aims at the port it will meet
+        if record and k == 0:
+            plant.origin = plant.period  # fault times count from the start of the path
+        obs = None
+        if self.faults is None:
+            measured = plant.measure()
+        else:  # stale and outlying readings replaced by the servo model's prediction; locked joints taken out
+            measured, obs = self.faults.measure(k, record, observers)
+            state = self.faults.adjust(obs, network, state, measured, x_aim, k, observers)
+        if self.rebase:
+            state = cell.rebase(state, measured, x_aim)
+        state, acceptance = network.step(state, x_aim)
+        weight = cell.rcm_weight
+        solution = evaluate(state.flange, state.tip, x_aim, cell.rcm_point, weight)
+        pose = state.theta
+        flags = None
+        if record and safety is not None:
+            (pose, _, _), flags = network.judge(state, solution, x_aim, recorder, k)
+        frozen = self._saturated if obs is None else self.faults.frozen(obs, self._saturated, self.commands, pose)
+        # a free-running arm's periods that closed while the step was computed, for the law's inverse (the
+        # compensation alone takes its reference at the next step's state, as before)
+        closed = plant.catch_up() if self.commands.law is not None else None
+        if closed is not None:
+            self.commands.reconcile(closed["periods"], closed["in_flight"], since_measured=True)
+        command = self.commands(pose, measured, frozen, count=record)
+        if record and safety is not None:
+            command, flags = self.judge_command(command, pose, flags, x_aim, network, k)
+        if obs is not None:
+            sent, flags = self.faults.react(command.sent, obs, flags, safety, k, observers)
+            command = self.commands.replace(command, sent)
+        self.commands.commit(command.sent)
+        plant.command(command.sent)
+        self._record_pending()  # the last step's (defer_records), now that this step's command is out
+        # off the state-to-command path, while the arm takes the command up: the next step's Λ, and whether
+        # the measured tool was inside the incision
+        network.schedule_rcm_weight(weight, solution)
+        if record and safety is not None:
+            flange_m, tip_m = self.tool_points(measured)
+            measured_incision = evaluate(flange_m, tip_m, x_ref, port, 0.0).d_perp_sq.sqrt() > safety.incision_radius
+            flags = flags | measured_incision.int() * INCISION
+        out = self.advance(command.sent)
+        self._saturated = out.get("saturated")
+        if not record:
+            recorder.state = state
+            return state
+        self.wall_s += time.perf_counter() - started
+        flange, tip = self.tool_points(out["theta"])
+        geom = evaluate(flange, tip, x_ref, port, weight)
+        lost = self._lost(k, geom.d_perp_sq.sqrt(), flags, network) if safety is not None and safety.on_divergence == "stop" else None
+        done = StepDone(k, out, flange, tip, geom, command, measured, obs, state, flags, x_ref, weight, acceptance, lost)
+        stopping = lost is not None or (safety is not None and safety.on_violation == "stop" and bool((flags & VIOLATIONS).any()))
+        if self.defer_records and not stopping:
+            self._pending = (network, recorder, observers, done)
+        else:
+            self._record(network, recorder, observers, done)  # a stop raises once its step is recorded
+        return state
+
+    def _record(self, network, recorder: Recorder, observers, done: StepDone) -> None:
+        """A step's buffers and readings, its record (observers), then the safety stop its ``lost`` says."""
+        k, out, command, measured, obs, tip = done.k, done.out, done.command, done.measured, done.obs, done.tip
+        for name, value in (
+            ("commanded", command.sent),
+            ("measured", measured),
+            ("torque", out["torque"]),
+            ("servo_lag", out["servo_lag"]),
+        ):
+            recorder.buffers[name][k] = value
+        if obs is not None:
+            recorder.buffers["residual"][k] = torch.as_tensor(obs.residual, dtype=measured.dtype, device=measured.device)
+        readings = {
+            "torque_fraction": out["torque_fraction"],
+            "servo_lag_rad": out["servo_lag"].amax(-1),
+            "command_gap_mm": torch.linalg.vector_norm(self.tool_points(command.sent)[1] - tip, dim=-1) * 1e3,
+            "compensation_offset_rad": command.offset.abs().amax(-1),
+        }
+        pose = (out["theta"], tip, done.flange)
+        network.record_step(
+            k, pose, done.geom, done.weight, done.x_ref, done.acceptance, recorder, observers, done.state, done.flags, readings
+        )
+        if done.lost is not None:
+            raise RunInterrupted(done.lost)
 
     def advance(self, sent: torch.Tensor) -> dict:
         """The plant's period with ``sent`` just out → its readings. A plant that knows which command the arm
@@ -171,30 +229,29 @@ class ClosedLoop:
                 self.faults.sent(sent if command is None else command)
         return out
 
-    def _stop_if_lost(self, k: int, d_perp: torch.Tensor, flags: torch.Tensor, network) -> None:
-        """``safety.on_divergence=stop``: end the run (its steps so far are recorded) where the arm has
-        diverged from its command, or the measured tool's line is more than twice the incision radius
-        from the port, with one line saying what, from when and by how much."""
+    def _lost(self, k: int, d_perp: torch.Tensor, flags: torch.Tensor, network) -> str | None:
+        """``safety.on_divergence=stop``: why the run must end at step ``k`` (its steps so far recorded), or
+        None: the arm has diverged from its command, or the measured tool's line is more than twice the
+        incision radius from the port; one line saying what, from when and by how much."""
         safety, dt = network.safety, network.dt
         diverged = (flags & DIVERGED) > 0
         if bool(diverged.any()):
-            raise RunInterrupted(
-                f"safety stop at control step {k}: {self._guard.describe(k, dt, diverged, network.cell.kinematics.joint_names)} (safety.on_divergence=warn runs on)"
-            )
+            return f"safety stop at control step {k}: {self._guard.describe(k, dt, diverged, network.cell.kinematics.joint_names)} (safety.on_divergence=warn runs on)"
         far = d_perp > 2 * safety.incision_radius
         outside = d_perp > safety.incision_radius
         if self._left is None:
             self._left = torch.full(outside.shape, -1, dtype=torch.long, device=outside.device)
         self._left = torch.where(outside & (self._left < 0), k, torch.where(outside, self._left, -1))
-        if bool(far.any()):
-            b = int(torch.nonzero(far)[0])
-            since = int(self._left[b])
-            when = f" (t = {since * dt:g} s)" if dt else ""
-            raise RunInterrupted(
-                f"safety stop at control step {k}: trial {b}: the tool's line is {float(d_perp[b]) * 1e3:.3g} mm from the port, more than "
-                f"twice the {safety.incision_radius * 1e3:g} mm incision radius; it left the incision at step {since}{when} "
-                "(safety.on_divergence=warn runs on)"
-            )
+        if not bool(far.any()):
+            return None
+        b = int(torch.nonzero(far)[0])
+        since = int(self._left[b])
+        when = f" (t = {since * dt:g} s)" if dt else ""
+        return (
+            f"safety stop at control step {k}: trial {b}: the tool's line is {float(d_perp[b]) * 1e3:.3g} mm from the port, more than "
+            f"twice the {safety.incision_radius * 1e3:g} mm incision radius; it left the incision at step {since}{when} "
+            "(safety.on_divergence=warn runs on)"
+        )
 
     def judge_command(
         self, command: Command, pose: torch.Tensor, flags: torch.Tensor, x_aim: torch.Tensor, network, k: int

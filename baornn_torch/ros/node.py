@@ -43,7 +43,7 @@ from ..rollout import Recorder
 from .approach import approach, start_path
 from .bus import Bus, RateLimitedLog, check_topic
 from .link import RemoteArm, StateLost
-from .reports import AfterSend, BusReport, every_state_figures
+from .reports import BusReport, Reports, every_state_figures
 from .streams import StreamedPath, streams
 
 PROGRAM = "baornn-ros"
@@ -185,7 +185,7 @@ class NodeParts(NamedTuple):
     stream: StreamedPath | None
     recorder: Recorder
     tensorboard: TensorBoardObserver | None
-    reports: AfterSend
+    reports: Reports
 
 
 def build_node(cfg: DictConfig, output_dir: Path, progress: dict) -> NodeParts:
@@ -237,7 +237,8 @@ def build_node(cfg: DictConfig, output_dir: Path, progress: dict) -> NodeParts:
     tensorboard = (
         TensorBoardObserver(output_dir / "tb", cfg.logging.histogram_every, cfg.logging.scalar_every) if cfg.logging.tensorboard else None
     )
-    reports = AfterSend(link, [o for o in (tensorboard, BusReport(bus, cfg, recorder, link, network.safety)) if o is not None])
+    reports = Reports([o for o in (tensorboard, BusReport(bus, cfg, recorder, link, network.safety)) if o is not None])
+    network.closed_loop.defer_records = True  # each step's record, these reports with it, once the next command is out
     link.after_send.append(lambda: gc.collect(0))  # the young objects, off the state-to-command path; no full collection
     return NodeParts(bus, link, experiment, feasibility, stream, recorder, tensorboard, reports)
 

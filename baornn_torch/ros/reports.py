@@ -1,6 +1,6 @@
 """What the node says on the bus, after each command is out: the measured tip and the foot of the
 perpendicular from P_rcm to the tool, and the status on /diagnostics (:class:`BusReport`); the
-observers held until the next command is sent (:class:`AfterSend`); and, at the end, the tool at every
+node's observers as one, run once the next command is out (:class:`Reports`); and, at the end, the tool at every
 state the arm sent (:func:`every_state_figures`)."""
 
 from __future__ import annotations
@@ -70,33 +70,23 @@ class BusReport(Observer):
         self.status.write(DiagnosticArray(header=Header(stamp=Time.of_seconds(time.time()), frame_id=self.frame_id), status=[status]))
 
 
-class AfterSend(Observer):
-    """Observers run once the next command is out (TensorBoard, the bus reports): their work never stands
-    between a joint state and its command."""
+class Reports(Observer):
+    """The node's observers (TensorBoard, the bus reports) as one: the closed loop records each step once
+    the next command is out (``ClosedLoop.defer_records``), so their work never stands between a joint
+    state and its command."""
 
-    def __init__(self, link: RemoteArm, observers: list[Observer]) -> None:
-        self.observers, self.pending = observers, []
-        link.after_send.append(self.flush)
+    def __init__(self, observers: list[Observer]) -> None:
+        self.observers = observers
 
     def on_step(self, record) -> None:
-        """Keep the step's record until the next command is out."""
-        self.pending.append(record)
+        for observer in self.observers:
+            observer.on_step(record)
 
     def on_settled(self, report) -> None:
-        """Pass the start's report on."""
         for observer in self.observers:
             observer.on_settled(report)
 
-    def flush(self) -> None:
-        """Run the observers on the records kept (after a command is sent)."""
-        pending, self.pending = self.pending, []
-        for record in pending:
-            for observer in self.observers:
-                observer.on_step(record)
-
     def on_end(self, rollout) -> None:
-        """Run what is kept, then end each observer."""
-        self.flush()
         for observer in self.observers:
             observer.on_end(rollout)
 
