@@ -79,14 +79,17 @@ class Reports(Observer):
         self.observers = observers
 
     def on_step(self, record) -> None:
+        """A step's record to each observer."""
         for observer in self.observers:
             observer.on_step(record)
 
     def on_settled(self, report) -> None:
+        """The start's report to each observer."""
         for observer in self.observers:
             observer.on_settled(report)
 
     def on_end(self, rollout) -> None:
+        """The run's end to each observer."""
         for observer in self.observers:
             observer.on_end(rollout)
 
