@@ -704,8 +704,7 @@ def test_a_node_commanding_every_second_period_keeps_the_tool_on_the_ports_line(
     state_ns = arrays["ros_tick_state_source_ns"]
     assert np.median(np.diff(state_ns)) * 1e-9 == pytest.approx(2 * dt, rel=0.05)  # a tick on every second state
     wrong, compared = _misplaced(tmp_path)
-    assert wrong <= compared // 50 and compared >= 200, (wrong, compared)
-    assert metrics["periods_held"] >= 0.4 * compared  # the arm held each command through the period between
+    assert compared >= 200 and metrics["periods_held"] >= 0.4 * compared  # the arm held each command through the period between
     assert metrics["incision_violation_steps"] == 0 and metrics["rcm_max_mm"] < 5.0, metrics
     # and at every state the arm sent, mid-hold too (1.2 mm here, the servos' transient at 1.9 mm a command)
     assert metrics["states_on_path"] >= 2 * 99 and metrics["incision_violation_states"] == 0, metrics
@@ -743,6 +742,10 @@ def test_a_node_commanding_every_second_period_keeps_the_tool_on_the_ports_line(
             f"{len(d_perp) - on_time.sum()} of {len(d_perp)} path steps followed a command taken up a period late (cycle "
             f"{metrics['cycle_p50_ms']:.0f} ms p50 at {dt * 1e3:g} ms): the port's line at the holds' ends is not tested alone"
         )
+    # the node's account of the arm's periods is the sim's own, but for a command sent in the instant before its
+    # period closed and delivered after it: more of them the longer a loaded machine takes to deliver (9 to 15 of
+    # about 200 beside two busy processes, where most ticks were late and the test skips)
+    assert wrong <= compared // 50, (wrong, compared)
     over = np.flatnonzero(on_time & (d_perp >= 0.05))
     assert not len(over), (
         f"path steps {over.tolist()} at {d_perp[over]} mm; late ticks at steps {(np.flatnonzero(late) - first_path_tick).tolist()}"
