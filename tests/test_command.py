@@ -94,6 +94,12 @@ def test_a_compensation_for_held_commands_learns_at_most_half_a_step_and_leads_n
     held.reset(torch.zeros(1, 2, dtype=torch.float64))
     error = torch.tensor([[0.02, -0.01]], dtype=torch.float64)
     assert torch.allclose(held.offset(error), 0.5 * error)  # half the error at the first command, no lead
+    fast.reset(torch.zeros(1, 2, dtype=torch.float64))
+    fast.offset(error)  # what the original learnt is not the held one's, nor the other way
+    fresh = fast.held()
+    fresh.reset(torch.zeros(1, 2, dtype=torch.float64))
+    assert torch.allclose(fresh.offset(error), 0.5 * error) and torch.allclose(held.offset(error), 0.75 * error)
+    assert ServoCompensation(0.8, anti_windup=False).held().max_offset == math.inf  # unbounded stays unbounded
 
 
 def test_a_blocked_joint_winds_the_old_compensation_past_its_limit_and_not_the_new():
@@ -131,6 +137,16 @@ def test_the_divergence_guard_counts_periods_in_a_row():
     assert not any(s[1] for s in seen)
     with pytest.raises(ConfigError, match="safety.divergence_periods must be a whole number >= 1, got 0"):
         SafetyMonitor(0.005, divergence_periods=0)
+
+
+def test_a_safety_stop_is_called_for_by_a_violation_under_stop_alone():
+    """In and out of process one rule decides a stop: a violation bit set, on_violation=stop; flags that
+    name no violation (a clamp, a hold) or another policy never stop a run."""
+    flags = torch.tensor([0, COMMAND_INCISION], dtype=torch.int32)
+    assert SafetyMonitor(0.005, "stop").stops_on(flags)
+    assert not SafetyMonitor(0.005, "warn").stops_on(flags) and not SafetyMonitor(0.005, "hold").stops_on(flags)
+    assert not SafetyMonitor(0.005, "stop").stops_on(torch.tensor([CLAMPED, HELD], dtype=torch.int32))
+    assert not SafetyMonitor(0.005, "stop").stops_on(None)  # a step without flags: no safety to judge
 
 
 # --- closed loops on arms the controller's model does not describe -----------------------------------

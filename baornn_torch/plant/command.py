@@ -10,6 +10,7 @@ were clamped or saturated, so its level and drift stop growing there (conditiona
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import NamedTuple
 
@@ -85,8 +86,8 @@ class ServoCompensation:
     def held(self) -> ServoCompensation:
         """This compensation for commands each held over several of the arm's periods (``ros.command_every``):
         its level learns no faster than :data:`HELD_LEVEL_GAIN`, and without the drift lead."""
-        held = ServoCompensation(min(self.gain, HELD_LEVEL_GAIN), self.latency, 0, 0.1, self.anti_windup)
-        held.max_offset = self.max_offset
+        held = copy.copy(self)  # its bounds as they are (unbounded without anti-windup), nothing learnt yet
+        held.gain, held.window, held._level, held._levels = min(self.gain, HELD_LEVEL_GAIN), 0, None, []
         return held
 
     def reset(self, theta: torch.Tensor) -> None:

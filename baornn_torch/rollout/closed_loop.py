@@ -19,7 +19,7 @@ from ..objective import evaluate
 from ..plant.command import Command, CommandLimits, CommandPath
 from .faults import FaultReaction
 from .records import Observer, Recorder
-from .safety import CLAMPED, COMMAND_INCISION, DIVERGED, HELD, INCISION, VIOLATIONS, DivergenceGuard
+from .safety import CLAMPED, COMMAND_INCISION, DIVERGED, HELD, INCISION, DivergenceGuard
 
 
 class StepDone(NamedTuple):
@@ -182,7 +182,7 @@ class ClosedLoop:
         geom = evaluate(flange, tip, x_ref, port, weight)
         lost = self._lost(k, geom.d_perp_sq.sqrt(), flags, network) if safety is not None and safety.on_divergence == "stop" else None
         done = StepDone(k, out, flange, tip, geom, command, measured, obs, state, flags, x_ref, weight, acceptance, lost)
-        stopping = lost is not None or (safety is not None and safety.on_violation == "stop" and bool((flags & VIOLATIONS).any()))
+        stopping = lost is not None or (safety is not None and safety.stops_on(flags))
         if self.defer_records and not stopping:
             self._pending = (network, recorder, observers, done)
         else:

@@ -25,7 +25,7 @@ from ..objective import evaluate
 from ..plant.command import CommandLimits
 from .closed_loop import ClosedLoop
 from .records import PLANT_FIELDS, Observer, Recorder, Rollout, StepRecord, _trial_list
-from .safety import HELD, INCISION, LIMIT_PROXIMITY, LOST_TRACKING, UNSOLVED, VIOLATIONS, SafetyMonitor
+from .safety import HELD, INCISION, LIMIT_PROXIMITY, LOST_TRACKING, UNSOLVED, SafetyMonitor
 from .schedule import RCMWeightSchedule
 from .settle import SettleOptions, settle
 
@@ -285,7 +285,7 @@ class UnrolledNetwork(nn.Module):
         recorder.steps_done, recorder.state = k + 1, state
         for observer in observers:
             observer.on_step(step_record)
-        if flags is not None and self.safety.on_violation == "stop" and bool((flags & VIOLATIONS).any()):
+        if self.safety is not None and self.safety.stops_on(flags):
             raise RunInterrupted(f"safety stop at control step {k}: {self.safety.describe(flags)}")
 
     def judge(self, state, geom, x_ref, recorder: Recorder, k: int):

@@ -77,6 +77,10 @@ class SafetyMonitor:
             f"safety.divergence_periods must be a whole number >= 1, got {self.divergence_periods!r}",
         )
 
+    def stops_on(self, flags: torch.Tensor | None) -> bool:
+        """Whether step flags (B,) call for a safety stop: a violation under ``on_violation=stop``."""
+        return flags is not None and self.on_violation == "stop" and bool((flags & VIOLATIONS).any())
+
     def describe(self, flags: torch.Tensor, bits: int = VIOLATIONS) -> str:
         """One line naming each violation among ``bits`` set in ``flags`` (B,) and the trials it hit."""
         texts = {
