@@ -221,6 +221,33 @@ def test_commanding_every_second_period_a_tick_starts_on_the_state_that_ends_the
     assert len(bus.written) == 2  # and nothing sent while waiting
 
 
+def test_after_the_approach_settles_the_first_command_is_due_a_period_after_a_state_that_comes_then(monkeypatch):
+    """The approach settles its goal from the first state, 0.74 s at the node's defaults: anchored at that
+    state, the first command was counted missed at every start and the next one came late behind it. The
+    link now passes over the states queued meanwhile and anchors the schedule at the next to arrive; no
+    state within ros.state_timeout is a lost stream (a robot that stopped while the node settled)."""
+    import torch
+
+    from baornn_torch.ros import link
+
+    clock = _Clock()
+    monkeypatch.setattr(link, "time", clock)
+    bus = _Bus(clock)
+    arm = link.RemoteArm(bus, NAMES, 0.01, torch.zeros(1, dtype=torch.float64), state_timeout=0.1)
+    start = clock.now
+    bus.queue += [(start + 0.01 * i, _state(NAMES, [0.01 * i] * 7)) for i in range(80)]
+    arm.wait_first(1.0)
+    clock.now = start + 0.745  # settling: 74 of the arm's states queue meanwhile
+    theta = arm.resync()
+    assert theta[0, 0].item() == pytest.approx(0.75) and clock.now == pytest.approx(start + 0.75)
+    clock.now += 0.002  # the first command, 2 ms into its period
+    arm.command(theta)
+    assert arm.missed == 0 and arm.ticks[-1][5] == pytest.approx(start + 0.76)  # its deadline: the next state
+    clock.now = start + 1.0  # and once the robot has stopped sending
+    with pytest.raises(link.StateLost, match=r"no joint state on /joint_states within 0.1 s"):
+        arm.resync()
+
+
 def test_joint_states_are_mapped_by_name_and_bad_ones_are_named():
     flt = JointStateFilter(NAMES)
     order = [3, 0, 6, 1, 5, 2, 4]  # the bus lists the joints in another order
@@ -519,9 +546,10 @@ def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(
     assert metrics["rcm_max_mm"] <= 2 * local["rcm_max_mm"] + 1e-3
 
 
-#: the deadlines the stall test's node misses when only the stall delays it: 2 at the approach's first ticks
-#: (every run here, lockstep too), 1 or 2 for the stall (the tick it stopped, and the one after), 2 to spare
-STALL_MISSES = 6
+#: the deadlines the stall test's node misses when only the stall delays it: 1 or 2 for the stall (the tick it
+#: stopped, and the one after), 2 to spare (the approach's first ticks missed 2 in every run, lockstep too,
+#: until the approach's first command was scheduled from a state after its settling)
+STALL_MISSES = 4
 
 
 def _sim_record(tmp_path) -> tuple[dict, dict[int, int]]:

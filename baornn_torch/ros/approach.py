@@ -57,6 +57,7 @@ def approach(network, recorder: Recorder, link: RemoteArm, target: torch.Tensor,
     else:
         settled, _ = settle(network.settle_cell, theta, target, network.settle_options)
         goal = settled.theta
+        theta = link.resync()  # settling took periods: the first command is due a period after a state from now
         delta = goal - theta
         speed = cfg.ros.approach_joint_fraction * kin.velocity_limit
         ticks = max(1, math.ceil(float((1.875 * delta.abs() / (speed * dt)).max())))

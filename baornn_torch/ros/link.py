@@ -230,6 +230,14 @@ class RemoteArm(Plant):
         self.scheduled = self.arrival
         return self._take_tick()
 
+    def resync(self) -> torch.Tensor:
+        """After work between ticks that outlasts a period (the approach's settling): the states queued
+        meanwhile passed over, the schedule anchored at the next state to arrive → it (1, m). Raises
+        :class:`StateLost` after ``state_timeout`` without one. (Anchored at the state before the work,
+        the first command was counted missed at every start, and the next one late behind it.)"""
+        self.poll()
+        return self.wait_first(self.state_timeout)
+
     def _take_tick(self) -> torch.Tensor:
         self.tick_started = time.monotonic()
         self.used_arrival, self.used_source_ns, self.fresh = self.arrival, self.source_ns, False
