@@ -163,8 +163,7 @@ def test_the_node_finds_and_commands_a_free_running_rclpy_robot_whoever_starts_f
     assert np.abs(sent[0] - HOME).max() < 0.05
 
 
-@pytest.mark.slow
-@pytest.mark.realtime
+@pytest.mark.slow  # not realtime: it asks for a state and a command to pass, at any pace
 def test_the_sim_is_read_and_commanded_by_an_rclpy_node_on_fast_dds(tmp_path):
     """baornn-ros-sim (Cyclone, loopback) and an rclpy controller on Fast DDS under the shipped Fast DDS
     profile (UDP on loopback, unicast discovery): the controller reads the sim's joint states and its
