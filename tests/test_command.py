@@ -97,6 +97,7 @@ def test_a_compensation_for_held_commands_learns_at_most_half_a_step_and_leads_n
     fast.reset(torch.zeros(1, 2, dtype=torch.float64))
     fast.offset(error)  # what the original learnt is not the held one's, nor the other way
     fresh = fast.held()
+    assert fresh.largest_offset == 0.0 < fast.largest_offset
     fresh.reset(torch.zeros(1, 2, dtype=torch.float64))
     assert torch.allclose(fresh.offset(error), 0.5 * error) and torch.allclose(held.offset(error), 0.75 * error)
     assert ServoCompensation(0.8, anti_windup=False).held().max_offset == math.inf  # unbounded stays unbounded

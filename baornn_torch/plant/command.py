@@ -86,8 +86,9 @@ class ServoCompensation:
     def held(self) -> ServoCompensation:
         """This compensation for commands each held over several of the arm's periods (``ros.command_every``):
         its level learns no faster than :data:`HELD_LEVEL_GAIN`, and without the drift lead."""
-        held = copy.copy(self)  # its bounds as they are (unbounded without anti-windup), nothing learnt yet
-        held.gain, held.window, held._level, held._levels = min(self.gain, HELD_LEVEL_GAIN), 0, None, []
+        held = copy.copy(self)  # its bounds as they are (unbounded without anti-windup)
+        held.gain, held.window = min(self.gain, HELD_LEVEL_GAIN), 0
+        held._level, held._levels, held.largest_offset = None, [], 0.0  # nothing learnt yet
         return held
 
     def reset(self, theta: torch.Tensor) -> None:
