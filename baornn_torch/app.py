@@ -148,7 +148,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
     observers, tensorboard, progress, lock_check = build_observers(cfg, experiment, recorder, output_dir)
     error: BaseException | None = None
     try:
-        with StopOnSignal(), torch.inference_mode():
+        with StopOnSignal() as signals, torch.inference_mode():
             if resume_dir:
                 load_checkpoint(output_dir / CHECKPOINT, recorder, network.cell, network)
                 network.run_steps(recorder.state, recorder, recorder.steps_done, reference.shape[0], observers)
@@ -164,7 +164,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict:
                     lead_in_port=None if port is None else port.lead_in,
                 )
     except (KeyboardInterrupt, Exception) as exc:  # any failure mid-run: keep what was done, then re-raise
-        error = exc
+        error = signals.stop_in(exc)
     finally:
         progress.close()
     rollout = recorder.rollout()

@@ -60,19 +60,25 @@ class StopOnSignal:
 
     ``interrupt``: SIGINT raises KeyboardInterrupt here even where the process was started with it ignored
     (a program started in the background by a shell script inherits SIGINT ignored, and Python then never
-    raises it): a node or a sim must stop when told to."""
+    raises it): a node or a sim must stop when told to. ``received``: the signal that arrived, if one did."""
 
     def __init__(self, interrupt: bool = False) -> None:
         self.interrupt = interrupt
+        self.received: str | None = None
         self._previous: dict = {}
 
     def __enter__(self):
-        def handler(signum, frame):
-            raise RunInterrupted(f"run stopped by signal {signal.Signals(signum).name}")
+        def terminate(signum, frame):
+            self.received = signal.Signals(signum).name
+            raise RunInterrupted(f"run stopped by signal {self.received}")
 
-        handlers = {signal.SIGTERM: handler}
+        def interrupt(signum, frame):
+            self.received = signal.Signals(signum).name
+            signal.default_int_handler(signum, frame)
+
+        handlers = {signal.SIGTERM: terminate}
         if self.interrupt:
-            handlers[signal.SIGINT] = signal.default_int_handler
+            handlers[signal.SIGINT] = interrupt
         try:
             for signum, new in handlers.items():
                 self._previous[signum] = signal.signal(signum, new)
@@ -85,6 +91,22 @@ class StopOnSignal:
             signal.signal(signum, previous)
         self._previous = {}
         return False
+
+    def stop_in(self, error: BaseException) -> BaseException:
+        """The stop that ``error`` is, once a signal arrived: the KeyboardInterrupt or RunInterrupted it was
+        raised in unwinding from (a library stopped mid-call may fail in its own cleanup: torch's export,
+        interrupted while it traces, raises an AssertionError of its dispatch modes' stack), or one naming the
+        signal. Without a signal, ``error`` itself."""
+        if self.received is None or isinstance(error, (KeyboardInterrupt, RunInterrupted)):
+            return error
+        cause: BaseException | None = error
+        while cause is not None:
+            if isinstance(cause, (KeyboardInterrupt, RunInterrupted)):
+                return cause
+            cause = cause.__cause__ or cause.__context__
+        stop = KeyboardInterrupt() if self.received == "SIGINT" else RunInterrupted(f"run stopped by signal {self.received}")
+        stop.__context__ = error
+        return stop
 
 
 class SignalsHeld:

@@ -354,6 +354,36 @@ def test_stop_on_signal_raises_on_sigint_even_where_it_was_ignored():
         signal.signal(signal.SIGINT, previous)
 
 
+def test_an_error_raised_in_unwinding_from_a_signal_is_the_stop():
+    """torch's export, interrupted while it traces (the node building its tick), fails in its own cleanup with an
+    AssertionError of its dispatch modes' stack: the node counts that as the stop, never as a crash, and
+    without a signal an error stays the error it is."""
+    from baornn_torch.cli import StopOnSignal
+    from baornn_torch.errors import RunInterrupted
+
+    with StopOnSignal(interrupt=True) as signals:
+        try:
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(1.0)  # the handler raises here
+            finally:
+                raise AssertionError("Trying to pop empty mode stack")  # the library's cleanup, unwinding
+        except Exception as exc:
+            error = exc
+    assert isinstance(error, AssertionError) and signals.received == "SIGINT"
+    stop = signals.stop_in(error)
+    assert isinstance(stop, KeyboardInterrupt) and stop is error.__context__
+    with StopOnSignal(interrupt=True) as quiet:
+        failure = ValueError("a real failure")
+        assert quiet.stop_in(failure) is failure and quiet.received is None
+    with pytest.raises(RunInterrupted), StopOnSignal() as term:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(1.0)
+    cleanup = OSError("a cleanup that failed with the interrupt out of its chain")
+    named = term.stop_in(cleanup)
+    assert isinstance(named, RunInterrupted) and "SIGTERM" in str(named) and named.__context__ is cleanup
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "args, said, stage",

@@ -256,10 +256,13 @@ def run_node(cfg: DictConfig, output_dir: str | Path | None = None, stop=lambda:
     output_dir.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     progress = {"stage": "starting"}
-    with StopOnSignal(interrupt=True):
+    with StopOnSignal(interrupt=True) as signals:
         try:
             parts = build_node(cfg, output_dir, progress)
-        except (KeyboardInterrupt, RunInterrupted) as exc:
+        except (KeyboardInterrupt, Exception) as error:
+            exc = signals.stop_in(error)
+            if not isinstance(exc, (KeyboardInterrupt, RunInterrupted)):
+                raise
             with SignalsHeld():
                 metrics = {"node": PROGRAM, "started": False, "stage": progress["stage"], "steps_done": 0, "partial": True}
                 metrics.update(stopped=_stopped(exc), wall_s=time.perf_counter() - started)
@@ -268,7 +271,7 @@ def run_node(cfg: DictConfig, output_dir: str | Path | None = None, stop=lambda:
             return metrics
         if cfg.ros.build_only:
             return _built_only(parts, output_dir, progress, started)
-        return _run(cfg, parts, output_dir, progress, started, stop)
+        return _run(cfg, parts, output_dir, progress, started, stop, signals)
 
 
 def _built_only(parts: NodeParts, output_dir: Path, progress: dict, started: float) -> dict:
@@ -289,7 +292,7 @@ def _stopped(error: BaseException) -> str:
     return f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
 
 
-def _run(cfg: DictConfig, parts: NodeParts, output_dir: Path, progress: dict, started: float, stop) -> dict:
+def _run(cfg: DictConfig, parts: NodeParts, output_dir: Path, progress: dict, started: float, stop, signals: StopOnSignal) -> dict:
     """The node on the bus: the first joint state, the approach, the path (again from the arm's pose after
     states were lost), until its end or a stop; then its results written."""
     bus, link, experiment, feasibility, stream, recorder, tensorboard, reports = parts
@@ -345,7 +348,7 @@ def _run(cfg: DictConfig, parts: NodeParts, output_dir: Path, progress: dict, st
                     say(f"joint states are back after {back:.2f} s: approaching path step {k} from the arm's pose")
                     gaps.append({"step": k, "without_states_s": back})
     except (KeyboardInterrupt, Exception) as exc:  # stop sending; keep what was done
-        error = exc
+        error = signals.stop_in(exc)
     finally:
         gc.enable()
     with SignalsHeld():
