@@ -15,6 +15,8 @@ import contextlib
 import hashlib
 import logging
 import os
+import shutil
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -114,13 +116,17 @@ class PackagedGraph:
         beside its place, then moved there: a reader never sees half a package) → its run."""
         path.parent.mkdir(parents=True, exist_ok=True)
         partial = path.with_name(f"{path.stem}.{os.getpid()}.partial.pt2")
-        with torch.inference_mode(False), torch.no_grad(), _quiet():
-            # ordinary tensors (the loop's are inference tensors, which export does not take as inputs)
-            example = tuple(t.clone() for t in tensors)
-            program = torch.export.export(_FlatCall(self.fn, self.owner, structure), example, strict=False)
-            # a copy: AOTInductor adds its own settings to the dict it is given
-            torch._inductor.aoti_compile_and_package(program, package_path=str(partial), inductor_configs=dict(self.options))
-        os.replace(partial, path)
+        try:
+            with torch.inference_mode(False), torch.no_grad(), _quiet():
+                # ordinary tensors (the loop's are inference tensors, which export does not take as inputs)
+                example = tuple(t.clone() for t in tensors)
+                program = torch.export.export(_FlatCall(self.fn, self.owner, structure), example, strict=False)
+                # a copy: AOTInductor adds its own settings to the dict it is given
+                torch._inductor.aoti_compile_and_package(program, package_path=str(partial), inductor_configs=dict(self.options))
+            os.replace(partial, path)
+        except BaseException:  # a build stopped (Ctrl-C while it compiles) or failed leaves no half package behind
+            partial.unlink(missing_ok=True)
+            raise
         return _load(path)
 
 
@@ -191,11 +197,30 @@ def _load(path: Path):
     be loaded (written by another torch, cut short). The loader is called directly: the package's own
     callable parses its input and output specs from JSON at every call."""
     try:
-        with _quiet():
+        with _quiet(), _extracted_apart():
             return torch._inductor.aoti_load_package(str(path)).loader.boxed_run
     except Exception as exc:  # a package this torch cannot read is built again
         warnings.warn(f"the stored graph {path} cannot be loaded ({type(exc).__name__}: {str(exc)[:200]}): built again", stacklevel=4)
         return None
+
+
+@contextlib.contextmanager
+def _extracted_apart():
+    """The loader unpacks a package into a folder of its own under TMPDIR (``aotinductor_*``, 2.4 MB for a tick)
+    and removes it only when the loader is freed, which a process that ends at once (:func:`~baornn_torch.cli.exit_at_once`)
+    or is killed never does: a node's every start left two behind. Here it unpacks into a folder that is removed once
+    the package is loaded, its library mapped and its constants read."""
+    folder = tempfile.mkdtemp(prefix="baornn-package-")
+    previous = os.environ.get("TMPDIR")
+    os.environ["TMPDIR"] = folder  # read by the C++ loader (std::filesystem::temp_directory_path) when it unpacks
+    try:
+        yield
+    finally:
+        if previous is None:
+            os.environ.pop("TMPDIR", None)
+        else:
+            os.environ["TMPDIR"] = previous
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 _REGISTERED = frozenset({"_parameters", "_buffers", "_modules"})

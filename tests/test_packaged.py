@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import tempfile
 from typing import NamedTuple
 
 import pytest
@@ -63,7 +64,7 @@ def test_the_key_follows_what_the_graph_fixes():
 
 
 @pytest.mark.slow
-def test_a_graph_is_built_once_stored_and_loaded_by_the_next_start(tmp_path):
+def test_a_graph_is_built_once_stored_and_loaded_by_the_next_start(tmp_path, monkeypatch):
     module = Scaled(1.5)
     pair, x = _inputs()
     built, loaded = packaged.COUNTS["built"], packaged.COUNTS["loaded"]
@@ -76,7 +77,12 @@ def test_a_graph_is_built_once_stored_and_loaded_by_the_next_start(tmp_path):
         assert isinstance(result[0], Pair) and result[0].spare is None
         assert torch.equal(result[0].value, eager[0].value) and torch.equal(result[1], eager[1])
     assert torch.equal(again[0].value, torch.tensor([2.0, 3.5, 5.0], dtype=torch.float64))  # 0·1.5+2, 1·1.5+2, 2·1.5+2
-    # a new instance (the next start): the package is loaded, nothing built
+    # a new instance (the next start): the package is loaded, nothing built. The loader unpacks it under the
+    # temporary folder, here one of the test's own, which must end empty
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setenv("TMPDIR", str(scratch))  # the C++ loader's
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # Python's, read once a process
     second = PackagedGraph(module.step, module, "scaled", tmp_path)
     with torch.inference_mode():  # the real-time loop's inference tensors
         assert torch.equal(second(pair, x, 2)[0].value, eager[0].value)
@@ -85,6 +91,9 @@ def test_a_graph_is_built_once_stored_and_loaded_by_the_next_start(tmp_path):
         view = torch.tensor([0.5], dtype=torch.float64).expand(3)
         assert torch.equal(second(pair, view, 2)[0].value, torch.tensor([1.0, 2.5, 4.0], dtype=torch.float64))  # v·1.5 + 0.5·2
     assert packaged.COUNTS["built"] == built + 1 and packaged.COUNTS["loaded"] == loaded + 1
+    # and it ran from a package whose unpacked files were gone: nothing is left behind (a node's start left two
+    # 2.4 MB folders in /tmp, which only a loader freed before the process ends removes)
+    assert list(scratch.iterdir()) == []
 
 
 @pytest.mark.slow
