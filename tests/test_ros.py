@@ -543,14 +543,26 @@ def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(
     # approach the path again from the arm's pose)
     node_args = [f"ros.domain_id={domain}", *COMMON, "ros.state_timeout=1", f"hydra.run.dir={tmp_path / 'node'}"]
     node = _spawn("node", node_args, node_log)
+    register_configs()
+    with initialize_config_dir(config_dir=str(PROJECT_ROOT / "conf"), version_base="1.3"):
+        cfg = compose("ros_node", overrides=COMMON + ["logging.tensorboard=false", "feasibility.check=off"])
     try:
+        # the same controller on the same plant in this process, while the two start (in lockstep, their pace is
+        # the sim's waits: nothing this takes from the cores shows in their result)
+        local = run(cfg, tmp_path / "in_process")
         _wait_for(tmp_path / "node.log", "joint states arrive", 180)  # the node reads the bus: now the bad ones
         _publish_bad_states(domain, lambda: node.poll() is None)
         assert node.wait(timeout=240) == 0, (tmp_path / "node.log").read_text()[-3000:]
     finally:
         for process in (sim, node):
             process.send_signal(signal.SIGINT)
-        sim.wait(timeout=30)
+        # the sim, waiting for a command the ended node will not send (up to sim.lockstep_timeout, 30 s here),
+        # stops when told to: it took the 30 s while its wait blocked in DDS, where no signal handler runs
+        try:
+            sim.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            raise
     metrics = json.loads((tmp_path / "node" / "metrics.json").read_text())
     arrays = np.load(tmp_path / "node" / "rollout.npz")
     assert (tmp_path / "node" / "tb").is_dir() and (tmp_path / "node" / "config.yaml").is_file()
@@ -565,10 +577,6 @@ def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(
     # period it was published in)
     wrong, compared = _misplaced(tmp_path, after_first_command=True)
     assert wrong == 0 and compared >= 200, (wrong, compared)
-    register_configs()
-    with initialize_config_dir(config_dir=str(PROJECT_ROOT / "conf"), version_base="1.3"):
-        cfg = compose("ros_node", overrides=COMMON + ["logging.tensorboard=false", "feasibility.check=off"])
-    local = run(cfg, tmp_path / "in_process")
     assert metrics["incision_violation_steps"] == 0
     # the bus adds no error: the node's approach differs from the run's settling, by less than a micrometre
     assert metrics["tracking_max_mm"] <= 2 * local["tracking_max_mm"] + 1e-3, (metrics, local)

@@ -185,6 +185,18 @@ class Bus:
         return waitset
 
 
+#: the longest one wait on the bus blocks [s]: Python runs a signal's handler only once the DDS call returns, so
+#: a program in a longer wait (the sim in lockstep, waiting up to sim.lockstep_timeout for its command) would not
+#: stop when told to (a sim sent SIGINT after its node had ended took 30 s to stop)
+WAIT_SLICE_S = 0.1
+
+
+def wait_for_data(waitset, seconds: float) -> None:
+    """Block until a reader of ``waitset`` has data or ``seconds`` pass, at most :data:`WAIT_SLICE_S` (the
+    callers loop until what they wait for has come)."""
+    waitset.wait(max(1, int(min(seconds, WAIT_SLICE_S) * 1e9)))
+
+
 class RateLimitedLog:
     """One stderr line per problem, each distinct kind at most once a second (with how many were left out)."""
 

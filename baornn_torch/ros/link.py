@@ -21,7 +21,7 @@ import torch
 
 from ..errors import BAORNNError
 from ..plant import Plant
-from .bus import RateLimitedLog
+from .bus import RateLimitedLog, wait_for_data
 from .messages import Float64MultiArray, JointState, MultiArrayDimension, MultiArrayLayout
 
 
@@ -209,7 +209,7 @@ class RemoteArm(Plant):
     def _wait(self, until: float) -> None:
         remaining = until - time.monotonic()
         if remaining > 0:
-            self.waitset.wait(max(1, int(remaining * 1e9)))
+            wait_for_data(self.waitset, remaining)
 
     def wait_first(self, timeout: float | None = None, stop=None) -> torch.Tensor:
         """Wait for a good joint state (forever with ``timeout`` None, or until ``stop()`` is true) → it as

@@ -28,7 +28,7 @@ from ..experiment import build_experiment
 from ..io import hydra_output_dir, write_json, write_npz
 from ..plant import KinematicPlant
 from ..rollout.settle import settle
-from .bus import Bus, RateLimitedLog, check_topic
+from .bus import Bus, RateLimitedLog, check_topic, wait_for_data
 from .messages import Float64MultiArray, Header, JointState, Time
 from .node import joint_names
 
@@ -155,7 +155,7 @@ def run_sim(cfg: DictConfig, output_dir: str | Path | None = None, stop=lambda: 
                     now = time.monotonic()
                     if now >= deadline and (advanced or now >= patience):
                         break
-                    waitset.wait(max(1, int(((deadline if now < deadline else patience) - now) * 1e9)))
+                    wait_for_data(waitset, (deadline if now < deadline else patience) - now)
                 closed_ns = looked_ns
                 commanding = advanced
                 waited = lockstep and advanced and taken > deadline  # its command came after its end: it waited
