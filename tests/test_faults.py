@@ -297,9 +297,22 @@ def test_faults_reach_tensorboard_and_the_figures_with_their_steps(tmp_path):
 
 
 # -- a run that resumes -----------------------------------------------------------------------------------
+def _compose(*overrides):
+    from baornn_torch.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
+        return compose(config_name="config", overrides=list(overrides))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("feedback", ["compensate", "invert"])
 def test_a_mujoco_run_killed_mid_run_resumes_bit_identically(tmp_path, feedback):
+    """The console script killed (SIGKILL) after its first checkpoint, resumed, equals the run never killed to the
+    last bit. The run never killed and the resumption run in this process (a program's start is 5 to 7 s of
+    imports here): the same code as the console script's, whose own start is the killed run's."""
+    from baornn_torch.app import run
+
     # 7 s: the push (3 s) and the lock (6 s) come after the first checkpoint (1 s), where the run is killed
     args = [
         "plant=mujoco",
@@ -310,28 +323,34 @@ def test_a_mujoco_run_killed_mid_run_resumes_bit_identically(tmp_path, feedback)
         "plant.sensor_noise=1e-5",
         "plant.latency_cycles=1",
         "logging.figures=false",
+        "logging.tensorboard=false",
         "feasibility.check=off",
         f"plant.feedback={feedback}",
         "plant.faults=[{kind:encoder_spike,at:0.5,joint:2,value:0.01},{kind:push,at:3.0,duration:0.2,link:iiwa_link_4,force:[0,30,0]},"
         "{kind:joint_lock,at:6.0,joint:3}]",
     ]
-    command = [*CLI, *args]
     whole, killed = tmp_path / "whole", tmp_path / "killed"
-    subprocess.run([*command, f"hydra.run.dir={whole}"], check=True, capture_output=True, cwd=PROJECT_ROOT, timeout=300)
-    run = subprocess.Popen([*command, f"hydra.run.dir={killed}"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=PROJECT_ROOT)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        first = run(_compose(*args), output_dir=whole)
+    process = subprocess.Popen(
+        [*CLI, *args, f"hydra.run.dir={killed}"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=PROJECT_ROOT
+    )
     deadline = time.time() + 300
-    while not (killed / "checkpoint.pt").exists() and time.time() < deadline and run.poll() is None:
+    while not (killed / "checkpoint.pt").exists() and time.time() < deadline and process.poll() is None:
         time.sleep(0.05)
-    os.kill(run.pid, signal.SIGKILL)
-    run.wait()
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
     steps_done = torch.load(killed / "checkpoint.pt", weights_only=False)["steps_done"]
     assert 100 <= steps_done < 700  # killed mid-run
-    subprocess.run([*CLI, f"resume={killed}"], check=True, capture_output=True, cwd=PROJECT_ROOT, timeout=300)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        resumed = run(_compose(f"resume={killed}"))
     a, b = np.load(whole / "rollout.npz"), np.load(killed / "rollout.npz")
     assert a.files == b.files
     for name in a.files:
         assert np.array_equal(a[name], b[name], equal_nan=True), name
-    first, resumed = json.loads((whole / "metrics.json").read_text()), json.loads((killed / "metrics.json").read_text())
+    assert json.loads((killed / "metrics.json").read_text())["resumed"]
     assert resumed["resumed"] and resumed["faults"] == first["faults"] and resumed["fault_detections"] == first["fault_detections"]
     assert math.isfinite(resumed["tracking_rms_mm"])
 

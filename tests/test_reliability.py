@@ -91,9 +91,27 @@ RUN = [
 ]
 
 
+def _run_here(*overrides, output_dir=None) -> dict:
+    """A run in this process, as the console script runs it (``app.run`` of the composed config)."""
+    from hydra import compose as compose_config
+    from hydra import initialize_config_dir
+
+    from baornn_torch.app import run
+    from baornn_torch.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
+        cfg = compose_config(config_name="config", overrides=list(overrides))
+    return run(cfg, output_dir=output_dir)
+
+
 @pytest.mark.slow
 def test_killed_run_leaves_partial_results_and_resumes_bit_identically(tmp_path):
+    """The console script stopped by SIGTERM mid-run keeps what it did; resumed, it equals the run never stopped
+    to the last bit. That run and the resumption run in this process (a program's start is 5 to 7 s of imports
+    here), the stopped one is the console script's."""
     killed, full = tmp_path / "killed", tmp_path / "full"
+    _run_here(*RUN, output_dir=full)
     proc = _cli(*RUN, f"hydra.run.dir={killed}")
     deadline = time.time() + 240
     while not (killed / "checkpoint.pt").exists() and time.time() < deadline and proc.poll() is None:
@@ -109,12 +127,7 @@ def test_killed_run_leaves_partial_results_and_resumes_bit_identically(tmp_path)
     assert int(data["steps_done"]) == metrics["steps_done"]
     assert np.isfinite(data["theta"][: metrics["steps_done"]]).all()
 
-    resumed = _cli(f"resume={killed}", f"hydra.run.dir={tmp_path / 'resume-log'}")
-    _, err = resumed.communicate(timeout=400)
-    assert resumed.returncode == 0, err
-    reference = _cli(*RUN, f"hydra.run.dir={full}")
-    _, err = reference.communicate(timeout=400)
-    assert reference.returncode == 0, err
+    _run_here(f"resume={killed}")
     a, b = np.load(killed / "rollout.npz"), np.load(full / "rollout.npz")
     assert int(a["steps_done"]) == 1500 and json.loads((killed / "metrics.json").read_text())["partial"] is False
     np.testing.assert_array_equal(a["theta"], b["theta"])  # bit-identical
