@@ -107,9 +107,9 @@ def _run_here(*overrides, output_dir=None) -> dict:
 
 @pytest.mark.slow
 def test_killed_run_leaves_partial_results_and_resumes_bit_identically(tmp_path):
-    """The console script stopped by SIGTERM mid-run keeps what it did; resumed, it equals the run never stopped
-    to the last bit. That run and the resumption run in this process (a program's start is 5 to 7 s of imports
-    here), the stopped one is the console script's."""
+    """The console script stopped by SIGTERM mid-run keeps what it did; resumed by the console script
+    (``resume=DIR``), it equals the run never stopped to the last bit. That run is in this process (a program's
+    start is 5 to 7 s of imports here); the MuJoCo runs killed and resumed resume in process."""
     killed, full = tmp_path / "killed", tmp_path / "full"
     _run_here(*RUN, output_dir=full)
     proc = _cli(*RUN, f"hydra.run.dir={killed}")
@@ -127,7 +127,9 @@ def test_killed_run_leaves_partial_results_and_resumes_bit_identically(tmp_path)
     assert int(data["steps_done"]) == metrics["steps_done"]
     assert np.isfinite(data["theta"][: metrics["steps_done"]]).all()
 
-    _run_here(f"resume={killed}")
+    resumed = _cli(f"resume={killed}", f"hydra.run.dir={tmp_path / 'resume-log'}")
+    _, err = resumed.communicate(timeout=400)
+    assert resumed.returncode == 0, err
     a, b = np.load(killed / "rollout.npz"), np.load(full / "rollout.npz")
     assert int(a["steps_done"]) == 1500 and json.loads((killed / "metrics.json").read_text())["partial"] is False
     np.testing.assert_array_equal(a["theta"], b["theta"])  # bit-identical
