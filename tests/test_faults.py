@@ -406,3 +406,34 @@ def test_with_tool_mass_the_servo_does_not_know_the_inverse_leads_without_oversh
     led = _run(tmp_path / "invert", *common)  # the plant's default
     assert led["tracking_max_mm"] <= plain["tracking_max_mm"] and led["rcm_max_mm"] <= plain["rcm_max_mm"]
     assert led["command_clamped_steps"] == 0 and led["compensation_max_offset_rad"] > 0.01  # the sag, countered
+
+
+# -- the loop's own FK ------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_the_measured_tools_fk_is_the_last_steps_where_the_reading_is_that_state(tmp_path, monkeypatch):
+    """The loop's check of the measured tool takes the FK of the state the last step ended on where the reading
+    is that state (one FK fewer a step, 0.18 ms on 2 cores), and computes it where the reading differs (the
+    encoders' noise): either way the run is what computing it at every step gives, to the last bit."""
+    from baornn_torch.rollout.closed_loop import ClosedLoop
+
+    computed = ClosedLoop._points_measured
+    reused: list[bool] = []
+
+    def counting(self, measured):
+        ended = self._ended_at
+        points = computed(self, measured)
+        reused.append(ended is not None and points[0] is ended[1])
+        return points
+
+    monkeypatch.setattr(ClosedLoop, "_points_measured", counting)
+    runs = {}
+    for name, extra in (("exact", []), ("noisy", ["plant.sensor_noise=1e-5"])):
+        _run(tmp_path / name, "steps=300", *extra)
+        runs[name], reused[:] = list(reused), []
+    assert len(runs["exact"]) == 300 and sum(runs["exact"]) == 299  # every step but the first: the reading is the arm's state
+    assert len(runs["noisy"]) == 300 and sum(runs["noisy"]) == 0  # noise on every reading: computed every time
+    monkeypatch.setattr(ClosedLoop, "_points_measured", lambda self, measured: self.tool_points(measured))
+    _run(tmp_path / "always", "steps=300")
+    reused_run, always = np.load(tmp_path / "exact" / "rollout.npz"), np.load(tmp_path / "always" / "rollout.npz")
+    for name in always.files:
+        assert np.array_equal(reused_run[name], always[name], equal_nan=True), name

@@ -86,6 +86,9 @@ class ClosedLoop:
         # step's record must see the controller and the command path as that step left them
         self.defer_records = False
         self._pending: tuple | None = None  # (network, recorder, observers, StepDone) of a step whose record waits
+        # (θ, flange, tip) of the state the last recorded step ended on: the next step's measurement where
+        # no noise, fault or newer state changed it, whose FK is then not computed again (0.18 ms on 2 cores)
+        self._ended_at: tuple | None = None
 
     @property
     def compensation(self):
@@ -169,7 +172,7 @@ class ClosedLoop:
         # the measured tool was inside the incision
         network.schedule_rcm_weight(weight, solution)
         if record and safety is not None:
-            flange_m, tip_m = self.tool_points(measured)
+            flange_m, tip_m = self._points_measured(measured)
             measured_incision = evaluate(flange_m, tip_m, x_ref, port, 0.0).d_perp_sq.sqrt() > safety.incision_radius
             flags = flags | measured_incision.int() * INCISION
         out = self.advance(command.sent)
@@ -179,6 +182,7 @@ class ClosedLoop:
             return state
         self.wall_s += time.perf_counter() - started
         flange, tip = self.tool_points(out["theta"])
+        self._ended_at = (out["theta"].clone(), flange, tip)
         geom = evaluate(flange, tip, x_ref, port, weight)
         lost = self._lost(k, geom.d_perp_sq.sqrt(), flags, network) if safety is not None and safety.on_divergence == "stop" else None
         done = StepDone(k, out, flange, tip, geom, command, measured, obs, state, flags, x_ref, weight, acceptance, lost)
@@ -188,6 +192,14 @@ class ClosedLoop:
         else:
             self._record(network, recorder, observers, done)  # a stop raises once its step is recorded
         return state
+
+    def _points_measured(self, measured: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The measured tool's flange and tip: the last step's FK where the measurement is the state that step
+        ended on, to the last bit (the same joints give the same FK), else computed."""
+        ended = self._ended_at
+        if ended is not None and ended[0].shape == measured.shape and ended[0].dtype == measured.dtype and torch.equal(ended[0], measured):
+            return ended[1], ended[2]
+        return self.tool_points(measured)
 
     def _record(self, network, recorder: Recorder, observers, done: StepDone) -> None:
         """A step's buffers and readings, its record (observers), then the safety stop its ``lost`` says."""
