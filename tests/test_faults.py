@@ -29,23 +29,24 @@ LINKS = [f"iiwa_link_{i}" for i in range(8)] + ["iiwa_link_ee"]
 PUSH = "{kind:push,at:1.5,duration:0.2,link:iiwa_link_4,force:[0,30,0]}"
 
 
-def _cfg(*overrides):
+def _compose(*overrides):
     from baornn_torch.config import register_configs
 
     register_configs()
     with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        return compose(
-            config_name="config",
-            overrides=[
-                "plant=mujoco",
-                "controller=rcm_jacobian",
-                "kinematics.backend=fused",  # what these runs check is in joint space; the fused FK is several times pk's speed
-                "logging.tensorboard=false",
-                "logging.figures=false",
-                "feasibility.check=off",
-                *overrides,
-            ],
-        )
+        return compose(config_name="config", overrides=list(overrides))
+
+
+def _cfg(*overrides):
+    return _compose(
+        "plant=mujoco",
+        "controller=rcm_jacobian",
+        "kinematics.backend=fused",  # what these runs check is in joint space; the fused FK is several times pk's speed
+        "logging.tensorboard=false",
+        "logging.figures=false",
+        "feasibility.check=off",
+        *overrides,
+    )
 
 
 def _run(tmp_path, *overrides):
@@ -297,14 +298,6 @@ def test_faults_reach_tensorboard_and_the_figures_with_their_steps(tmp_path):
 
 
 # -- a run that resumes -----------------------------------------------------------------------------------
-def _compose(*overrides):
-    from baornn_torch.config import register_configs
-
-    register_configs()
-    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        return compose(config_name="config", overrides=list(overrides))
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("feedback", ["compensate", "invert"])
 def test_a_mujoco_run_killed_mid_run_resumes_bit_identically(tmp_path, feedback):

@@ -520,7 +520,7 @@ def _publish_bad_states(domain: int, running) -> None:
         time.sleep(0.2)
 
 
-@pytest.mark.slow  # not realtime: in lockstep no deadline is missed (it passed beside two busy processes, 68 and 73 s)
+@pytest.mark.slow  # not realtime: in lockstep no deadline is missed (it passed beside two busy processes)
 def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(tmp_path):
     """baornn-ros against baornn-ros-sim (MuJoCo, in lockstep: a busy CI machine's late commands are waited
     for) in two processes: the run directory is written, the circle is followed as the same controller

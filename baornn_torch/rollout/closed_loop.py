@@ -197,7 +197,8 @@ class ClosedLoop:
         """The measured tool's flange and tip: the last step's FK where the measurement is the state that step
         ended on, to the last bit (the same joints give the same FK), else computed."""
         ended = self._ended_at
-        if ended is not None and ended[0].shape == measured.shape and ended[0].dtype == measured.dtype and torch.equal(ended[0], measured):
+        # the dtype apart: torch.equal compares values across dtypes, and the FK's is the joints'
+        if ended is not None and ended[0].dtype == measured.dtype and torch.equal(ended[0], measured):
             return ended[1], ended[2]
         return self.tool_points(measured)
 
