@@ -66,7 +66,9 @@ class Controller(nn.Module):
         graph. ``in_place`` False stores a new tensor instead (autograd through the iterations: the last
         step's port stays as its graph saw it)."""
         current = self.rcm_point
-        if in_place and getattr(self, "_owns_rcm_point", False) and current.shape == point.shape:
+        # one stored by a run in inference mode cannot be written in place outside it: it is stored anew
+        writable = torch.is_inference_mode_enabled() or not current.is_inference()
+        if in_place and writable and getattr(self, "_owns_rcm_point", False) and current.shape == point.shape:
             current.copy_(point)
         else:
             self._store_rcm_point(point.to(current).clone())

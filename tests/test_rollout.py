@@ -2,6 +2,7 @@
 
 import importlib
 import math
+import warnings
 from dataclasses import replace
 
 import pytest
@@ -10,7 +11,7 @@ import torch
 from baornn_torch.errors import ConfigError, SettleError
 from baornn_torch.objective import rcm_geometry
 from baornn_torch.presets import compose, settling
-from baornn_torch.rollout import SettleOptions, UnrolledNetwork, settle
+from baornn_torch.rollout import Observer, SettleOptions, UnrolledNetwork, settle
 from baornn_torch.trajectories import Circle, Line
 
 from .conftest import RCM_POINT, READY, f64
@@ -181,6 +182,50 @@ def test_rollout_shapes_and_records(iiwa_fused):
     torch.testing.assert_close(out.tracking_error, recomputed)
     assert ((out.acceptance >= 0) & (out.acceptance <= 1)).all()
     assert iiwa_fused.within_limits(out.theta.reshape(-1, 7)).all()
+
+
+class _GradModes(Observer):
+    """Which of autograd's modes each recorded step ran in."""
+
+    def __init__(self):
+        self.modes = []
+
+    def on_step(self, record):
+        self.modes.append("inference" if torch.is_inference_mode_enabled() else "grad" if torch.is_grad_enabled() else "no_grad")
+
+
+def test_a_run_that_asks_no_gradient_runs_in_inference_mode_to_the_bits_of_one_that_keeps_its_graph(iiwa_fused):
+    """No input requires grad: the steps run in inference mode (no autograd bookkeeping), and the run hands
+    back ordinary tensors with the bits of the same run recorded with its graph (``backward="unrolled"``)."""
+    ref = Circle().reference(RCM, 6)
+    runs = {}
+    for backward in ("implicit", "unrolled"):
+        watch = _GradModes()
+        net = UnrolledNetwork(compose(iiwa_fused, RCM, rcm_weight=2.5, seed=3), iterations_per_step=2, backward=backward)
+        runs[backward] = (net(f64(*READY).repeat(2, 1), ref, Circle().start(RCM), observers=[watch]), watch.modes)
+    (quiet, quiet_modes), (kept, kept_modes) = runs["implicit"], runs["unrolled"]
+    assert quiet_modes == ["inference"] * 6 and kept_modes == ["grad"] * 6
+    for name in ("theta", "tip", "d_perp", "g", "acceptance", "rcm_point"):
+        assert torch.equal(getattr(quiet, name), getattr(kept, name)), name
+    assert not any(t.is_inference() for t in (quiet.theta, quiet.tip, quiet.theta_settled, quiet.settle.d_perp))
+    theta = quiet.theta[-1].requires_grad_()  # a caller may differentiate at the joints a run gave back
+    iiwa_fused.tool_points(theta)[1].sum().backward()
+    assert theta.grad is not None and bool(theta.grad.abs().sum() > 0)
+
+
+def test_after_a_run_in_inference_mode_the_same_network_gives_gradients_with_its_port_moving(iiwa_fused):
+    """A moving port is stored by the first run (in inference mode) and written in place by the next: a run
+    that asks gradients then stores it anew rather than failing on an inference tensor."""
+    ref = Circle().reference(RCM, 4)
+    port = torch.as_tensor(RCM, dtype=torch.float64) + torch.linspace(0.0, 0.002, 4, dtype=torch.float64)[:, None] * f64(1.0, 0.0, 0.0)
+    net = UnrolledNetwork(compose(iiwa_fused, RCM, rcm_weight=2.5, seed=3), iterations_per_step=2)
+    home = f64(*READY).repeat(2, 1)
+    net(home, ref, Circle().start(RCM), port=port)
+    asked = ref.clone().requires_grad_()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # steps left unsolved at K = 2 are warned of; their gradient is what it is
+        net(home, asked, Circle().start(RCM), port=port).theta.sum().backward()
+    assert asked.grad is not None and bool(torch.isfinite(asked.grad).all()) and bool(asked.grad.abs().sum() > 0)
 
 
 @pytest.mark.slow
