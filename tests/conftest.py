@@ -5,6 +5,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from typing import NamedTuple
 
 # Two workers share two cores (scripts/dev.sh test): a second OpenMP thread per process buys nothing at
 # these sizes, and two processes' spinning thread pools slowed the suite several-fold. One thread here,
@@ -80,6 +81,40 @@ def run_documented(command: str, folder: Path) -> subprocess.CompletedProcess:
             "BAORNN_SETTLE_CACHE": os.environ["BAORNN_SETTLE_CACHE"],
         },
     )
+
+
+class Console(NamedTuple):
+    """What a console script did: its exit code and what it printed."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def run_console(entry, program: str, *argv: str) -> Console:
+    """A console script's ``entry`` (what ``pyproject.toml`` names) run with ``argv`` in this process, as its
+    program would run it: its output caught, its ``SystemExit`` taken as the exit code, the logging Hydra
+    sets up for a run undone after. A test of what a bad input prints runs here rather than in a program
+    of its own, which would spend 3 to 5 s importing first (the console route itself: test_app)."""
+    import contextlib
+    import io
+    import logging
+
+    out, err, root = io.StringIO(), io.StringIO(), logging.getLogger()
+    handlers, level, saved = root.handlers[:], root.level, sys.argv
+    sys.argv, code = [program, *argv], 0
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = entry() or 0
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    finally:
+        sys.argv = saved
+        for handler in set(root.handlers) - set(handlers):
+            handler.close()
+        root.handlers[:] = handlers
+        root.setLevel(level)
+    return Console(code, out.getvalue(), err.getvalue())
 
 
 @pytest.fixture(scope="session")

@@ -11,6 +11,8 @@ from baornn_torch.bench import SECTIONS
 from baornn_torch.bench.cli import merge
 from baornn_torch.kinematics import PROJECT_ROOT
 
+from .conftest import run_console
+
 BENCH = [sys.executable, "-m", "baornn_torch.bench.cli"]
 
 
@@ -121,11 +123,12 @@ def test_a_run_is_dirty_where_the_code_differs_and_not_where_the_docs_or_results
     assert commit(tmp_path) == head + "+dirty"
 
 
-@pytest.mark.slow
 def test_bad_bench_arguments_get_one_line():
-    proc = bench("--sections", "nowhere", timeout=120)
+    from baornn_torch.bench.cli import main
+
+    proc = run_console(main, "baornn-bench", "--sections", "nowhere")
     assert proc.returncode == 2 and "invalid choice: 'nowhere'" in proc.stderr and "Traceback" not in proc.stderr
-    proc = bench("--merge", "missing.json", "--out", "x.json", timeout=120)
+    proc = run_console(main, "baornn-bench", "--merge", "missing.json", "--out", "x.json")
     assert proc.returncode == 2 and "no such file: missing.json" in proc.stderr
 
 

@@ -7,10 +7,9 @@ import torch
 
 from baornn_torch import Circle, SettleOptions, UnrolledNetwork, build_kinematics, settle
 from baornn_torch.errors import BAORNNError, ConfigError, ModelError, NonFiniteError, SettleError, ShapeError
-from baornn_torch.kinematics import PROJECT_ROOT
 from baornn_torch.presets import compose, settling
 
-from .conftest import RCM_POINT, READY, f64
+from .conftest import RCM_POINT, READY, f64, run_console
 
 RCM = f64(*RCM_POINT)
 
@@ -191,26 +190,17 @@ def test_unreachable_trial_is_reported_and_the_others_run():
     assert out.steps_done == 5 and torch.isfinite(out.tracking_error[:, 0]).all()
 
 
-@pytest.mark.slow
 def test_cli_no_valid_start_exits_nonzero_with_one_line(tmp_path):
-    import os
-    import subprocess
-    import sys
+    from baornn_torch.app import main
 
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(PROJECT_ROOT / "scripts" / "run.py"),
-            "scene.rcm_point=[3.0,0.0,0.35]",
-            "settle.max_iterations=200",
-            "steps=5",
-            "feasibility.check=off",
-            f"hydra.run.dir={tmp_path}",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env=dict(os.environ, PYTHONPATH=str(PROJECT_ROOT)),
+    proc = run_console(
+        main,
+        "baornn",
+        "scene.rcm_point=[3.0,0.0,0.35]",
+        "settle.max_iterations=200",
+        "steps=5",
+        "feasibility.check=off",
+        f"hydra.run.dir={tmp_path}",
     )
     assert proc.returncode == 2
     errors = [line for line in proc.stderr.splitlines() if line.startswith("baornn: error:")]

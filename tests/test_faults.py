@@ -22,6 +22,8 @@ from baornn_torch.errors import ConfigError, RunInterrupted
 from baornn_torch.kinematics import PROJECT_ROOT
 from baornn_torch.plant.faults import parse_faults
 
+from .conftest import run_console
+
 pytest.importorskip("mujoco")
 CLI = [sys.executable, str(PROJECT_ROOT / "scripts" / "run.py")]  # the baornn console script
 
@@ -91,14 +93,11 @@ def test_bad_fault_is_one_line(entry, message):
     assert message in str(error.value) and "\n" not in str(error.value)
 
 
-@pytest.mark.slow
 def test_bad_fault_on_the_command_line_exits_2(tmp_path):
-    done = subprocess.run(
-        [*CLI, "plant=mujoco", "plant.faults=[{kind:push,at:1,link:nowhere,force:[0,1,0]}]", f"hydra.run.dir={tmp_path}"],
-        capture_output=True,
-        text=True,
-        cwd=PROJECT_ROOT,
-        timeout=120,
+    from baornn_torch.app import main
+
+    done = run_console(
+        main, "baornn", "plant=mujoco", "plant.faults=[{kind:push,at:1,link:nowhere,force:[0,1,0]}]", f"hydra.run.dir={tmp_path}"
     )
     assert done.returncode == 2
     assert "'nowhere' is not a link of the plant model" in done.stderr and "Traceback" not in done.stderr

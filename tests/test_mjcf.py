@@ -5,8 +5,6 @@ does not follow its commands stopping the run."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import warnings
 
 import numpy as np
@@ -22,6 +20,8 @@ mujoco = pytest.importorskip("mujoco")
 from baornn_torch.plant import make_plant  # noqa: E402
 from baornn_torch.plant.model import build_arm_model  # noqa: E402
 from baornn_torch.plant.mujoco_plant import MuJoCoPlant  # noqa: E402
+
+from .conftest import run_console  # noqa: E402
 
 POSITION = PROJECT_ROOT / "urdf/mjcf/iiwa14_position.xml"
 MOTOR = PROJECT_ROOT / "urdf/mjcf/iiwa14_motor.xml"
@@ -404,23 +404,19 @@ def test_the_divergence_line_names_the_joint_since_when_and_by_how_much():
 
 @pytest.mark.slow
 def test_the_stop_is_one_line_and_exit_code_2_from_the_cli(tmp_path):
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(PROJECT_ROOT / "scripts" / "run.py"),
-            "plant=mujoco",
-            "controller=rcm_jacobian",
-            "steps=200",
-            "feasibility.check=off",
-            "logging.tensorboard=false",
-            "logging.figures=false",
-            "plant.faults=[{kind:torque_drop,joint:2,fraction:0.05,at:1.0,duration:100}]",
-            f"hydra.run.dir={tmp_path}",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=PROJECT_ROOT,
+    from baornn_torch.app import main
+
+    proc = run_console(
+        main,
+        "baornn",
+        "plant=mujoco",
+        "controller=rcm_jacobian",
+        "steps=200",
+        "feasibility.check=off",
+        "logging.tensorboard=false",
+        "logging.figures=false",
+        "plant.faults=[{kind:torque_drop,joint:2,fraction:0.05,at:1.0,duration:100}]",
+        f"hydra.run.dir={tmp_path}",
     )
     assert proc.returncode == 2
     errors = [line for line in proc.stderr.splitlines() if line.startswith("baornn: error:")]

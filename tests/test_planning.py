@@ -24,7 +24,7 @@ from baornn_torch.planning.feasibility import check_path, sample_path
 from baornn_torch.planning.peer import jacobian_reach
 from baornn_torch.planning.sets import port_disc, target_grid
 
-from .conftest import RCM_POINT, READY, f64
+from .conftest import RCM_POINT, READY, f64, run_console
 
 CONF = str(PROJECT_ROOT / "conf")
 register_configs()
@@ -326,17 +326,10 @@ def test_bad_points_given_to_the_search_are_named(iiwa_fused):
         search_reach(iiwa_fused, f64(*RCM_POINT), torch.zeros(0, 3, dtype=torch.float64))
 
 
-@pytest.mark.slow
 def test_plan_cli_exits_with_one_line_on_bad_input(tmp_path):
-    env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
-    proc = subprocess.run(
-        [sys.executable, str(PROJECT_ROOT / "scripts" / "plan.py"), "plan.grid.n=[0,1,1]", f"hydra.run.dir={tmp_path}"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        env=env,
-        cwd=PROJECT_ROOT,
-    )
+    from baornn_torch.planning.app import main
+
+    proc = run_console(main, "baornn-plan", "plan.grid.n=[0,1,1]", f"hydra.run.dir={tmp_path}")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert [line for line in proc.stderr.splitlines() if line.startswith("baornn-plan: error:")] == [
         "baornn-plan: error: plan.grid.n must be three integers >= 1 (points per axis), got [0, 1, 1]"

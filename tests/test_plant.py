@@ -17,7 +17,7 @@ from baornn_torch.plant.model import build_arm_model
 from baornn_torch.plant.mujoco_plant import IIWA14_TORQUE_LIMITS
 from baornn_torch.presets import baornn_plus, paper
 
-from .conftest import RCM_POINT, READY, f64
+from .conftest import RCM_POINT, READY, f64, run_console
 
 RCM = f64(*RCM_POINT)
 HOME = f64(*READY)[None]
@@ -275,15 +275,10 @@ def test_mujoco_run_writes_the_plants_figures_and_arrays(tmp_path):
     assert len(list((out / "figures").glob("g_mujoco_step*.png"))) == 4 or "no offscreen rendering" in proc.stderr
 
 
-@pytest.mark.slow
 def test_cli_refuses_bad_plant_input_with_one_line(tmp_path):
-    proc = subprocess.run(
-        [sys.executable, str(PROJECT_ROOT / "scripts" / "run.py"), "plant=mujoco", "plant.latency_cycles=-2", f"hydra.run.dir={tmp_path}"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=PROJECT_ROOT,
-    )
+    from baornn_torch.app import main
+
+    proc = run_console(main, "baornn", "plant=mujoco", "plant.latency_cycles=-2", f"hydra.run.dir={tmp_path}")
     assert proc.returncode == 2
     lines = [line for line in proc.stderr.splitlines() if line.startswith("baornn: error:")]
     assert lines == ["baornn: error: plant.latency_cycles must be a whole number >= 0, got -2"]

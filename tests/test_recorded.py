@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 import warnings
 
 import numpy as np
@@ -17,6 +15,8 @@ from hydra import compose, initialize_config_dir
 from baornn_torch.errors import ConfigError
 from baornn_torch.kinematics import PROJECT_ROOT
 from baornn_torch.recorded import Recorded, from_file, low_pass, read_recording
+
+from .conftest import run_console
 
 RECORDING = PROJECT_ROOT / "baornn_torch/data/recordings/needle_driving.csv"
 RCM = [0.55, 0.0, 0.35]
@@ -171,24 +171,12 @@ def test_each_bad_recording_is_one_line_before_the_run(tmp_path, case):
     assert "\n" not in str(caught.value)
 
 
-@pytest.mark.slow
 def test_a_bad_recording_exits_2_with_one_line_and_writes_no_results(tmp_path):
     overrides, _ = _bad(tmp_path)["time"]
     out = tmp_path / "run"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(PROJECT_ROOT / "scripts" / "run.py"),
-            "trajectory=file",
-            "trajectory.units=mm",
-            *overrides,
-            f"hydra.run.dir={out}",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=PROJECT_ROOT,
-    )
+    from baornn_torch.app import main
+
+    proc = run_console(main, "baornn", "trajectory=file", "trajectory.units=mm", *overrides, f"hydra.run.dir={out}")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert [line for line in proc.stderr.splitlines() if line.startswith("baornn: error:")] == [
         "baornn: error: trajectory.path back.csv: time does not increase at row 13: 0.366666667 s after 0.366666667 s"

@@ -20,6 +20,8 @@ from baornn_torch.viewer.app import main as view_main
 from baornn_torch.viewer.app import select_arms
 from baornn_torch.viewer.replay import frame_steps, urdf_visuals
 
+from .conftest import run_console
+
 register_configs()
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 QUIET = ["logging.tensorboard=false", "logging.figures=false"]
@@ -121,16 +123,10 @@ def test_bad_input_is_one_line(tmp_path, capsys):
     assert "has no rollout.npz" in capsys.readouterr().err
 
 
-@pytest.mark.slow
 def test_frames_zero_exits_with_one_line(iiwa_run):
-    env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
-    proc = subprocess.run(
-        [sys.executable, "-m", "baornn_torch.viewer.app", str(iiwa_run), "--html", "x.html", "--frames", "0"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        env=env,
-    )
+    from baornn_torch.viewer.app import console
+
+    proc = run_console(console, "baornn-view", str(iiwa_run), "--html", "x.html", "--frames", "0")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines() == ["baornn-view: error: --frames must be an integer >= 1, got 0"]
 
