@@ -228,9 +228,9 @@ def _write_figures(rollout, kinematics, rcm_point, cfg, output_dir: Path, tensor
     figures["f_arm_snapshots"] = arm_snapshots(rollout, kinematics, rcm_point, cfg.scene.incision_radius)
     if metrics and (metrics.get("faults") or metrics.get("fault_detections")) and "fault_threshold_rad" in metrics:
         figures["h_faults"] = fault_timeline(rollout, metrics["faults"], metrics["fault_threshold_rad"], cfg.scene.incision_radius, cfg.dt)
-    save_figures(figures, output_dir / "figures")
+    saved = save_figures(figures, output_dir / "figures")
     if tensorboard is not None:
-        tensorboard.add_figures(figures)
+        tensorboard.add_pictures(saved)
     close_all(figures)
 
 

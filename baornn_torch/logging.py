@@ -112,10 +112,17 @@ class TensorBoardObserver(Observer):
         details = ", ".join(f"{key}={value}" for key, value in event.items() if key not in ("event", "step"))
         self.writer.add_text("faults", f"step {step}: {event['event']}: {details}", step)
 
-    def add_figures(self, figures: dict) -> None:
-        """Log the run's figures under ``figures/<name>``."""
-        for name, fig in figures.items():
-            self.writer.add_figure(f"figures/{name}", fig, 0, close=False)
+    def add_pictures(self, paths) -> None:
+        """Log the run's saved figures (PNG files) under ``figures/<name>``: the pictures as saved, their bytes
+        as they are (a figure given to TensorBoard is drawn a second time: 0.18 s each, measured once)."""
+        from PIL import Image
+        from tensorboard.compat.proto.summary_pb2 import Summary
+
+        for path in paths:
+            with Image.open(path) as picture:  # reads the header alone
+                (width, height), channels = picture.size, len(picture.getbands())
+            image = Summary.Image(height=height, width=width, colorspace=channels, encoded_image_string=Path(path).read_bytes())
+            self.writer._get_file_writer().add_summary(Summary(value=[Summary.Value(tag=f"figures/{Path(path).stem}", image=image)]), 0)
 
     def add_hparams(self, hparams: dict, metrics: dict) -> None:
         """Write the HParams summary into this run's own directory (not a timestamped subfolder)."""

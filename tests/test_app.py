@@ -75,7 +75,9 @@ def test_cli_run_writes_every_result(tmp_path):
     assert len(acc.Scalars("d_perp_mm/max")) == 12
     assert {"kappa/mean", "g/mean", "acceptance_rate/mean"} <= set(tags["scalars"])
     assert len(acc.Histograms("hist/d_perp_mm")) == 3  # steps 0, 5, 10
-    assert any(t.startswith("figures/") for t in tags["images"])
+    assert {t.removeprefix("figures/") for t in tags["images"] if t.startswith("figures/")} == PANELS
+    # TensorBoard holds the pictures as saved, not a second drawing of the figures
+    assert acc.Images("figures/a_tool_path")[0].encoded_image_string == (run_dir / "figures" / "a_tool_path.png").read_bytes()
     last = acc.Scalars("d_perp_mm/max")[-1]
     assert last.value == pytest.approx(data["d_perp"][-1].max() * 1e3, rel=1e-5)
 
