@@ -18,7 +18,7 @@ from baornn_torch.presets import baornn_plus
 from baornn_torch.rollout import SafetyMonitor
 from baornn_torch.rollout.safety import CLAMPED, COMMAND_INCISION, DIVERGED, HELD, DivergenceGuard
 
-from .conftest import RCM_POINT, READY, f64
+from .conftest import RCM_POINT, READY, f64, make_config
 
 RCM = f64(*RCM_POINT)
 HOME = f64(*READY)[None]
@@ -255,32 +255,26 @@ THIRD_PARTY = pybullet_data.getDataPath()
 
 def issue_20_run(tmp_path, *overrides):
     """The issue's run: pybullet_data's iiwa as robot and plant, the line, two trials, seed 6."""
-    from hydra import compose, initialize_config_dir
-
     from baornn_torch.app import run
-    from baornn_torch.config import register_configs
 
-    register_configs()
-    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        cfg = compose(
-            config_name="config",
-            overrides=[
-                "plant=mujoco",
-                "dt=0.01",
-                "controller=rcm_jacobian",
-                f"robot.urdf={THIRD_PARTY}/kuka_iiwa/model.urdf",
-                "robot.end_link=lbr_iiwa_link_7",
-                "scene.tip_length=0.345",
-                "trajectory=line",
-                "steps=500",
-                "trials=2",
-                "seed=6",
-                "logging.tensorboard=false",
-                "logging.figures=false",
-                "kinematics.backend=fused",
-                *overrides,
-            ],
-        )
+    cfg = make_config(
+        [
+            "plant=mujoco",
+            "dt=0.01",
+            "controller=rcm_jacobian",
+            f"robot.urdf={THIRD_PARTY}/kuka_iiwa/model.urdf",
+            "robot.end_link=lbr_iiwa_link_7",
+            "scene.tip_length=0.345",
+            "trajectory=line",
+            "steps=500",
+            "trials=2",
+            "seed=6",
+            "logging.tensorboard=false",
+            "logging.figures=false",
+            "kinematics.backend=fused",
+            *overrides,
+        ]
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return run(cfg, output_dir=tmp_path)
@@ -474,10 +468,7 @@ def test_a_held_period_is_modelled_as_held(tmp_path, monkeypatch, report):
     its periods: modelled as held, the law is exact again at once, and d⊥ is back under 0.01 mm the step
     after; unmodelled (the law ran one period where four passed), the next inverses are wrong and the
     tool rings off the port for steps (0.1 to 0.66 mm, measured)."""
-    from hydra import compose, initialize_config_dir
-
     from baornn_torch.app import run
-    from baornn_torch.config import register_configs
     from baornn_torch.plant.mujoco_plant import MuJoCoPlant
 
     command, advance = MuJoCoPlant.command, MuJoCoPlant.advance
@@ -500,10 +491,8 @@ def test_a_held_period_is_modelled_as_held(tmp_path, monkeypatch, report):
 
     monkeypatch.setattr(MuJoCoPlant, "command", stalling_command)
     monkeypatch.setattr(MuJoCoPlant, "advance", stalling_advance)
-    register_configs()
-    with initialize_config_dir(config_dir=str(PROJECT_ROOT / "conf"), version_base="1.3"):
-        overrides = ["dt=0.05", "steps=200", "kinematics.compile_tick=false", "logging.tensorboard=false", "feasibility.check=off"]
-        cfg = compose("ros_node", overrides=overrides)
+    overrides = ["dt=0.05", "steps=200", "kinematics.compile_tick=false", "logging.tensorboard=false", "feasibility.check=off"]
+    cfg = make_config(overrides, "ros_node")
     metrics = run(cfg, tmp_path)
     d_perp = np.load(tmp_path / "rollout.npz")["d_perp"][:, 0] * 1e3
     stalled = int(d_perp.argmax())

@@ -2,34 +2,25 @@
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf.errors import ValidationError
 
-from baornn_torch.config import register_configs
 from baornn_torch.errors import ConfigError, ModelError
 from baornn_torch.experiment import build_experiment
-from baornn_torch.kinematics import PROJECT_ROOT
 from baornn_torch.plus import AdaptiveStepSize, LimitAwareStep, PredictiveRobot, SelfMotionFilter, ShapedAntennae, ZoneSelfMotion
 from baornn_torch.plus.model_robot import ModelRobotStep
 from baornn_torch.presets import PAPER_SWITCHES, PLUS_BUDGET, PLUS_SWITCHES
 
-CONF = str(PROJECT_ROOT / "conf")
-register_configs()
-
-
-def make(overrides=()):
-    with initialize_config_dir(version_base="1.3", config_dir=CONF):
-        return compose(config_name="config", overrides=list(overrides))
+from .conftest import make_config
 
 
 def test_default_config_values():
-    cfg = make()
+    cfg = make_config()
     assert cfg.robot.name == "iiwa14" and cfg.trajectory.kind == "circle" and cfg.controller.name == "baornn"
     assert list(cfg.scene.rcm_point) == [0.55, 0.0, 0.35] and cfg.scene.tip_length == 0.30
     # the default experiment is the paper's Figure 8 (circle, Λ = 2.5, here at K = 30); Λ = 0 is one override away
     assert cfg.scene.incision_radius == 0.005 and cfg.controller.rcm_weight == 2.5 and cfg.controller.iterations_per_step == 30
-    assert make(["experiment=paper_circle_lambda0"]).controller.rcm_weight == 0.0
+    assert make_config(["experiment=paper_circle_lambda0"]).controller.rcm_weight == 0.0
 
 
 @pytest.mark.parametrize(
@@ -47,7 +38,7 @@ def test_default_config_values():
     ],
 )
 def test_groups_compose_and_build(overrides):
-    cfg = make(overrides)
+    cfg = make_config(overrides)
     kin, net, home, reference, start, rcm, _, _ = build_experiment(cfg)
     assert home.shape == (cfg.trials, kin.n_joints)
     assert reference.shape == (cfg.steps, cfg.trials, 3)
@@ -56,21 +47,21 @@ def test_groups_compose_and_build(overrides):
 
 
 def test_presets_set_the_paper_values():
-    assert make(["experiment=paper_circle_lambda2.5"]).controller.rcm_weight == 2.5
-    cfg = make(["experiment=paper_line_lambda3"])
+    assert make_config(["experiment=paper_circle_lambda2.5"]).controller.rcm_weight == 2.5
+    cfg = make_config(["experiment=paper_line_lambda3"])
     assert cfg.controller.rcm_weight == 3.0 and cfg.trajectory.kind == "line"
 
 
 @pytest.mark.parametrize("name, switches", [("baornn", PAPER_SWITCHES), ("baornn_plus", PLUS_SWITCHES)])
 def test_controller_configs_hold_their_presets_switches(name, switches):
-    cfg = make([f"controller={name}"])
+    cfg = make_config([f"controller={name}"])
     assert {key: cfg.controller[key] for key in switches} == switches  # the YAML spells the preset's switches
     if name == "baornn_plus":
         assert {key: cfg.controller[key] for key in PLUS_BUDGET} == PLUS_BUDGET and cfg.controller.rcm_weight == 2.5
 
 
 def test_baornn_plus_preset_turns_every_part_on():
-    cfg = make(["controller=baornn_plus"])
+    cfg = make_config(["controller=baornn_plus"])
     kin, net, home, reference, start, rcm, lead_in, _ = build_experiment(cfg)
     cell = net.cell
     assert cell.pairs == 64 and isinstance(cell.step_size, AdaptiveStepSize) and isinstance(cell.selector, LimitAwareStep)
@@ -85,11 +76,11 @@ def test_baornn_plus_preset_turns_every_part_on():
 
 def test_unknown_key_and_wrong_type_are_refused_by_the_schema():
     with pytest.raises(ConfigCompositionException, match="controller.nonsense"):
-        make(["controller.nonsense=1"])
+        make_config(["controller.nonsense=1"])
     with pytest.raises(ConfigCompositionException, match="nonsense"):
-        make(["nonsense=1"])
+        make_config(["nonsense=1"])
     with pytest.raises((ConfigCompositionException, ValidationError), match="steps"):
-        make(["steps=many"])
+        make_config(["steps=many"])
 
 
 @pytest.mark.parametrize(
@@ -117,4 +108,4 @@ def test_unknown_key_and_wrong_type_are_refused_by_the_schema():
 )
 def test_bad_values_fail_with_one_clear_message(overrides, error, message):
     with pytest.raises(error, match=message):
-        build_experiment(make(overrides))
+        build_experiment(make_config(overrides))

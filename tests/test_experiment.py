@@ -5,9 +5,7 @@ import math
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
-from baornn_torch.config import register_configs
 from baornn_torch.errors import ConfigError
 from baornn_torch.experiment import (
     build_controller_parts,
@@ -20,43 +18,35 @@ from baornn_torch.experiment import (
     build_scene,
     run_length,
 )
-from baornn_torch.kinematics import PROJECT_ROOT
 from baornn_torch.plant.servo_law import ServoLaw
 from baornn_torch.recorded import Recorded
 
-from .conftest import RCM_POINT
-
-register_configs()
-
-
-def make(*overrides):
-    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        return compose(config_name="config", overrides=list(overrides))
+from .conftest import RCM_POINT, make_config
 
 
 def test_the_robot_is_the_configured_arm_at_its_home_pose():
-    cfg = make("robot=ur5e", "scene.tip_length=0.2")
+    cfg = make_config(["robot=ur5e", "scene.tip_length=0.2"])
     robot = build_robot(cfg)
     assert robot.kinematics.n_joints == 6 and robot.kinematics.tool_length == pytest.approx(0.2)
     assert robot.home.tolist() == list(cfg.robot.home)
     with pytest.raises(ConfigError, match=r"home pose has 3 joints, iiwa14 has 7"):
-        build_robot(make("scene.home=[0,0,0]"))
+        build_robot(make_config(["scene.home=[0,0,0]"]))
 
 
 def test_the_scene_holds_the_port_and_its_zones_avoided_or_only_measured():
-    cfg = make("scene=anatomy")
+    cfg = make_config(["scene=anatomy"])
     robot = build_robot(cfg)
     scene = build_scene(cfg, robot.kinematics)
     assert scene.rcm_point.tolist() == list(cfg.scene.rcm_point) and scene.incision_radius == cfg.scene.incision_radius
     assert scene.keep_out is not None and scene.avoided is scene.keep_out and not scene.motion.moves
-    measured = build_scene(make("scene=anatomy", "scene.keep_out_mode=measure"), robot.kinematics)
+    measured = build_scene(make_config(["scene=anatomy", "scene.keep_out_mode=measure"]), robot.kinematics)
     assert measured.keep_out is not None and measured.avoided is None
     with pytest.raises(ConfigError, match="moves the port in seconds: set dt"):
-        build_scene(make("scene.port_motion.kind=breathing"), robot.kinematics)
+        build_scene(make_config(["scene.port_motion.kind=breathing"]), robot.kinematics)
 
 
 def test_the_path_is_the_circle_the_config_describes_at_every_step_and_trial():
-    cfg = make("steps=40", "trials=3")
+    cfg = make_config(["steps=40", "trials=3"])
     robot = build_robot(cfg)
     path = build_path(cfg, build_scene(cfg, robot.kinematics))
     assert path.reference.shape == (40, 3, 3)
@@ -70,28 +60,28 @@ def test_the_path_is_the_circle_the_config_describes_at_every_step_and_trial():
 
 
 def test_a_recording_sets_the_run_length_when_steps_is_null():
-    cfg = make("experiment=recorded_path", "steps=null")
+    cfg = make_config(["experiment=recorded_path", "steps=null"])
     recorded = run_length(cfg)
     assert isinstance(recorded, Recorded)
     assert cfg.steps == max(1, round(recorded.recording.duration / cfg.dt)) and recorded.span == pytest.approx(cfg.steps * cfg.dt)
-    assert run_length(make("steps=5")) is None
+    assert run_length(make_config(["steps=5"])) is None
     with pytest.raises(ConfigError, match="steps=null takes the run's length from a recording"):
-        run_length(make("steps=null"))
+        run_length(make_config(["steps=null"]))
 
 
 def test_the_controller_step_builds_the_configured_cell_and_its_settling():
-    cfg = make("controller=baornn_plus", "controller.rcm_weight_schedule=adaptive", "trials=2")
+    cfg = make_config(["controller=baornn_plus", "controller.rcm_weight_schedule=adaptive", "trials=2"])
     robot = build_robot(cfg)
     parts = build_controller_parts(cfg, robot.kinematics, build_scene(cfg, robot.kinematics))
     assert parts.cell.pairs == cfg.controller.pairs and parts.settle_cell is not parts.cell
     assert parts.settle_options.max_iterations == cfg.settle.max_iterations
     assert parts.rcm_schedule is not None and parts.cell.rcm_weight.shape == (2,)
-    assert build_controller_parts(make(), robot.kinematics, build_scene(make(), robot.kinematics)).rcm_schedule is None
+    assert build_controller_parts(make_config(), robot.kinematics, build_scene(make_config(), robot.kinematics)).rcm_schedule is None
 
 
 def test_settled_starts_are_stored_where_settle_cache_says_or_else_where_the_environment_does(tmp_path, monkeypatch):
     def folder(*overrides):
-        cfg = make(*overrides)
+        cfg = make_config(overrides)
         robot = build_robot(cfg)
         return build_controller_parts(cfg, robot.kinematics, build_scene(cfg, robot.kinematics)).settle_options.cache
 
@@ -101,25 +91,25 @@ def test_settled_starts_are_stored_where_settle_cache_says_or_else_where_the_env
 
 
 def test_the_plant_step_closes_the_loop_as_plant_feedback_says():
-    kinematic = make()
+    kinematic = make_config()
     robot = build_robot(kinematic)
     scene = build_scene(kinematic, robot.kinematics)
     assert build_plant(kinematic, robot, scene) == (None, None, None, None, None)
-    cfg = make("plant=mujoco", "dt=0.01")
+    cfg = make_config(["plant=mujoco", "dt=0.01"])
     inverted = build_plant(cfg, robot, scene)
     assert inverted.plant is inverted.model and isinstance(inverted.servo_law, ServoLaw)
     assert inverted.monitor is not None and inverted.compensation is not None
-    compensated = build_plant(make("plant=mujoco", "dt=0.01", "plant.feedback=compensate"), robot, scene)
+    compensated = build_plant(make_config(["plant=mujoco", "dt=0.01", "plant.feedback=compensate"]), robot, scene)
     assert compensated.servo_law is None and compensated.compensation is not None
     with pytest.raises(ConfigError, match="plant.feedback must be one of"):
-        build_plant(make("plant=mujoco", "dt=0.01", "plant.feedback=guess"), robot, scene)
+        build_plant(make_config(["plant=mujoco", "dt=0.01", "plant.feedback=guess"]), robot, scene)
 
 
 def test_an_arm_on_a_bus_is_the_loops_plant_and_the_configured_one_its_model():
     class Link:  # the part of RemoteArm the plant step reads
         compensation_defaults = (0.015, 0.2)
 
-    cfg = make("plant=mujoco", "dt=0.01")
+    cfg = make_config(["plant=mujoco", "dt=0.01"])
     robot = build_robot(cfg)
     scene = build_scene(cfg, robot.kinematics)
     link = Link()
@@ -131,18 +121,18 @@ def test_an_arm_on_a_bus_is_the_loops_plant_and_the_configured_one_its_model():
 
 
 def test_a_physics_plant_lengthens_the_lead_in_to_plant_lead_in_s():
-    cfg = make("plant=mujoco", "dt=0.01", "controller.lead_in_steps=3", "steps=20")
+    cfg = make_config(["plant=mujoco", "dt=0.01", "controller.lead_in_steps=3", "steps=20"])
     robot = build_robot(cfg)
     scene = build_scene(cfg, robot.kinematics)
     path = build_path(cfg, scene)
     lead_in, port, reference = build_lead_in(cfg, path, scene, build_plant(cfg, robot, scene))
     assert lead_in.shape == (round(cfg.plant.lead_in_s / cfg.dt), 1, 3) and port is None and reference is path.reference
-    none, _, _ = build_lead_in(make("steps=20"), path, scene, build_plant(make(), robot, scene))
+    none, _, _ = build_lead_in(make_config(["steps=20"]), path, scene, build_plant(make_config(), robot, scene))
     assert none is None
 
 
 def test_the_steps_together_are_build_experiment():
-    cfg = make("experiment=clinical_breathing", "plant=mujoco", "steps=30", "trials=2")
+    cfg = make_config(["experiment=clinical_breathing", "plant=mujoco", "steps=30", "trials=2"])
     experiment = build_experiment(cfg)
     robot = build_robot(cfg)
     scene = build_scene(cfg, robot.kinematics)

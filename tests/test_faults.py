@@ -16,13 +16,12 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 from baornn_torch.errors import ConfigError, RunInterrupted
 from baornn_torch.kinematics import PROJECT_ROOT
 from baornn_torch.plant.faults import parse_faults
 
-from .conftest import run_console
+from .conftest import make_config, run_console
 
 pytest.importorskip("mujoco")
 CLI = [sys.executable, str(PROJECT_ROOT / "scripts" / "run.py")]  # the baornn console script
@@ -31,23 +30,17 @@ LINKS = [f"iiwa_link_{i}" for i in range(8)] + ["iiwa_link_ee"]
 PUSH = "{kind:push,at:1.5,duration:0.2,link:iiwa_link_4,force:[0,30,0]}"
 
 
-def _compose(*overrides):
-    from baornn_torch.config import register_configs
-
-    register_configs()
-    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        return compose(config_name="config", overrides=list(overrides))
-
-
 def _cfg(*overrides):
-    return _compose(
-        "plant=mujoco",
-        "controller=rcm_jacobian",
-        "kinematics.backend=fused",  # what these runs check is in joint space; the fused FK is several times pk's speed
-        "logging.tensorboard=false",
-        "logging.figures=false",
-        "feasibility.check=off",
-        *overrides,
+    return make_config(
+        [
+            "plant=mujoco",
+            "controller=rcm_jacobian",
+            "kinematics.backend=fused",  # what these runs check is in joint space; the fused FK is several times pk's speed
+            "logging.tensorboard=false",
+            "logging.figures=false",
+            "feasibility.check=off",
+            *overrides,
+        ]
     )
 
 
@@ -324,7 +317,7 @@ def test_a_mujoco_run_killed_mid_run_resumes_bit_identically(tmp_path, feedback)
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        first = run(_compose(*args), output_dir=whole)
+        first = run(make_config(args), output_dir=whole)
     process = subprocess.Popen(
         [*CLI, *args, f"hydra.run.dir={killed}"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=PROJECT_ROOT
     )
@@ -337,7 +330,7 @@ def test_a_mujoco_run_killed_mid_run_resumes_bit_identically(tmp_path, feedback)
     assert 100 <= steps_done < 700  # killed mid-run
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        resumed = run(_compose(f"resume={killed}"))
+        resumed = run(make_config([f"resume={killed}"]))
     a, b = np.load(whole / "rollout.npz"), np.load(killed / "rollout.npz")
     assert a.files == b.files
     for name in a.files:

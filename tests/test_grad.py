@@ -20,7 +20,7 @@ from baornn_torch.presets import baornn_plus, paper
 from baornn_torch.rollout import UnrolledNetwork
 from baornn_torch.trajectories import Circle
 
-from .conftest import RCM_POINT, READY, f64
+from .conftest import RCM_POINT, READY, f64, make_config
 
 UR5E_HOME = (0.0, -1.2, 1.6, -1.9, -1.57, 0.0)
 
@@ -292,14 +292,9 @@ def test_the_joint_cost_is_the_barrier_and_the_motion_worked_by_hand():
 
 @pytest.mark.slow
 def test_the_port_search_by_gradient_descends_and_reports_the_cost_of_real_rollouts(tmp_path):
-    from hydra import compose, initialize_config_dir
-
-    from baornn_torch.config import register_configs
-    from baornn_torch.kinematics import PROJECT_ROOT
     from baornn_torch.planning.app import plan
     from baornn_torch.planning.port_gradient import port_problem
 
-    register_configs()
     overrides = [
         "plan=port_gradient",
         "figures=false",
@@ -308,10 +303,9 @@ def test_the_port_search_by_gradient_descends_and_reports_the_cost_of_real_rollo
         "plan.gradient.starts=2",
         "plan.gradient.experiment=['controller=rcm_jacobian','controller.iterations_per_step=3','steps=15']",
     ]
-    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        cfg = compose("plan", overrides=overrides)
-        with pytest.raises(ConfigError, match=r"plan.gradient.starts must be an integer >= 1, got 0"):
-            plan(compose("plan", overrides=[*overrides, "plan.gradient.starts=0"]), tmp_path / "bad")
+    cfg = make_config(overrides, "plan")
+    with pytest.raises(ConfigError, match=r"plan.gradient.starts must be an integer >= 1, got 0"):
+        plan(make_config([*overrides, "plan.gradient.starts=0"], "plan"), tmp_path / "bad")
     record = plan(cfg, tmp_path)
     assert json.loads((tmp_path / "ports_gradient.json").read_text())["gradient"]["cost"] == record["gradient"]["cost"]
     found, grid = record["gradient"], record["grid"]

@@ -6,23 +6,13 @@ import warnings
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 from baornn_torch.app import run
-from baornn_torch.config import register_configs
 from baornn_torch.errors import ConfigError, InfeasiblePath
 from baornn_torch.experiment import build_experiment
 from baornn_torch.keepout import Capsule, KeepOut, Sphere, segment_distance
-from baornn_torch.kinematics import PROJECT_ROOT
 
-from .conftest import f64
-
-register_configs()
-
-
-def make(overrides=()):
-    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        return compose(config_name="config", overrides=list(overrides))
+from .conftest import f64, make_config
 
 
 def brute_force(p1, q1, p2, q2, n=801):
@@ -91,7 +81,7 @@ def test_bad_zones_are_one_clear_line(build, message):
 
 def test_link_radii_of_the_wrong_length_are_one_line():
     with pytest.raises(ConfigError) as info:
-        build_experiment(make(["scene=anatomy", "robot.link_radii=[0.08,0.08]"]))
+        build_experiment(make_config(["scene=anatomy", "robot.link_radii=[0.08,0.08]"]))
     assert str(info.value) == "robot.link_radii has 2 radii, iiwa14 has 7 links (one per joint): give 7"
 
 
@@ -103,7 +93,7 @@ def test_every_controller_is_measured_against_the_zones_and_the_fixture_steps_ar
     vessel = "{kind: sphere, name: vessel, center: [0.55, 0.0, 0.30], radius: 0.01, margin: 0.0, fixture: true}"
     beside = "{kind: sphere, name: beside, center: [0.65, 0.0, 0.30], radius: 0.01, margin: 0.0}"
     overrides = ["controller=rcm_jacobian", "trajectory=line", "steps=20", "logging.tensorboard=false", "logging.figures=false"]
-    metrics = run(make([*overrides, f"scene.keep_out=[{vessel},{beside}]"]), tmp_path / "on")
+    metrics = run(make_config([*overrides, f"scene.keep_out=[{vessel},{beside}]"]), tmp_path / "on")
     assert metrics["fixture_steps"] == 11 and set(metrics["zones"]) == {"vessel", "beside"}
     # the Jacobian controller cannot see the zone: at the middle its tool's axis runs through the vessel's centre
     assert metrics["zones"]["vessel"]["violation_steps"] > 0
@@ -113,14 +103,14 @@ def test_every_controller_is_measured_against_the_zones_and_the_fixture_steps_ar
     # the pre-flight check saw the same 11 recorded steps cross the fixture (and warned: it is a fixture)
     assert metrics["feasibility"]["feasible"] and metrics["feasibility"]["fixture_points"] == 11
     assert metrics["feasibility"]["first_fixture_point"]["step"] == 4 and metrics["feasibility"]["first_fixture_point"]["zone"] == "vessel"
-    metrics = run(make([*overrides, f"scene.keep_out=[{beside}]"]), tmp_path / "off")
+    metrics = run(make_config([*overrides, f"scene.keep_out=[{beside}]"]), tmp_path / "off")
     assert metrics["fixture_steps"] == 0 and metrics["tracking_max_outside_fixture_mm"] == pytest.approx(metrics["tracking_max_mm"])
     assert metrics["feasibility"]["fixture_points"] == 0
 
 
 def test_a_path_through_a_zone_that_is_no_fixture_is_refused_naming_the_zone_and_the_step(tmp_path):
     vessel = "{kind: sphere, name: vessel, center: [0.55, 0.0, 0.30], radius: 0.01, margin: 0.0}"
-    cfg = make(["controller=rcm_jacobian", "trajectory=line", "steps=20", f"scene.keep_out=[{vessel}]"])
+    cfg = make_config(["controller=rcm_jacobian", "trajectory=line", "steps=20", f"scene.keep_out=[{vessel}]"])
     with pytest.raises(InfeasiblePath) as info:
         run(cfg, tmp_path)
     message = str(info.value)
@@ -143,9 +133,9 @@ def test_in_the_anatomy_scene_an_arm_that_ignores_the_zones_enters_them_and_baor
     ]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        blind = run(make([*common, "scene.keep_out_mode=measure"]), tmp_path / "measure")
-        jacobian = run(make([*common, "controller=rcm_jacobian"]), tmp_path / "jacobian")
-        plus = run(make(common), tmp_path / "avoid")
+        blind = run(make_config([*common, "scene.keep_out_mode=measure"]), tmp_path / "measure")
+        jacobian = run(make_config([*common, "controller=rcm_jacobian"]), tmp_path / "jacobian")
+        plus = run(make_config(common), tmp_path / "avoid")
     # the second instrument and the endoscope holder each matter: an arm that does not avoid them enters one or the
     # other, as its self-motion goes (BAORNN+ with the zones only measured swings its elbow into the holder, the
     # extended-Jacobian controller's forearm passes through the instrument)

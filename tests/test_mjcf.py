@@ -10,7 +10,6 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 from baornn_torch.errors import ConfigError, ModelError, RunInterrupted
 from baornn_torch.kinematics import PROJECT_ROOT, build_kinematics
@@ -21,7 +20,7 @@ from baornn_torch.plant import make_plant  # noqa: E402
 from baornn_torch.plant.model import build_arm_model  # noqa: E402
 from baornn_torch.plant.mujoco_plant import MuJoCoPlant  # noqa: E402
 
-from .conftest import run_console  # noqa: E402
+from .conftest import make_config, run_console  # noqa: E402
 
 POSITION = PROJECT_ROOT / "urdf/mjcf/iiwa14_position.xml"
 MOTOR = PROJECT_ROOT / "urdf/mjcf/iiwa14_motor.xml"
@@ -340,14 +339,7 @@ def test_the_lead_counts_the_joints_own_damping_once(tmp_path):
 
 
 def _cfg(*overrides):
-    from baornn_torch.config import register_configs
-
-    register_configs()
-    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        return compose(
-            config_name="config",
-            overrides=["logging.tensorboard=false", "logging.figures=false", "kinematics.backend=fused", *overrides],
-        )
+    return make_config(["logging.tensorboard=false", "logging.figures=false", "kinematics.backend=fused", *overrides])
 
 
 def _run(tmp_path, *overrides):

@@ -12,10 +12,8 @@ import sys
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 from baornn_torch.app import run
-from baornn_torch.config import register_configs
 from baornn_torch.errors import ConfigError, InfeasiblePath, NonFiniteError
 from baornn_torch.kinematics import PROJECT_ROOT
 from baornn_torch.planning import ReachOptions, search_reach
@@ -24,20 +22,13 @@ from baornn_torch.planning.feasibility import check_path, sample_path
 from baornn_torch.planning.peer import jacobian_reach
 from baornn_torch.planning.sets import port_disc, target_grid
 
-from .conftest import RCM_POINT, READY, f64, run_console
+from .conftest import RCM_POINT, READY, f64, make_config, run_console
 
-CONF = str(PROJECT_ROOT / "conf")
-register_configs()
 #: the issue's infeasible scene: joint 6 would need more than its 120° on part of this circle
 INFEASIBLE = ["scene.rcm_point=[0.60,-0.10,0.40]", "scene.tip_length=0.35", "trajectory.radius=0.04"]
 FAST = ReachOptions(starts=8, iterations=40)
 #: the same search with the S-R-S proofs off, so that its "no"s are the search's own
 SEARCH_ONLY = ReachOptions(starts=8, iterations=40, proofs=False)
-
-
-def make(config_name="config", overrides=()):
-    with initialize_config_dir(version_base="1.3", config_dir=CONF):
-        return compose(config_name=config_name, overrides=list(overrides))
 
 
 def valid_line(kinematics, kappa_port=0.5):
@@ -141,7 +132,7 @@ def test_a_float32_model_is_searched_in_float64_with_the_same_verdicts(iiwa_fuse
     assert torch.equal(narrow.reachable, wide.reachable) and narrow.tip_error.dtype == torch.float64
     assert single.lower.dtype == torch.float32  # the caller's model is left as it was
     metrics = run(
-        make(
+        make_config(
             overrides=[
                 "dtype=float32",
                 "steps=30",
@@ -184,7 +175,7 @@ def test_check_path_finds_the_first_unreachable_step(iiwa_fused):
 
 @pytest.mark.slow
 def test_the_default_run_passes_the_check(tmp_path):
-    cfg = make(overrides=["steps=40", "controller.iterations_per_step=2", "logging.tensorboard=false", "logging.figures=false"])
+    cfg = make_config(overrides=["steps=40", "controller.iterations_per_step=2", "logging.tensorboard=false", "logging.figures=false"])
     metrics = run(cfg, tmp_path)
     assert metrics["feasibility"]["feasible"] is True and metrics["feasibility"]["check"] == "refuse"
     assert metrics["feasibility"]["checked"] >= 2
@@ -215,7 +206,7 @@ def test_an_unreachable_path_is_refused_with_the_reason(tmp_path):
 
 @pytest.mark.slow
 def test_warn_runs_on_and_records_the_verdict(tmp_path, capsys):
-    cfg = make(
+    cfg = make_config(
         overrides=[
             *INFEASIBLE,
             "feasibility.check=warn",
@@ -231,9 +222,9 @@ def test_warn_runs_on_and_records_the_verdict(tmp_path, capsys):
     assert "feasibility.check=warn" in capsys.readouterr().err
     assert (tmp_path / "rollout.npz").is_file()
     with pytest.raises(InfeasiblePath):
-        run(make(overrides=[*INFEASIBLE, "steps=30", "feasibility.spacing=0.01", "logging.tensorboard=false"]), tmp_path / "refused")
+        run(make_config(overrides=[*INFEASIBLE, "steps=30", "feasibility.spacing=0.01", "logging.tensorboard=false"]), tmp_path / "refused")
     off = run(
-        make(
+        make_config(
             overrides=[
                 *INFEASIBLE,
                 "feasibility.check=off",
@@ -247,14 +238,14 @@ def test_warn_runs_on_and_records_the_verdict(tmp_path, capsys):
     )
     assert "feasibility" not in off
     with pytest.raises(ConfigError, match="feasibility.check must be one of"):
-        run(make(overrides=["feasibility.check=maybe"]), tmp_path / "bad")
+        run(make_config(overrides=["feasibility.check=maybe"]), tmp_path / "bad")
 
 
 # --- baornn-plan -------------------------------------------------------------------------------------
 
 
 def test_plan_reach_writes_its_record(tmp_path):
-    cfg = make("plan", ["plan.grid.n=[3,3,2]", "plan.search.starts=8"])
+    cfg = make_config(["plan.grid.n=[3,3,2]", "plan.search.starts=8"], "plan")
     record = plan(cfg, tmp_path)
     saved = json.loads((tmp_path / "reach.json").read_text())
     assert saved == record
@@ -269,7 +260,7 @@ def test_plan_reach_writes_its_record(tmp_path):
 
 def test_plan_port_ranks_the_ports_in_the_order_given(tmp_path):
     far = [1.5, 0.0, 0.35]  # every target is over a metre from it: deeper than the tool
-    cfg = make("plan", ["plan=port", f"plan.ports=[{far},{list(RCM_POINT)}]", "plan.targets=[[0.55,0.0,0.25],[0.57,0.02,0.24]]"])
+    cfg = make_config(["plan=port", f"plan.ports=[{far},{list(RCM_POINT)}]", "plan.targets=[[0.55,0.0,0.25],[0.57,0.02,0.24]]"], "plan")
     record = plan(cfg, tmp_path)
     assert record["reachable_fraction"] == [0.0, 1.0] and record["mean_margin_rad"][0] is None
     assert record["best"]["index"] == 1 and record["best"]["port"] == list(RCM_POINT)
@@ -291,10 +282,11 @@ def test_port_disc_spreads_ports_on_the_surface():
 
 def test_whole_numbers_in_a_list_of_points_are_numbers(tmp_path):
     """A person types 0, not 0.0 (issue 20): plan.targets and plan.ports take integers."""
-    record = plan(make("plan", ["plan.targets=[[0.55,0,0.25]]", "plan.search.starts=4"]), tmp_path / "reach")
+    record = plan(make_config(["plan.targets=[[0.55,0,0.25]]", "plan.search.starts=4"], "plan"), tmp_path / "reach")
     assert record["targets"] == [[0.55, 0.0, 0.25]] and record["reachable"] == [True]
     record = plan(
-        make("plan", ["plan=port", "plan.ports=[[0.55,0,0.35]]", "plan.targets=[[0.55,0,0.25]]", "plan.search.starts=4"]), tmp_path / "port"
+        make_config(["plan=port", "plan.ports=[[0.55,0,0.35]]", "plan.targets=[[0.55,0,0.25]]", "plan.search.starts=4"], "plan"),
+        tmp_path / "port",
     )
     assert record["ports"] == [[0.55, 0.0, 0.35]] and record["reachable_fraction"] == [1.0]
 
@@ -315,7 +307,7 @@ def test_whole_numbers_in_a_list_of_points_are_numbers(tmp_path):
 )
 def test_bad_plan_input_is_one_clear_line(tmp_path, overrides, message):
     with pytest.raises(ConfigError) as info:
-        plan(make("plan", overrides), tmp_path)
+        plan(make_config(overrides, "plan"), tmp_path)
     assert message in str(info.value) and "\n" not in str(info.value)
 
 

@@ -5,30 +5,21 @@ and poses, an infeasible QP held and counted, its runs against the issue's targe
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from baornn_torch.app import run
-from baornn_torch.config import register_configs
 from baornn_torch.errors import ConfigError
 from baornn_torch.experiment import build_experiment
 from baornn_torch.keepout import Capsule, HalfSpace, KeepOut, Sphere
-from baornn_torch.kinematics import PROJECT_ROOT
 from baornn_torch.qp import IncisionVFI, QPVFIController, ZoneVFI, linearize
 from baornn_torch.rollout.safety import UNSOLVED
 
-from .conftest import RCM_POINT, READY, checkpoint_round_trip, f64
+from .conftest import RCM_POINT, READY, checkpoint_round_trip, f64, make_config
 
 pytest.importorskip("qpsolvers")
-register_configs()
 RCM = f64(*RCM_POINT)
 QUIET = ["logging.tensorboard=false", "logging.figures=false"]
-
-
-def make(overrides=()):
-    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        return compose(config_name="config", overrides=list(overrides))
 
 
 def central(fn, theta, direction, h=1e-6):
@@ -211,7 +202,7 @@ def test_a_qp_no_step_can_satisfy_holds_the_pose_is_counted_and_flagged(tmp_path
     with pytest.warns(UserWarning, match="no step meets the controller's hard constraints"):
         # the fused FK: the insertion beside an unclearable zone searches 5600 iterations, at pk's speed 29 s
         overrides = ["controller=qp_vfi", "steps=6", "trials=2", "kinematics.backend=fused", f"scene.keep_out=[{shoulder}]", *QUIET]
-        metrics = run(make(overrides), tmp_path)
+        metrics = run(make_config(overrides), tmp_path)
     assert metrics["qp_infeasible_steps"] == 12 and metrics["safety"]["unsolved_flags"] == 12
     assert metrics["acceptance_rate"] == 0.0 and metrics["qp_solver"] == "daqp" and metrics["qp_solver_tolerance"] == 1e-9
     import numpy as np
@@ -225,16 +216,16 @@ def test_a_qp_no_step_can_satisfy_holds_the_pose_is_counted_and_flagged(tmp_path
 
 @pytest.mark.slow
 def test_on_the_default_circle_it_meets_the_issues_targets(tmp_path):
-    metrics = run(make(["controller=qp_vfi", "trials=2", "kinematics.backend=fused", *QUIET]), tmp_path)
+    metrics = run(make_config(["controller=qp_vfi", "trials=2", "kinematics.backend=fused", *QUIET]), tmp_path)
     assert metrics["tracking_rms_mm"] <= 0.005 and metrics["rcm_max_mm"] <= 0.01
     assert metrics["qp_infeasible_steps"] == 0 and metrics["incision_violation_steps"] == 0
 
 
 @pytest.mark.slow
 def test_it_follows_a_breathing_port_and_keeps_out_of_the_anatomy(tmp_path):
-    metrics = run(make(["experiment=clinical_breathing", "controller=qp_vfi", "kinematics.backend=fused", *QUIET]), tmp_path / "b")
+    metrics = run(make_config(["experiment=clinical_breathing", "controller=qp_vfi", "kinematics.backend=fused", *QUIET]), tmp_path / "b")
     assert metrics["rcm_max_mm"] <= 0.01 and metrics["tracking_max_mm"] <= 0.01
-    metrics = run(make(["experiment=clinical_anatomy", "controller=qp_vfi", "kinematics.backend=fused", *QUIET]), tmp_path / "a")
+    metrics = run(make_config(["experiment=clinical_anatomy", "controller=qp_vfi", "kinematics.backend=fused", *QUIET]), tmp_path / "a")
     assert metrics["clearance_violation_steps"] == 0 and metrics["qp_infeasible_steps"] == 0
     # the self-motion clears both zones without giving up the path (the issue's target: 0.01 mm)
     assert metrics["tracking_max_mm"] <= 0.01 and metrics["rcm_max_mm"] <= 0.01
@@ -246,7 +237,7 @@ def test_it_follows_a_breathing_port_and_keeps_out_of_the_anatomy(tmp_path):
 
 @pytest.mark.slow
 def test_a_virtual_fixture_keeps_the_tool_out_and_rejoins_the_path(tmp_path):
-    metrics = run(make(["experiment=clinical_fixture", "controller=qp_vfi", "kinematics.backend=fused", *QUIET]), tmp_path)
+    metrics = run(make_config(["experiment=clinical_fixture", "controller=qp_vfi", "kinematics.backend=fused", *QUIET]), tmp_path)
     assert metrics["zones"]["vessel"]["violation_steps"] == 0 and metrics["zones"]["vessel"]["min_clearance_mm"] >= 2.0 - 1e-3
     assert metrics["fixture_steps"] > 0 and metrics["tracking_max_mm"] > 1.0  # it gave way inside the vessel's shadow
     assert metrics["tracking_max_outside_fixture_mm"] <= 0.05
@@ -287,7 +278,7 @@ def test_its_run_resumes_from_a_checkpoint_bit_identically(iiwa, tmp_path):
 )
 def test_bad_input_is_one_line(override, message):
     with pytest.raises(ConfigError) as info:
-        build_experiment(make(["controller=qp_vfi", override]))
+        build_experiment(make_config(["controller=qp_vfi", override]))
     assert str(info.value) == message
 
 
@@ -296,7 +287,7 @@ def test_a_solver_that_is_not_installed_says_which_package_installs_it(monkeypat
 
     monkeypatch.setattr(qpsolvers, "available_solvers", ["daqp"])
     with pytest.raises(ConfigError) as info:
-        build_experiment(make(["controller=qp_vfi", "controller.solver=osqp"]))
+        build_experiment(make_config(["controller=qp_vfi", "controller.solver=osqp"]))
     assert (
         str(info.value)
         == "controller.solver=osqp is not installed: pip install osqp (or the project's extra: pip install 'baornn_torch[qp]')"

@@ -10,13 +10,12 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 from baornn_torch.errors import ConfigError
 from baornn_torch.kinematics import PROJECT_ROOT
 from baornn_torch.recorded import Recorded, from_file, low_pass, read_recording
 
-from .conftest import run_console
+from .conftest import make_config, run_console
 
 RECORDING = PROJECT_ROOT / "baornn_torch/data/recordings/needle_driving.csv"
 RCM = [0.55, 0.0, 0.35]
@@ -123,14 +122,7 @@ def test_the_low_pass_takes_out_noise_without_lag():
 
 
 def _cfg(*overrides):
-    from baornn_torch.config import register_configs
-
-    register_configs()
-    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        return compose(
-            config_name="config",
-            overrides=["logging.tensorboard=false", "logging.figures=false", "kinematics.backend=fused", *overrides],
-        )
+    return make_config(["logging.tensorboard=false", "logging.figures=false", "kinematics.backend=fused", *overrides])
 
 
 def _bad(tmp_path):

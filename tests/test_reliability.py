@@ -18,7 +18,7 @@ from baornn_torch.kinematics import PROJECT_ROOT
 from baornn_torch.presets import compose
 from baornn_torch.rollout import HELD, INCISION, Recorder, SafetyMonitor
 
-from .conftest import RCM_POINT, READY, f64
+from .conftest import RCM_POINT, READY, f64, make_config
 
 RCM = f64(*RCM_POINT)
 
@@ -93,16 +93,9 @@ RUN = [
 
 def _run_here(*overrides, output_dir=None) -> dict:
     """A run in this process, as the console script runs it (``app.run`` of the composed config)."""
-    from hydra import compose as compose_config
-    from hydra import initialize_config_dir
-
     from baornn_torch.app import run
-    from baornn_torch.config import register_configs
 
-    register_configs()
-    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        cfg = compose_config(config_name="config", overrides=list(overrides))
-    return run(cfg, output_dir=output_dir)
+    return run(make_config(overrides), output_dir=output_dir)
 
 
 @pytest.mark.slow

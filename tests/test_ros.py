@@ -25,7 +25,7 @@ from baornn_torch.ros import messages as msgs  # noqa: E402
 from baornn_torch.ros.bus import LOOPBACK_CONFIG, dds_config, host_addresses  # noqa: E402
 from baornn_torch.ros.link import JointStateFilter  # noqa: E402
 
-from .conftest import dds_domain  # noqa: E402
+from .conftest import dds_domain, make_config  # noqa: E402
 
 #: the fields of each ROS 2 message, in order, as its .msg file gives them (ros2/common_interfaces,
 #: ros2/rcl_interfaces): name, ROS type
@@ -526,11 +526,7 @@ def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(
     for) in two processes: the run directory is written, the circle is followed as the same controller
     follows it in process on the same plant, through the incision, while malformed joint states on the
     same topic are dropped."""
-    from hydra import compose, initialize_config_dir
-
     from baornn_torch.app import run
-    from baornn_torch.config import register_configs
-    from baornn_torch.kinematics import PROJECT_ROOT
 
     domain = _domain()
     sim_log, node_log = (tmp_path / "sim.log").open("w"), (tmp_path / "node.log").open("w")
@@ -543,9 +539,7 @@ def test_the_node_tracks_the_circle_over_dds_as_the_closed_loop_does_in_process(
     # approach the path again from the arm's pose)
     node_args = [f"ros.domain_id={domain}", *COMMON, "ros.state_timeout=1", f"hydra.run.dir={tmp_path / 'node'}"]
     node = _spawn("node", node_args, node_log)
-    register_configs()
-    with initialize_config_dir(config_dir=str(PROJECT_ROOT / "conf"), version_base="1.3"):
-        cfg = compose("ros_node", overrides=COMMON + ["logging.tensorboard=false", "feasibility.check=off"])
+    cfg = make_config(COMMON + ["logging.tensorboard=false", "feasibility.check=off"], "ros_node")
     try:
         # the same controller on the same plant in this process, while the two start (in lockstep, their pace is
         # the sim's waits: nothing this takes from the cores shows in their result)

@@ -7,12 +7,10 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 from baornn_torch import Circle, UnrolledNetwork
 from baornn_torch.app import run
 from baornn_torch.baselines import ExtendedJacobianRCM, JacobianPseudoInverse
-from baornn_torch.config import register_configs
 from baornn_torch.errors import ConfigError, ShapeError
 from baornn_torch.experiment import build_experiment
 from baornn_torch.kinematics import PROJECT_ROOT
@@ -21,15 +19,9 @@ from baornn_torch.presets import baornn_plus, paper
 from baornn_torch.scene import PortMotion, port_path, run_times
 from baornn_torch.trajectories import Spiral
 
-from .conftest import RCM_POINT, READY, checkpoint_round_trip, f64
+from .conftest import RCM_POINT, READY, checkpoint_round_trip, f64, make_config
 
 RCM = f64(*RCM_POINT)
-register_configs()
-
-
-def make(overrides=()):
-    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        return compose(config_name="config", overrides=list(overrides))
 
 
 # --- the port's motion and the spiral, worked out by hand ---------------------------------------------
@@ -96,7 +88,7 @@ def test_bad_scene_input_is_one_clear_line(make_motion, message):
 )
 def test_bad_scene_config_is_one_clear_line(overrides, message):
     with pytest.raises(ConfigError) as info:
-        build_experiment(make(overrides))
+        build_experiment(make_config(overrides))
     assert message in str(info.value) and "\n" not in str(info.value)
 
 
@@ -182,7 +174,7 @@ def test_a_still_port_given_as_a_path_is_the_run_without_one(iiwa_fused):
 
 @pytest.mark.slow
 def test_the_breathing_preset_records_the_moving_port_and_checks_the_path_against_it(tmp_path):
-    cfg = make(
+    cfg = make_config(
         [
             "experiment=clinical_breathing",
             "controller.pairs=16",
@@ -206,7 +198,9 @@ def test_the_breathing_preset_records_the_moving_port_and_checks_the_path_agains
 
 
 def test_a_path_fixed_in_the_base_frame_does_not_move_with_the_port():
-    _, _, _, reference, _, rcm, _, port = build_experiment(make(["experiment=clinical_breathing", "scene.path_frame=base", "steps=50"]))
+    _, _, _, reference, _, rcm, _, port = build_experiment(
+        make_config(["experiment=clinical_breathing", "scene.path_frame=base", "steps=50"])
+    )
     assert torch.allclose(reference[:, 0], Circle().reference(rcm, 50)) and not torch.allclose(port.steps[:, 0], rcm.expand(50, 3))
 
 
@@ -216,7 +210,7 @@ def test_the_replay_moves_the_incision_with_the_port_and_draws_the_capsules(tmp_
     from baornn_torch.viewer.app import select_arms
     from baornn_torch.viewer.scene import write_html
 
-    cfg = make(
+    cfg = make_config(
         [
             "experiment=clinical_all",
             "controller=rcm_jacobian",

@@ -10,32 +10,24 @@ import sys
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 from baornn_torch.app import run
-from baornn_torch.config import register_configs
 from baornn_torch.kinematics import PROJECT_ROOT, build_kinematics
 from baornn_torch.viewer import ViewerError, build_replay, load_run
 from baornn_torch.viewer.app import main as view_main
 from baornn_torch.viewer.app import select_arms
 from baornn_torch.viewer.replay import frame_steps, urdf_visuals
 
-from .conftest import run_console
+from .conftest import make_config, run_console
 
-register_configs()
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 QUIET = ["logging.tensorboard=false", "logging.figures=false"]
-
-
-def make(overrides=()):
-    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        return compose(config_name="config", overrides=list(overrides))
 
 
 @pytest.fixture(scope="module")
 def iiwa_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("iiwa_run")
-    run(make(["steps=40", "trials=2", "controller.iterations_per_step=5", *QUIET]), out)
+    run(make_config(["steps=40", "trials=2", "controller.iterations_per_step=5", *QUIET]), out)
     return out
 
 
@@ -43,7 +35,7 @@ def iiwa_run(tmp_path_factory):
 def ur5e_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("ur5e_run")
     run(
-        make(
+        make_config(
             ["robot=ur5e", "scene.rcm_point=[0.45,0.1,0.3]", "scene.tip_length=0.2", "steps=20", "controller.iterations_per_step=5", *QUIET]
         ),
         out,
@@ -100,7 +92,7 @@ def test_a_physics_run_shows_the_commanded_arm_as_a_ghost(tmp_path):
         "plant.lead_in_s=0.05",
         "safety.on_divergence=warn",
     ]
-    run(make([*overrides, *QUIET]), tmp_path)
+    run(make_config([*overrides, *QUIET]), tmp_path)
     replay = build_replay(load_run(tmp_path))
     assert replay.ghost_poses is not None and replay.ghost_poses.shape == replay.link_poses.shape
     commanded = np.load(tmp_path / "rollout.npz")["commanded"]
@@ -144,7 +136,7 @@ def test_multirun_jobs_are_picked_or_laid_side_by_side(tmp_path, iiwa_run):
 
 
 def test_logging_viewer_writes_the_page_into_the_run(tmp_path):
-    run(make(["steps=10", "controller.iterations_per_step=2", "logging.viewer=true", *QUIET]), tmp_path)
+    run(make_config(["steps=10", "controller.iterations_per_step=2", "logging.viewer=true", *QUIET]), tmp_path)
     page = (tmp_path / "replay.html").read_text()
     assert "__VISER_EMBED_DATA__" in page and len(page) < 5e6
 
