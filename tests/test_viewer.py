@@ -156,30 +156,12 @@ def _project(points, camera, look_at, width, height, fov=math.radians(75.0)):
 @pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="needs a system Chromium (.ci/run installs Debian's chromium)")
 def test_the_standalone_page_shows_the_arm_where_the_fk_puts_it(tmp_path, iiwa_run):
-    import time
-
-    from PIL import Image
     from playwright.sync_api import sync_playwright
 
     from baornn_torch.viewer.scene import ARM_COLOR, camera_pose, write_html
 
     arms = select_arms(iiwa_run, 3, trials=[0])
     page_file = write_html(arms, tmp_path / "replay.html")
-    camera, look_at = camera_pose(arms)
-    # the arm holds still over a 40-step run to well within the window, so any frame's joints will do
-    joints = arms[0].replay.link_poses[0, 0, 1:-1, :3, 3]
-    assert ARM_COLOR[0] - ARM_COLOR[2] > 90  # (the colour the mask below looks for)
-
-    def arm_where_the_fk_puts_it(shot, box):
-        image = np.asarray(Image.open(shot).convert("RGB")).astype(int)
-        r, g, b = image[..., 0], image[..., 1], image[..., 2]
-        arm_like = (r > 140) & (r - b > 90) & (g > 40) & (g < r - 40)  # the arm's orange under any shading
-        pixels = _project(joints, camera, look_at, box["width"], box["height"]) + [box["x"], box["y"]]
-        at = [(int(round(x)), int(round(y))) for x, y in pixels]
-        hits = sum(bool(arm_like[max(0, y - 6) : y + 7, max(0, x - 6) : x + 7].any()) for x, y in at)
-        return image, arm_like, hits, len(pixels)
-
-    shot = tmp_path / "shot.png"
     with sync_playwright() as p:
         browser = p.chromium.launch(
             executable_path=CHROMIUM, args=["--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
@@ -187,18 +169,27 @@ def test_the_standalone_page_shows_the_arm_where_the_fk_puts_it(tmp_path, iiwa_r
         page = browser.new_page(viewport={"width": 1000, "height": 700})
         page.goto(page_file.as_uri())
         page.wait_for_selector("canvas", timeout=120_000)
+        page.wait_for_timeout(8000)  # WebGL in software (SwiftShader): give the scene time to draw
         box = page.locator("canvas").first.bounding_box()
-        # WebGL in software (SwiftShader) takes a while to draw the scene: look until the arm is there, or 60 s
-        deadline = time.monotonic() + 60
-        while True:
-            page.screenshot(path=str(shot))
-            image, arm_like, hits, joints_seen = arm_where_the_fk_puts_it(shot, box)
-            if hits >= joints_seen - 1 or time.monotonic() > deadline:
-                break
-            page.wait_for_timeout(250)
+        page.screenshot(path=str(tmp_path / "shot.png"))
         browser.close()
+    from PIL import Image
+
+    image = np.asarray(Image.open(tmp_path / "shot.png").convert("RGB")).astype(int)
     assert len(np.unique(image.reshape(-1, 3), axis=0)) > 50  # not blank
-    assert hits >= joints_seen - 1, f"arm colour found at {hits} of {joints_seen} projected joints"
+    r, g, b = image[..., 0], image[..., 1], image[..., 2]
+    arm_like = (r > 140) & (r - b > 90) & (g > 40) & (g < r - 40)  # the arm's orange under any shading
+    assert ARM_COLOR[0] - ARM_COLOR[2] > 90  # (the colour the mask looks for)
+    camera, look_at = camera_pose(arms)
+    replay = arms[0].replay
+    # the arm holds still over a 40-step run to well within the window, so any frame's joints will do
+    joints = replay.link_poses[0, 0, 1:-1, :3, 3]
+    pixels = _project(joints, camera, look_at, box["width"], box["height"]) + [box["x"], box["y"]]
+    hits = 0
+    for px, py in pixels:
+        x, y = int(round(px)), int(round(py))
+        hits += bool(arm_like[max(0, y - 6) : y + 7, max(0, x - 6) : x + 7].any())
+    assert hits >= len(pixels) - 1, f"arm colour found at {hits} of {len(pixels)} projected joints"
     # and not everywhere: the corners are background
     assert not arm_like[:40, -40:].any() and not arm_like[-80:-40, :40].any()
 
