@@ -175,6 +175,11 @@ class KeepOut(nn.Module):
             require(all(r >= 0 for r in radii), ConfigError, f"link radii must be >= 0 m, got {radii}")
         self.radii = radii
         self.fixtures = [bool(f) for f in fixtures] if fixtures is not None else [False] * len(self.zones)
+        # the capsules' segments stacked, so that their clearances are one pass of segment_closest, not one a zone
+        self._capsules = [i for i, zone in enumerate(self.zones) if isinstance(zone, Capsule)]
+        ends = [[self.zones[i].start, self.zones[i].end] for i in self._capsules]
+        self._capsule_ends = torch.tensor(ends, dtype=torch.float64).reshape(len(ends), 2, 3)
+        self._capsule_radii = torch.tensor([self.zones[i].radius for i in self._capsules], dtype=torch.float64)
 
     def _thickness(self, points: torch.Tensor):
         """Each segment's radius (S,), or 0.0 for lines; the radii must match the polyline's segments."""
@@ -193,13 +198,26 @@ class KeepOut(nn.Module):
         a zone exempts the tool)."""
         start, end = points[..., :-1, :], points[..., 1:, :]
         thickness = self._thickness(points)
+        capsules = self._capsule_clearances(start, end) if len(self._capsules) > 1 else None
         found = []
-        for zone in self.zones:
-            c = zone.clearance(start, end) - thickness  # (..., S)
+        for i, zone in enumerate(self.zones):
+            if capsules is not None and i in self._capsules:
+                c = capsules[self._capsules.index(i)] - thickness
+            else:
+                c = zone.clearance(start, end) - thickness  # (..., S)
             if not zone.include_tool:
                 c = torch.cat([c[..., :-1], torch.full_like(c[..., -1:], float("inf"))], dim=-1)
             found.append(c)
         return torch.stack(found)
+
+    def _capsule_clearances(self, start: torch.Tensor, end: torch.Tensor) -> torch.Tensor:
+        """Every capsule's :meth:`Capsule.clearance` of segments (..., S, 3) at once → (C, ..., S): the same
+        operations on each element as one capsule at a time."""
+        ends = self._capsule_ends.to(start)
+        shape = (len(self._capsules),) + (1,) * (start.dim() - 1) + (3,)
+        a, b = ends[:, 0].reshape(shape), ends[:, 1].reshape(shape)
+        gap = segment_closest(start.unsqueeze(0), end.unsqueeze(0), a.expand((-1, *start.shape)), b.expand((-1, *start.shape)))[2]
+        return gap.norm(dim=-1) - self._capsule_radii.to(start).reshape(shape[:-1])
 
     def slack(self, points: torch.Tensor) -> torch.Tensor:
         """points (..., n, 3) → each zone's slack (Z, ...) [m]: its least clearance over the segments less its

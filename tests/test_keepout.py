@@ -51,6 +51,32 @@ def test_a_capsule_and_a_thick_link_by_hand():
         KeepOut([zone], radii=[0.05, 0.05, 0.004]).clearances(points)
 
 
+def test_the_capsules_taken_together_give_each_capsules_own_clearance_to_the_bit():
+    """KeepOut runs its capsules in one stacked pass: the same operations on each element as one capsule at a
+    time, so the same bits, for a batch of polylines with a point-like segment, beside a sphere and a capsule
+    that exempts the tool; and within sampling's error of the distance by hand."""
+    zones = [
+        Capsule((0.5, 0.1, 0.3), (0.6, -0.1, 0.5), 0.02),
+        Sphere((0.4, 0.0, 0.6), 0.05),
+        Capsule((0.3, 0.2, 0.1), (0.35, 0.25, 0.7), 0.01, include_tool=False),
+        Capsule((0.7, 0.0, 0.2), (0.7, 0.0, 0.2001), 0.03),
+    ]
+    keep_out = KeepOut(zones, radii=[0.05] * 5 + [0.004])
+    points = torch.rand(4, 3, 7, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(5))
+    points[0, 0, 3] = points[0, 0, 2]  # a segment of no length
+    start, end = points[..., :-1, :], points[..., 1:, :]
+    thickness = torch.tensor([0.05] * 5 + [0.004], dtype=torch.float64)
+    found = keep_out.clearances(points)
+    for i, zone in enumerate(zones):
+        own = zone.clearance(start, end) - thickness
+        if not zone.include_tool:
+            own[..., -1] = float("inf")
+        assert torch.equal(found[i], own), zone
+    a, b = f64(*zones[0].start), f64(*zones[0].end)
+    by_hand = brute_force(points[1, 2, 4], points[1, 2, 5], a, b) - 0.02 - 0.05
+    assert abs(float(found[0, 1, 2, 4]) - by_hand) < 1e-4
+
+
 def test_a_zones_slack_is_its_least_clearance_over_the_segments_less_its_margin():
     zones = KeepOut([Sphere((0.0, 0.0, 0.0), 0.1, margin=0.02), Sphere((0.0, 0.0, 1.0), 0.05)])
     # two poses of a two-segment polyline: the first passes 0.3 m from the origin (a segment along y at x = 0.3),
