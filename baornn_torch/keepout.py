@@ -198,13 +198,10 @@ class KeepOut(nn.Module):
         a zone exempts the tool)."""
         start, end = points[..., :-1, :], points[..., 1:, :]
         thickness = self._thickness(points)
-        capsules = self._capsule_clearances(start, end) if len(self._capsules) > 1 else None
+        stacked = dict(zip(self._capsules, self._capsule_clearances(start, end), strict=True)) if self._capsules else {}
         found = []
         for i, zone in enumerate(self.zones):
-            if capsules is not None and i in self._capsules:
-                c = capsules[self._capsules.index(i)] - thickness
-            else:
-                c = zone.clearance(start, end) - thickness  # (..., S)
+            c = (stacked[i] if i in stacked else zone.clearance(start, end)) - thickness  # (..., S)
             if not zone.include_tool:
                 c = torch.cat([c[..., :-1], torch.full_like(c[..., -1:], float("inf"))], dim=-1)
             found.append(c)

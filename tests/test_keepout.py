@@ -72,6 +72,8 @@ def test_the_capsules_taken_together_give_each_capsules_own_clearance_to_the_bit
         if not zone.include_tool:
             own[..., -1] = float("inf")
         assert torch.equal(found[i], own), zone
+    alone = KeepOut(zones[:1], radii=[0.05] * 5 + [0.004]).clearances(points)[0]  # one capsule takes the same pass
+    assert torch.equal(alone, zones[0].clearance(start, end) - thickness)
     a, b = f64(*zones[0].start), f64(*zones[0].end)
     by_hand = brute_force(points[1, 2, 4], points[1, 2, 5], a, b) - 0.02 - 0.05
     assert abs(float(found[0, 1, 2, 4]) - by_hand) < 1e-4
