@@ -85,14 +85,11 @@ def run_documented(command: str, folder: Path) -> subprocess.CompletedProcess:
 
 def make_config(overrides=(), config_name: str = "config"):
     """conf/``config_name``.yaml with ``overrides``, through Hydra's compose API, the schemas registered: the
-    config a run of ``baornn`` (or ``baornn-plan``, ``baornn-ros``) with those overrides would get."""
-    from hydra import compose, initialize_config_dir
+    config a run of ``baornn`` (or ``baornn-plan``, ``baornn-ros``) with those overrides would get (the
+    benchmark's own :func:`~baornn_torch.bench.common.compose_config`)."""
+    from baornn_torch.bench.common import compose_config
 
-    from baornn_torch.config import register_configs
-
-    register_configs()
-    with initialize_config_dir(version_base="1.3", config_dir=str(PROJECT_ROOT / "conf")):
-        return compose(config_name=config_name, overrides=list(overrides))
+    return compose_config(config_name, list(overrides))
 
 
 class Console(NamedTuple):
